@@ -1,0 +1,79 @@
+"""The ``trackd`` command.
+
+Each subcommand is a module in this package defining ``COMMAND``, ``HELP``,
+``add_arguments(parser)`` and ``run(args) -> int``; plugins add more through
+``trackd_register_commands``. Modules keep their heavy imports inside ``run`` so that
+``trackd --help`` stays fast and never imports torch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+import sys
+from collections.abc import Callable, Sequence
+from types import ModuleType
+
+from trackd import __version__
+from trackd.config import LOG_LEVELS
+from trackd.errors import TrackdError
+
+
+def builtin_command_modules() -> list[ModuleType]:
+    modules = []
+    for info in sorted(pkgutil.iter_modules(__path__), key=lambda i: i.name):
+        if info.name.startswith("_"):
+            continue
+        module = importlib.import_module(f"{__name__}.{info.name}")
+        if hasattr(module, "COMMAND"):
+            modules.append(module)
+    return modules
+
+
+def build_parser(prog: str = "trackd") -> argparse.ArgumentParser:
+    from trackd.plugins import get_host
+
+    parser = argparse.ArgumentParser(
+        prog=prog,
+        description="Learning-from-demonstration autonomy for a small tracked robot.",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    parser.add_argument("--log-level", choices=LOG_LEVELS, default=None, help="overrides [daemon] log_level")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for module in builtin_command_modules():
+        p = sub.add_parser(module.COMMAND, help=module.HELP, description=module.HELP)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    for command in get_host().commands("trackd"):
+        p = sub.add_parser(command.name, help=command.help, description=command.help)
+        command.add_arguments(p)
+        p.set_defaults(_run=command.run)
+    return parser
+
+
+def run_cli(prog: str, make_parser: Callable[[], argparse.ArgumentParser], argv: Sequence[str] | None) -> int:
+    """Parse and run; a :class:`TrackdError` becomes its one-line message and its exit status."""
+    try:
+        parser = make_parser()
+        args = parser.parse_args(argv)
+        from trackd.logsetup import configure_logging
+
+        configure_logging(args.log_level or "warning")
+        return int(args._run(args) or 0)
+    except TrackdError as exc:
+        for line in str(exc).splitlines() or [type(exc).__name__]:
+            print(f"{prog}: error: {line}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_cli("trackd", build_parser, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,55 @@
+"""``trackd config check FILE``: validate a config and print the effective settings."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+COMMAND = "config"
+HELP = "check a config file and print the effective settings"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="config_command", metavar="ACTION", required=True)
+    check = sub.add_parser("check", help="validate FILE (syntax, types, ranges, plugin names and options)")
+    check.add_argument("file")
+    check.add_argument("--json", action="store_true", help="print the effective config as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    from trackd.config import check_plugins, load_config
+    from trackd.plugins import get_host
+
+    config = load_config(args.file)
+    check_plugins(config, get_host(config.plugins.allow, config.plugins.deny))
+    data = config.to_dict()
+    if args.json:
+        print(json.dumps(data, indent=2, sort_keys=True))
+    else:
+        print(f"# {args.file}: ok")
+        print(to_toml(data).rstrip())
+    return 0
+
+
+def to_toml(data: dict, prefix: str = "") -> str:
+    """The effective config in TOML's own syntax (scalars first, then sub-tables)."""
+    scalars = {k: v for k, v in data.items() if not isinstance(v, dict)}
+    tables = {k: v for k, v in data.items() if isinstance(v, dict)}
+    out = []
+    if prefix and (scalars or not tables):
+        out.append(f"\n[{prefix}]")
+    for key, value in scalars.items():
+        out.append(f"{key} = {_toml_value(value)}")
+    for key, value in tables.items():
+        out.append(to_toml(value, f"{prefix}.{key}" if prefix else key))
+    return "\n".join(out)
+
+
+def _toml_value(value: object) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    return json.dumps(value)

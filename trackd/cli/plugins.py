@@ -1,0 +1,37 @@
+"""``trackd plugins``: what is loaded, from which distribution, implementing which hooks."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+COMMAND = "plugins"
+HELP = "list the loaded plugins, their distributions and the hooks they implement"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", action="store_true", help="print JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    from dataclasses import asdict
+
+    from trackd.plugins import get_host
+
+    host = get_host()
+    infos = host.describe()
+    table = host.primitives()
+    if args.json:
+        print(json.dumps({
+            "plugins": [asdict(i) for i in infos],
+            "arm_primitives": table.names,
+            "action_classes": table.num_classes,
+        }, indent=2))
+        return 0
+    width = max((len(i.name) for i in infos), default=4)
+    for info in infos:
+        dist = f"{info.distribution} {info.version}" if info.distribution else "(registered in code)"
+        hooks = ", ".join(h.removeprefix("trackd_") for h in info.hooks)
+        print(f"{info.name:<{width}}  {dist:<20}  {hooks}")
+    print(f"arm primitives: {', '.join(table.names)} -> {table.num_classes} action classes")
+    return 0

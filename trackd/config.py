@@ -1,0 +1,226 @@
+"""The daemon's configuration: TOML → typed, validated dataclasses.
+
+``load_config(path)`` reads and checks the file; ``check_plugins(config, host)`` then checks every
+plugin name it picks and each plugin's own ``options`` table. Every problem is one line naming
+the file, the key path and what was expected (:class:`~trackd.errors.ConfigErrors`).
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from trackd.errors import ConfigError, ConfigErrors, InputError, UnknownNameError
+from trackd.records import MODES
+from trackd.settings import Parser, parse_options, setting, to_plain
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+if TYPE_CHECKING:
+    from trackd.plugins import PluginHost
+
+LOG_LEVELS = ("debug", "info", "warning", "error")
+
+
+@dataclass
+class DaemonSection:
+    log_level: str = setting("info", choices=LOG_LEVELS)
+    #: Control socket and other run-time files (systemd RuntimeDirectory=).
+    runtime_dir: str = "/run/trackd"
+    #: Logs of runs (systemd StateDirectory=).
+    state_dir: str = "/var/lib/trackd"
+
+
+@dataclass
+class PluginsSection:
+    allow: list[str] = setting([])
+    deny: list[str] = setting([])
+
+
+@dataclass
+class LinkSection:
+    transport: str = "serial"
+    options: dict[str, Any] = setting({})
+
+
+@dataclass
+class ImuSection:
+    rate_hz: float = setting(30.0, gt=0, le=1000)
+    #: Low-pass cut-off. 3 Hz: the 10 Hz policy tick aliases anything above 5 Hz, and a
+    #: first-order filter needs headroom below that; the robot's pitch/roll motions (a topple,
+    #: a stair edge) take 0.5–2 s, well inside 3 Hz, and the filter's delay (~50 ms) is half a tick.
+    cutoff_hz: float = setting(3.0, gt=0)
+    order: int = setting(1, ge=1, le=4)
+
+    def check(self) -> list[tuple[str, str]]:
+        nyquist = self.rate_hz / 2
+        if self.cutoff_hz >= nyquist:
+            return [("cutoff_hz", f"must be below half the sampling rate ({nyquist:g} Hz at rate_hz = {self.rate_hz:g}); got {self.cutoff_hz:g}")]
+        return []
+
+
+@dataclass
+class SonarSection:
+    rate_hz: float = setting(20.0, gt=0, le=100)
+    min_cm: float = setting(2.0, ge=0)
+    max_cm: float = setting(400.0, gt=0, le=1000)
+    #: A reading this far from the recent median is an outlier (the HC-SR04's stray echoes).
+    outlier_cm: float = setting(40.0, gt=0)
+
+    def check(self) -> list[tuple[str, str]]:
+        if self.min_cm >= self.max_cm:
+            return [("min_cm", f"must be below max_cm ({self.max_cm:g}); got {self.min_cm:g}")]
+        return []
+
+
+@dataclass
+class TickSection:
+    rate_hz: float = setting(10.0, gt=0, le=100)
+
+
+@dataclass
+class MissionSection:
+    controller: str = "delivery"
+    options: dict[str, Any] = setting({})
+
+
+@dataclass
+class PolicySlot:
+    plugin: str = "idle"
+    options: dict[str, Any] = setting({})
+
+
+@dataclass
+class TeleopSection:
+    #: "" for none.
+    source: str = ""
+    options: dict[str, Any] = setting({})
+
+
+@dataclass
+class WatchdogSection:
+    #: A sensor older than this many of its own periods is stale.
+    stale_periods: float = setting(3.0, gt=0, le=100)
+    #: A policy tick taking longer than this fraction of its period is an overrun.
+    tick_budget: float = setting(0.8, gt=0, le=1.0)
+    #: A plugin call that has not returned in this long is hung.
+    hang_timeout_s: float = setting(0.5, gt=0, le=10)
+    #: Ticks of health needed before a safe stop clears by itself (e-stop never does).
+    resume_after_ticks: int = setting(5, ge=1, le=1000)
+
+
+@dataclass
+class ControlSection:
+    socket: str = "/run/trackd/ctl.sock"
+    #: Group whose members may use trackctl, besides root and the daemon's own user.
+    group: str = "trackd"
+    mode: int = setting(0o660, ge=0, le=0o777)
+    max_request_bytes: int = setting(4096, ge=64, le=1 << 20)
+
+
+@dataclass
+class LogSection:
+    sinks: list[str] = setting(["msgpack"])
+    options: dict[str, dict[str, Any]] = setting({})
+
+
+@dataclass
+class Config:
+    daemon: DaemonSection = field(default_factory=DaemonSection)
+    plugins: PluginsSection = field(default_factory=PluginsSection)
+    link: LinkSection = field(default_factory=LinkSection)
+    imu: ImuSection = field(default_factory=ImuSection)
+    sonar: SonarSection = field(default_factory=SonarSection)
+    tick: TickSection = field(default_factory=TickSection)
+    mission: MissionSection = field(default_factory=MissionSection)
+    policies: dict[str, PolicySlot] = setting({})
+    teleop: TeleopSection = field(default_factory=TeleopSection)
+    watchdog: WatchdogSection = field(default_factory=WatchdogSection)
+    control: ControlSection = field(default_factory=ControlSection)
+    log: LogSection = field(default_factory=LogSection)
+    #: The file this came from ("" when built in code).
+    source: str = ""
+
+    def check(self) -> list[tuple[str, str]]:
+        return [
+            (f"policies.{mode}", f"unknown mode; expected one of: {', '.join(MODES)}")
+            for mode in self.policies
+            if mode not in MODES
+        ]
+
+    def to_dict(self) -> dict[str, Any]:
+        data = to_plain(self)
+        data.pop("source", None)
+        return data
+
+
+def parse_config(data: dict[str, Any], file: str = "<config>") -> Config:
+    parser = Parser(file)
+    if "source" in data:
+        parser.error("source", "unknown key")
+        data = {k: v for k, v in data.items() if k != "source"}
+    config = parser.parse(Config, data, "")
+    parser.raise_if_errors()
+    config.source = file
+    return config
+
+
+def load_config(path: str | Path) -> Config:
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such config file; copy etc/trackd-sim.toml or etc/trackd.toml") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read config: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: not UTF-8 at byte {exc.start}; save the file as UTF-8") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{path}: invalid TOML: {exc}") from None
+    return parse_config(data, str(path))
+
+
+def _slots(config: Config) -> list[tuple[str, str, str, dict[str, Any]]]:
+    """(registry, chosen name, key path of the name, options) for each plugin the config picks."""
+    slots = [
+        ("transports", config.link.transport, "link.transport", config.link.options),
+        ("missions", config.mission.controller, "mission.controller", config.mission.options),
+    ]
+    slots += [("policies", s.plugin, f"policies.{m}.plugin", s.options) for m, s in config.policies.items()]
+    if config.teleop.source:
+        slots.append(("teleops", config.teleop.source, "teleop.source", config.teleop.options))
+    for i, sink in enumerate(config.log.sinks):
+        slots.append(("sinks", sink, f"log.sinks[{i}]", config.log.options.get(sink, {})))
+    return slots
+
+
+def check_plugins(config: Config, host: PluginHost) -> dict[str, Any]:
+    """Check every plugin name and options table; returns the parsed options by key path."""
+    file = config.source or "<config>"
+    errors: list[ConfigError] = []
+    parsed: dict[str, Any] = {}
+    for registry_name, name, key, options in _slots(config):
+        registry = getattr(host, registry_name)()
+        try:
+            entry = registry.get(name)
+        except UnknownNameError as exc:
+            errors.append(ConfigError(file, key, str(exc)))
+            continue
+        where = key.rsplit(".", 1)[0] + ".options" if not key.startswith("log.") else f"log.options.{name}"
+        try:
+            parsed[key] = parse_options(entry.options, options, where, file)
+        except ConfigErrors as exc:
+            errors.extend(exc.errors)
+    for sink in config.log.options:
+        if sink not in config.log.sinks:
+            errors.append(ConfigError(file, f"log.options.{sink}", f"options for a sink not in log.sinks ({', '.join(config.log.sinks)})"))
+    if errors:
+        raise ConfigErrors(errors)
+    return parsed

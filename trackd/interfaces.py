@@ -1,0 +1,149 @@
+"""The contracts between trackd's core and its plugins.
+
+A plugin registers a *factory* for one of these kinds (see :mod:`trackd.hookspecs`); the
+factory is called as ``factory(options, context)`` where ``options`` is the plugin's own config
+table, already validated against the dataclass it registered, and ``context`` is a
+:class:`PluginContext`. Everything here is structural (``typing.Protocol``): a plugin needs no
+base class, only these methods.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Awaitable, Callable, Coroutine, Mapping
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+if TYPE_CHECKING:  # keep imports of this module cheap
+    import asyncio
+
+    import numpy as np
+
+    from trackd.actions import PrimitiveTable
+    from trackd.config import Config
+    from trackd.records import Event, ImuSample, Record, SonarSample
+
+
+class LinkState(enum.Enum):
+    DOWN = "down"
+    CONNECTING = "connecting"
+    HANDSHAKING = "handshaking"
+    UP = "up"
+
+
+@dataclass
+class PluginContext:
+    """What a plugin factory may use. The runtime owns every task: spawn through ``spawn``."""
+
+    config: Config
+    primitives: PrimitiveTable
+    spawn: Callable[[str, Coroutine[Any, Any, Any]], asyncio.Task[Any]] | None = None
+    emit: Callable[[Event], None] | None = None
+    #: Shared objects between plugins of one process, e.g. the simulated world ("sim.world").
+    shared: dict[str, Any] = field(default_factory=dict)
+
+
+class SampleSink(Protocol):
+    """Where a link delivers what the MCU sends."""
+
+    def on_imu(self, sample: ImuSample) -> None: ...
+    def on_sonar(self, sample: SonarSample) -> None: ...
+    def on_link_state(self, state: LinkState, reason: str) -> None: ...
+
+
+@runtime_checkable
+class Link(Protocol):
+    """The MCU link: provides the IMU and sonar samples and drives tracks and arm.
+
+    ``run`` connects, handshakes, streams samples into the sink and reconnects after a loss,
+    until cancelled. Commands never block: they are written, or dropped while the link is down.
+    """
+
+    @property
+    def state(self) -> LinkState: ...
+    def counters(self) -> Mapping[str, int]: ...
+    async def run(self, sink: SampleSink) -> None: ...
+    def send_motors(self, v_left: float, v_right: float) -> None: ...
+    def send_arm(self, primitive_index: int) -> None: ...
+    async def safe_stop(self, timeout_s: float) -> bool:
+        """Motors 0, arm hold; True once the MCU acknowledged within the timeout."""
+        ...
+    async def close(self) -> None: ...
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """Maps observations, one per policy tick, to action IDs.
+
+    ``step`` gets o_t = [yaw − yaw_ref, pitch, roll, distance] (see
+    :data:`trackd.records.OBSERVATION_FEATURES`) and returns an action ID of the primitive
+    table. ``reset`` forgets the history (called when the mission switches mode).
+    """
+
+    window: int
+
+    def reset(self) -> None: ...
+    def step(self, observation: np.ndarray) -> int: ...
+
+
+@dataclass(frozen=True, slots=True)
+class MissionStep:
+    mode: str
+    changed: bool = False
+    reason: str = ""
+
+
+class MissionController(Protocol):
+    """Chooses the mode (hence the policy) each tick from the observation and the applied action."""
+
+    mode: str
+
+    def update(self, now: float, observation: np.ndarray, applied_action: int) -> MissionStep: ...
+    def reset(self, now: float) -> None: ...
+
+
+@dataclass(frozen=True, slots=True)
+class TeleopCommand:
+    """What an operator's device says now. ``action`` counts only while ``deadman`` is held."""
+
+    action: int
+    deadman: bool
+    estop: bool = False
+
+
+class TeleopSource(Protocol):
+    """An operator's input. ``run`` reads the device until cancelled; ``poll`` is called each
+    tick and returns None when the device is absent or silent (teleop released)."""
+
+    async def run(self) -> None: ...
+    def poll(self, now: float) -> TeleopCommand | None: ...
+
+
+class FrameSink(Protocol):
+    """Receives every record of a run. ``write`` is called on the control loop: it must not block."""
+
+    def open(self, header: Mapping[str, Any]) -> None: ...
+    def write(self, record: Record) -> None: ...
+    def stats(self) -> Mapping[str, Any]: ...
+    async def run(self) -> None: ...
+    async def close(self) -> None: ...
+
+
+class WorldPort(Protocol):
+    """The simulated world as a simulated MCU sees it: advance time, command, read sensors."""
+
+    @property
+    def time_s(self) -> float: ...
+    def advance(self, dt: float) -> None: ...
+    def set_motors(self, v_left: float, v_right: float) -> None: ...
+    def set_arm(self, primitive_index: int) -> None: ...
+    def read_imu(self) -> tuple[float, float, float] | None:
+        """(yaw, pitch, roll) in degrees, or None for a dropped sample."""
+        ...
+    def read_sonar(self) -> float:
+        """Distance in cm; NaN when no echo came back."""
+        ...
+
+
+Factory = Callable[[Any, PluginContext], Any]
+AsyncFactory = Callable[[Any, PluginContext], Awaitable[Any]]

@@ -1,0 +1,97 @@
+"""Registries that plugins fill through the ``trackd_register_*`` hooks.
+
+Config picks an implementation by name; an unknown name is an error that lists the known ones.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any, Generic, TypeVar
+
+from trackd.errors import TrackdError, UnknownNameError
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True, slots=True)
+class Entry(Generic[T]):
+    """One registered implementation.
+
+    ``options`` is the dataclass its config table is validated against (None: takes none).
+    """
+
+    name: str
+    factory: T
+    options: type | None
+    description: str
+    plugin: str
+
+
+class Registry(Generic[T]):
+    def __init__(self, kind: str) -> None:
+        self.kind = kind
+        self._entries: dict[str, Entry[T]] = {}
+        self._current_plugin = "?"
+
+    def register(self, name: str, factory: T, *, options: type | None = None, description: str = "") -> None:
+        if name in self._entries:
+            other = self._entries[name].plugin
+            raise TrackdError(
+                f"{self.kind} {name!r} registered twice (by plugin {other!r} and {self._current_plugin!r}); "
+                "disable one with [plugins] deny or TRACKD_PLUGINS_DENY"
+            )
+        self._entries[name] = Entry(name, factory, options, description, self._current_plugin)
+
+    __call__ = register
+
+    def get(self, name: str) -> Entry[T]:
+        try:
+            return self._entries[name]
+        except KeyError:
+            raise UnknownNameError(self.kind, name, self._entries) from None
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._entries
+
+    def __iter__(self) -> Iterator[Entry[T]]:
+        return iter(self._entries.values())
+
+    def names(self) -> list[str]:
+        return sorted(self._entries)
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """A ``trackd`` or ``trackctl`` subcommand a plugin adds.
+
+    ``add_arguments`` fills the subparser; ``run`` gets the parsed namespace and returns the exit
+    status. Keep both cheap to import: do heavy imports inside ``run``.
+    """
+
+    name: str
+    help: str
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
+    program: str = "trackd"
+
+
+class CommandRegistry:
+    def __init__(self) -> None:
+        self._commands: dict[tuple[str, str], Command] = {}
+
+    def register(self, command: Command) -> None:
+        key = (command.program, command.name)
+        if key in self._commands:
+            raise TrackdError(f"{command.program} subcommand {command.name!r} registered twice")
+        self._commands[key] = command
+
+    __call__ = register
+
+    def for_program(self, program: str) -> list[Command]:
+        return [c for (p, _), c in sorted(self._commands.items()) if p == program]
+
+
+def known(registry: Registry[Any]) -> list[str]:
+    return registry.names()
