@@ -1,0 +1,22 @@
+"""A new arm primitive for trackd: wave the gripper at the door after a delivery.
+
+Installing this distribution adds ``u_a = 5`` to the action table (9 more action classes, 54 in
+all); trackd itself does not change. Policies trained before it was installed no longer match
+the table and are refused when loaded, which is what you want.
+"""
+
+from trackd import hookimpl
+from trackd.actions import ArmPrimitive
+
+WAVE = ArmPrimitive(
+    name="wave",
+    joints=(90, 100, 80, 90, 60, 40),
+    moving_time_s=0.5,
+    duration_s=1.5,
+    description="raise the gripper and rock the wrist",
+)
+
+
+@hookimpl
+def trackd_register_primitives(register):
+    register(WAVE)

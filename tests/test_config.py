@@ -1,0 +1,160 @@
+from dataclasses import dataclass
+
+import pytest
+
+from trackd import hookimpl
+from trackd.config import check_plugins, load_config, parse_config
+from trackd.errors import ConfigErrors, InputError
+from trackd.settings import parse_options, setting
+
+
+def write(tmp_path, text, name="t.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def messages(exc_info):
+    return [str(e) for e in exc_info.value.errors]
+
+
+def test_defaults_are_valid():
+    config = parse_config({})
+    assert config.imu.rate_hz == 30.0
+    assert config.tick.rate_hz == 10.0
+    assert config.imu.cutoff_hz < config.imu.rate_hz / 2
+
+
+def test_shipped_configs_load(installed_host):
+    for path in ("etc/trackd.toml", "etc/trackd-sim.toml"):
+        config = load_config(path)
+        check_plugins(config, installed_host)
+        assert config.source == path
+
+
+def test_robot_config_uses_the_bluetooth_serial_device():
+    config = load_config("etc/trackd.toml")
+    assert config.link.transport == "serial"
+    assert config.link.options.get("device", "/dev/rfcomm0") == "/dev/rfcomm0"
+
+
+def test_unknown_key_names_file_and_key_path(tmp_path):
+    path = write(tmp_path, "[imu]\nrate_hz = 30\nsmoothing = 2\n")
+    with pytest.raises(ConfigErrors) as exc:
+        load_config(path)
+    (line,) = messages(exc)
+    assert line.startswith(f"{path}: imu.smoothing: unknown key; expected one of: ")
+    assert "cutoff_hz" in line
+
+
+def test_wrong_type(tmp_path):
+    path = write(tmp_path, '[sonar]\nrate_hz = "fast"\n')
+    with pytest.raises(ConfigErrors) as exc:
+        load_config(path)
+    assert messages(exc) == [f"{path}: sonar.rate_hz: expected a number, got string 'fast'"]
+
+
+def test_bool_is_not_a_number(tmp_path):
+    with pytest.raises(ConfigErrors, match="tick.rate_hz: expected a number, got boolean True"):
+        load_config(write(tmp_path, "[tick]\nrate_hz = true\n"))
+
+
+def test_out_of_range(tmp_path):
+    with pytest.raises(ConfigErrors, match=r"watchdog.stale_periods: expected a value > 0, got -1.0"):
+        load_config(write(tmp_path, "[watchdog]\nstale_periods = -1\n"))
+
+
+def test_choices(tmp_path):
+    with pytest.raises(ConfigErrors, match="daemon.log_level: expected one of 'debug', 'info'"):
+        load_config(write(tmp_path, '[daemon]\nlog_level = "loud"\n'))
+
+
+@pytest.mark.parametrize(("rate", "cutoff"), [(30, 15), (30, 20), (20, 10)])
+def test_cutoff_at_or_above_nyquist_is_refused(tmp_path, rate, cutoff):
+    path = write(tmp_path, f"[imu]\nrate_hz = {rate}\ncutoff_hz = {cutoff}\n")
+    with pytest.raises(ConfigErrors, match="imu.cutoff_hz: must be below half the sampling rate"):
+        load_config(path)
+
+
+def test_every_problem_is_reported_at_once(tmp_path):
+    path = write(tmp_path, '[imu]\nbogus = 1\n[sonar]\nrate_hz = "x"\n[tick]\nrate_hz = 0\n')
+    with pytest.raises(ConfigErrors) as exc:
+        load_config(path)
+    keys = [e.key for e in exc.value.errors]
+    assert keys == ["imu.bogus", "sonar.rate_hz", "tick.rate_hz"]
+
+
+def test_unknown_policy_mode(tmp_path):
+    with pytest.raises(ConfigErrors, match="policies.dancing: unknown mode"):
+        load_config(write(tmp_path, '[policies.dancing]\nplugin = "idle"\n'))
+
+
+def test_syntax_error_is_one_line_with_position(tmp_path):
+    path = write(tmp_path, "[imu\nrate_hz = 3\n")
+    with pytest.raises(InputError) as exc:
+        load_config(path)
+    text = str(exc.value)
+    assert "\n" not in text and text.startswith(f"{path}: invalid TOML:") and "line 1" in text
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(InputError, match="no such config file"):
+        load_config(tmp_path / "nope.toml")
+
+
+def test_non_utf8_file_names_the_byte(tmp_path):
+    path = tmp_path / "latin1.toml"
+    path.write_bytes(b'[daemon]\nlog_level = "caf\xe9"\n')
+    with pytest.raises(InputError, match="not UTF-8 at byte 25"):
+        load_config(path)
+
+
+def test_unknown_plugin_name_lists_the_known_ones(tmp_path, plugin_host):
+    path = write(tmp_path, '[policies.mobility]\nplugin = "lsmt"\n[link]\ntransport = "carrier-pigeon"\n')
+    config = load_config(path)
+    with pytest.raises(ConfigErrors) as exc:
+        check_plugins(config, plugin_host)
+    lines = messages(exc)
+    assert f"{path}: link.transport: unknown transport 'carrier-pigeon'; known: none registered" in lines
+    assert f"{path}: policies.mobility.plugin: unknown policy 'lsmt'; known: idle" in lines
+
+
+@dataclass
+class DeviceOptions:
+    device: str = "/dev/ttyUSB0"
+    baud: int = setting(115200, ge=1200)
+
+
+class FakeTransport:
+    @hookimpl
+    def trackd_register_transports(self, register):
+        register("fake", lambda options, ctx: None, options=DeviceOptions)
+
+    @hookimpl
+    def trackd_register_missions(self, register):
+        register("fake", lambda options, ctx: None)
+
+
+MINIMAL = '[mission]\ncontroller = "fake"\n[log]\nsinks = []\n'
+
+
+def test_plugin_options_are_validated_with_the_plugins_dataclass(tmp_path, plugin_host, register_plugin):
+    register_plugin(FakeTransport())
+    good = load_config(write(tmp_path, MINIMAL + '[link]\ntransport = "fake"\n[link.options]\nbaud = 9600\n'))
+    parsed = check_plugins(good, plugin_host)
+    assert parsed["link.transport"] == DeviceOptions(baud=9600)
+    bad = load_config(write(tmp_path, MINIMAL + '[link]\ntransport = "fake"\n[link.options]\nbaud = 12\nparity = "odd"\n', "b.toml"))
+    with pytest.raises(ConfigErrors) as exc:
+        check_plugins(bad, plugin_host)
+    assert [e.key for e in exc.value.errors] == ["link.options.parity", "link.options.baud"]
+
+
+def test_options_for_a_plugin_that_takes_none():
+    with pytest.raises(ConfigErrors, match="takes no options"):
+        parse_options(None, {"x": 1}, "policies.mobility.options")
+
+
+def test_to_dict_round_trips():
+    config = load_config("etc/trackd-sim.toml")
+    again = parse_config(config.to_dict(), "again")
+    assert again.to_dict() == config.to_dict()
