@@ -199,3 +199,57 @@ def test_a_plugin_that_fails_to_import_is_named(tmp_path):
     )
     env["TRACKD_PLUGINS_DENY"] = "broken"
     assert subprocess.run(trackd_cmd("plugins"), capture_output=True, env=env).returncode == 0
+
+
+def test_a_plugin_command_joins_the_cli(plugin_host, register_plugin):
+    from trackd.registry import Command
+
+    calls = []
+
+    class Hello:
+        @hookimpl
+        def trackd_register_commands(self, register):
+            def add_arguments(parser):
+                parser.add_argument("--name", default="world")
+
+            register(Command("hello", "say hello", add_arguments, lambda args: calls.append(args.name) or 0))
+            register(Command("ping", "ping the daemon", lambda p: None, lambda a: 0, program="trackctl"))
+
+    register_plugin(Hello(), "hello")
+    (hello,) = plugin_host.commands("trackd")
+    assert hello.name == "hello"
+    assert [c.name for c in plugin_host.commands("trackctl")] == ["ping"]
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    hello.add_arguments(parser)
+    assert hello.run(parser.parse_args(["--name", "robot"])) == 0 and calls == ["robot"]
+
+
+def test_sinks_teleops_missions_and_transports_register_by_name(plugin_host, register_plugin):
+    class Everything:
+        @hookimpl
+        def trackd_register_sinks(self, register):
+            register("null", lambda o, c: "sink", description="drops records")
+
+        @hookimpl
+        def trackd_register_teleops(self, register):
+            register("nobody", lambda o, c: "teleop")
+
+        @hookimpl
+        def trackd_register_missions(self, register):
+            register("wander", lambda o, c: "mission")
+
+        @hookimpl
+        def trackd_register_transports(self, register):
+            register("loopback", lambda o, c: "link")
+
+    register_plugin(Everything(), "everything")
+    assert plugin_host.sinks().get("null").factory(None, None) == "sink"
+    assert plugin_host.sinks().get("null").description == "drops records"
+    assert plugin_host.sinks().get("null").plugin == "everything"
+    assert plugin_host.teleops().names() == ["nobody"]
+    assert plugin_host.missions().names() == ["wander"]
+    assert plugin_host.transports().names() == ["loopback"]
+    with pytest.raises(UnknownNameError, match="unknown teleop source 'ps5'; known: nobody"):
+        plugin_host.teleops().get("ps5")

@@ -56,6 +56,8 @@ class ImuSection:
     #: a stair edge) take 0.5–2 s, well inside 3 Hz, and the filter's delay (~50 ms) is half a tick.
     cutoff_hz: float = setting(3.0, gt=0)
     order: int = setting(1, ge=1, le=4)
+    #: The heading o_t's yaw is measured from; unset: the first yaw after start or resume.
+    yaw_ref_deg: float | None = setting(None, ge=-180, le=180)
 
     def check(self) -> list[tuple[str, str]]:
         nyquist = self.rate_hz / 2
@@ -121,6 +123,12 @@ class ControlSection:
     group: str = "trackd"
     mode: int = setting(0o660, ge=0, le=0o777)
     max_request_bytes: int = setting(4096, ge=64, le=1 << 20)
+    #: A request must arrive whole within this long of its first byte (slow senders are cut off).
+    request_timeout_s: float = setting(2.0, gt=0, le=60)
+    #: A connection that sends no request for this long is closed.
+    idle_timeout_s: float = setting(60.0, gt=0, le=3600)
+    #: Connections served at once; beyond this a connection may only send an e-stop.
+    max_clients: int = setting(16, ge=1, le=1024)
 
 
 @dataclass
@@ -159,18 +167,24 @@ class Config:
         return data
 
 
-def parse_config(data: dict[str, Any], file: str = "<config>") -> Config:
+def parse_config(data: dict[str, Any], file: str = "<config>", host: PluginHost | None = None) -> Config:
+    """Build the config; with ``host``, also check plugin names and options, reporting all at once."""
     parser = Parser(file)
     if "source" in data:
         parser.error("source", "unknown key")
         data = {k: v for k, v in data.items() if k != "source"}
     config = parser.parse(Config, data, "")
-    parser.raise_if_errors()
     config.source = file
+    if host is not None:
+        try:
+            check_plugins(config, host)
+        except ConfigErrors as exc:
+            parser.errors.extend(exc.errors)
+    parser.raise_if_errors()
     return config
 
 
-def load_config(path: str | Path) -> Config:
+def load_config(path: str | Path, host: PluginHost | None = None) -> Config:
     path = Path(path)
     try:
         raw = path.read_bytes()
@@ -184,7 +198,7 @@ def load_config(path: str | Path) -> Config:
         raise InputError(f"{path}: not UTF-8 at byte {exc.start}; save the file as UTF-8") from None
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{path}: invalid TOML: {exc}") from None
-    return parse_config(data, str(path))
+    return parse_config(data, str(path), host)
 
 
 def _slots(config: Config) -> list[tuple[str, str, str, dict[str, Any]]]:

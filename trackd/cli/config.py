@@ -17,11 +17,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from trackd.config import check_plugins, load_config
+    from trackd.config import load_config
+    from trackd.errors import ConfigErrors
     from trackd.plugins import get_host
 
-    config = load_config(args.file)
-    check_plugins(config, get_host(config.plugins.allow, config.plugins.deny))
+    try:  # [plugins] decides which plugins load; then everything is checked and reported at once
+        first = load_config(args.file)
+        host = get_host(first.plugins.allow, first.plugins.deny)
+    except ConfigErrors:
+        host = get_host()
+    config = load_config(args.file, host)
     data = config.to_dict()
     if args.json:
         print(json.dumps(data, indent=2, sort_keys=True))
