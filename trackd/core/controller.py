@@ -1,0 +1,348 @@
+"""The core controller, sans-IO: samples in, one decision per policy tick out.
+
+The daemon's runtime feeds it from real tasks on the wall clock and runs the policy in an
+executor thread (``begin_tick`` → policy → ``finish_tick``); the simulator's lockstep evaluator
+calls ``tick(now)`` on virtual time. Both go through the same code, so a decision seen in the
+simulator is the decision the robot makes.
+
+One tick: observation o_t from the filtered samples → the mission controller picks the mode →
+that mode's policy proposes an action → the watchdog reports faults → the arbiter picks the
+applied action (e-stop > safe stop > teleop > override > policy) → a :class:`Tick` record.
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from trackd.actions import PrimitiveTable
+from trackd.config import Config
+from trackd.core.arbiter import Arbiter, Decision
+from trackd.core.filters import SonarFilter
+from trackd.core.observation import Observation, ObservationBuilder
+from trackd.core.watchdog import (
+    PLUGIN_HUNG,
+    POLICY_ERROR,
+    POLICY_INVALID,
+    Watchdog,
+    WatchdogReport,
+)
+from trackd.interfaces import LinkState, MissionController, Policy, TeleopCommand, TeleopSource
+from trackd.records import MODE_MOBILITY, MODES, Event, ImuSample, Record, SonarSample, Tick
+
+PLUGIN_ERROR = POLICY_ERROR  # a mission controller or teleop source that raises is handled alike
+
+
+@dataclass(frozen=True, slots=True)
+class PolicyRequest:
+    """What ``begin_tick`` hands to whoever runs the policy."""
+
+    tick: int
+    t: float
+    mode: str
+    observation: Observation
+    policy: Policy | None
+    """None when this tick runs no policy (no policy for the mode, or o_t not yet complete)."""
+
+    def array(self) -> Any:
+        return self.observation.array()
+
+
+@dataclass(frozen=True, slots=True)
+class Actuation:
+    """What to send to the MCU for one tick. ``arm`` is None: hold (send nothing to the arm)."""
+
+    v_left: int
+    v_right: int
+    arm: int | None
+    stop: bool
+
+
+class Controller:
+    def __init__(
+        self,
+        config: Config,
+        primitives: PrimitiveTable,
+        mission: MissionController,
+        policies: Mapping[str, Policy],
+        teleop: TeleopSource | None = None,
+        emit: Callable[[Record], None] | None = None,
+        *,
+        latency_clock: Callable[[], float] | None = None,
+    ) -> None:
+        """``latency_clock`` (e.g. ``time.perf_counter``) times the inline policy call of
+        :meth:`tick`; left None, inline ticks report 0 ms so lockstep runs stay deterministic."""
+        self.config = config
+        self.primitives = primitives
+        self.mission = mission
+        self.policies = dict(policies)
+        self.teleop = teleop
+        self._emit = emit
+        self._latency_clock = latency_clock
+        self.observations = ObservationBuilder(
+            config.imu.rate_hz,
+            config.imu.cutoff_hz,
+            config.imu.order,
+            SonarFilter(config.sonar.min_cm, config.sonar.max_cm, config.sonar.outlier_cm),
+            getattr(config.imu, "yaw_ref_deg", None),
+        )
+        wd = config.watchdog
+        self.watchdog = Watchdog(
+            1.0 / config.imu.rate_hz,
+            1.0 / config.sonar.rate_hz,
+            1.0 / config.tick.rate_hz,
+            wd.stale_periods,
+            wd.tick_budget,
+            wd.resume_after_ticks,
+        )
+        self.arbiter = Arbiter()
+        self.link_state = LinkState.DOWN
+        self.link_reason = "not started"
+        self.tick_count = 0
+        self.forced_mode: str | None = None
+        self.last_tick: Tick | None = None
+        self.last_report: WatchdogReport | None = None
+        self._pending_faults: dict[str, str] = {}
+        self._sent_arm: int | None = None
+        self._now = 0.0
+        self.mode = getattr(mission, "mode", MODE_MOBILITY)
+
+    # -- inputs ------------------------------------------------------------------------------
+
+    def emit(self, record: Record) -> None:
+        if self._emit is not None:
+            self._emit(record)
+
+    def on_imu(self, sample: ImuSample) -> None:
+        self.observations.on_imu(sample)
+        self.emit(sample)
+
+    def on_sonar(self, sample: SonarSample) -> None:
+        self.observations.on_sonar(sample)
+        self.emit(sample)
+
+    def on_link_state(self, state: LinkState, reason: str) -> None:
+        if state != self.link_state:
+            self.emit(Event(self._now, "link", reason, {"state": state.value}))
+        self.link_state = state
+        self.link_reason = reason
+
+    # -- operator surface --------------------------------------------------------------------
+
+    def estop(self, reason: str = "operator") -> None:
+        if self.arbiter.estop(reason):
+            self.emit(Event(self._now, "estop", reason))
+
+    def resume(self) -> None:
+        """Release the e-stop and latched faults; o_t's yaw is measured from here on."""
+        was_estopped = self.arbiter.resume()
+        dropped = self.watchdog.clear()
+        self.observations.rebase()
+        self.emit(Event(self._now, "resume", "operator resume", {"estop": was_estopped, "cleared": dropped}))
+
+    def override(self, action_id: int, until: float) -> None:
+        self.primitives.decode(action_id)  # ValueError for an ID outside the table
+        self.arbiter.set_override(action_id, until)
+        self.emit(Event(self._now, "override", self.primitives.describe(action_id), {"action": action_id, "until": until}))
+
+    def clear_override(self) -> None:
+        self.arbiter.clear_override()
+        self.emit(Event(self._now, "override", "cleared", {}))
+
+    def set_mode(self, name: str) -> None:
+        """Force a mode (``auto`` hands the choice back to the mission controller)."""
+        if name == "auto":
+            self.forced_mode = None
+        elif name in MODES:
+            self.forced_mode = name
+        else:
+            raise ValueError(f"unknown mode {name!r}; expected auto or one of: {', '.join(MODES)}")
+        self.emit(Event(self._now, "mode-forced", name, {"mode": name}))
+
+    def mark(self, label: str) -> None:
+        self.emit(Event(self._now, "mark", label))
+
+    # -- the tick ----------------------------------------------------------------------------
+
+    def tick(self, now: float) -> Tick:
+        """One whole tick with the policy called inline (lockstep simulation, tests)."""
+        request = self.begin_tick(now)
+        proposed: int | None = None
+        error: str | None = None
+        latency_ms = 0.0
+        if request.policy is not None:
+            start = self._latency_clock() if self._latency_clock else 0.0
+            try:
+                proposed = request.policy.step(request.array())
+            except Exception as exc:  # a crashing policy is a fault, never a crash of the daemon
+                error = f"{type(exc).__name__}: {exc}"
+            if self._latency_clock:
+                latency_ms = (self._latency_clock() - start) * 1000.0
+        return self.finish_tick(now, request, proposed, latency_ms, error=error)
+
+    def begin_tick(self, now: float) -> PolicyRequest:
+        self._now = now
+        self.tick_count += 1
+        observation = self.observations.observe(now)
+        last_applied = self.last_tick.applied if self.last_tick else 4
+        try:
+            step = self.mission.update(now, observation.values, last_applied)
+            mode = step.mode
+            reason = step.reason
+        except Exception as exc:
+            self._pending_faults[PLUGIN_ERROR] = f"mission controller raised {type(exc).__name__}: {exc}"
+            mode, reason = self.mode, ""
+        if self.forced_mode is not None:
+            mode = self.forced_mode
+        if mode != self.mode:
+            self._switch_mode(now, mode, reason)
+        policy = self.policies.get(self.mode)
+        if not observation.complete:
+            policy = None
+        return PolicyRequest(self.tick_count, now, self.mode, observation, policy)
+
+    def _switch_mode(self, now: float, mode: str, reason: str) -> None:
+        previous, self.mode = self.mode, mode
+        # Windows reset at every switch: the new policy must not see the other mode's history.
+        for policy in {id(p): p for p in self.policies.values()}.values():
+            try:
+                policy.reset()
+            except Exception as exc:
+                self._pending_faults[POLICY_ERROR] = f"policy reset raised {type(exc).__name__}: {exc}"
+        self.emit(Event(now, "mode", reason or f"{previous} -> {mode}", {"from": previous, "to": mode}))
+
+    def finish_tick(
+        self,
+        now: float,
+        request: PolicyRequest,
+        proposed: Any,
+        latency_ms: float,
+        *,
+        error: str | None = None,
+        hung: bool = False,
+    ) -> Tick:
+        """Arbitrate and record. ``error``: the policy raised (its message); ``hung``: the
+        policy call has not returned (the runtime gave up waiting for it)."""
+        self._now = now
+        faults = self._pending_faults
+        self._pending_faults = {}
+        checked: int | None = None
+        if hung:
+            faults[PLUGIN_HUNG] = f"policy call not returned after {latency_ms:.0f} ms"
+        elif error is not None:
+            faults[POLICY_ERROR] = f"policy raised {error}"
+        elif request.policy is not None:
+            checked, problem = self._check_action(proposed)
+            if problem:
+                faults[POLICY_INVALID] = f"policy returned {problem}"
+        link_up = self.link_state == LinkState.UP
+        faults.update(
+            self.watchdog.conditions(
+                now, self.observations.imu_t, self.observations.sonar_t, link_up, latency_ms, self.link_reason
+            )
+        )
+        report = self.watchdog.update(faults)
+        self._report_faults(now, report)
+        command = self._poll_teleop(now)
+        decision: Decision = self.arbiter.decide(now, checked, command, safe_stop=not report.healthy)
+        health = list(report.faults)
+        if self.arbiter.estopped:
+            health.insert(0, "estop")
+        tick = Tick(
+            t=now,
+            tick=request.tick,
+            mode=request.mode,
+            obs=list(request.observation.values),
+            obs_age_s=[min(a, 1e9) for a in request.observation.ages_s],
+            proposed=checked,
+            applied=decision.applied,
+            source=decision.source,
+            policy_latency_ms=latency_ms,
+            health=health,
+        )
+        self.last_tick = tick
+        self.last_report = report
+        self.emit(tick)
+        return tick
+
+    def _check_action(self, proposed: Any) -> tuple[int | None, str]:
+        if isinstance(proposed, float) or type(proposed).__name__.startswith("float"):
+            if not math.isfinite(float(proposed)):
+                return None, f"a non-finite action {proposed!r}"
+            return None, f"a non-integer action {proposed!r}"
+        try:
+            ident = operator.index(proposed)
+        except TypeError:
+            return None, f"{type(proposed).__name__} {proposed!r}, not an action ID"
+        if not 0 <= ident < self.primitives.num_classes:
+            return None, f"unknown action ID {ident} (table has 0..{self.primitives.num_classes - 1})"
+        return ident, ""
+
+    def _poll_teleop(self, now: float) -> TeleopCommand | None:
+        if self.teleop is None:
+            return None
+        try:
+            command = self.teleop.poll(now)
+        except Exception as exc:
+            self._pending_faults[PLUGIN_ERROR] = f"teleop source raised {type(exc).__name__}: {exc}"
+            return None
+        if command is None:
+            return None
+        if command.estop:
+            self.estop("teleop e-stop button")
+        if command.deadman and not 0 <= command.action < self.primitives.num_classes:
+            self.emit(Event(now, "teleop-invalid", f"teleop sent unknown action {command.action}"))
+            return None
+        return command
+
+    def _report_faults(self, now: float, report: WatchdogReport) -> None:
+        for name in report.raised:
+            self.emit(Event(now, "fault", report.reasons[name], {"fault": name, "active": list(report.faults)}))
+        if report.raised and len(report.raised) == len(report.faults):
+            self.emit(Event(now, "safe-stop", "; ".join(report.reasons[n] for n in report.faults), {"faults": list(report.faults)}))
+        for name in report.cleared:
+            self.emit(Event(now, "fault-cleared", name, {"fault": name}))
+        if report.cleared and report.healthy:
+            self.emit(Event(now, "auto-resume", "all faults cleared", {"cleared": list(report.cleared)}))
+
+    # -- outputs -----------------------------------------------------------------------------
+
+    def actuation(self, tick: Tick) -> Actuation:
+        """Motor speeds and the arm command for a tick; the arm is commanded only on change, and
+        held (not commanded) while stopped."""
+        if tick.source in ("estop", "safe-stop"):
+            self._sent_arm = None  # after a stop, re-send whatever the arm is asked next
+            return Actuation(0, 0, None, True)
+        action = self.primitives.decode(tick.applied)
+        v_left, v_right = action.motors()
+        arm: int | None = None
+        if action.arm != self._sent_arm:
+            arm = self._sent_arm = action.arm
+        return Actuation(v_left, v_right, arm, False)
+
+    @property
+    def healthy(self) -> bool:
+        return self.last_report is not None and self.last_report.healthy and not self.arbiter.estopped
+
+    def status(self) -> dict[str, Any]:
+        tick = self.last_tick
+        override = self.arbiter.override
+        return {
+            "tick": self.tick_count,
+            "mode": self.mode,
+            "forced_mode": self.forced_mode,
+            "link": self.link_state.value,
+            "estop": self.arbiter.estop_reason,
+            "faults": self.watchdog.active,
+            "fault_trips": dict(self.watchdog.trips),
+            "override": None if override is None else {"action": override.action, "until": override.until},
+            "applied": None if tick is None else tick.applied,
+            "source": None if tick is None else tick.source,
+            "proposed": None if tick is None else tick.proposed,
+            "obs": None if tick is None else tick.obs,
+            "yaw_ref_deg": self.observations.yaw_ref,
+            "sonar": {"accepted": self.observations.sonar.accepted, "rejected": self.observations.sonar.rejected},
+        }
