@@ -1,0 +1,177 @@
+"""The frame log's bytes: preamble, framing, and the compact msgpack encoding of records.
+
+A log file is a 12-byte preamble (magic + format version) followed by frames. Each frame is
+
+    marker (4 bytes) | crc (u32 LE) | length (u32 LE) | payload (length bytes)
+
+where ``crc`` is CRC-32/ISO-HDLC (zlib's crc32; check value 0xCBF43926 for ASCII "123456789")
+over the 4 length bytes followed by the payload: the bytes after it, contiguous. The payload is one msgpack array: the record's
+type code, then its fields in the order the header's schema lists them. The first frame is the
+header (type code 0, one msgpack map). docs/log-format.md is the full description.
+
+Nothing here touches a file: these are the pure encode/decode steps shared by the writer, the
+sink and the reader.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import zlib
+from collections.abc import Callable
+from dataclasses import fields
+from operator import attrgetter
+from typing import Any
+
+import msgpack
+
+from trackd.records import RECORD_TYPES, Record
+
+MAGIC = b"TRKDLOG\x00"
+#: Bumped when the bytes change in a way an older reader cannot follow.
+FORMAT_VERSION = 1
+SUPPORTED_VERSIONS = frozenset({1})
+PREAMBLE = struct.Struct("<8sI")
+PREAMBLE_SIZE = PREAMBLE.size  # 12
+
+#: Chosen to be rare in msgpack data: 0xC1 is the one byte msgpack never uses.
+MARKER = b"\xc1\x7eTK"
+#: marker, crc, length
+FRAME_HEADER = struct.Struct("<4sII")
+FRAME_HEADER_SIZE = FRAME_HEADER.size  # 12
+_LENGTH = struct.Struct("<I")
+#: A payload longer than this is taken as a corrupt length, not a record.
+MAX_PAYLOAD = 16 * 1024 * 1024
+
+CRC_NAME = "CRC-32/ISO-HDLC"
+CRC_CHECK = 0xCBF43926
+
+HEADER_CODE = 0
+#: Type code of each record type. Codes are never reused; a new type takes the next one.
+TYPE_CODES: dict[str, int] = {"imu": 1, "sonar": 2, "tick": 3, "event": 4}
+
+
+def preamble(version: int = FORMAT_VERSION) -> bytes:
+    return PREAMBLE.pack(MAGIC, version)
+
+
+def frame_crc(payload: bytes | memoryview) -> int:
+    return zlib.crc32(payload, zlib.crc32(_LENGTH.pack(len(payload))))
+
+
+def frame(payload: bytes) -> bytes:
+    """One framed record, ready to append to a log."""
+    n = len(payload)
+    length = _LENGTH.pack(n)
+    return MARKER + _LENGTH.pack(zlib.crc32(payload, zlib.crc32(length))) + length + payload
+
+
+def schema() -> dict[str, dict[str, Any]]:
+    """The header's ``schema``: each record type's code and field names, in encoding order."""
+    return {
+        name: {"code": TYPE_CODES[name], "fields": [f.name for f in fields(cls)]}  # type: ignore[arg-type]
+        for name, cls in RECORD_TYPES.items()
+    }
+
+
+def _default(obj: Any) -> Any:
+    """What msgpack cannot pack on its own: numpy arrays and scalars, tuples, sets, paths."""
+    tolist = getattr(obj, "tolist", None)
+    if tolist is not None:
+        return tolist()
+    if isinstance(obj, (set, frozenset)):
+        return sorted(obj, key=repr)
+    return str(obj)
+
+
+def make_packer() -> msgpack.Packer:
+    return msgpack.Packer(default=_default, use_bin_type=True)
+
+
+class RecordEncoder:
+    """Record → payload bytes. Not thread-safe: one per thread (it reuses a Packer)."""
+
+    def __init__(self) -> None:
+        self._pack = make_packer().pack
+        self._getters: dict[type, tuple[int, Callable[[Any], tuple[Any, ...]]]] = {}
+        for name, cls in RECORD_TYPES.items():
+            names = [f.name for f in fields(cls)]  # type: ignore[arg-type]
+            self._getters[cls] = (TYPE_CODES[name], _tuple_getter(names))
+
+    def encode(self, record: Record) -> bytes:
+        code, get = self._getters[type(record)]
+        return self._pack((code, *get(record)))
+
+    def encode_header(self, header: dict[str, Any]) -> bytes:
+        return self._pack((HEADER_CODE, header))
+
+
+def _tuple_getter(names: list[str]) -> Callable[[Any], tuple[Any, ...]]:
+    if len(names) == 1:
+        single = attrgetter(names[0])
+        return lambda r: (single(r),)
+    return attrgetter(*names)  # type: ignore[return-value]
+
+
+def unpack_payload(payload: bytes | memoryview) -> Any:
+    return msgpack.unpackb(payload, raw=False, strict_map_key=False)
+
+
+class RecordDecoder:
+    """Payload values → records, following the schema a log's header declares.
+
+    A type whose logged fields match today's dataclass field for field is built positionally
+    (fast); otherwise by name, so an older log with fewer fields still reads (missing fields take
+    their defaults) and fields this version does not know are dropped.
+    """
+
+    def __init__(self, log_schema: dict[str, Any] | None = None) -> None:
+        self.builders: dict[int, tuple[str, Callable[[list[Any]], Record]]] = {}
+        declared = log_schema if isinstance(log_schema, dict) and log_schema else schema()
+        for name, spec in declared.items():
+            cls = RECORD_TYPES.get(name)
+            try:
+                code, logged = int(spec["code"]), [str(f) for f in spec["fields"]]
+            except (TypeError, KeyError, ValueError):
+                continue
+            if cls is None:
+                continue
+            current = [f.name for f in fields(cls)]  # type: ignore[arg-type]
+            self.builders[code] = (name, _builder(cls, logged, current))
+
+    def decode(self, values: list[Any]) -> Record | None:
+        """None for a type code the schema does not name (a newer writer's record type)."""
+        entry = self.builders.get(values[0])
+        if entry is None:
+            return None
+        return entry[1](values)
+
+
+def _builder(cls: type, logged: list[str], current: list[str]) -> Callable[[list[Any]], Record]:
+    n = len(logged)
+    if logged == current:
+        def build(values: list[Any]) -> Record:
+            if len(values) != n + 1:
+                raise ValueError(f"{cls.TYPE} record has {len(values) - 1} fields, schema says {n}")  # type: ignore[attr-defined]
+            return cls(*values[1:])
+        return build
+    keep = set(current)
+
+    def build_by_name(values: list[Any]) -> Record:
+        if len(values) != n + 1:
+            raise ValueError(f"{cls.TYPE} record has {len(values) - 1} fields, schema says {n}")  # type: ignore[attr-defined]
+        return cls(**{k: v for k, v in zip(logged, values[1:]) if k in keep})
+    return build_by_name
+
+
+def json_safe(value: Any) -> Any:
+    """NaN and infinities become None so that every line of ``log cat`` is strict JSON."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, list):
+        return [json_safe(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, bytes):
+        return value.hex()
+    return value
