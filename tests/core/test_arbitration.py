@@ -1,0 +1,104 @@
+import pytest
+
+from trackd.interfaces import TeleopCommand
+from trackd.records import SOURCE_ESTOP, SOURCE_OVERRIDE, SOURCE_POLICY, SOURCE_TELEOP
+
+from .harness import FORWARD, ScriptedTeleop, make_rig
+
+BACK = 3  # arm middle, no steer, back
+LEFT = 2
+
+
+def test_policy_drives_when_nothing_else_does():
+    rig = make_rig()
+    tick = rig.run_until(1.0)[-1]
+    assert (tick.proposed, tick.applied, tick.source) == (FORWARD, FORWARD, SOURCE_POLICY)
+    assert rig.controller.actuation(tick).v_left == 1
+
+
+def test_priority_estop_over_teleop_over_override_over_policy():
+    teleop = ScriptedTeleop()
+    rig = make_rig(teleop=teleop)
+    c = rig.controller
+    rig.run_until(1.0)
+    c.override(LEFT, until=3.0)
+    tick = rig.run_until(1.5)[-1]
+    assert (tick.applied, tick.source, tick.proposed) == (LEFT, SOURCE_OVERRIDE, FORWARD)
+
+    teleop.command = TeleopCommand(BACK, deadman=True)
+    tick = rig.run_until(2.0)[-1]
+    assert (tick.applied, tick.source, tick.proposed) == (BACK, SOURCE_TELEOP, FORWARD)
+
+    teleop.command = TeleopCommand(BACK, deadman=False)  # dead-man released: override again
+    assert rig.run_until(2.5)[-1].source == SOURCE_OVERRIDE
+    assert rig.run_until(3.5)[-1].source == SOURCE_POLICY  # override expired
+
+    teleop.command = TeleopCommand(BACK, deadman=True)
+    c.estop("test")
+    tick = rig.run_until(4.0)[-1]
+    assert (tick.applied, tick.source, tick.proposed) == (4, SOURCE_ESTOP, FORWARD)
+    assert c.actuation(tick).stop and c.actuation(tick).v_left == 0
+
+
+def test_estop_latches_until_explicit_resume():
+    rig = make_rig()
+    c = rig.controller
+    rig.run_until(1.0)
+    c.estop("operator")
+    ticks = rig.run_until(10.0)
+    assert all(t.source == SOURCE_ESTOP for t in ticks)
+    assert all("estop" in t.health for t in ticks)
+    c.resume()
+    assert rig.run_until(10.1)[-1].source == SOURCE_POLICY
+    assert [e.kind for e in rig.records if getattr(e, "kind", "") in ("estop", "resume")] == ["estop", "resume"]
+
+
+def test_teleop_estop_button_latches():
+    teleop = ScriptedTeleop()
+    rig = make_rig(teleop=teleop)
+    rig.run_until(1.0)
+    teleop.command = TeleopCommand(FORWARD, deadman=True, estop=True)
+    assert rig.run_until(1.1)[-1].source == SOURCE_ESTOP
+    teleop.command = None
+    assert rig.run_until(3.0)[-1].source == SOURCE_ESTOP
+
+
+def test_teleop_with_unknown_action_is_ignored():
+    teleop = ScriptedTeleop()
+    rig = make_rig(teleop=teleop)
+    rig.run_until(1.0)
+    teleop.command = TeleopCommand(999, deadman=True)
+    assert rig.run_until(1.1)[-1].source == SOURCE_POLICY
+    assert rig.events("teleop-invalid")
+
+
+def test_override_outside_the_table_is_refused():
+    rig = make_rig()
+    with pytest.raises(ValueError):
+        rig.controller.override(45, until=10.0)
+
+
+def test_arm_is_commanded_on_change_only_and_held_in_a_stop():
+    rig = make_rig()
+    c = rig.controller
+    first = c.actuation(rig.run_until(1.0)[-1])
+    assert first.arm == 0
+    assert c.actuation(rig.run_until(1.1)[-1]).arm is None
+    c.estop("x")
+    assert c.actuation(rig.run_until(1.2)[-1]).arm is None
+    c.resume()
+    assert c.actuation(rig.run_until(1.3)[-1]).arm == 0
+
+
+def test_forced_mode_and_marks():
+    rig = make_rig()
+    c = rig.controller
+    rig.run_until(0.5)
+    c.set_mode("manipulation")
+    assert rig.run_until(0.6)[-1].mode == "manipulation"
+    c.set_mode("auto")
+    assert rig.run_until(0.7)[-1].mode == "mobility"
+    with pytest.raises(ValueError):
+        c.set_mode("flying")
+    c.mark("lap 1")
+    assert rig.events("mark")[0].message == "lap 1"
