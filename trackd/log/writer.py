@@ -83,8 +83,13 @@ class LogWriter:
         self.records_synced = 0
         self.opened_at = clock()
         self.last_sync = self.opened_at
-        self._append(preamble() + frame(self._encoder.encode_header(self.header)))
-        self.flush()
+        try:
+            self._append(preamble() + frame(self._encoder.encode_header(self.header)))
+            self.flush()
+        except BaseException:
+            self._file.close()
+            self._file = None
+            raise
         fsync_directory(self.path.parent)
 
     # -- writing -------------------------------------------------------------------------------

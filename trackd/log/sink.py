@@ -1,0 +1,268 @@
+"""The ``msgpack`` frame sink: logs every record of a run without ever holding up a tick.
+
+On the control loop ``write`` only encodes the record (~1 µs) and appends the bytes to a bounded
+queue; when the queue is full the record is dropped and counted. A writer thread frames, writes
+and fsyncs (at least every ``fsync_interval_s``, at each rotation and at close) and rotates to a
+new file by size and by age. A failing disk (ENOSPC, EIO, a vanished directory) puts logging in a
+degraded state — records are counted as lost, the write is retried every ``retry_s`` — and control
+goes on. What happened is reported as events (``log-dropped``, ``log-error``, ``log-recovered``,
+``log-rotated``) through ``emit`` or, without one, into the log itself.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import secrets
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from trackd.log.format import RecordEncoder
+from trackd.log.writer import LogWriter, OpenFile, open_new_file
+from trackd.logsetup import get_logger
+from trackd.records import Event, Record
+from trackd.settings import setting
+
+FILE_SUFFIX = ".tdlog"
+log = get_logger(__name__)
+
+
+@dataclass
+class MsgpackLogOptions:
+    #: Where log files go; "" for ``<daemon.state_dir>/logs``.
+    directory: str = ""
+    #: File names are ``<prefix>-<UTC start>-<run id>-<segment>.tdlog``.
+    prefix: str = "run"
+    fsync_interval_s: float = setting(1.0, gt=0, le=60)
+    #: Start a new file past this size (0: never).
+    rotate_bytes: int = setting(256 * 1024 * 1024, ge=0)
+    #: Start a new file after this long (0: never).
+    rotate_s: float = setting(3600.0, ge=0)
+    #: Records waiting for the writer thread before new ones are dropped.
+    queue_records: int = setting(50_000, ge=16, le=10_000_000)
+    #: After a write error, how long to drop records before trying the disk again.
+    retry_s: float = setting(5.0, gt=0, le=3600)
+
+
+@dataclass(frozen=True, slots=True)
+class Notice:
+    kind: str
+    message: str
+    data: dict[str, Any]
+
+
+def segment_due(written_bytes: int, opened_at: float, now: float, rotate_bytes: int, rotate_s: float) -> bool:
+    """Whether the current file is old or big enough to start the next one."""
+    return (rotate_bytes > 0 and written_bytes >= rotate_bytes) or (rotate_s > 0 and now - opened_at >= rotate_s)
+
+
+class MsgpackLogSink:
+    """A :class:`trackd.interfaces.FrameSink`. ``threaded=False`` leaves the disk work to explicit
+    :meth:`pump` calls (lockstep simulation, tests)."""
+
+    def __init__(
+        self,
+        options: MsgpackLogOptions | None = None,
+        *,
+        state_dir: str = "/var/lib/trackd",
+        emit: Callable[[Event], None] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        wall_clock: Callable[[], float] = time.time,
+        open_file: OpenFile = open_new_file,
+        threaded: bool = True,
+        poll_s: float = 0.05,
+    ) -> None:
+        self.options = options or MsgpackLogOptions()
+        self.directory = Path(self.options.directory or Path(state_dir) / "logs")
+        self._emit = emit
+        self._clock = clock
+        self._wall_clock = wall_clock
+        self._open_file = open_file
+        self._threaded = threaded
+        self._poll_s = min(poll_s, self.options.fsync_interval_s / 2)
+        self._encode = RecordEncoder().encode
+        self._queue: deque[bytes] = deque()
+        self._bound = self.options.queue_records
+        self._wake_at = max(1, self._bound // 4)
+        self._wake = threading.Event()
+        self._lock = threading.Lock()  # the writer's state, shared by pump() and stats()
+        self._thread: threading.Thread | None = None
+        self._stopping = False
+        self._header: dict[str, Any] = {}
+        self._writer: LogWriter | None = None
+        self._segment = -1
+        self.paths: list[Path] = []
+        self._notices: deque[Notice] = deque()
+        # Counters: the loop writes the first three, the writer thread the rest.
+        self.accepted = 0
+        self.dropped = 0
+        self.encode_errors = 0
+        self.written = 0
+        self.lost = 0
+        self.bytes_closed = 0
+        self.error: str | None = None
+        self._retry_at = 0.0
+        self._reported_drops = 0
+
+    # -- on the loop ---------------------------------------------------------------------------
+
+    def open(self, header: Mapping[str, Any]) -> None:
+        self._header = dict(header)
+        self._header.setdefault("run_id", secrets.token_hex(8))
+        if self._threaded and self._thread is None:
+            self._thread = threading.Thread(target=self._writer_main, name="trackd-log-writer", daemon=True)
+            self._thread.start()
+
+    def write(self, record: Record) -> None:
+        try:
+            payload = self._encode(record)
+        except Exception:  # a record that cannot be encoded must not reach the tick
+            self.encode_errors += 1
+            return
+        queue = self._queue
+        if len(queue) >= self._bound:
+            self.dropped += 1
+            return
+        queue.append(payload)
+        self.accepted += 1
+        if len(queue) >= self._wake_at:
+            self._wake.set()
+
+    def stats(self) -> Mapping[str, Any]:
+        writer = self._writer
+        return {
+            "path": str(writer.path) if writer is not None else None,
+            "segments": len(self.paths),
+            "accepted": self.accepted,
+            "written": self.written,
+            "queued": len(self._queue),
+            "dropped_queue_full": self.dropped,
+            "lost_write_errors": self.lost,
+            "encode_errors": self.encode_errors,
+            "bytes": self.bytes_closed + (writer.bytes_written if writer is not None else 0),
+            "degraded": self.error,
+        }
+
+    async def run(self) -> None:
+        """Turn what the writer thread noticed into events, until cancelled."""
+        interval = max(0.1, min(1.0, self.options.fsync_interval_s))
+        while True:
+            await asyncio.sleep(interval)
+            self.report()
+
+    async def close(self) -> None:
+        await asyncio.to_thread(self.close_sync)
+
+    def report(self) -> None:
+        """Emit an event for every notice and for records dropped since the last report."""
+        drops = self.dropped
+        if drops > self._reported_drops:
+            new = drops - self._reported_drops
+            self._reported_drops = drops
+            self._notices.append(
+                Notice("log-dropped", f"frame log queue full: dropped {new} records", {"dropped": new, "total": drops})
+            )
+        while self._notices:
+            notice = self._notices.popleft()
+            event = Event(self._clock(), notice.kind, notice.message, dict(notice.data))
+            if self._emit is not None:
+                self._emit(event)
+            else:
+                self.write(event)
+
+    # -- disk work (writer thread, or pump() when not threaded) ----------------------------------
+
+    def pump(self, *, force_sync: bool = False) -> None:
+        """Write what is queued; rotate and fsync when due."""
+        queue = self._queue
+        batch = [queue.popleft() for _ in range(len(queue))]
+        with self._lock:
+            self._service(batch, self._clock(), force_sync)
+
+    def close_sync(self) -> None:
+        """Stop the writer, write everything queued, fsync and close the file."""
+        if self._thread is not None:
+            self._stopping = True
+            self._wake.set()
+            self._thread.join()
+            self._thread = None
+        self.pump()
+        self.report()  # after the last rotation, so that its notice is logged too
+        self.pump(force_sync=True)
+        with self._lock:
+            self._close_segment()
+
+    def _writer_main(self) -> None:
+        while not self._stopping:
+            self._wake.wait(self._poll_s)
+            self._wake.clear()
+            try:
+                self.pump()
+            except Exception as exc:  # never let the thread die silently: note it and go on
+                self._notices.append(Notice("log-error", f"frame log writer failed: {type(exc).__name__}: {exc}", {}))
+
+    def _service(self, batch: list[bytes], now: float, force_sync: bool) -> None:
+        if self.error is not None and now < self._retry_at:
+            self.lost += len(batch)
+            return
+        try:
+            writer = self._writer
+            if writer is not None and segment_due(
+                writer.bytes_written, writer.opened_at, now, self.options.rotate_bytes, self.options.rotate_s
+            ):
+                self._close_segment()
+                writer = None
+            if writer is None:
+                writer = self._open_segment()
+            if batch:
+                writer.write_payloads(batch)
+                self.written += len(batch)
+            if force_sync or (writer.records_written > writer.records_synced and now - writer.last_sync >= self.options.fsync_interval_s):
+                writer.flush()
+        except OSError as exc:
+            self.lost += len(batch)
+            self._degrade(exc, now)
+            return
+        if self.error is not None:
+            self._notices.append(Notice("log-recovered", f"frame log writing again after: {self.error}", {"lost": self.lost}))
+            log.warning("frame log recovered", after=self.error, lost=self.lost)
+            self.error = None
+
+    def _degrade(self, exc: OSError, now: float) -> None:
+        message = f"{exc.strerror or exc}" + (f" ({exc.filename})" if exc.filename else "")
+        self._retry_at = now + self.options.retry_s
+        if self.error is None:
+            self.error = message
+            self._notices.append(
+                Notice("log-error", f"frame log degraded: {message}; control goes on, records are lost until it recovers",
+                       {"errno": exc.errno, "retry_s": self.options.retry_s})
+            )
+            log.error("frame log degraded", error=message)
+
+    def _open_segment(self) -> LogWriter:
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self._segment += 1
+        run_id = str(self._header.get("run_id", ""))
+        stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(self._wall_clock()))
+        path = self.directory / f"{self.options.prefix}-{stamp}-{run_id[:8]}-{self._segment:03d}{FILE_SUFFIX}"
+        header = dict(self._header, segment=self._segment, previous=self.paths[-1].name if self.paths else None)
+        # A segment number that failed to open is not reused: its file may exist.
+        self._writer = LogWriter(path, header, buffer_bytes=0, clock=self._clock, open_file=self._open_file)
+        self.paths.append(path)
+        if self._segment > 0:
+            self._notices.append(Notice("log-rotated", f"frame log continues in {path.name}", {"path": str(path), "segment": self._segment}))
+        return self._writer
+
+    def _close_segment(self) -> None:
+        writer, self._writer = self._writer, None
+        if writer is None:
+            return
+        self.bytes_closed += writer.bytes_written
+        try:
+            writer.close()
+        except OSError as exc:
+            self._degrade(exc, self._clock())
