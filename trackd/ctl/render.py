@@ -1,0 +1,118 @@
+"""``trackctl status`` as text: the daemon's status dict → lines. Missing keys show as "?"."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any
+
+Describe = Callable[[int], str]
+
+
+def _num(value: Any, fmt: str = ".1f", unit: str = "") -> str:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return "?"
+    return f"{value:{fmt}}{unit}"
+
+
+def duration(seconds: Any) -> str:
+    if isinstance(seconds, bool) or not isinstance(seconds, (int, float)):
+        return "?"
+    seconds = int(seconds)
+    hours, rest = divmod(seconds, 3600)
+    minutes, secs = divmod(rest, 60)
+    return f"{hours}h{minutes:02d}m{secs:02d}s" if hours else f"{minutes}m{secs:02d}s"
+
+
+def _action(ident: Any, describe: Describe | None) -> str:
+    if ident is None:
+        return "none"
+    if isinstance(ident, bool) or not isinstance(ident, int):
+        return "?"
+    if describe is not None:
+        try:
+            return describe(ident)
+        except (ValueError, IndexError):
+            pass
+    return str(ident)
+
+
+def _table(value: Any) -> Mapping[str, Any]:
+    return value if isinstance(value, Mapping) else {}
+
+
+def _counters(counters: Mapping[str, Any]) -> str:
+    return " ".join(f"{k}={v}" for k, v in counters.items()) or "-"
+
+
+def _spread(value: Any) -> str:
+    """A jitter figure: a number, or {p50, p99, max}."""
+    if isinstance(value, Mapping):
+        return "/".join(_num(value.get(k), ".2f") for k in ("p50", "p99", "max"))
+    return _num(value, ".2f")
+
+
+def render_tasks(tasks: Mapping[str, Any]) -> list[str]:
+    rows = [f"  {'task':<10} {'rate Hz':>15} {'jitter ms p50/p99/max':>24} {'overruns':>9} {'skipped':>8}"]
+    for name, raw in tasks.items():
+        t = _table(raw)
+        rate = f"{_num(t.get('rate_hz'))}/{_num(t.get('target_hz'), 'g')}"
+        jitter = _spread(t.get("jitter_ms", t.get("period_error_ms")))
+        rows.append(
+            f"  {name:<10} {rate:>15} {jitter:>24} {_num(t.get('overruns'), 'd'):>9} {_num(t.get('skipped'), 'd'):>8}"
+        )
+    return rows
+
+
+def render_status(status: Mapping[str, Any], describe: Describe | None = None) -> list[str]:
+    """The lines ``trackctl status`` prints (and ``watch`` redraws)."""
+    lines = []
+    head = f"trackd {status.get('version', '?')}  pid {status.get('pid', '?')}  up {duration(status.get('uptime_s'))}"
+    lines.append(head)
+    mission = status.get("mission_mode")
+    lines.append(f"mode      {status.get('mode', '?')}" + (f"  (mission: {mission})" if mission else ""))
+
+    health = _table(status.get("health"))
+    reasons = [str(r) for r in health.get("reasons", []) or []]
+    ok = health.get("ok")
+    state = "ok" if ok is True else ("STOPPED" if ok is False else "?")
+    lines.append(f"health    {state}" + (f": {'; '.join(reasons)}" if reasons else ""))
+
+    estop = _table(status.get("estop"))
+    if estop.get("latched"):
+        lines.append(f"e-stop    LATCHED: {estop.get('reason') or '?'}  (trackctl resume)")
+    else:
+        lines.append("e-stop    clear" if estop else "e-stop    ?")
+
+    link = _table(status.get("link"))
+    reason = f" ({link['reason']})" if link.get("reason") else ""
+    lines.append(f"link      {link.get('state', '?')}{reason}  {_counters(_table(link.get('counters')))}")
+
+    action = _table(status.get("action"))
+    lines.append(
+        f"action    applied {_action(action.get('applied'), describe)} from {action.get('source', '?')}"
+        f"  proposed {_action(action.get('proposed'), describe)}"
+    )
+    override = _table(status.get("override"))
+    if override:
+        lines.append(
+            f"override  {_action(override.get('action_id', override.get('action')), describe)}"
+            f" for {_num(override.get('remaining_s'))} s more"
+        )
+    teleop = _table(status.get("teleop"))
+    if teleop:
+        lines.append(
+            f"teleop    {teleop.get('source', '?')}  "
+            f"{'connected' if teleop.get('connected') else 'absent'}  dead-man {'held' if teleop.get('deadman') else 'released'}"
+        )
+    policy = _table(status.get("policy"))
+    lines.append(
+        f"policy    {policy.get('name', '?')}  latency {_num(policy.get('latency_ms'), '.1f', ' ms')}"
+        f"  p99 {_num(policy.get('latency_p99_ms'), '.1f', ' ms')}"
+    )
+    log = _table(status.get("log"))
+    lines.append(f"log       {log.get('file') or '-'}" + (f"  {_counters({k: v for k, v in log.items() if k != 'file'})}" if len(log) > 1 else ""))
+    tasks = _table(status.get("tasks"))
+    if tasks:
+        lines.append("tasks")
+        lines.extend(render_tasks(tasks))
+    return lines
