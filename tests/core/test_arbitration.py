@@ -102,3 +102,22 @@ def test_forced_mode_and_marks():
         c.set_mode("flying")
     c.mark("lap 1")
     assert rig.events("mark")[0].message == "lap 1"
+
+
+def test_operator_modes_hold_and_teleop_only():
+    teleop = ScriptedTeleop()
+    rig = make_rig(teleop=teleop)
+    c = rig.controller
+    rig.run_until(1.0)
+    c.set_mode("hold")
+    teleop.command = TeleopCommand(BACK, deadman=True)
+    tick = rig.run_until(1.1)[-1]
+    assert tick.source == "safe-stop" and tick.proposed == FORWARD and "operator-hold" in tick.health
+    c.set_mode("teleop")
+    assert rig.run_until(1.2)[-1].source == SOURCE_TELEOP
+    teleop.command = None
+    c.override(LEFT, until=10.0)
+    tick = rig.run_until(1.3)[-1]
+    assert tick.source == "safe-stop" and c.actuation(tick).stop  # neither policy nor override
+    c.set_mode("auto")
+    assert rig.run_until(1.4)[-1].source == SOURCE_OVERRIDE

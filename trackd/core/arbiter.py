@@ -1,5 +1,8 @@
 """Who drives this tick: e-stop > safe stop > teleop (dead-man held) > trackctl override > policy.
 
+The operator mode narrows that: ``hold`` stands still below the e-stop (nothing drives);
+``teleop`` lets only the operator's device drive (the policy still proposes, for the record).
+
 The arbiter only chooses; it never drops the policy's proposal, which the tick records beside the
 applied action (corrections are training data). An e-stop latches until :meth:`Arbiter.resume`;
 an override lasts until its expiry time.
@@ -30,10 +33,15 @@ class Override:
     until: float
 
 
+OPERATOR_AUTO, OPERATOR_TELEOP, OPERATOR_HOLD = "auto", "teleop", "hold"
+OPERATOR_MODES = (OPERATOR_AUTO, OPERATOR_TELEOP, OPERATOR_HOLD)
+
+
 class Arbiter:
     def __init__(self) -> None:
         self.estop_reason: str | None = None
         self.override: Override | None = None
+        self.operator_mode = OPERATOR_AUTO
 
     @property
     def estopped(self) -> bool:
@@ -61,10 +69,12 @@ class Arbiter:
     def decide(self, now: float, proposed: int | None, teleop: TeleopCommand | None, safe_stop: bool) -> Decision:
         if self.estop_reason is not None:
             return Decision(IDLE_ID, SOURCE_ESTOP)
-        if safe_stop:
+        if safe_stop or self.operator_mode == OPERATOR_HOLD:
             return Decision(IDLE_ID, SOURCE_SAFE_STOP)
         if teleop is not None and teleop.deadman:
             return Decision(teleop.action, SOURCE_TELEOP)
+        if self.operator_mode == OPERATOR_TELEOP:
+            return Decision(IDLE_ID, SOURCE_SAFE_STOP)
         if self.override is not None:
             if now < self.override.until:
                 return Decision(self.override.action, SOURCE_OVERRIDE)

@@ -20,7 +20,7 @@ from typing import Any
 
 from trackd.actions import PrimitiveTable
 from trackd.config import Config
-from trackd.core.arbiter import Arbiter, Decision
+from trackd.core.arbiter import OPERATOR_AUTO, OPERATOR_MODES, Arbiter, Decision
 from trackd.core.filters import SonarFilter
 from trackd.core.observation import Observation, ObservationBuilder
 from trackd.core.watchdog import (
@@ -153,14 +153,17 @@ class Controller:
         self.emit(Event(self._now, "override", "cleared", {}))
 
     def set_mode(self, name: str) -> None:
-        """Force a mode (``auto`` hands the choice back to the mission controller)."""
-        if name == "auto":
-            self.forced_mode = None
+        """An operator mode (``auto``, ``teleop``, ``hold``; ``auto`` also hands the mission mode
+        back to the mission controller) or a mission mode to force (``mobility``, ``manipulation``)."""
+        if name in OPERATOR_MODES:
+            self.arbiter.operator_mode = name
+            if name == OPERATOR_AUTO:
+                self.forced_mode = None
         elif name in MODES:
             self.forced_mode = name
         else:
-            raise ValueError(f"unknown mode {name!r}; expected auto or one of: {', '.join(MODES)}")
-        self.emit(Event(self._now, "mode-forced", name, {"mode": name}))
+            raise ValueError(f"unknown mode {name!r}; expected one of: {', '.join(OPERATOR_MODES + MODES)}")
+        self.emit(Event(self._now, "mode-set", name, {"mode": name}))
 
     def mark(self, label: str) -> None:
         self.emit(Event(self._now, "mark", label))
@@ -249,6 +252,8 @@ class Controller:
         command = self._poll_teleop(now)
         decision: Decision = self.arbiter.decide(now, checked, command, safe_stop=not report.healthy)
         health = list(report.faults)
+        if self.arbiter.operator_mode != OPERATOR_AUTO:
+            health.insert(0, f"operator-{self.arbiter.operator_mode}")
         if self.arbiter.estopped:
             health.insert(0, "estop")
         tick = Tick(
@@ -332,6 +337,7 @@ class Controller:
         override = self.arbiter.override
         return {
             "tick": self.tick_count,
+            "operator_mode": self.arbiter.operator_mode,
             "mode": self.mode,
             "forced_mode": self.forced_mode,
             "link": self.link_state.value,
