@@ -119,8 +119,8 @@ class LogReader:
                 return frame_end
         end = data.find(MARKER, PREAMBLE_SIZE + 1)
         end = len(data) if end < 0 else end
-        if end > PREAMBLE_SIZE:
-            self.skipped.append(SkippedRange(PREAMBLE_SIZE, end, HEADER_LOST))
+        # Reported even when empty: a log without its header is not whole.
+        self.skipped.append(SkippedRange(PREAMBLE_SIZE, end, HEADER_LOST))
         return end
 
     def _valid_frame_end(self, pos: int) -> int | None:
@@ -184,6 +184,8 @@ class LogReader:
                                 yield pos, record
                             pos = stop
                             continue
+            elif end - pos < len(MARKER) and MARKER.startswith(data[pos:end]):
+                reason = TORN_TAIL
             if skip_start < 0:
                 skip_start, skip_reason = pos, reason
             nxt = data.find(MARKER, pos + 1)

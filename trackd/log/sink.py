@@ -102,6 +102,8 @@ class MsgpackLogSink:
         self.dropped = 0
         self.encode_errors = 0
         self.written = 0
+        #: Records written before the last successful fsync: they survive a power cut.
+        self.synced = 0
         self.lost = 0
         self.bytes_closed = 0
         self.error: str | None = None
@@ -139,6 +141,7 @@ class MsgpackLogSink:
             "segments": len(self.paths),
             "accepted": self.accepted,
             "written": self.written,
+            "synced": self.synced,
             "queued": len(self._queue),
             "dropped_queue_full": self.dropped,
             "lost_write_errors": self.lost,
@@ -223,6 +226,7 @@ class MsgpackLogSink:
                 self.written += len(batch)
             if force_sync or (writer.records_written > writer.records_synced and now - writer.last_sync >= self.options.fsync_interval_s):
                 writer.flush()
+                self.synced = self.written
         except OSError as exc:
             self.lost += len(batch)
             self._degrade(exc, now)
@@ -264,5 +268,6 @@ class MsgpackLogSink:
         self.bytes_closed += writer.bytes_written
         try:
             writer.close()
+            self.synced = self.written
         except OSError as exc:
             self._degrade(exc, self._clock())

@@ -1,0 +1,52 @@
+"""Records of every type, with the awkward values a real run produces (NaN, None, nested data)."""
+
+from __future__ import annotations
+
+import math
+
+from trackd.records import Event, ImuSample, SonarSample, Tick
+
+
+def one_of_each() -> list:
+    return [
+        ImuSample(t=12.5, t_mcu_ms=4_000_000_123, yaw_deg=-179.9, pitch_deg=0.25, roll_deg=-3.0),
+        SonarSample(t=12.51, t_mcu_ms=4_000_000_140, distance_cm=87.5),
+        SonarSample(t=12.56, t_mcu_ms=4_000_000_190, distance_cm=math.nan),
+        Tick(t=12.6, tick=126, mode="mobility", obs=[1.0, -2.5, 0.0, 87.5], obs_age_s=[0.01, 0.01, 0.01, 0.05],
+             proposed=None, applied=4, source="teleop", policy_latency_ms=0.0, health=[]),
+        Tick(t=12.7, tick=127, mode="manipulation", obs=[0.0, 1.0, 2.0, 14.0], obs_age_s=[0.0, 0.0, 0.0, 0.0],
+             proposed=40, applied=31, source="override", policy_latency_ms=3.25, health=["sonar-stale", "lagging"]),
+        Event(t=12.8, kind="mark", message="stair ahead", data={}),
+        Event(t=12.9, kind="estop", message="operator: ünïcode ✓", data={"by": "trackctl", "n": [1, 2, {"x": None}], 7: True}),
+    ]
+
+
+def a_run(ticks: int, t0: float = 0.0) -> list:
+    """A plausible run: per 0.1 s tick, 3 IMU samples, 2 sonar samples and the tick."""
+    records: list = []
+    for i in range(ticks):
+        t = t0 + i * 0.1
+        for k in range(3):
+            records.append(ImuSample(t + k / 30, int((t + k / 30) * 1000), 0.5 * i, 0.1 * k, -0.2))
+        for k in range(2):
+            records.append(SonarSample(t + k / 20, int((t + k / 20) * 1000), 100.0 - i))
+        records.append(Tick(t + 0.09, i, "mobility", [0.5 * i, 0.1, -0.2, 100.0 - i], [0.01, 0.01, 0.01, 0.03],
+                            13, 13 if i % 7 else 4, "policy" if i % 7 else "teleop", 2.0, []))
+    return records
+
+
+def same(a, b) -> bool:
+    """Record equality where NaN equals NaN."""
+    if type(a) is not type(b):
+        return False
+    return _same_value(a.to_dict(), b.to_dict())
+
+
+def _same_value(x, y) -> bool:
+    if isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y):
+        return True
+    if isinstance(x, dict) and isinstance(y, dict):
+        return x.keys() == y.keys() and all(_same_value(x[k], y[k]) for k in x)
+    if isinstance(x, list) and isinstance(y, list):
+        return len(x) == len(y) and all(_same_value(p, q) for p, q in zip(x, y))
+    return x == y and type(x) is type(y)
