@@ -83,7 +83,7 @@ class FakeDaemon:
 class ServedDaemon:
     def __init__(self, directory: Path, **control: Any) -> None:
         self.target = FakeDaemon()
-        self.config = ControlSection(socket=str(directory / "ctl.sock"), group="", **control)
+        self.config = ControlSection(**({"socket": str(directory / "ctl.sock"), "group": ""} | control))
         self.path = self.config.socket
         self.loop = asyncio.new_event_loop()
         self.server = ControlServer(self.target, self.config)

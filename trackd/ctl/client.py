@@ -111,7 +111,10 @@ class ControlClient:
         ident = self._next_id
         self._next_id += 1
         try:
-            self._sock.sendall(encode_request(cmd, args, ident))
+            try:
+                self._sock.sendall(encode_request(cmd, args, ident))
+            except (BrokenPipeError, ConnectionResetError):
+                pass  # a server that refuses us answers first and closes: read why
             line = self._read_line()
         except socket.timeout:
             self.close()

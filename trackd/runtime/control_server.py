@@ -130,9 +130,9 @@ class LineFramer:
         return bool(self._buffer)
 
     def next_line(self) -> bytes | None:
-        end = self._buffer.find(b"\n", 0, self.max_bytes + 1)
+        end = self._buffer.find(b"\n", 0, self.max_bytes)
         if end < 0:
-            if len(self._buffer) > self.max_bytes:
+            if len(self._buffer) >= self.max_bytes:
                 raise ProtocolError(E_TOO_LARGE, f"a request is at most {self.max_bytes} bytes including its newline")
             return None
         line = bytes(self._buffer[:end])
