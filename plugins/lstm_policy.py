@@ -1,1 +1,146 @@
-"""Placeholder; filled in by its issue."""
+"""The ``lstm`` policy: an exported LSTM policy file run with exact sliding-window numpy inference.
+
+Each tick's action is the argmax of the LSTM run over the last m observations from a zero state
+(the paper's ``Y_t = LSTM(X_t)``), computed by :class:`trackd.learn.sliding.SlidingWindowLSTM`.
+
+Before m observations have arrived — after start-up and after every ``reset()`` (the mission
+switches mode) — there is no complete window yet, and the policy answers the idle action
+(``trackd.actions.IDLE_ID``: arm middle, no steering, stopped), the one state the robot is stable in.
+
+The file is checked against the running config: observation features, number of classes and the
+primitive table fingerprint, and optionally the window and mode the config names. A mismatch or a
+damaged file is refused with a one-line error. No torch is imported: the daemon stays small.
+
+Latency: ``step`` does only the arithmetic the action depends on (``SlidingWindowLSTM.act``) and
+hands the rest of the tick (``advance``: the recurrent products of every in-flight window) to one
+worker thread of its own, which finishes long before the next tick; the next ``step`` waits for
+it, so a stuck or failed advance shows up as a slow or failing policy tick (the watchdog's job).
+Option ``defer_advance = false`` does the whole tick inside ``step``.
+
+BLAS threads are limited (option ``threads``, default 1) from each thread that runs inference, on
+its first tick there (see :mod:`trackd.learn.threads`).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from trackd import hookimpl
+from trackd.interfaces import PluginContext
+from trackd.settings import setting
+
+
+@dataclass
+class LstmOptions:
+    #: Path of an exported policy file (`trackd learn export`); relative to the config file's folder.
+    model: str = setting(doc="exported policy file (.npz)")
+    #: m expected by the config; 0 takes the file's own.
+    window: int = setting(0, ge=0, le=10_000)
+    #: Mode the policy is meant for ("" to skip the check).
+    mode: str = setting("", choices=("", "mobility", "manipulation"))
+    threads: int = setting(1, ge=1, le=64)
+    precision: str = setting("float32", choices=("float32", "float64"))
+    defer_advance: bool = True
+
+
+class LstmPolicy:
+    """A loaded policy file as a :class:`trackd.interfaces.Policy`."""
+
+    def __init__(self, policy_file: Any, *, threads: int = 1, precision: str = "float32", defer_advance: bool = True) -> None:
+        import numpy as np
+
+        from trackd.learn.sliding import SlidingWindowLSTM
+
+        self.file = policy_file
+        self.window: int = policy_file.window
+        self.model_sha256: str = policy_file.file_sha256
+        self._np = np
+        self._runner = SlidingWindowLSTM(policy_file.weights, self.window, dtype=getattr(np, precision))
+        self._threads = threads
+        self._threads_set: set[int] = set()
+        self._lock = threading.Lock()
+        self.thread_control = ""
+        self._worker: Any = None
+        self._future: Any = None
+        if defer_advance:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lstm-advance")
+        #: Logits of the last completed window (None while the window fills).
+        self.last_logits: Any = None
+
+    def _bound_threads(self) -> None:
+        ident = threading.get_ident()
+        if ident not in self._threads_set:
+            from trackd.learn.threads import limit_blas_threads
+
+            with self._lock:
+                self.thread_control = limit_blas_threads(self._threads)
+                self._threads_set.add(ident)
+
+    def _advance(self) -> None:
+        self._bound_threads()
+        self._runner.advance()
+
+    def _settle(self) -> None:
+        """Wait for the previous tick's deferred work; re-raises its failure."""
+        future, self._future = self._future, None
+        if future is not None:
+            future.result()
+
+    def reset(self) -> None:
+        self._settle()
+        self._runner.reset()
+        self.last_logits = None
+
+    def step(self, observation: Any) -> int:
+        from trackd.actions import IDLE_ID
+
+        self._settle()
+        self._bound_threads()
+        logits = self._runner.act(observation)
+        if self._worker is not None:
+            self._future = self._worker.submit(self._advance)
+        else:
+            self._runner.advance()
+        self.last_logits = logits
+        if logits is None or not self._np.all(self._np.isfinite(logits)):
+            return IDLE_ID
+        return int(self._np.argmax(logits))
+
+    def close(self) -> None:
+        self._settle()
+        if self._worker is not None:
+            self._worker.shutdown(wait=True)
+            self._worker = None
+
+
+def resolve_model_path(model: str, config_source: str) -> Path:
+    path = Path(model).expanduser()
+    if not path.is_absolute() and config_source and not config_source.startswith("<"):
+        path = Path(config_source).resolve().parent / path
+    return path
+
+
+def make_lstm(options: LstmOptions, context: PluginContext) -> LstmPolicy:
+    from trackd.learn.policyfile import check_schema, load_policy_file
+    from trackd.records import OBSERVATION_FEATURES
+
+    policy_file = load_policy_file(resolve_model_path(options.model, context.config.source))
+    check_schema(
+        policy_file,
+        features=OBSERVATION_FEATURES,
+        primitives_fingerprint=context.primitives.fingerprint(),
+        window=options.window or None,
+        mode=options.mode or None,
+    )
+    return LstmPolicy(policy_file, threads=options.threads, precision=options.precision, defer_advance=options.defer_advance)
+
+
+@hookimpl
+def trackd_register_policies(register: Callable[..., None]) -> None:
+    register("lstm", make_lstm, options=LstmOptions, description="exported LSTM policy file, exact sliding-window inference (numpy)")
