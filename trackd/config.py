@@ -34,6 +34,10 @@ class DaemonSection:
     runtime_dir: str = "/run/trackd"
     #: Logs of runs (systemd StateDirectory=).
     state_dir: str = "/var/lib/trackd"
+    #: Each shutdown stage (safe stop, task cancellation, log flush, link close) gets this long.
+    shutdown_stage_s: float = setting(2.0, gt=0, le=30)
+    #: How long the MCU has to acknowledge a safe-stop command.
+    safe_stop_timeout_s: float = setting(0.5, gt=0, le=10)
 
 
 @dataclass
@@ -114,6 +118,8 @@ class WatchdogSection:
     hang_timeout_s: float = setting(0.5, gt=0, le=10)
     #: Ticks of health needed before a safe stop clears by itself (e-stop never does).
     resume_after_ticks: int = setting(5, ge=1, le=1000)
+    #: The watchdog task's rate: task heartbeats, systemd's WATCHDOG=1, status lines.
+    rate_hz: float = setting(10.0, gt=0, le=100)
 
 
 @dataclass
