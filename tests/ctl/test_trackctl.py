@@ -152,3 +152,13 @@ def test_render_survives_a_status_with_nothing_in_it() -> None:
     lines = render_status({"tasks": {"imu": "broken"}, "action": {"applied": 999, "proposed": None}, "health": []},
                           describe=lambda i: (_ for _ in ()).throw(ValueError()))
     assert any("applied 999" in line and "proposed none" in line for line in lines)
+
+
+def test_render_reads_the_core_controllers_own_status_shape() -> None:
+    status = {"operator_mode": "hold", "mode": "manipulation", "link": "down", "estop": "operator",
+              "faults": ["link down"], "applied": 4, "source": "estop", "proposed": None,
+              "override": {"action": 13, "until": 12.0}, "now": 10.5}
+    text = "\n".join(render_status(status))
+    for expected in ("mode      hold  (mission: manipulation)", "health    STOPPED: link down; e-stop: operator",
+                     "LATCHED: operator", "link      down", "applied 4 from estop", "for 1.5 s more"):
+        assert expected in text, expected

@@ -66,7 +66,8 @@ class ControlTarget(Protocol):
     """What the daemon offers the control socket. Every method is called on the event loop and
     must return promptly (it only records the operator's wish; the next tick acts on it).
 
-    A method declines by raising :class:`Refused` (or any :class:`TrackdError`) with the reason.
+    A method declines by raising :class:`Refused` (or any :class:`TrackdError`, or ValueError for
+    a value it cannot take, such as an action ID outside its table) with the reason.
 
     ``status()`` returns a JSON-serialisable dict; the keys ``trackctl status`` shows are
     documented in docs/trackctl.md (mode, health, estop, link, tasks, action, policy, log,
@@ -300,7 +301,7 @@ def respond(
         result = execute(target, request)
     except ProtocolError as exc:
         return Reply(encode_error(exc.code, exc.message, request.id), exc.code not in FATAL_CODES, False)
-    except TrackdError as exc:
+    except (TrackdError, ValueError) as exc:  # a ValueError is the target refusing a bad value
         return Reply(encode_error(E_REFUSED, str(exc) or type(exc).__name__, request.id), True, False)
     except Exception as exc:
         if on_crash is not None:

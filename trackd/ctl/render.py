@@ -68,35 +68,53 @@ def render_status(status: Mapping[str, Any], describe: Describe | None = None) -
     lines = []
     head = f"trackd {status.get('version', '?')}  pid {status.get('pid', '?')}  up {duration(status.get('uptime_s'))}"
     lines.append(head)
-    mission = status.get("mission_mode")
-    lines.append(f"mode      {status.get('mode', '?')}" + (f"  (mission: {mission})" if mission else ""))
+    # The core controller's own status says operator_mode / mode (the mission's); accept both.
+    if "operator_mode" in status:
+        operator, mission = status.get("operator_mode"), status.get("mode")
+    else:
+        operator, mission = status.get("mode", "?"), status.get("mission_mode")
+    lines.append(f"mode      {operator}" + (f"  (mission: {mission})" if mission else ""))
 
+    estop = status.get("estop")
+    if isinstance(estop, Mapping):
+        latched, estop_reason = bool(estop.get("latched")), estop.get("reason")
+    else:  # the reason, or None when clear
+        latched, estop_reason = bool(estop), estop
     health = _table(status.get("health"))
-    reasons = [str(r) for r in health.get("reasons", []) or []]
-    ok = health.get("ok")
+    if health:
+        ok = health.get("ok")
+        reasons = [str(r) for r in health.get("reasons", []) or []]
+    elif "faults" in status or "estop" in status:
+        reasons = [str(f) for f in status.get("faults") or []] + ([f"e-stop: {estop_reason}"] if latched else [])
+        ok = not reasons
+    else:
+        ok, reasons = None, []
     state = "ok" if ok is True else ("STOPPED" if ok is False else "?")
     lines.append(f"health    {state}" + (f": {'; '.join(reasons)}" if reasons else ""))
-
-    estop = _table(status.get("estop"))
-    if estop.get("latched"):
-        lines.append(f"e-stop    LATCHED: {estop.get('reason') or '?'}  (trackctl resume)")
+    if latched:
+        lines.append(f"e-stop    LATCHED: {estop_reason or '?'}  (trackctl resume)")
     else:
-        lines.append("e-stop    clear" if estop else "e-stop    ?")
+        lines.append("e-stop    clear" if "estop" in status else "e-stop    ?")
 
-    link = _table(status.get("link"))
+    raw_link = status.get("link")
+    link = _table(raw_link) if isinstance(raw_link, Mapping) else {"state": raw_link or "?"}
+    counters = _table(link.get("counters")) or _table(status.get("link_counters"))
     reason = f" ({link['reason']})" if link.get("reason") else ""
-    lines.append(f"link      {link.get('state', '?')}{reason}  {_counters(_table(link.get('counters')))}")
+    lines.append(f"link      {link.get('state', '?')}{reason}  {_counters(counters)}")
 
-    action = _table(status.get("action"))
+    action = _table(status.get("action")) or status
     lines.append(
-        f"action    applied {_action(action.get('applied'), describe)} from {action.get('source', '?')}"
+        f"action    applied {_action(action.get('applied'), describe)} from {action.get('source') or '?'}"
         f"  proposed {_action(action.get('proposed'), describe)}"
     )
     override = _table(status.get("override"))
     if override:
+        left = override.get("remaining_s")
+        if left is None and isinstance(override.get("until"), (int, float)) and isinstance(status.get("now"), (int, float)):
+            left = override["until"] - status["now"]
         lines.append(
             f"override  {_action(override.get('action_id', override.get('action')), describe)}"
-            f" for {_num(override.get('remaining_s'))} s more"
+            f" for {_num(left)} s more"
         )
     teleop = _table(status.get("teleop"))
     if teleop:
