@@ -56,3 +56,52 @@ def exported(tmp_path, primitives):
         provenance={"test": True},
     )
     return path, net
+
+
+def demo_records(n: int = 120, seed: int = 0, mode: str = "mobility", t0: float = 0.0, idle_ends: bool = True,
+                 source: str = "teleop"):
+    """A synthetic demo at 10 Hz: steer back towards yaw 0, stop near a wall; idle at both ends.
+
+    The action depends on the current observation only, so a tiny LSTM learns it quickly.
+    """
+    from trackd.actions import IDLE_ID, action_id
+    from trackd.records import Event, ImuSample, Tick
+
+    rng = np.random.default_rng(seed)
+    records = []
+    yaw = 0.0
+    for i in range(n):
+        t = t0 + 0.1 * i
+        yaw += rng.normal(0, 4)
+        distance = float(rng.uniform(20, 300))
+        if idle_ends and (i < 3 or i >= n - 3):
+            applied = IDLE_ID
+        elif yaw > 6:
+            applied = action_id(0, -1, 0)  # 1: turn left in place
+        elif yaw < -6:
+            applied = action_id(0, 1, 0)  # 7: turn right
+        else:
+            applied = action_id(0, 0, 1)  # 5: forward
+        if applied in (1, 7):
+            yaw *= 0.6
+        records.append(ImuSample(t - 0.01, i, yaw, 0.0, 0.0))
+        records.append(Tick(t, i, mode, [yaw, 0.0, 0.0, distance], [0.0] * 4, None, applied, source))
+    records.append(Event(t0 + 0.05, "mark", "start"))
+    return records
+
+
+def make_run(name: str = "demo", **kw):
+    from trackd.learn.dataset import Run
+
+    records = sorted(demo_records(**kw), key=lambda r: r.t)
+    return Run(name, {"run_id": name}, records)
+
+
+def write_log(path, records):
+    from trackd.log.header import make_header
+    from trackd.log.writer import LogWriter
+
+    with LogWriter(path, make_header(None)) as writer:
+        for r in records:
+            writer.write(r)
+    return path
