@@ -1,0 +1,138 @@
+"""The host's session against the firmware model, wired back to back on virtual time."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from trackd import protocol as p
+from trackd.interfaces import LinkState
+from trackd.mcu.faults import FaultInjector, FaultSettings
+from trackd.mcu.firmware import FirmwareModel
+from trackd.mcu.session import LinkSession
+from trackd.mcu.world import StationaryWorld
+from trackd.records import ImuSample, SonarSample
+
+
+class Bench:
+    """Host session ↔ firmware, 1 ms steps; ``cut`` stops bytes both ways (a pulled link)."""
+
+    def __init__(self, faults: FaultSettings | None = None, **firmware) -> None:
+        self.world = StationaryWorld(yaw_deg=12.5, distance_cm=87.3)
+        self.fw = FirmwareModel(self.world, **firmware)
+        self.host = LinkSession()
+        self.faults = FaultInjector(faults)
+        self.t = 0.0
+        self.cut = False
+        self.samples: list[ImuSample | SonarSample] = []
+        self.to_mcu = self.host.connected(0.0)
+
+    def run(self, seconds: float, every_tick=None) -> None:
+        for _ in range(int(round(seconds / 0.001))):
+            self.t = round(self.t + 0.001, 6)
+            if every_tick and int(round(self.t * 1000)) % 100 == 0:
+                self.to_mcu += every_tick(self.host)
+            out = self.fw.receive(self.to_mcu, self.t) if not self.cut else []
+            self.to_mcu = b""
+            out += self.fw.step(self.t)
+            wire = b"".join(self.faults.outgoing(f) for f in out) + self.faults.garbage(self.t)
+            if not self.cut:
+                self.samples += self.host.receive(wire, self.t)
+            self.to_mcu += self.host.poll(self.t)
+
+    def states(self) -> list[LinkState]:
+        return [s for s, _ in self.host.transitions]
+
+
+def test_handshake_then_samples_in_physical_units():
+    bench = Bench()
+    bench.run(0.5, every_tick=lambda h: h.motors(0, 0))
+    assert bench.host.state is LinkState.UP
+    assert bench.states() == [LinkState.HANDSHAKING, LinkState.UP]
+    imu = [s for s in bench.samples if isinstance(s, ImuSample)]
+    sonar = [s for s in bench.samples if isinstance(s, SonarSample)]
+    assert imu and sonar
+    assert imu[0].yaw_deg == 12.5 and sonar[0].distance_cm == pytest.approx(87.3)
+    assert all(0 < s.t <= 0.5 for s in bench.samples)
+    assert bench.host.mcu["firmware_id"] == "trackd-sim 1"
+
+
+def test_commands_are_dropped_while_the_link_is_not_up():
+    host = LinkSession()
+    assert host.motors(1, 1) == b"" and host.counters["commands_dropped"] == 1
+
+
+def test_motor_command_reaches_the_world():
+    bench = Bench()
+    bench.run(0.1)
+    bench.to_mcu += bench.host.motors(0.5, -0.25)
+    bench.run(0.01)
+    assert bench.world.motors == (0.5, -0.25)
+
+
+def test_pulled_link_goes_down_within_three_sample_periods_and_comes_back():
+    bench = Bench()
+    tick = lambda h: h.motors(0.2, 0.2)  # noqa: E731
+    bench.run(0.5, every_tick=tick)
+    assert bench.host.state is LinkState.UP
+    bench.cut = True
+    pulled_at = bench.t
+    while bench.host.state is LinkState.UP:
+        bench.run(0.001, every_tick=tick)
+    assert bench.t - pulled_at <= 3 * bench.host.imu_period_s + 0.001
+    assert bench.host.reason.startswith("silence")
+    bench.run(0.5)
+    assert bench.world.motors == (0.0, 0.0)  # meanwhile the MCU's dead-man stopped the tracks
+    # The transport reopens the port and shakes hands again.
+    bench.cut = False
+    bench.to_mcu = bench.host.connected(bench.t)
+    bench.run(0.3, every_tick=tick)
+    assert bench.host.state is LinkState.UP
+    assert bench.host.counters["handshakes"] == 2 and bench.host.counters["reconnects"] == 1
+    assert bench.fw.sessions == 2
+
+
+def test_handshake_times_out_against_a_silent_mcu():
+    host = LinkSession(handshake_timeout_s=2.0)
+    host.connected(0.0)
+    sent = b"".join(host.poll(t / 100) for t in range(1, 199))
+    hellos = [m for _, m in p.MessageStream().feed(sent) if isinstance(m, p.Hello)]
+    assert len(hellos) >= 6 and host.state is LinkState.HANDSHAKING
+    host.poll(2.0)
+    assert host.state is LinkState.DOWN and "handshake timeout" in host.reason
+
+
+def test_a_schema_mismatch_is_reported_with_both_hashes():
+    bench = Bench(schema_hash=0x11111111)
+    bench.run(0.1)
+    assert bench.host.state is LinkState.DOWN
+    assert "schema mismatch: MCU 0x11111111" in bench.host.reason
+    assert bench.world.motors == (0.0, 0.0)
+
+
+def test_safe_stop_is_resent_until_acknowledged_over_a_lossy_link():
+    bench = Bench(FaultSettings(drop_rate=0.5, seed=3))
+    while bench.host.state is not LinkState.UP:
+        bench.run(0.01, every_tick=lambda h: h.motors(1, 1))
+    bench.run(0.05, every_tick=lambda h: h.motors(1, 1))
+    token, data = bench.host.begin_safe_stop(bench.t)
+    bench.to_mcu += data
+    for _ in range(100):
+        if bench.host.safe_stop_acked(token):
+            break
+        bench.run(0.01)
+    assert bench.host.safe_stop_acked(token)
+    assert bench.world.motors == (0.0, 0.0)
+
+
+def test_noisy_link_still_delivers_samples_and_counts_the_damage():
+    bench = Bench(FaultSettings(flip_rate=0.002, drop_rate=0.05, garbage_per_s=5, seed=11))
+    bench.host.silence_periods = 10  # this test is about counting, not about going down
+    bench.run(3.0, every_tick=lambda h: h.motors(0, 0))
+    counters = bench.host.all_counters()
+    assert counters["imu_samples"] > 50
+    assert counters["crc_errors"] + counters["cobs_errors"] + counters["length_errors"] > 0
+    assert counters["seq_gaps"] > 0 and counters["resyncs"] > 0
+    assert all(not math.isnan(s.yaw_deg) for s in bench.samples if isinstance(s, ImuSample))
+    assert all(s.yaw_deg == 12.5 for s in bench.samples if isinstance(s, ImuSample))

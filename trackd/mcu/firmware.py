@@ -1,0 +1,234 @@
+"""What the MCU firmware does, as docs/protocol.md specifies it, sans-IO.
+
+:class:`FirmwareModel` takes received bytes and the MCU's time and returns the frames to send;
+it applies commands to a :class:`~trackd.interfaces.WorldPort`, enforces the handshake, the
+300 ms dead-man rule and the 1 s session timeout, and schedules the periodic reports. The pty
+server (:mod:`trackd.mcu.sim`) drives it on the wall clock; tests drive it on virtual time.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+from trackd import protocol as p
+
+if TYPE_CHECKING:
+    from trackd.interfaces import WorldPort
+
+DEADMAN_S = 0.300
+SESSION_TIMEOUT_S = 1.000
+HEARTBEAT_S = 0.200
+IMU_SILENT_PERIODS = 10
+
+
+class FirmwareModel:
+    def __init__(
+        self,
+        world: WorldPort,
+        *,
+        imu_period_ms: int = 33,
+        sonar_period_ms: int = 50,
+        primitive_count: int = 5,
+        firmware_id: bytes = b"trackd-sim 1",
+        protocol_version: int = p.PROTOCOL_VERSION,
+        schema_hash: int = p.SCHEMA_HASH,
+        now: float = 0.0,
+    ) -> None:
+        self.world = world
+        self.imu_period_s = imu_period_ms / 1000
+        self.sonar_period_s = sonar_period_ms / 1000
+        self.primitive_count = primitive_count
+        self.firmware_id = firmware_id
+        self.protocol_version = protocol_version
+        self.schema_hash = schema_hash
+        self.state = p.MCU_AWAITING_HELLO
+        self.faults = 0
+        self.stream = p.MessageStream()
+        self.encoder = p.FrameEncoder()
+        self.motors = (0, 0)
+        self.arm = -1
+        self.sessions = 0
+        self._world_now = now
+        self._last_command = now
+        self._last_rx = now
+        self._next_imu = self._next_sonar = self._next_heartbeat = now
+        self._imu_misses = 0
+        self._pending: list[bytes] = []
+
+    # -- inputs ----------------------------------------------------------------------------------
+
+    def receive(self, data: bytes, now: float) -> list[bytes]:
+        """Bytes from the host; returns the frames to send in answer."""
+        self._advance_world(now)
+        for _, message in self.stream.feed(data):
+            self._last_rx = now
+            if isinstance(message, p.Hello):
+                self._on_hello(message, now)
+            elif self.state != p.MCU_AWAITING_HELLO and message.TO_MCU:
+                self._on_command(message, now)
+        return self._take()
+
+    def step(self, now: float) -> list[bytes]:
+        """Time passed: the dead-man and session rules, then whatever reports are due."""
+        self._advance_world(now)
+        if self.state != p.MCU_AWAITING_HELLO and now - self._last_rx >= SESSION_TIMEOUT_S:
+            self._stop_motors()
+            self.state = p.MCU_AWAITING_HELLO
+            return self._take()
+        if self.state == p.MCU_RUNNING and now - self._last_command >= DEADMAN_S:
+            self._stop_motors()
+            self.state = p.MCU_DEADMAN_STOPPED
+            self._raise_fault(p.FAULT_DEADMAN, int((now - self._last_command) * 1000), now)
+        if self.state != p.MCU_AWAITING_HELLO:
+            self._reports(now)
+        return self._take()
+
+    # -- handshake and commands ------------------------------------------------------------------
+
+    def _on_hello(self, hello: p.Hello, now: float) -> None:
+        if hello.protocol_version != self.protocol_version:
+            result = p.HELLO_BAD_VERSION
+        elif hello.schema_hash != self.schema_hash:
+            result = p.HELLO_BAD_SCHEMA
+        else:
+            result = p.HELLO_ACCEPTED
+        # A Hello always starts over from standstill, whatever the previous session left running.
+        self._stop_motors()
+        self.state = p.MCU_AWAITING_HELLO
+        self._send(p.HelloAck(self.protocol_version, self.schema_hash, result,
+                              round(self.imu_period_s * 1000), round(self.sonar_period_s * 1000), self.firmware_id))
+        if result == p.HELLO_ACCEPTED:
+            self.state = p.MCU_RUNNING
+            self.sessions += 1
+            self.faults = 0
+            self._last_command = now
+            self._next_imu = now + self.imu_period_s
+            self._next_sonar = now + self.sonar_period_s
+            self._next_heartbeat = now
+
+    def _on_command(self, message: p.Message, now: float) -> None:
+        if not self._valid(message):
+            self._raise_fault(p.FAULT_BAD_COMMAND, message.ID, now)
+            return
+        if isinstance(message, p.HostHeartbeat):
+            return  # keeps the session open (via _last_rx), never the motors running
+        self._last_command = now
+        self._clear_fault(p.FAULT_DEADMAN)
+        self._clear_fault(p.FAULT_BAD_COMMAND)
+        before = self.state
+        self.state = p.MCU_RUNNING
+        if isinstance(message, p.MotorCommand):
+            self.motors = (message.left, message.right)
+            self.world.set_motors(message.left / 1000, message.right / 1000)
+        elif isinstance(message, p.ArmPrimitiveCommand):
+            if message.primitive != self.arm:
+                self.arm = message.primitive
+                self.world.set_arm(message.primitive)
+        elif isinstance(message, p.ArmJointsCommand):
+            set_joints = getattr(self.world, "set_arm_joints", None)
+            if set_joints is not None:
+                joints = (message.j1, message.j2, message.j3, message.j4, message.j5, message.j6)
+                set_joints(tuple(j / 10 for j in joints), message.moving_time_ms / 1000)
+            self.arm = -1
+        elif isinstance(message, p.SafeStop):
+            self._stop_motors()
+            self.state = p.MCU_SAFE_STOPPED
+            self._send(p.SafeStopAck(message.token, _ms(now)))
+        if self.state != before:
+            self._heartbeat(now)
+
+    def _valid(self, message: p.Message) -> bool:
+        if isinstance(message, p.MotorCommand):
+            return -1000 <= message.left <= 1000 and -1000 <= message.right <= 1000
+        if isinstance(message, p.ArmPrimitiveCommand):
+            return message.primitive < self.primitive_count
+        if isinstance(message, p.ArmJointsCommand):
+            joints = (message.j1, message.j2, message.j3, message.j4, message.j5, message.j6)
+            return all(j <= 1800 for j in joints) and 1 <= message.moving_time_ms <= 60000
+        return True
+
+    # -- outputs ---------------------------------------------------------------------------------
+
+    def _reports(self, now: float) -> None:
+        if now >= self._next_imu:
+            reading = self.world.read_imu()
+            if reading is None:
+                self._imu_misses += 1
+                if self._imu_misses == IMU_SILENT_PERIODS:
+                    self._raise_fault(p.FAULT_IMU, 0, now)
+            else:
+                if self._imu_misses >= IMU_SILENT_PERIODS:
+                    self._clear_fault(p.FAULT_IMU)
+                    self._heartbeat(now)
+                self._imu_misses = 0
+                yaw, pitch, roll = reading
+                self._send(p.ImuReport(_ms(now), _wrapped_cdeg(yaw), _clamped_cdeg(pitch, 9000), _wrapped_cdeg(roll)))
+            self._next_imu = _next_deadline(self._next_imu, self.imu_period_s, now)
+        if now >= self._next_sonar:
+            self._send(p.SonarReport(_ms(now), _distance_mm(self.world.read_sonar())))
+            self._next_sonar = _next_deadline(self._next_sonar, self.sonar_period_s, now)
+        if now >= self._next_heartbeat:
+            self._heartbeat(now)
+
+    def _heartbeat(self, now: float) -> None:
+        errors = sum(self.stream.decoder.counters[k] for k in ("crc_errors", "cobs_errors", "length_errors", "oversize"))
+        errors += self.stream.counters["malformed"] + self.stream.counters["unknown_messages"]
+        self._send(p.Heartbeat(_ms(now), self.state, self.faults, min(errors, 0xFFFF)))
+        self._next_heartbeat = now + HEARTBEAT_S
+
+    def _raise_fault(self, code: int, detail: int, now: float) -> None:
+        self.faults |= 1 << (code - 1)
+        self._send(p.FaultReport(_ms(now), code, min(max(detail, 0), 0xFFFF)))
+        self._heartbeat(now)
+
+    def _clear_fault(self, code: int) -> None:
+        self.faults &= ~(1 << (code - 1))
+
+    def _stop_motors(self) -> None:
+        # "Arm hold": the arm stays where it is; the world has no finer notion of it.
+        if self.motors != (0, 0):
+            self.motors = (0, 0)
+        self.world.set_motors(0.0, 0.0)
+
+    def _advance_world(self, now: float) -> None:
+        if now > self._world_now:
+            self.world.advance(now - self._world_now)
+            self._world_now = now
+
+    def _send(self, message: p.Message) -> None:
+        self._pending.append(self.encoder.encode(message))
+
+    def _take(self) -> list[bytes]:
+        out, self._pending = self._pending, []
+        return out
+
+
+def _ms(now: float) -> int:
+    return int(now * 1000) & 0xFFFFFFFF
+
+
+def _next_deadline(deadline: float, period: float, now: float) -> float:
+    # Absolute deadlines keep the rate exact; after a long pause, skip the missed samples.
+    deadline += period
+    return deadline if deadline > now else now + period
+
+
+def _wrapped_cdeg(angle: float) -> int:
+    if not math.isfinite(angle):
+        return 0
+    wrapped = (angle + 180.0) % 360.0 - 180.0
+    cdeg = int(round(wrapped * 100))
+    return -18000 if cdeg >= 18000 else cdeg
+
+
+def _clamped_cdeg(angle: float, limit: int) -> int:
+    if not math.isfinite(angle):
+        return 0
+    return max(-limit, min(limit, int(round(angle * 100))))
+
+
+def _distance_mm(cm: float) -> int:
+    if not math.isfinite(cm) or cm < 0:
+        return p.NO_ECHO
+    return min(int(round(cm * 10)), p.NO_ECHO - 1)

@@ -1,0 +1,176 @@
+"""A simulated MCU serving docs/protocol.md on a pseudo-terminal.
+
+The daemon opens the pty's slave side exactly like /dev/rfcomm0, so its real serial path runs.
+Because a pty's name changes when it is re-created, the MCU keeps a symlink (``link_path``)
+pointing at the current one: a disconnect removes the link and closes the pty (the host's
+reads fail, as when the Bluetooth link drops), the return creates a new pty and the link again.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import time
+import tty
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+from trackd.mcu.faults import FaultInjector, FaultSettings
+from trackd.mcu.firmware import FirmwareModel
+
+if TYPE_CHECKING:
+    from trackd.interfaces import WorldPort
+
+
+class SimulatedMcu:
+    def __init__(
+        self,
+        world: WorldPort,
+        *,
+        link_path: str | None = None,
+        faults: FaultSettings | None = None,
+        step_s: float = 0.005,
+        clock: Callable[[], float] = time.monotonic,
+        **firmware: Any,
+    ) -> None:
+        self.world = world
+        self.link_path = link_path
+        self.step_s = step_s
+        self._clock = clock
+        self._boot = clock()
+        self.firmware = FirmwareModel(world, now=0.0, **firmware)
+        self.faults = FaultInjector(faults, now=0.0)
+        self._master: int | None = None
+        self._slave: int | None = None
+        self._slave_name = ""
+        self._stalled_until = 0.0
+        self._down_until = 0.0
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self.counters = {"rx_bytes": 0, "tx_bytes": 0, "tx_overflow": 0, "connects": 0}
+
+    @property
+    def now(self) -> float:
+        """MCU time: seconds since this MCU "booted"."""
+        return self._clock() - self._boot
+
+    @property
+    def path(self) -> str:
+        """What the host opens: the symlink when there is one, else the pty itself."""
+        return self.link_path or self._slave_name
+
+    @property
+    def connected(self) -> bool:
+        return self._master is not None
+
+    def open(self) -> str:
+        """Create the pty (and the symlink); returns :attr:`path`. Idempotent."""
+        if self._master is None:
+            master, slave = os.openpty()
+            tty.setraw(slave)  # no echo, no line discipline: 0x00 and 0x0A are data here
+            os.set_blocking(master, False)
+            self._master, self._slave = master, slave
+            self._slave_name = os.ttyname(slave)
+            if self.link_path:
+                tmp = f"{self.link_path}.{os.getpid()}.tmp"
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(tmp)
+                os.symlink(self._slave_name, tmp)
+                os.replace(tmp, self.link_path)
+            self.counters["connects"] += 1
+            if self._loop is not None:
+                self._loop.add_reader(master, self._on_readable)
+        return self.path
+
+    def disconnect(self, down_s: float) -> None:
+        """The device vanishes now and comes back (a new pty) after ``down_s``."""
+        self._close_pty()
+        self._down_until = self.now + down_s
+
+    def stall(self, seconds: float) -> None:
+        """The MCU stops answering (reads nothing, sends nothing) for ``seconds``."""
+        self._stalled_until = self.now + seconds
+
+    async def serve(self) -> None:
+        """Serve until cancelled."""
+        self._loop = asyncio.get_running_loop()
+        if self._master is None and self._down_until <= self.now:
+            self.open()
+        elif self._master is not None:
+            self._loop.add_reader(self._master, self._on_readable)
+        try:
+            while True:
+                await asyncio.sleep(self.step_s)
+                self._tick(self.now)
+        finally:
+            self._close_pty()
+            self._loop = None
+
+    def close(self) -> None:
+        self._close_pty()
+
+    # -- internals -------------------------------------------------------------------------------
+
+    def _tick(self, now: float) -> None:
+        if self._master is None:
+            if now >= self._down_until:
+                self.open()
+            return
+        if self.faults.disconnect_due(now):
+            self.disconnect(self.faults.settings.disconnect_s)
+            return
+        if self.faults.stall_due(now):
+            self.stall(self.faults.settings.stall_s)
+        if now < self._stalled_until:
+            return
+        self._write(self.firmware.step(now))
+        garbage = self.faults.garbage(now)
+        if garbage:
+            self._write_bytes(garbage)
+
+    def _on_readable(self) -> None:
+        if self._master is None:
+            return
+        try:
+            data = os.read(self._master, 4096)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            return
+        self.counters["rx_bytes"] += len(data)
+        now = self.now
+        if now < self._stalled_until:
+            return  # a hung MCU's UART overflows: these bytes are lost
+        self._write(self.firmware.receive(self.faults.incoming(data), now))
+
+    def _write(self, frames: list[bytes]) -> None:
+        for frame in frames:
+            self._write_bytes(self.faults.outgoing(frame))
+
+    def _write_bytes(self, data: bytes) -> None:
+        if not data or self._master is None:
+            return
+        try:
+            written = os.write(self._master, data)
+        except (BlockingIOError, InterruptedError):
+            written = 0
+        except OSError:
+            return
+        self.counters["tx_bytes"] += written
+        if written < len(data):
+            # Nobody is reading (no host attached): like a UART, the rest is simply lost.
+            self.counters["tx_overflow"] += 1
+
+    def _close_pty(self) -> None:
+        if self._master is None:
+            return
+        if self._loop is not None:
+            self._loop.remove_reader(self._master)
+        if self.link_path:
+            with contextlib.suppress(FileNotFoundError):
+                if os.path.islink(self.link_path) and os.readlink(self.link_path) == self._slave_name:
+                    os.unlink(self.link_path)
+        for fd in (self._master, self._slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)  # type: ignore[arg-type]
+        self._master = self._slave = None
