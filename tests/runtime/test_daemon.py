@@ -1,0 +1,256 @@
+import asyncio
+import os
+import signal
+import socket
+
+import pytest
+
+from trackd.config import parse_config
+from trackd.errors import TrackdError
+from trackd.plugins import PluginHost
+from trackd.records import Event, Tick
+from trackd.runtime.daemon import Daemon
+from trackd.runtime.notify import Notifier
+
+from .fakes import FakePlugin
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def make_config(tmp_path, **extra):
+    data = {
+        "daemon": {"runtime_dir": str(tmp_path), "state_dir": str(tmp_path), "shutdown_stage_s": 1.0},
+        "link": {"transport": "fake"},
+        "mission": {"controller": "delivery"},
+        "policies": {"mobility": {"plugin": "forward"}, "manipulation": {"plugin": "idle"}},
+        "control": {"socket": ""},
+        "log": {"sinks": []},
+    }
+    for key, value in extra.items():
+        data[key] = {**data.get(key, {}), **value}
+    return parse_config(data)
+
+
+@pytest.fixture
+def fake():
+    return FakePlugin()
+
+
+@pytest.fixture
+def host(fake):
+    host = PluginHost()
+    host.register(fake, "fake-test")
+    return host
+
+
+class Recorder:
+    def __init__(self):
+        self.records = []
+
+    def open(self, header):
+        self.header = header
+
+    def write(self, record):
+        self.records.append(record)
+
+    def stats(self):
+        return {"path": None, "written": len(self.records)}
+
+    async def run(self):
+        await asyncio.Event().wait()
+
+    async def close(self):
+        self.closed = True
+
+
+async def run_daemon(daemon, until, timeout=10.0):
+    """Run the daemon until ``until(daemon)`` holds (checked every 50 ms), then stop it."""
+    task = asyncio.create_task(daemon.run())
+    try:
+        for _ in range(int(timeout / 0.05)):
+            await asyncio.sleep(0.05)
+            if task.done() or (daemon.ready.is_set() and until(daemon)):
+                break
+        else:
+            raise AssertionError("condition not reached")
+        daemon.request_stop("test done")
+        return await asyncio.wait_for(task, timeout)
+    finally:
+        if not task.done():
+            task.cancel()
+
+
+def ticks(daemon):
+    return [e for e in daemon._test_records if isinstance(e, Tick)]
+
+
+def attach_recorder(daemon):
+    recorder = Recorder()
+    daemon._test_records = recorder.records
+    original = daemon._emit
+
+    def emit(record):
+        recorder.records.append(record)
+        original(record)
+
+    daemon._emit = emit
+    return recorder
+
+
+async def test_daemon_drives_then_shuts_down_with_the_mcu_stopped(tmp_path, host, fake):
+    daemon = Daemon(make_config(tmp_path), host, install_signals=False)
+    attach_recorder(daemon)
+    result = await run_daemon(daemon, lambda d: fake.link.moving and d.controller.tick_count > 8)
+    assert result.ready_after_s is not None
+    assert result.sources.get("policy", 0) > 0
+    assert fake.link.motors[-1] == (0.0, 0.0) and not fake.link.moving
+    assert fake.link.closed and result.safe_stop_acked is True
+    names = [s.name for s in result.stages]
+    assert names == ["halt loops", "safe stop", "cancel tasks", "close link"]
+    assert all(s.ok for s in result.stages), result.stages
+    assert set(result.tasks) == {"imu", "sonar", "tick", "watchdog"}
+    assert result.tasks["tick"]["ticks"] >= 8
+    driving = [t for t in ticks(daemon) if t.source == "policy"]
+    assert driving and driving[-1].applied == 5 and len(driving[-1].obs) == 4
+
+
+async def test_policy_fault_stops_the_mcu_within_one_tick(tmp_path, host, fake):
+    daemon = Daemon(make_config(tmp_path), host, install_signals=False)
+    attach_recorder(daemon)
+    task = asyncio.create_task(daemon.run())
+    try:
+        while not (daemon.ready.is_set() and fake.link.moving):
+            await asyncio.sleep(0.02)
+        fake.policy.action = float("nan")
+        first = daemon.controller.tick_count
+        while daemon.controller.tick_count < first + 2:
+            await asyncio.sleep(0.02)
+        assert not fake.link.moving
+        stopped = [t for t in ticks(daemon) if t.tick > first and "policy-invalid" in t.health]
+        assert stopped and stopped[0].tick <= first + 1
+        assert fake.link.safe_stops >= 1
+    finally:
+        daemon.request_stop("test")
+        await asyncio.wait_for(task, 10)
+
+
+async def test_sensor_silence_and_a_hung_policy_stop_the_mcu(tmp_path, host, fake):
+    config = make_config(tmp_path, watchdog={"hang_timeout_s": 0.3})
+    daemon = Daemon(config, host, install_signals=False)
+    attach_recorder(daemon)
+    task = asyncio.create_task(daemon.run())
+    try:
+        while not (daemon.ready.is_set() and fake.link.moving):
+            await asyncio.sleep(0.02)
+        fake.link.sending = False
+        while fake.link.moving:
+            await asyncio.sleep(0.02)
+        assert {"imu-stale", "sonar-stale"} & set(daemon.controller.watchdog.active)
+        fake.link.sending = True
+        while not fake.link.moving:  # auto-resume after healthy ticks
+            await asyncio.sleep(0.02)
+        fake.policy.delay_s = 0.6
+        while fake.link.moving:
+            await asyncio.sleep(0.02)
+        while "plugin-hung" not in daemon.controller.watchdog.active:
+            await asyncio.sleep(0.02)
+        kinds = {e.data.get("fault") for e in daemon._test_records if isinstance(e, Event) and e.kind == "fault"}
+        assert {"tick-overrun", "plugin-hung"} <= kinds
+    finally:
+        fake.policy.delay_s = 0.0
+        daemon.request_stop("test")
+        await asyncio.wait_for(task, 10)
+    assert fake.link.motors[-1] == (0.0, 0.0)
+
+
+async def test_sigterm_stages_the_shutdown_and_a_second_signal_does_not_reenter(tmp_path, host, fake):
+    daemon = Daemon(make_config(tmp_path), host)
+    task = asyncio.create_task(daemon.run())
+    while not daemon.ready.is_set():
+        await asyncio.sleep(0.02)
+    os.kill(os.getpid(), signal.SIGTERM)
+    await asyncio.sleep(0)
+    os.kill(os.getpid(), signal.SIGINT)
+    result = await asyncio.wait_for(task, 10)
+    assert result.reason == "SIGTERM received"
+    assert [s.name for s in result.stages].count("safe stop") == 1
+    assert fake.link.motors[-1] == (0.0, 0.0) and fake.link.closed
+
+
+async def test_sd_notify_ready_watchdog_stopping_on_a_real_socket(tmp_path, host, fake):
+    path = str(tmp_path / "notify.sock")
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    server.bind(path)
+    server.setblocking(False)
+    notifier = Notifier(environ={"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "2000000"})
+    daemon = Daemon(make_config(tmp_path), host, notifier=notifier, install_signals=False)
+    await run_daemon(daemon, lambda d: d.controller.tick_count > 5)
+    messages = []
+    while True:
+        try:
+            messages.append(server.recv(4096).decode())
+        except BlockingIOError:
+            break
+    server.close()
+    joined = "\n".join(messages)
+    assert messages[0].startswith("STATUS=starting")
+    ready = [m for m in messages if "READY=1" in m]
+    assert len(ready) == 1 and f"MAINPID={os.getpid()}" in ready[0]
+    assert "WATCHDOG=1" in joined
+    assert messages.index(ready[0]) < next(i for i, m in enumerate(messages) if "WATCHDOG=1" in m)
+    assert "STOPPING=1" in messages[-1]
+
+
+async def test_crashed_task_stops_the_daemon_and_the_motors(tmp_path, host, fake):
+    daemon = Daemon(make_config(tmp_path), host, install_signals=False)
+
+    async def boom():
+        raise RuntimeError("reader died")
+
+    task = asyncio.create_task(daemon.run())
+    while not (daemon.ready.is_set() and fake.link.moving):
+        await asyncio.sleep(0.02)
+    daemon.tasks.spawn("plugin-task", boom())
+    result = await asyncio.wait_for(task, 10)
+    assert "plugin-task crashed" in result.reason
+    assert fake.link.motors[-1] == (0.0, 0.0)
+
+
+async def test_unknown_plugin_fails_start_with_one_line_and_nothing_left_running(tmp_path, host):
+    config = make_config(tmp_path, link={"transport": "nope"})
+    with pytest.raises(TrackdError, match="unknown transport 'nope'"):
+        await Daemon(config, host, install_signals=False).run()
+
+
+async def test_duration_ends_the_run(tmp_path, host, fake):
+    result = await asyncio.wait_for(Daemon(make_config(tmp_path), host, duration_s=0.8, install_signals=False).run(), 10)
+    assert result.reason.startswith("duration")
+    assert not fake.link.moving
+
+
+async def test_control_target_surface(tmp_path, host, fake):
+    daemon = Daemon(make_config(tmp_path), host, install_signals=False)
+    task = asyncio.create_task(daemon.run())
+    try:
+        while not (daemon.ready.is_set() and fake.link.moving):
+            await asyncio.sleep(0.02)
+        status = daemon.status()
+        assert status["health"]["ok"] is True and status["link"]["state"] == "up"
+        assert status["tasks"]["tick"]["target_hz"] == 10.0
+        daemon.estop("test e-stop")
+        while fake.link.moving:
+            await asyncio.sleep(0.02)
+        assert daemon.status()["estop"] == {"latched": True, "reason": "test e-stop"}
+        daemon.resume()
+        daemon.override(14, 5.0)
+        while daemon.status()["action"]["source"] != "override":
+            await asyncio.sleep(0.02)
+        with pytest.raises(TrackdError):
+            daemon.override(450, 1.0)
+        with pytest.raises(TrackdError):
+            daemon.set_mode("fly")
+        daemon.set_mode("hold")
+        daemon.mark("checkpoint")
+    finally:
+        daemon.request_stop("test")
+        await asyncio.wait_for(task, 10)

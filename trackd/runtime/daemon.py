@@ -1,0 +1,425 @@
+"""The daemon: the controller fed by fixed-rate tasks on the wall clock, and a staged shutdown.
+
+Tasks (all owned by :class:`~trackd.runtime.tasks.TaskSupervisor`): ``link`` (the transport
+streams samples into inboxes), ``imu`` 30 Hz and ``sonar`` 20 Hz (drain the inboxes through the
+filters), ``tick`` 10 Hz (one policy tick, inference on the policy thread), ``watchdog`` (task
+heartbeats, systemd's WATCHDOG=1, STATUS= lines), plus whatever the plugins spawn.
+
+SIGTERM/SIGINT start the shutdown once; a second signal is logged and ignored, so shutdown cannot
+re-enter. SIGHUP is ignored (logged): the config is read at start only; restart to reload.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import gc
+import os
+import signal
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from trackd.config import Config
+from trackd.core.controller import Controller
+from trackd.core.ratekeeper import RateKeeper
+from trackd.errors import TrackdError
+from trackd.interfaces import LinkState, PluginContext
+from trackd.logsetup import get_logger
+from trackd.plugins import PluginHost
+from trackd.records import Event, ImuSample, Record, SonarSample, Tick
+from trackd.runtime.assembly import Parts, build_parts
+from trackd.runtime.control_target import DaemonControl
+from trackd.runtime.notify import Notifier
+from trackd.runtime.policy_worker import PolicyWorker
+from trackd.runtime.tasks import TaskSupervisor
+
+log = get_logger("trackd.daemon")
+
+LOOP_TASKS = ("imu", "sonar", "tick", "watchdog")
+
+
+@dataclass
+class Stage:
+    name: str
+    ok: bool
+    seconds: float
+    detail: str = ""
+
+
+@dataclass
+class RunResult:
+    """What a run did: for ``--demo``, the bench and the tests."""
+
+    reason: str = ""
+    outcome: str | None = None
+    started: float = 0.0
+    ready_after_s: float | None = None
+    duration_s: float = 0.0
+    ticks: int = 0
+    tasks: dict[str, Any] = field(default_factory=dict)
+    faults: dict[str, int] = field(default_factory=dict)
+    stages: list[Stage] = field(default_factory=list)
+    log_paths: list[str] = field(default_factory=list)
+    safe_stop_acked: bool | None = None
+    crashes: list[tuple[str, str]] = field(default_factory=list)
+    sources: dict[str, int] = field(default_factory=dict)
+
+
+class Daemon(DaemonControl):
+    """One run of trackd: ``await Daemon(config).run()``. Also the control socket's target."""
+
+    def __init__(
+        self,
+        config: Config,
+        host: PluginHost | None = None,
+        *,
+        duration_s: float | None = None,
+        stop_when_done: bool = False,
+        notifier: Notifier | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        control: bool = True,
+        install_signals: bool = True,
+    ) -> None:
+        from trackd.plugins import get_host
+
+        self.config = config
+        self.host = host or get_host(config.plugins.allow, config.plugins.deny)
+        self.duration_s = duration_s
+        self.stop_when_done = stop_when_done
+        self.notifier = notifier or Notifier()
+        self.clock = clock
+        self.control_enabled = control and bool(config.control.socket)
+        self.install_signals = install_signals
+        self.tasks = TaskSupervisor(on_crash=self._on_task_crash)
+        self.result = RunResult()
+        self.controller: Controller | None = None
+        self.parts: Parts | None = None
+        self.context: PluginContext | None = None
+        self.keepers: dict[str, RateKeeper] = {}
+        self.worker: PolicyWorker | None = None
+        self.ready = asyncio.Event()
+        self._stop = asyncio.Event()
+        self._stopping = False
+        self._imu_inbox: deque[ImuSample] = deque(maxlen=256)
+        self._sonar_inbox: deque[SonarSample] = deque(maxlen=256)
+        self._in_stop = False
+        self._sink_errors = 0
+        self._latency = deque(maxlen=600)
+        self._status_line = ""
+        self._control_server: Any = None
+        self.events: deque[Event] = deque(maxlen=50)
+
+    # -- the run -----------------------------------------------------------------------------
+
+    async def run(self) -> RunResult:
+        loop = asyncio.get_running_loop()
+        self.result.started = self.clock()
+        if self.install_signals:
+            for signum in (signal.SIGTERM, signal.SIGINT):
+                loop.add_signal_handler(signum, self._on_signal, signum)
+            loop.add_signal_handler(signal.SIGHUP, self._on_sighup)
+        try:
+            await self._start()
+            if self.duration_s is not None:
+                loop.call_later(self.duration_s, self.request_stop, f"duration {self.duration_s:g} s reached")
+            await self._stop.wait()
+        finally:
+            await self._shutdown()
+            if self.install_signals:
+                for signum in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+                    loop.remove_signal_handler(signum)
+        return self.result
+
+    def request_stop(self, reason: str) -> None:
+        if not self._stop.is_set():
+            self.result.reason = reason
+            log.info("stopping", reason=reason)
+            self._stop.set()
+
+    def _on_signal(self, signum: int) -> None:
+        name = signal.Signals(signum).name
+        if self._stop.is_set():
+            log.warning("already stopping; signal ignored", signal=name)
+            return
+        self.request_stop(f"{name} received")
+
+    def _on_sighup(self) -> None:
+        log.info("SIGHUP ignored: the config is read at start; restart trackd to reload it")
+
+    async def _start(self) -> None:
+        config = self.config
+        self.context = PluginContext(config, self.host.primitives(), spawn=self.tasks.spawn, emit=self._emit)
+        self.notifier.status("starting")
+        self.parts = await build_parts(config, self.host, self.context)
+        self._open_sinks()
+        self.controller = Controller(
+            config, self.context.primitives, self.parts.mission, self.parts.policies, self.parts.teleop, emit=self._emit
+        )
+        self.worker = PolicyWorker()
+        now = self.clock()
+        rates = {"imu": config.imu.rate_hz, "sonar": config.sonar.rate_hz, "tick": config.tick.rate_hz, "watchdog": config.watchdog.rate_hz}
+        self.keepers = {name: RateKeeper(name, hz, now) for name, hz in rates.items()}
+        self.tasks.spawn("link", self.parts.link.run(self))
+        if self.parts.teleop is not None:
+            self.tasks.spawn("teleop", self.parts.teleop.run())
+        for name, sink in self.parts.sinks:
+            self.tasks.spawn(f"sink:{name}", sink.run())
+        self.tasks.spawn("imu", self._every(self.keepers["imu"], self._drain_imu))
+        self.tasks.spawn("sonar", self._every(self.keepers["sonar"], self._drain_sonar))
+        self.tasks.spawn("tick", self._every(self.keepers["tick"], self._policy_tick))
+        self.tasks.spawn("watchdog", self._every(self.keepers["watchdog"], self._watchdog))
+        if self.control_enabled:
+            await self._start_control_server()
+        # Everything long-lived exists now: keep the collector from ever walking it (a full
+        # collection over torch-sized heaps took 64–214 ms here, longer than a tick).
+        gc.collect()
+        gc.freeze()
+
+    async def _start_control_server(self) -> None:
+        try:
+            from trackd.runtime.control_server import ControlServer
+        except ImportError:  # pragma: no cover - the control server ships with the package
+            log.warning("no control server in this build; trackctl cannot reach this daemon")
+            return
+        os.makedirs(os.path.dirname(os.path.abspath(self.config.control.socket)), exist_ok=True)
+        server = ControlServer(self, self.config.control)
+        try:
+            await server.start()
+        except OSError as exc:
+            raise TrackdError(
+                f"control socket {self.config.control.socket}: {exc.strerror or exc}; "
+                "check [control] socket and the runtime directory"
+            ) from None
+        self._control_server = server
+
+    def _open_sinks(self) -> None:
+        assert self.parts is not None
+        try:
+            from trackd.log.header import make_header
+
+            header = make_header(self.config, primitives=self.host.primitives().fingerprint())
+        except ImportError:  # pragma: no cover
+            header = {"config": self.config.to_dict()}
+        for name, sink in self.parts.sinks:
+            sink.open(header)
+
+    # -- the link's sample sink (called on the loop by the link's reader) ---------------------
+
+    def on_imu(self, sample: ImuSample) -> None:
+        self._imu_inbox.append(sample)
+
+    def on_sonar(self, sample: SonarSample) -> None:
+        self._sonar_inbox.append(sample)
+
+    def on_link_state(self, state: LinkState, reason: str) -> None:
+        if self.controller is not None:
+            self.controller.on_link_state(state, reason)
+        log.info("link", state=state.value, reason=reason)
+
+    # -- fixed-rate tasks ----------------------------------------------------------------------
+
+    async def _every(self, keeper: RateKeeper, work: Callable[[float], Any]) -> None:
+        clock = self.clock
+        while True:
+            await asyncio.sleep(keeper.delay(clock()))
+            now = clock()
+            keeper.wake(now)
+            result = work(now)
+            if asyncio.iscoroutine(result):
+                await result
+            keeper.done(clock())
+
+    def _drain_imu(self, now: float) -> None:
+        assert self.controller is not None
+        inbox, on_imu = self._imu_inbox, self.controller.on_imu
+        while inbox:
+            on_imu(inbox.popleft())
+
+    def _drain_sonar(self, now: float) -> None:
+        assert self.controller is not None
+        inbox, on_sonar = self._sonar_inbox, self.controller.on_sonar
+        while inbox:
+            on_sonar(inbox.popleft())
+
+    async def _policy_tick(self, now: float) -> None:
+        controller, worker = self.controller, self.worker
+        assert controller is not None and worker is not None
+        wd = self.config.watchdog
+        request = controller.begin_tick(now)
+        proposed, error, hung, latency_ms = None, None, False, 0.0
+        if worker.busy_since is not None:
+            # The previous call never returned: no new call (policies are not re-entrant).
+            latency_ms = (time.perf_counter() - worker.busy_since) * 1000.0
+            hung = latency_ms >= wd.hang_timeout_s * 1000.0
+        elif request.policy is not None:
+            start = time.perf_counter()
+            future = worker.submit(request.policy.step, request.array())
+            future.add_done_callback(_consume)
+            try:
+                proposed = await asyncio.wait_for(asyncio.shield(future), wd.tick_budget / self.config.tick.rate_hz)
+            except asyncio.TimeoutError:
+                pass  # latency above the budget: the controller records an overrun and stops
+            except Exception as exc:
+                error = f"{type(exc).__name__}: {exc}"
+            latency_ms = (time.perf_counter() - start) * 1000.0
+            self._latency.append(latency_ms)
+        tick = controller.finish_tick(now, request, proposed, latency_ms, error=error, hung=hung)
+        self._apply(tick)
+
+    def _apply(self, tick: Tick) -> None:
+        assert self.controller is not None and self.parts is not None
+        act = self.controller.actuation(tick)
+        link = self.parts.link
+        link.send_motors(float(act.v_left), float(act.v_right))
+        if act.arm is not None:
+            link.send_arm(act.arm)
+        if act.stop and not self._in_stop:
+            # Entering a stop: also the MCU's own safe-stop command (motors 0, arm hold, acked).
+            self.tasks.spawn("safe-stop", link.safe_stop(self.config.daemon.safe_stop_timeout_s))
+        self._in_stop = act.stop
+        self.result.sources[tick.source] = self.result.sources.get(tick.source, 0) + 1
+        if not self.ready.is_set() and self.controller.link_state == LinkState.UP:
+            self.result.ready_after_s = self.clock() - self.result.started
+            self.ready.set()
+            self.notifier.ready(self._status_text())
+            log.info("ready", after_s=round(self.result.ready_after_s, 3))
+
+    def _watchdog(self, now: float) -> None:
+        """Heartbeats of the loops themselves: the tick task stalled means no safe stop could
+        come from it, so this task stops the motors directly."""
+        assert self.controller is not None and self.parts is not None
+        stalled = [
+            name
+            for name in ("imu", "sonar", "tick")
+            if now - max(self.keepers[name].last_wake, self.keepers[name].start) > 3 * self.keepers[name].period
+        ]
+        if "tick" in stalled:
+            self.parts.link.send_motors(0.0, 0.0)
+        worker_hung = self.worker is not None and self.worker.busy_since is not None and (
+            time.perf_counter() - self.worker.busy_since > self.config.watchdog.hang_timeout_s
+        )
+        # WATCHDOG=1 says "this process works": faults the daemon handles itself (a stale
+        # sensor, the link down) keep it; stalled loops or a hung plugin call end it, so
+        # systemd restarts a daemon that can no longer act.
+        if self.ready.is_set() and not stalled and not worker_hung:
+            self.notifier.watchdog()
+        text = self._status_text()
+        if text != self._status_line:
+            self._status_line = text
+            self.notifier.status(text)
+        if self.stop_when_done:
+            world = self.context.shared.get("sim.world") if self.context else None
+            outcome = getattr(world, "outcome", None)
+            if outcome is not None:
+                self.result.outcome = outcome
+                self.request_stop(f"course ended: {outcome}")
+
+    def _status_text(self) -> str:
+        c = self.controller
+        if c is None:
+            return "starting"
+        faults = ",".join(c.watchdog.active) or "healthy"
+        estop = " E-STOP" if c.arbiter.estopped else ""
+        return f"{c.mode} link={c.link_state.value} {faults}{estop}"
+
+    # -- records -------------------------------------------------------------------------------
+
+    def _emit(self, record: Record) -> None:
+        if isinstance(record, Event):
+            self.events.append(record)
+        if self.parts is None:
+            return
+        for _name, sink in self.parts.sinks:
+            try:
+                sink.write(record)
+            except Exception:  # a sink must never break the tick; counted and shown in status
+                self._sink_errors += 1
+
+    def _on_task_crash(self, name: str, exc: BaseException) -> None:
+        if self.parts is not None:
+            self.parts.link.send_motors(0.0, 0.0)
+        if name == "safe-stop":
+            return  # the stop itself failed: logged; the motors were zeroed above
+        self._emit(Event(self.clock(), "task-crash", f"{name}: {type(exc).__name__}: {exc}", {"task": name}))
+        self.request_stop(f"task {name} crashed: {type(exc).__name__}: {exc}")
+
+    # -- shutdown ------------------------------------------------------------------------------
+
+    async def _stage(self, name: str, coro: Any, timeout_s: float) -> Any:
+        start = time.perf_counter()
+        try:
+            value = await asyncio.wait_for(coro, timeout_s)
+            ok, detail = True, ""
+        except asyncio.TimeoutError:
+            value, ok, detail = None, False, f"timed out after {timeout_s:g} s"
+        except Exception as exc:
+            value, ok, detail = None, False, f"{type(exc).__name__}: {exc}"
+        if isinstance(value, list) and value:
+            ok, detail = False, "still running: " + ", ".join(value)
+        self.result.stages.append(Stage(name, ok, time.perf_counter() - start, detail))
+        (log.info if ok else log.warning)("shutdown stage", stage=name, ok=ok, detail=detail)
+        return value
+
+    async def _shutdown(self) -> None:
+        if self._stopping:
+            return
+        self._stopping = True
+        stage_s = self.config.daemon.shutdown_stage_s
+        self.notifier.stopping(f"stopping: {self.result.reason or 'start-up failed'}")
+        # 1. No more decisions, then the MCU's acknowledged safe stop (the link must still run).
+        await self._stage("halt loops", self.tasks.cancel(set(LOOP_TASKS), stage_s), stage_s + 0.5)
+        if self.parts is not None:
+            link = self.parts.link
+            link.send_motors(0.0, 0.0)
+            timeout = self.config.daemon.safe_stop_timeout_s
+            acked = await self._stage("safe stop", link.safe_stop(timeout), max(stage_s, timeout + 0.5))
+            self.result.safe_stop_acked = bool(acked)
+        # 2. Everything else: control socket, link reader, plugins' tasks.
+        self.tasks.closing = True
+        if self._control_server is not None:
+            await self._stage("control socket", self._control_server.close(), stage_s)
+        await self._stage("cancel tasks", self.tasks.cancel(None, stage_s), stage_s + 0.5)
+        self._finish_result()
+        # 3. Flush and close the logs, then the link.
+        if self.parts is not None:
+            for name, sink in self.parts.sinks:
+                self._emit(Event(self.clock(), "shutdown", self.result.reason, {"ticks": self.result.ticks}))
+                await self._stage(f"sink {name}", sink.close(), stage_s)
+                path = _sink_path(sink)
+                self.result.log_paths.extend(p for p in path if p not in self.result.log_paths)
+            await self._stage("close link", self.parts.link.close(), stage_s)
+        if self.worker is not None:
+            self.worker.close()
+        self.notifier.close()
+        gc.unfreeze()
+
+    def _finish_result(self) -> None:
+        r = self.result
+        r.duration_s = self.clock() - r.started
+        r.tasks = {name: keeper.stats() for name, keeper in self.keepers.items()}
+        r.crashes = list(self.tasks.crashes)
+        if self.controller is not None:
+            r.ticks = self.controller.tick_count
+            r.faults = dict(self.controller.watchdog.trips)
+        if r.outcome is None and self.context is not None:
+            r.outcome = getattr(self.context.shared.get("sim.world"), "outcome", None)
+
+
+def _consume(future: asyncio.Future[Any]) -> None:
+    if not future.cancelled():
+        future.exception()  # a late result or error of an abandoned call: read, so never "unretrieved"
+
+
+def _sink_path(sink: Any) -> list[str]:
+    paths = [str(p) for p in getattr(sink, "paths", []) or []]
+    if not paths:
+        try:
+            path = sink.stats().get("path")
+        except Exception:
+            path = None
+        if path:
+            paths.append(str(path))
+    return paths
+
