@@ -50,3 +50,43 @@ def _same_value(x, y) -> bool:
     if isinstance(x, list) and isinstance(y, list):
         return len(x) == len(y) and all(_same_value(p, q) for p, q in zip(x, y))
     return x == y and type(x) is type(y)
+
+
+def a_demo_run(seconds: float = 30.0) -> list:
+    """A synthetic delivery run with the shapes of the paper's figure: an obstacle (pitch bump), a
+    topple to the left (roll) and its recovery, a drive to the wall (distance falls), delivery in
+    manipulation mode; an operator corrects the policy now and then; the sonar drops an echo."""
+    records: list = [Event(0.0, "mode", "mobility", {"mode": "mobility"})]
+    n_ticks = int(seconds * 10)
+    mode = "mobility"
+    for i in range(n_ticks):
+        t = i * 0.1
+        pitch = 25.0 * math.exp(-((t - 6.0) / 0.8) ** 2) - 20.0 * math.exp(-((t - 7.2) / 0.5) ** 2)
+        roll = -55.0 * math.exp(-((t - 12.0) / 1.0) ** 2)
+        yaw = 8.0 * math.sin(t / 4.0) + (15.0 if 15 < t < 17 else 0.0)
+        distance = max(8.0, 300.0 - 12.0 * t)
+        for k in range(3):
+            tk = t + k / 30
+            records.append(ImuSample(tk, int(tk * 1000), yaw + 0.3 * math.sin(40 * tk), pitch, roll))
+        for k in range(2):
+            tk = t + k / 20
+            records.append(SonarSample(tk, int(tk * 1000), math.nan if i % 37 == 5 else distance))
+        if mode == "mobility" and distance < 15.0:
+            mode = "manipulation"
+            records.append(Event(t, "mode", "manipulation: wall ahead", {"mode": mode}))
+        if mode == "manipulation":
+            proposed = applied = 40
+        elif 5.0 < t < 8.0:
+            proposed = applied = 14  # arm back, forward
+        elif 11.5 < t < 13.5:
+            proposed, applied = 5, 22  # the operator recovers left while the policy drives on
+        elif 15.0 < t < 16.0:
+            proposed = applied = 2  # forward, steering left
+        else:
+            proposed = applied = 5  # forward
+        source = "teleop" if applied != proposed else "policy"
+        records.append(Tick(t + 0.09, i, mode, [yaw, pitch, roll, distance], [0.01, 0.01, 0.01, 0.03],
+                            proposed, applied, source, 2.0 + (i % 5) * 0.1, []))
+        if i == 120:
+            records.append(Event(t, "mark", "topple", {}))
+    return records

@@ -1,0 +1,133 @@
+"""``trackd log info | cat | verify | export | plot``: read, check and draw frame logs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from trackd.errors import UsageError
+from trackd.records import RECORD_TYPES
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="log_command", metavar="ACTION", required=True)
+    info = sub.add_parser("info", help="duration, records per type, gaps and skipped bytes of each FILE")
+    info.add_argument("files", nargs="+", metavar="FILE")
+    info.add_argument("--json", action="store_true", help="one JSON object per file")
+
+    cat = sub.add_parser("cat", help="records as JSON lines (NaN as null), in file order")
+    cat.add_argument("files", nargs="+", metavar="FILE", help="one run's files, in order")
+    cat.add_argument("--type", action="append", default=[], metavar="TYPE",
+                     help=f"only these types ({', '.join(RECORD_TYPES)}); repeat or comma-separate")
+    cat.add_argument("--since", type=float, default=None, metavar="S", help="seconds after the first record")
+    cat.add_argument("--until", type=float, default=None, metavar="S", help="seconds after the first record")
+    cat.add_argument("--header", action="store_true", help="print the header first, as one JSON line")
+    cat.add_argument("--offsets", action="store_true", help="add each record's byte offset as \"_offset\"")
+
+    verify = sub.add_parser("verify", help="exit 1 if any FILE has bytes that could not be read")
+    verify.add_argument("files", nargs="+", metavar="FILE")
+
+    export = sub.add_parser("export", help="arrays for analysis (.npz; see docs/log-format.md)")
+    export.add_argument("files", nargs="+", metavar="FILE", help="one run's files, in order")
+    export.add_argument("-o", "--output", required=True, metavar="OUT.npz")
+
+    plot = sub.add_parser("plot", help="yaw, pitch, roll, distance with action shading; proposed vs applied")
+    plot.add_argument("files", nargs="+", metavar="FILE", help="one run's files, in order")
+    plot.add_argument("-o", "--output", required=True, metavar="OUT.png")
+    plot.add_argument("--title", default=None)
+
+
+def run(args: argparse.Namespace) -> int:
+    return {"info": run_info, "cat": run_cat, "verify": run_verify, "export": run_export, "plot": run_plot}[
+        args.log_command
+    ](args)
+
+
+def run_info(args: argparse.Namespace) -> int:
+    from trackd.log.summary import format_summary, summarise
+
+    for i, path in enumerate(args.files):
+        summary = summarise(path)
+        if args.json:
+            print(json.dumps(summary.to_dict(), sort_keys=True))
+        else:
+            print(("\n" if i else "") + format_summary(summary))
+    return 0
+
+
+def _types(requested: list[str]) -> set[str] | None:
+    names = {n.strip() for item in requested for n in item.split(",") if n.strip()}
+    unknown = names - set(RECORD_TYPES)
+    if unknown:
+        raise UsageError(f"--type {', '.join(sorted(unknown))}: unknown record type; known: {', '.join(RECORD_TYPES)}")
+    return names or None
+
+
+def run_cat(args: argparse.Namespace) -> int:
+    from trackd.log.format import json_safe
+    from trackd.log.reader import LogReader
+
+    types = _types(args.type)
+    if args.since is not None and args.until is not None and args.until < args.since:
+        raise UsageError(f"--until {args.until:g} is before --since {args.since:g}")
+    out = sys.stdout
+    origin: float | None = None
+    for i, path in enumerate(args.files):
+        reader = LogReader(path)
+        if args.header and i == 0:
+            out.write(json.dumps({"type": "header", **json_safe(reader.header)}) + "\n")
+        for offset, record in reader.entries():
+            if origin is None:
+                origin = record.t
+            rel = record.t - origin
+            if (args.since is not None and rel < args.since) or (args.until is not None and rel > args.until):
+                continue
+            if types is not None and record.TYPE not in types:
+                continue
+            line = {"type": record.TYPE, **json_safe(record.to_dict())}
+            if args.offsets:
+                line["_offset"] = offset
+                if len(args.files) > 1:
+                    line["_file"] = str(path)
+            out.write(json.dumps(line, ensure_ascii=False) + "\n")
+        for skip in reader.skipped:
+            print(f"trackd log cat: {path}: skipped {skip}", file=sys.stderr)
+    return 0
+
+
+def run_verify(args: argparse.Namespace) -> int:
+    from trackd.log.reader import LogReader
+
+    damaged = 0
+    for path in args.files:
+        reader = LogReader(path)
+        records = sum(1 for _ in reader)
+        if reader.skipped:
+            damaged += 1
+            print(f"{path}: DAMAGED: {records} records read, {reader.skipped_bytes} bytes skipped in {len(reader.skipped)} ranges")
+            for skip in reader.skipped:
+                print(f"  {skip}")
+        else:
+            print(f"{path}: ok: {records} records, {reader.size} bytes")
+    return 1 if damaged else 0
+
+
+def run_export(args: argparse.Namespace) -> int:
+    from trackd.log.export import export_npz
+
+    out = Path(args.output)
+    arrays = export_npz(args.files, out)
+    counts = {k.removesuffix("_t"): len(v) for k, v in arrays.items() if k.endswith("_t") and k.count("_") == 1}
+    print(f"{out}: {len(arrays)} arrays; " + ", ".join(f"{k} {n}" for k, n in counts.items()))
+    return 0
+
+
+def run_plot(args: argparse.Namespace) -> int:
+    from trackd.log.plot import plot_run
+
+    drawn = plot_run(args.files, args.output, title=args.title)
+    print(f"{args.output}: {drawn['ticks']} ticks, {drawn['imu']} IMU and {drawn['sonar']} sonar samples, "
+          f"{drawn['differ']} ticks where applied differs from proposed")
+    return 0

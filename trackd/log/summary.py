@@ -1,0 +1,145 @@
+"""What ``trackd log info`` says about a log: span, counts, rates, gaps and what was skipped."""
+
+from __future__ import annotations
+
+import statistics
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from trackd.log.reader import LogReader, SkippedRange
+from trackd.records import Event, ImuSample, SonarSample, Tick
+
+#: A gap is an interval this many times the type's median interval (and at least MIN_GAP_S).
+GAP_FACTOR = 3.0
+MIN_GAP_S = 0.2
+STREAMS = (ImuSample, SonarSample, Tick)
+
+
+@dataclass(frozen=True, slots=True)
+class Gap:
+    type: str
+    start: float  # seconds from the log's first record
+    end: float
+
+    @property
+    def length(self) -> float:
+        return self.end - self.start
+
+
+@dataclass
+class LogSummary:
+    path: str
+    size: int
+    header: dict[str, Any]
+    counts: dict[str, int]
+    first_t: float | None
+    last_t: float | None
+    median_interval_s: dict[str, float]
+    gaps: list[Gap]
+    missing_ticks: int
+    events: dict[str, int]
+    skipped: list[SkippedRange]
+    unknown_records: int
+    sources: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def duration_s(self) -> float:
+        return 0.0 if self.first_t is None or self.last_t is None else self.last_t - self.first_t
+
+    @property
+    def skipped_bytes(self) -> int:
+        return sum(s.size for s in self.skipped)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "path": self.path,
+            "bytes": self.size,
+            "format_version": self.header.get("format_version"),
+            "run_id": self.header.get("run_id"),
+            "segment": self.header.get("segment"),
+            "created_utc": (self.header.get("provenance") or {}).get("created_utc"),
+            "duration_s": round(self.duration_s, 6),
+            "counts": self.counts,
+            "median_interval_s": self.median_interval_s,
+            "gaps": [{"type": g.type, "start_s": round(g.start, 3), "end_s": round(g.end, 3)} for g in self.gaps],
+            "missing_ticks": self.missing_ticks,
+            "events": self.events,
+            "tick_sources": self.sources,
+            "skipped_bytes": self.skipped_bytes,
+            "skipped": [{"start": s.start, "end": s.end, "reason": s.reason} for s in self.skipped],
+            "unknown_records": self.unknown_records,
+        }
+
+
+def summarise(path: str | Path) -> LogSummary:
+    reader = LogReader(path)
+    times: dict[type, list[float]] = {cls: [] for cls in STREAMS}
+    counts: Counter[str] = Counter()
+    events: Counter[str] = Counter()
+    sources: Counter[str] = Counter()
+    tick_numbers: list[int] = []
+    first = last = None
+    for record in reader:
+        counts[record.TYPE] += 1
+        t = record.t
+        first = t if first is None or t < first else first
+        last = t if last is None or t > last else last
+        if isinstance(record, Event):
+            events[record.kind] += 1
+            continue
+        times[type(record)].append(t)
+        if isinstance(record, Tick):
+            tick_numbers.append(record.tick)
+            sources[record.source] += 1
+    medians: dict[str, float] = {}
+    gaps: list[Gap] = []
+    origin = first or 0.0
+    for cls, ts in times.items():
+        if len(ts) < 2:
+            continue
+        intervals = [b - a for a, b in zip(ts, ts[1:])]
+        median = statistics.median(intervals)
+        medians[cls.TYPE] = median
+        limit = max(GAP_FACTOR * median, MIN_GAP_S)
+        gaps += [Gap(cls.TYPE, a - origin, b - origin) for a, b in zip(ts, ts[1:]) if b - a > limit]
+    missing = sum(max(0, b - a - 1) for a, b in zip(tick_numbers, tick_numbers[1:]))
+    return LogSummary(
+        path=str(path), size=reader.size, header=reader.header,
+        counts={name: counts.get(name, 0) for name in ("imu", "sonar", "tick", "event")},
+        first_t=first, last_t=last, median_interval_s=medians, gaps=sorted(gaps, key=lambda g: g.start),
+        missing_ticks=missing, events=dict(events), skipped=list(reader.skipped),
+        unknown_records=reader.unknown_records, sources=dict(sources),
+    )
+
+
+def format_summary(s: LogSummary, max_gaps: int = 10) -> str:
+    h = s.header
+    lines = [f"{s.path}: {s.size} bytes, format {h.get('format_version', '?')}, "
+             f"run {h.get('run_id', '?')} segment {h.get('segment', '?')}"]
+    created = (h.get("provenance") or {}).get("created_utc")
+    if created:
+        lines.append(f"  created   {created} on {(h.get('provenance') or {}).get('host', '?')}")
+    lines.append(f"  duration  {s.duration_s:.3f} s")
+    for name, n in s.counts.items():
+        median = s.median_interval_s.get(name)
+        rate = f"  ({1 / median:.1f} Hz median)" if median else ""
+        lines.append(f"  {name:<9} {n}{rate}")
+    if s.sources:
+        lines.append("  sources   " + ", ".join(f"{k} {v}" for k, v in sorted(s.sources.items())))
+    if s.events:
+        lines.append("  events    " + ", ".join(f"{k} {v}" for k, v in sorted(s.events.items())))
+    if s.missing_ticks:
+        lines.append(f"  missing   {s.missing_ticks} tick numbers")
+    lines.append(f"  gaps      {len(s.gaps)}")
+    for gap in s.gaps[:max_gaps]:
+        lines.append(f"    {gap.type:<6} {gap.start:9.3f} s .. {gap.end:9.3f} s  ({gap.length:.3f} s)")
+    if len(s.gaps) > max_gaps:
+        lines.append(f"    ... {len(s.gaps) - max_gaps} more")
+    lines.append(f"  skipped   {s.skipped_bytes} bytes in {len(s.skipped)} ranges")
+    for skip in s.skipped:
+        lines.append(f"    {skip}")
+    if s.unknown_records:
+        lines.append(f"  unknown   {s.unknown_records} records of types this version does not know")
+    return "\n".join(lines)
