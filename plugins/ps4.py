@@ -45,6 +45,8 @@ PS4_NAMES = {
 }
 #: Stick range when the device does not say (hid-playstation: 0..255, centre 128).
 DEFAULT_AXIS_RANGE = (0, 255)
+#: How long an e-stop press keeps being reported (several policy ticks; the daemon latches it).
+ESTOP_REPORT_S = 0.5
 
 
 @dataclass
@@ -151,7 +153,9 @@ class PadState:
     #: Set at the SYN_REPORT after a SYN_DROPPED: the reader should :meth:`sync` now.
     needs_sync: bool = False
     _pending: list[tuple[int, int, int]] = field(default_factory=list)
-    _estop_unreported: bool = False
+    #: An e-stop press is reported until this time, so a tap shorter than a tick still counts
+    #: and an extra poll (a status query) cannot swallow it.
+    _estop_until: float = float("-inf")
 
     # -- inputs ----------------------------------------------------------------------------
 
@@ -209,7 +213,7 @@ class PadState:
             return
         if value:  # 1 press, 2 autorepeat
             if code not in self.keys and code in self.mapping.estop:
-                self._estop_unreported = True  # a tap shorter than a tick still counts
+                self._estop_until = self.last_event + ESTOP_REPORT_S
             self.keys.add(code)
             if code in self.mapping.arm and self.mapping.arm_latch:
                 self.arm_index = self.mapping.arm[code]
@@ -245,8 +249,7 @@ class PadState:
 
     def command(self, now: float) -> TeleopCommand | None:
         """What the pad says now; None when it is absent, silent or out of sync."""
-        estop = self._estop_unreported or bool(self.keys & self.mapping.estop)
-        self._estop_unreported = False
+        estop = now <= self._estop_until or bool(self.keys & self.mapping.estop)
         released = not self.connected or not self.in_sync or now - self.last_event > self.mapping.silence_s
         if released:
             # An e-stop pressed just before the pad went away is still an e-stop.

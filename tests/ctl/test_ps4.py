@@ -119,7 +119,8 @@ def test_unplug_releases_keeps_the_estop_tap_and_replug_recovers() -> None:
     # The PS tap lasted 10 ms, between two polls; the cable goes at 0.33.
     after = replay.at(0.4)
     assert after is not None and after.estop and not after.deadman
-    assert replay.at(0.5) is None  # reported once; now just gone
+    assert replay.at(0.4).estop  # a second poll (a status query) does not swallow it
+    assert replay.at(0.9) is None  # reported for ESTOP_REPORT_S; now just gone
     assert replay.at(2.0) is None
     back = replay.at(2.55)
     assert back is not None and not back.deadman and back.action == STOP  # nothing carried over
