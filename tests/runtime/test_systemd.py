@@ -1,0 +1,67 @@
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+UNIT = ROOT / "systemd" / "trackd.service"
+
+
+def unit_lines():
+    return [line.strip() for line in UNIT.read_text().splitlines() if line.strip() and not line.startswith("#")]
+
+
+def directives():
+    found = {}
+    for line in unit_lines():
+        if "=" in line and not line.startswith("["):
+            key, value = line.split("=", 1)
+            found.setdefault(key, []).append(value)
+    return found
+
+
+def test_unit_has_the_promised_settings():
+    d = directives()
+    expect = {
+        "Type": ["notify"],
+        "Restart": ["on-failure"],
+        "User": ["trackd"],
+        "SupplementaryGroups": ["dialout input"],
+        "RuntimeDirectory": ["trackd"],
+        "StateDirectory": ["trackd"],
+        "ProtectSystem": ["strict"],
+        "NoNewPrivileges": ["yes"],
+        "DevicePolicy": ["closed"],
+    }
+    for key, value in expect.items():
+        assert d.get(key) == value, key
+    assert int(d["WatchdogSec"][0]) > 0
+    allowed = " ".join(d["DeviceAllow"])
+    assert "rfcomm" in allowed and "input" in allowed
+    assert "DynamicUser" not in d  # a static user: logs in StateDirectory keep their owner
+    assert d["ExecStart"][0].split()[1:3] == ["run", "--config"]
+
+
+def test_sysusers_and_tmpfiles_declare_the_user_and_directories():
+    sysusers = (ROOT / "systemd" / "trackd.sysusers").read_text()
+    rows = [line.split() for line in sysusers.splitlines() if line.strip() and not line.startswith("#")]
+    assert ["u", "trackd"] == rows[0][:2]
+    assert {("m", "trackd", "dialout"), ("m", "trackd", "input")} <= {tuple(r[:3]) for r in rows}
+    tmpfiles = (ROOT / "systemd" / "trackd.tmpfiles").read_text()
+    paths = {line.split()[1] for line in tmpfiles.splitlines() if line.strip() and not line.startswith("#")}
+    assert {"/run/trackd", "/var/lib/trackd"} <= paths
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
+def test_systemd_analyze_verify_accepts_the_unit(tmp_path):
+    # The unit names the installed binary; point it at this checkout's so verify can check it.
+    trackd = Path(sys.executable).with_name("trackd")
+    unit = tmp_path / "trackd.service"
+    unit.write_text(UNIT.read_text().replace("/usr/local/bin/trackd", str(trackd)))
+    proc = subprocess.run(
+        ["systemd-analyze", "verify", "--man=no", str(unit)], capture_output=True, text=True, timeout=60
+    )
+    problems = [line for line in (proc.stdout + proc.stderr).splitlines() if "trackd.service" in line]
+    assert proc.returncode == 0 and not problems, proc.stdout + proc.stderr

@@ -1,0 +1,49 @@
+"""``trackd run``: the daemon. Under systemd it is ``Type=notify``; by hand it runs until Ctrl-C."""
+
+from __future__ import annotations
+
+import argparse
+
+COMMAND = "run"
+HELP = "run the daemon: drive the robot (or the simulator) from the configured policies"
+
+#: A demo that has not finished by then has failed; the paper's course takes about a minute.
+DEMO_LIMIT_S = 180.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", required=True, metavar="FILE", help="the config file (etc/trackd-sim.toml, etc/trackd.toml)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    parser.add_argument(
+        "--demo",
+        action="store_true",
+        help=f"stop when the simulated course ends (at most {DEMO_LIMIT_S:g} s unless --duration) and print a summary",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from trackd.config import load_config
+    from trackd.errors import ConfigErrors, UsageError
+    from trackd.logsetup import configure_logging
+    from trackd.plugins import get_host
+    from trackd.runtime.daemon import Daemon
+    from trackd.runtime.summary import summary_lines
+
+    if args.duration is not None and not args.duration > 0:
+        raise UsageError(f"--duration must be a positive number of seconds, got {args.duration:g}")
+    try:
+        first = load_config(args.config)
+        host = get_host(first.plugins.allow, first.plugins.deny)
+    except ConfigErrors:
+        host = get_host()
+    config = load_config(args.config, host)
+    configure_logging(args.log_level or config.daemon.log_level)
+    duration = args.duration if args.duration is not None else (DEMO_LIMIT_S if args.demo else None)
+    daemon = Daemon(config, host, duration_s=duration, stop_when_done=args.demo)
+    result = asyncio.run(daemon.run())
+    if args.demo:
+        print("\n".join(summary_lines(result)))
+        return 0 if result.outcome == "delivered" else 1
+    return 0 if not result.crashes else 1
