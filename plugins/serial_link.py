@@ -1,1 +1,260 @@
-"""Placeholder; filled in by its issue."""
+"""Transport "serial": the MCU over a serial device (HC-05 Bluetooth, /dev/rfcomm0), docs/protocol.md.
+
+A thin asyncio shell around :class:`trackd.mcu.session.LinkSession`, which decides everything:
+this module opens the port (pyserial-asyncio), feeds it bytes and the clock, writes what it
+returns, and reopens the port with backoff after a loss.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from trackd import hookimpl
+from trackd.interfaces import LinkState
+from trackd.settings import setting
+
+if TYPE_CHECKING:
+    from trackd.interfaces import PluginContext, SampleSink
+    from trackd.mcu.session import LinkSession
+    from trackd.records import Event
+
+BAUD_RATES = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600)
+
+
+@dataclass
+class SerialOptions:
+    device: str = setting("/dev/rfcomm0", doc="serial device of the MCU")
+    baud: int = setting(115200, choices=BAUD_RATES)
+    #: The link is down after this many IMU periods without a valid frame.
+    silence_periods: float = setting(3.0, gt=0, le=1000)
+    handshake_timeout_s: float = setting(2.0, gt=0, le=60)
+    reconnect_initial_s: float = setting(0.1, gt=0, le=60)
+    reconnect_max_s: float = setting(2.0, gt=0, le=600)
+    #: How often timeouts and resends are checked.
+    poll_s: float = setting(0.01, gt=0, le=1)
+
+    def check(self) -> list[tuple[str, str]]:
+        if self.reconnect_initial_s > self.reconnect_max_s:
+            return [("reconnect_initial_s", f"must not exceed reconnect_max_s ({self.reconnect_max_s:g})")]
+        if not self.device:
+            return [("device", "must name a serial device, e.g. /dev/rfcomm0")]
+        return []
+
+
+class _Port(asyncio.Protocol):
+    def __init__(self, link: SerialLink) -> None:
+        self.link = link
+
+    def data_received(self, data: bytes) -> None:
+        self.link._on_data(data)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.link._on_lost(exc)
+
+
+class SerialLink:
+    """Implements :class:`trackd.interfaces.Link` over a serial device."""
+
+    def __init__(
+        self,
+        options: SerialOptions | None = None,
+        *,
+        emit: Callable[[Event], None] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        from trackd.mcu.session import LinkSession
+
+        self.options = options or SerialOptions()
+        self._emit = emit
+        self._clock = clock
+        self.session: LinkSession = LinkSession(
+            silence_periods=self.options.silence_periods, handshake_timeout_s=self.options.handshake_timeout_s
+        )
+        self._sink: SampleSink | None = None
+        self._transport: asyncio.BaseTransport | None = None
+        self._lost: asyncio.Event | None = None
+        self._acked: asyncio.Event | None = None
+        self._closed = False
+        self._errors = {"open_failures": 0, "sink_errors": 0}
+
+    # -- Link ------------------------------------------------------------------------------------
+
+    @property
+    def state(self) -> LinkState:
+        return self.session.state
+
+    def counters(self) -> Mapping[str, int]:
+        return {**self.session.all_counters(), **self._errors}
+
+    def status(self) -> dict[str, Any]:
+        """For ``trackctl status``: state, reason, what the MCU said, counters."""
+        return {"state": self.state.value, "reason": self.session.reason, "device": self.options.device,
+                "mcu": dict(self.session.mcu), "counters": dict(self.counters())}
+
+    def send_motors(self, v_left: float, v_right: float) -> None:
+        self._write(self.session.motors(v_left, v_right))
+
+    def send_arm(self, primitive_index: int) -> None:
+        self._write(self.session.arm(primitive_index))
+
+    async def safe_stop(self, timeout_s: float) -> bool:
+        """Motors 0, arm hold; True once the MCU acknowledged within ``timeout_s``."""
+        deadline = self._clock() + timeout_s
+        token, data = self.session.begin_safe_stop(self._clock())
+        self._write(data)
+        if self._acked is None:
+            self._acked = asyncio.Event()
+        while not self.session.safe_stop_acked(token):
+            remaining = deadline - self._clock()
+            if remaining <= 0:
+                return False
+            self._acked.clear()
+            with contextlib.suppress(TimeoutError):
+                # Resends happen in run(); wake on any acknowledgement, or poll when none comes.
+                await asyncio.wait_for(self._acked.wait(), min(remaining, self.options.poll_s * 5))
+        return True
+
+    async def run(self, sink: SampleSink) -> None:
+        import serial
+        import serial_asyncio
+
+        loop = asyncio.get_running_loop()
+        self._sink = sink
+        if self._acked is None:
+            self._acked = asyncio.Event()
+        backoff = self.options.reconnect_initial_s
+        device = self.options.device
+        try:
+            while not self._closed:
+                self.session.connecting(f"opening {device}")
+                self._report()
+                try:
+                    transport, _ = await serial_asyncio.create_serial_connection(
+                        loop, lambda: _Port(self), url=device, baudrate=self.options.baud
+                    )
+                except (serial.SerialException, OSError, ValueError) as exc:
+                    self._errors["open_failures"] += 1
+                    self.session.lost(f"cannot open {device}: {_why(exc)}")
+                    self._report()
+                    await asyncio.sleep(backoff)
+                    backoff = min(backoff * 2, self.options.reconnect_max_s)
+                    continue
+                if await self._serve(transport):
+                    backoff = self.options.reconnect_initial_s
+                else:
+                    backoff = min(backoff * 2, self.options.reconnect_max_s)
+                await asyncio.sleep(backoff)
+        finally:
+            self._drop_transport()
+            self.session.lost("link closed")
+            self._report()
+
+    async def close(self) -> None:
+        self._closed = True
+        # Best effort on the way out: the MCU's dead-man would stop the tracks anyway.
+        self._write(self.session.motors(0.0, 0.0))
+        self._drop_transport()
+
+    # -- internals -------------------------------------------------------------------------------
+
+    async def _serve(self, transport: asyncio.BaseTransport) -> bool:
+        """One connection, until it is lost or the session gives up. True if it came up."""
+        self._transport = transport
+        self._lost = asyncio.Event()
+        serial_port = getattr(transport, "serial", None)
+        with contextlib.suppress(Exception):
+            serial_port.reset_input_buffer()  # type: ignore[union-attr]  # stale bytes of an old session
+        handshakes = self.session.counters["handshakes"]
+        self._write(self.session.connected(self._clock()))
+        self._report()
+        try:
+            while self.session.state in (LinkState.HANDSHAKING, LinkState.UP):
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._lost.wait(), self.options.poll_s)
+                if self._lost.is_set():
+                    break
+                self._write(self.session.poll(self._clock()))
+                self._report()
+        finally:
+            self._drop_transport()
+        return self.session.counters["handshakes"] > handshakes
+
+    def _on_data(self, data: bytes) -> None:
+        samples = self.session.receive(data, self._clock())
+        sink = self._sink
+        if sink is not None:
+            for sample in samples:
+                try:
+                    if sample.TYPE == "imu":
+                        sink.on_imu(sample)  # type: ignore[arg-type]
+                    else:
+                        sink.on_sonar(sample)  # type: ignore[arg-type]
+                except Exception:  # a sink's bug must not take the link down with it
+                    self._errors["sink_errors"] += 1
+                    _log().exception("link sink failed", sample=sample.TYPE)
+        if self._acked is not None and self.session.counters["safe_stops_acked"]:
+            self._acked.set()
+        self._report()
+
+    def _on_lost(self, exc: Exception | None) -> None:
+        if self._lost is not None:
+            self._lost.set()
+        if self._transport is not None and not self._closed:  # None: we closed it ourselves
+            self.session.lost(f"device lost: {_why(exc)}" if exc else "device closed")
+            self._report()
+
+    def _write(self, data: bytes) -> None:
+        transport = self._transport
+        if data and transport is not None and not transport.is_closing():
+            transport.write(data)  # type: ignore[attr-defined]
+
+    def _drop_transport(self) -> None:
+        transport, self._transport = self._transport, None
+        if transport is not None:
+            transport.close()
+
+    def _report(self) -> None:
+        transitions, self.session.transitions = self.session.transitions, []
+        faults, self.session.faults = self.session.faults, []
+        for state, reason in transitions:
+            _log().info("link state", state=state.value, reason=reason)
+            if self._sink is not None:
+                try:
+                    self._sink.on_link_state(state, reason)
+                except Exception:
+                    self._errors["sink_errors"] += 1
+                    _log().exception("link sink failed on a state change")
+        for fault in faults:
+            _log().warning("mcu fault", fault=fault.name, detail=fault.detail)
+            if self._emit is not None:
+                from trackd.records import Event
+
+                self._emit(Event(fault.t, "mcu-fault", fault.name, {"code": fault.code, "detail": fault.detail}))
+
+
+def _why(exc: BaseException | None) -> str:
+    if exc is None:
+        return "closed"
+    text = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
+    return text.splitlines()[0]
+
+
+def _log() -> Any:
+    from trackd.logsetup import get_logger
+
+    return get_logger("trackd.link")
+
+
+def make_serial_link(options: SerialOptions | None, context: PluginContext) -> SerialLink:
+    return SerialLink(options, emit=context.emit)
+
+
+@hookimpl
+def trackd_register_transports(register: Callable[..., None]) -> None:
+    register("serial", make_serial_link, options=SerialOptions,
+             description="MCU over a serial device (HC-05 Bluetooth: /dev/rfcomm0), docs/protocol.md")

@@ -87,7 +87,7 @@ class LinkSession:
 
     def lost(self, reason: str) -> None:
         """The device went away (read error, port closed under us)."""
-        if self.state is not LinkState.DOWN:
+        if self.state in (LinkState.HANDSHAKING, LinkState.UP):
             self.counters["device_losses"] += 1
         self._set(LinkState.DOWN, reason)
 

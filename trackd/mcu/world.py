@@ -44,3 +44,21 @@ class StationaryWorld:
 
     def read_sonar(self) -> float:
         return self.distance_cm if not math.isnan(self.distance_cm) else math.nan
+
+
+#: The course name that asks for :class:`StationaryWorld` instead of the simulator.
+STATIONARY = "stationary"
+
+
+def make_world(course: str = "paper-demo", seed: int = 0, primitives: object | None = None) -> object:
+    """The simulator's world on ``course`` (``trackd.sim.build_world``); ``"stationary"`` — or a
+    tree without the simulator — gives a :class:`StationaryWorld`."""
+    if course == STATIONARY:
+        return StationaryWorld()
+    try:
+        from trackd.sim import build_world
+    except ImportError:
+        return StationaryWorld()
+    if primitives is not None:
+        return build_world(course, seed, primitives=primitives)  # type: ignore[arg-type]
+    return build_world(course, seed)
