@@ -254,3 +254,31 @@ async def test_control_target_surface(tmp_path, host, fake):
     finally:
         daemon.request_stop("test")
         await asyncio.wait_for(task, 10)
+
+
+async def test_trackctl_reaches_the_daemon_over_its_socket(tmp_path, host, fake):
+    from trackd.ctl.client import ControlClient
+
+    sock = tmp_path / "run" / "ctl.sock"
+    config = make_config(tmp_path, control={"socket": str(sock), "group": ""})
+    daemon = Daemon(config, host, install_signals=False)
+    task = asyncio.create_task(daemon.run())
+    try:
+        while not (daemon.ready.is_set() and fake.link.moving):
+            await asyncio.sleep(0.02)
+
+        def operator():
+            with ControlClient(str(sock)) as client:
+                status = client.request("status")
+                client.request("estop", {"reason": "from trackctl"})
+                return status
+
+        status = await asyncio.to_thread(operator)
+        assert status["link"]["state"] == "up" and status["mission_mode"] == "mobility"
+        while fake.link.moving:
+            await asyncio.sleep(0.02)
+        assert daemon.controller.arbiter.estop_reason == "from trackctl"
+    finally:
+        daemon.request_stop("test")
+        await asyncio.wait_for(task, 10)
+    assert not sock.exists()
