@@ -63,7 +63,8 @@ def _column(np: Any, values: list[Any]) -> Any:
     if all(isinstance(v, str) for v in present):
         return np.array(["" if v is None else v for v in values], dtype=str)
     if all(isinstance(v, list) for v in present):
-        if all(all(_is_number(x) for x in v) for v in present) and len({len(v) for v in present}) == 1:
+        widths = {len(v) for v in present}
+        if all(all(_is_number(x) for x in v) for v in present) and len(widths) == 1 and widths != {0}:
             width = len(present[0])
             rows = [[np.nan] * width if v is None else v for v in values]
             return np.array(rows, dtype=np.float64).reshape(len(values), width)

@@ -48,6 +48,14 @@ class MsgpackLogOptions:
     retry_s: float = setting(5.0, gt=0, le=3600)
 
 
+def _say(level: str, message: str, **fields: Any) -> None:
+    """Log to the daemon's log; a broken log stream must not stop the frame log."""
+    try:
+        getattr(log, level)(message, **fields)
+    except Exception:
+        pass
+
+
 @dataclass(frozen=True, slots=True)
 class Notice:
     kind: str
@@ -233,7 +241,7 @@ class MsgpackLogSink:
             return
         if self.error is not None:
             self._notices.append(Notice("log-recovered", f"frame log writing again after: {self.error}", {"lost": self.lost}))
-            log.warning("frame log recovered", after=self.error, lost=self.lost)
+            _say("warning", "frame log recovered", after=self.error, lost=self.lost)
             self.error = None
 
     def _degrade(self, exc: OSError, now: float) -> None:
@@ -245,7 +253,7 @@ class MsgpackLogSink:
                 Notice("log-error", f"frame log degraded: {message}; control goes on, records are lost until it recovers",
                        {"errno": exc.errno, "retry_s": self.options.retry_s})
             )
-            log.error("frame log degraded", error=message)
+            _say("error", "frame log degraded", error=message)
 
     def _open_segment(self) -> LogWriter:
         self.directory.mkdir(parents=True, exist_ok=True)
