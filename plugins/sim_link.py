@@ -1,1 +1,108 @@
-"""Placeholder; filled in by its issue."""
+"""Transport "sim": the simulator behind the real wire protocol.
+
+It builds the simulated world (``trackd.sim.build_world``; a stationary world if the simulator
+is absent or ``course = "stationary"``), shares it as ``context.shared["sim.world"]`` for the
+scripted expert, serves a simulated MCU on a pseudo-terminal, and returns the ordinary serial
+link opened on that pty, so the daemon's serial path is the one that runs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from trackd import hookimpl
+from trackd.mcu.faults import FaultSettings
+from trackd.settings import setting
+from trackd_plugins.serial_link import SerialLink, SerialOptions
+
+if TYPE_CHECKING:
+    from trackd.interfaces import PluginContext, SampleSink
+    from trackd.mcu.sim import SimulatedMcu
+
+
+@dataclass
+class SimLinkOptions:
+    #: A shipped course name, a TOML path, ``random:SEED[:DIFFICULTY]``, or "stationary".
+    course: str = "paper-demo"
+    seed: int = 0
+    imu_period_ms: int = setting(33, ge=1, le=1000)
+    sonar_period_ms: int = setting(50, ge=1, le=1000)
+    silence_periods: float = setting(3.0, gt=0, le=1000)
+    #: Where the pty's symlink goes ("": a fresh temporary directory).
+    link_path: str = ""
+    faults: FaultSettings = field(default_factory=FaultSettings)
+
+
+class SimLink(SerialLink):
+    """The serial link, plus the simulated MCU it talks to (served here unless the runtime spawned it)."""
+
+    def __init__(self, mcu: SimulatedMcu, options: SerialOptions, *, spawned: bool,
+                 cleanup_dir: str | None = None, **kwargs: Any) -> None:
+        super().__init__(options, **kwargs)
+        self.mcu = mcu
+        self._spawned = spawned
+        self._cleanup_dir = cleanup_dir
+
+    async def run(self, sink: SampleSink) -> None:
+        if self._spawned:
+            await super().run(sink)
+            return
+        import asyncio
+
+        serving = asyncio.ensure_future(self.mcu.serve())
+        try:
+            await super().run(sink)
+        finally:
+            serving.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await serving
+
+    def status(self) -> dict[str, Any]:
+        status = super().status()
+        status["sim"] = {"pty": self.mcu.path, **self.mcu.counters, **self.mcu.faults.counters}
+        return status
+
+    async def close(self) -> None:
+        await super().close()
+        self.mcu.close()
+        if self._cleanup_dir:
+            shutil.rmtree(self._cleanup_dir, ignore_errors=True)
+
+
+def make_sim_link(options: SimLinkOptions | None, context: PluginContext) -> SimLink:
+    from trackd.mcu.sim import SimulatedMcu
+    from trackd.mcu.world import make_world
+
+    options = options or SimLinkOptions()
+    world = make_world(options.course, options.seed, primitives=context.primitives)
+    context.shared["sim.world"] = world
+    cleanup = None
+    link_path = options.link_path
+    if not link_path:
+        cleanup = tempfile.mkdtemp(prefix="trackd-sim-")
+        link_path = os.path.join(cleanup, "mcu")
+    mcu = SimulatedMcu(
+        world,  # type: ignore[arg-type]
+        link_path=link_path,
+        faults=options.faults,
+        imu_period_ms=options.imu_period_ms,
+        sonar_period_ms=options.sonar_period_ms,
+        primitive_count=len(context.primitives),
+    )
+    serial = SerialOptions(device=mcu.open(), silence_periods=options.silence_periods)
+    spawned = context.spawn is not None
+    if context.spawn is not None:
+        context.spawn("sim-mcu", mcu.serve())
+    return SimLink(mcu, serial, spawned=spawned, cleanup_dir=cleanup, emit=context.emit)
+
+
+@hookimpl
+def trackd_register_transports(register: Callable[..., None]) -> None:
+    register("sim", make_sim_link, options=SimLinkOptions,
+             description="the simulator behind a simulated MCU on a pseudo-terminal (docs/protocol.md)")

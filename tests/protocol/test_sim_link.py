@@ -1,0 +1,91 @@
+"""The "sim" and "serial" transports as config picks them: registration, options, a live run."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+from trackd.actions import PrimitiveTable
+from trackd.config import Config
+from trackd.errors import ConfigErrors
+from trackd.interfaces import Link, LinkState, PluginContext
+from trackd.plugins import get_host
+from trackd.settings import parse_options
+
+from .test_pty_link import RecordingSink, until
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def test_both_transports_are_registered_with_their_options():
+    transports = get_host().transports()
+    serial, sim = transports.get("serial"), transports.get("sim")
+    options = parse_options(serial.options, {}, "link.options")
+    assert (options.device, options.baud, options.silence_periods) == ("/dev/rfcomm0", 115200, 3.0)
+    sim_options = parse_options(sim.options, {"course": "stationary", "faults": {"drop_rate": 0.1}}, "link.options")
+    assert sim_options.faults.drop_rate == 0.1
+
+
+@pytest.mark.parametrize(
+    ("table", "key"),
+    [({"baud": 12345}, "link.options.baud"), ({"reconnect_initial_s": 5.0, "reconnect_max_s": 1.0}, "link.options.reconnect_initial_s"),
+     ({"silence_periods": 0}, "link.options.silence_periods"), ({"device": ""}, "link.options.device")],
+)
+def test_bad_serial_options_name_the_key(table, key):
+    with pytest.raises(ConfigErrors) as info:
+        parse_options(get_host().transports().get("serial").options, table, "link.options")
+    assert key in str(info.value)
+
+
+def test_bad_fault_rate_is_refused():
+    with pytest.raises(ConfigErrors) as info:
+        parse_options(get_host().transports().get("sim").options, {"faults": {"flip_rate": 2.0}}, "link.options")
+    assert "link.options.faults.flip_rate" in str(info.value)
+
+
+@pytest.mark.parametrize("course", ["stationary", "paper-demo"])
+def test_sim_transport_shares_the_world_and_streams_over_its_pty(course):
+    async def main():
+        entry = get_host().transports().get("sim")
+        options = parse_options(entry.options, {"course": course, "seed": 1}, "link.options")
+        spawned: list[asyncio.Task] = []
+        context = PluginContext(config=Config(), primitives=PrimitiveTable.default(),
+                                spawn=lambda name, coro: spawned.append(asyncio.create_task(coro, name=name)) or spawned[-1])
+        link = entry.factory(options, context)
+        assert isinstance(link, Link)
+        world = context.shared["sim.world"]
+        assert link.mcu.world is world and spawned
+        sink = RecordingSink()
+        task = asyncio.create_task(link.run(sink))
+        try:
+            await until(lambda: link.state is LinkState.UP and len(sink.imu) >= 3, 20)
+            link.send_motors(1.0, 1.0)
+            link.send_arm(0)
+            assert await link.safe_stop(5.0)
+            assert link.status()["sim"]["connects"] == 1
+        finally:
+            await link.close()
+            task.cancel()
+            for t in (task, *spawned):
+                t.cancel()
+            await asyncio.gather(task, *spawned, return_exceptions=True)
+
+    asyncio.run(main())
+
+
+def test_sim_transport_serves_its_own_mcu_without_a_runtime():
+    async def main():
+        entry = get_host().transports().get("sim")
+        options = parse_options(entry.options, {"course": "stationary"}, "link.options")
+        link = entry.factory(options, PluginContext(config=Config(), primitives=PrimitiveTable.default()))
+        sink = RecordingSink()
+        task = asyncio.create_task(link.run(sink))
+        try:
+            await until(lambda: link.state is LinkState.UP and len(sink.sonar) >= 2, 20)
+        finally:
+            await link.close()
+            task.cancel()
+            await asyncio.gather(task, return_exceptions=True)
+
+    asyncio.run(main())
