@@ -40,8 +40,24 @@ def _table(value: Any) -> Mapping[str, Any]:
     return value if isinstance(value, Mapping) else {}
 
 
-def _counters(counters: Mapping[str, Any]) -> str:
-    return " ".join(f"{k}={v}" for k, v in counters.items()) or "-"
+def _counters(counters: Mapping[str, Any], nonzero: bool = False) -> str:
+    shown = {k: v for k, v in counters.items() if not nonzero or v}
+    text = " ".join(f"{k}={v}" for k, v in shown.items())
+    if not text:
+        return "counters all 0" if counters else "-"
+    return text
+
+
+def _wrap(prefix: str, text: str, width: int = 100) -> list[str]:
+    """``prefix`` + ``text`` broken at spaces; continuation lines indented under the text."""
+    lines, current = [], prefix
+    for word in text.split(" "):
+        if len(current) + len(word) + 1 > width and current.strip() != prefix.strip():
+            lines.append(current.rstrip())
+            current = " " * len(prefix)
+        current += word + " "
+    lines.append(current.rstrip())
+    return lines
 
 
 def _spread(value: Any) -> str:
@@ -90,7 +106,7 @@ def render_status(status: Mapping[str, Any], describe: Describe | None = None) -
     else:
         ok, reasons = None, []
     state = "ok" if ok is True else ("STOPPED" if ok is False else "?")
-    lines.append(f"health    {state}" + (f": {'; '.join(reasons)}" if reasons else ""))
+    lines.extend(_wrap("health    ", state + (f": {'; '.join(reasons)}" if reasons else "")))
     if latched:
         lines.append(f"e-stop    LATCHED: {estop_reason or '?'}  (trackctl resume)")
     else:
@@ -100,7 +116,9 @@ def render_status(status: Mapping[str, Any], describe: Describe | None = None) -
     link = _table(raw_link) if isinstance(raw_link, Mapping) else {"state": raw_link or "?"}
     counters = _table(link.get("counters")) or _table(status.get("link_counters"))
     reason = f" ({link['reason']})" if link.get("reason") else ""
-    lines.append(f"link      {link.get('state', '?')}{reason}  {_counters(counters)}")
+    lines.append(f"link      {link.get('state', '?')}{reason}")
+    # A link keeps dozens of counters; the ones that moved are the news.
+    lines.extend(_wrap("          ", _counters(counters, nonzero=True)))
 
     action = _table(status.get("action")) or status
     lines.append(
