@@ -1,1 +1,177 @@
-"""Placeholder; filled in by its issue."""
+"""Teleop source ``keyboard``: drive from the terminal ``trackd run`` was started in.
+
+A terminal reports key presses, never releases, so a motion key lasts ``hold_s`` after its last
+press (the terminal's auto-repeat keeps it alive while held), and there is one key per
+direction, diagonals included, because auto-repeat repeats only the last key held::
+
+    q w e     forward-left   forward   forward-right
+    a   d     turn left in place        turn right in place
+    z s c     back-left      back      back-right
+
+Enter engages teleop (the dead-man) and Enter or Escape releases it; engaged with no motion key,
+the robot stands still. 0–9 pick an arm primitive by its index (0 middle, 1 back, ...). Space
+latches the e-stop. End of input (the terminal closed) releases teleop.
+
+:class:`KeyState` is sans-IO: bytes and times in, :class:`TeleopCommand` out.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from trackd import hookimpl
+from trackd.actions import IDLE_ID, action_id
+from trackd.interfaces import PluginContext, TeleopCommand
+from trackd.settings import setting
+
+#: key → (move, steer)
+MOTION_KEYS: dict[str, tuple[int, int]] = {
+    "w": (1, 0), "s": (-1, 0), "a": (0, -1), "d": (0, 1),
+    "q": (1, -1), "e": (1, 1), "z": (-1, -1), "c": (-1, 1),
+    "up": (1, 0), "down": (-1, 0), "left": (0, -1), "right": (0, 1),
+}
+ARROWS = {b"\x1b[A": "up", b"\x1b[B": "down", b"\x1b[C": "right", b"\x1b[D": "left",
+          b"\x1bOA": "up", b"\x1bOB": "down", b"\x1bOC": "right", b"\x1bOD": "left"}
+ESTOP_REPORT_S = 0.5
+
+
+@dataclass
+class KeyboardOptions:
+    #: How long a motion key lasts after its last press; above the terminal's auto-repeat delay.
+    hold_s: float = setting(0.6, gt=0, le=5)
+    #: A terminal device to read instead of standard input ("" = stdin).
+    tty: str = ""
+
+
+@dataclass
+class KeyState:
+    """The sans-IO keyboard mapping."""
+
+    hold_s: float = 0.6
+    arm_count: int = 5
+    engaged: bool = False
+    closed: bool = False
+    move: int = 0
+    steer: int = 0
+    motion_until: float = float("-inf")
+    arm: int = 0
+    estop_until: float = float("-inf")
+    _partial: bytes = field(default=b"", repr=False)
+
+    def feed(self, now: float, data: bytes) -> None:
+        data = self._partial + data
+        self._partial = b""
+        i = 0
+        while i < len(data):
+            if data[i:i + 1] == b"\x1b":
+                sequence = data[i:i + 3]
+                if sequence in ARROWS:
+                    self._key(now, ARROWS[sequence])
+                    i += 3
+                    continue
+                if sequence in (b"\x1b[", b"\x1bO"):
+                    self._partial = sequence  # the rest of an arrow key is still on its way
+                    return
+                self.engaged = False  # a lone Escape releases
+                i += 1
+                continue
+            self._key(now, chr(data[i]).lower())
+            i += 1
+
+    def _key(self, now: float, key: str) -> None:
+        if key in MOTION_KEYS:
+            self.move, self.steer = MOTION_KEYS[key]
+            self.motion_until = now + self.hold_s
+        elif key in ("\r", "\n"):
+            self.engaged = not self.engaged
+            self.motion_until = float("-inf")
+        elif key == " ":
+            self.estop_until = now + ESTOP_REPORT_S
+            self.engaged = False
+        elif key.isdigit() and int(key) < self.arm_count:
+            self.arm = int(key)
+
+    def end_of_input(self) -> None:
+        self.closed = True
+        self.engaged = False
+
+    def command(self, now: float) -> TeleopCommand | None:
+        estop = now <= self.estop_until
+        if self.closed:
+            return TeleopCommand(IDLE_ID, deadman=False, estop=True) if estop else None
+        moving = now <= self.motion_until
+        move, steer = (self.move, self.steer) if moving else (0, 0)
+        return TeleopCommand(action_id(self.arm, steer, move), deadman=self.engaged, estop=estop)
+
+
+class KeyboardTeleop:
+    def __init__(self, options: KeyboardOptions, arm_count: int, clock: Callable[[], float] = time.monotonic) -> None:
+        self.options = options
+        self.state = KeyState(hold_s=options.hold_s, arm_count=min(arm_count, 10))
+        self.clock = clock
+        self.started = False
+
+    def poll(self, now: float) -> TeleopCommand | None:
+        return self.state.command(now) if self.started else None
+
+    def status(self) -> dict[str, Any]:
+        return {"source": "keyboard", "connected": self.started and not self.state.closed, "deadman": self.state.engaged}
+
+    async def run(self) -> None:
+        import termios
+        import tty
+
+        from trackd.logsetup import get_logger
+
+        log = get_logger("trackd.teleop.keyboard")
+        fd, own = (os.open(self.options.tty, os.O_RDONLY | os.O_NOCTTY), True) if self.options.tty else (sys.stdin.fileno(), False)
+        if not os.isatty(fd):
+            log.warning("keyboard teleop: input is not a terminal; teleop stays released")
+            if own:
+                os.close(fd)
+            return
+        saved = termios.tcgetattr(fd)
+        loop = asyncio.get_running_loop()
+        done = loop.create_future()
+
+        def readable() -> None:
+            try:
+                data = os.read(fd, 64)
+            except OSError:
+                data = b""
+            if not data:
+                self.state.end_of_input()
+                loop.remove_reader(fd)
+                if not done.done():
+                    done.set_result(None)
+                return
+            self.state.feed(self.clock(), data)
+
+        try:
+            tty.setcbreak(fd)  # keys arrive one by one, unechoed; Ctrl-C still signals
+            self.started = True
+            loop.add_reader(fd, readable)
+            log.info("keyboard teleop: Enter engages, qwe/asd/zsc drive, 0-9 arm, Space e-stop")
+            await done
+        finally:
+            loop.remove_reader(fd)
+            with contextlib.suppress(termios.error):
+                termios.tcsetattr(fd, termios.TCSADRAIN, saved)
+            if own:
+                os.close(fd)
+
+
+def make_keyboard(options: KeyboardOptions | None, context: PluginContext) -> KeyboardTeleop:
+    return KeyboardTeleop(options or KeyboardOptions(), len(context.primitives))
+
+
+@hookimpl
+def trackd_register_teleops(register: Callable[..., None]) -> None:
+    register("keyboard", make_keyboard, options=KeyboardOptions, description="drive from the terminal: Enter engages, qwe/asd/zsc")

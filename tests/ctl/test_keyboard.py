@@ -1,0 +1,94 @@
+"""The ``keyboard`` teleop: key bytes replayed through the mapping, and a real pseudo-terminal."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+
+from trackd.actions import IDLE_ID, PrimitiveTable, action_id
+from trackd.interfaces import PluginContext
+from trackd.config import Config
+from trackd_plugins.keyboard import KeyboardOptions, KeyState, make_keyboard
+
+
+def test_not_engaged_means_no_dead_man() -> None:
+    keys = KeyState()
+    keys.feed(0.0, b"w")
+    command = keys.command(0.1)
+    assert command.action == action_id(0, 0, 1) and not command.deadman
+
+
+def test_enter_engages_and_motion_lasts_hold_s_after_the_last_repeat() -> None:
+    keys = KeyState(hold_s=0.6)
+    keys.feed(0.0, b"\r")
+    assert keys.command(0.0).deadman and keys.command(0.0).action == IDLE_ID
+    for k in range(10):  # auto-repeat at ~30 Hz
+        keys.feed(0.5 + k * 0.033, b"q")
+    assert keys.command(0.9).action == action_id(0, -1, 1)
+    assert keys.command(0.797 + 0.61).action == IDLE_ID  # key let go: stops, still engaged
+    assert keys.command(2.0).deadman
+
+
+def test_arrows_split_across_reads_escape_releases_and_digits_pick_the_arm() -> None:
+    keys = KeyState()
+    keys.feed(0.0, b"\n1\x1b[")
+    keys.feed(0.01, b"D")
+    command = keys.command(0.02)
+    assert command.deadman and command.action == action_id(1, -1, 0)
+    keys.feed(0.1, b"9")  # no such primitive in a table of five: ignored
+    keys.feed(0.2, b"\x1b")
+    command = keys.command(0.2)
+    assert not command.deadman and command.action == action_id(1, -1, 0)
+
+
+def test_space_latches_estop_and_releases() -> None:
+    keys = KeyState()
+    keys.feed(0.0, b"\r ")
+    command = keys.command(0.1)
+    assert command.estop and not command.deadman
+    keys.end_of_input()
+    assert keys.command(0.2).estop  # still reported after the terminal went away
+    assert keys.command(1.0) is None
+
+
+def test_reads_a_real_terminal_and_restores_it() -> None:
+    import termios
+
+    master, slave = os.openpty()
+    path = os.ttyname(slave)
+    before = termios.tcgetattr(slave)
+    source = make_keyboard(KeyboardOptions(tty=path), PluginContext(Config(), PrimitiveTable.default()))
+    clock = [0.0]
+    source.clock = lambda: clock[0]
+
+    async def scenario() -> tuple[object, object]:
+        task = asyncio.ensure_future(source.run())
+        for _ in range(100):
+            await asyncio.sleep(0.005)
+            if source.started:
+                break
+        assert source.poll(0.0) is not None
+        os.write(master, b"\rw")
+        for _ in range(100):
+            await asyncio.sleep(0.005)
+            command = source.poll(0.0)
+            if command.deadman and command.action == action_id(0, 0, 1):
+                break
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+        return command, source.status()
+
+    command, status = asyncio.run(scenario())
+    assert command.deadman and command.action == action_id(0, 0, 1)
+    assert status["connected"]
+    assert termios.tcgetattr(slave)[3] == before[3]  # echo and canonical mode back as they were
+    os.close(master)
+    os.close(slave)
+
+
+def test_not_a_terminal_leaves_teleop_released(tmp_path) -> None:
+    plain = tmp_path / "not-a-tty"
+    plain.write_text("")
+    source = make_keyboard(KeyboardOptions(tty=str(plain)), PluginContext(Config(), PrimitiveTable.default()))
+    asyncio.run(source.run())
+    assert source.poll(0.0) is None
