@@ -77,8 +77,11 @@ class ScriptedExpert:
         if desired == self._current:
             self._pending = None
             return self._current
-        if self._pending is None or self._pending[0] != desired:
+        if self._pending is None:
             self._pending = (desired, now + self._next_delay)
+        elif self._pending[0] != desired:
+            # Changing one's mind mid-reaction does not restart the reaction.
+            self._pending = (desired, self._pending[1])
         if now + 1e-9 >= self._pending[1]:
             o = self.options
             if self._is_turn(self._current) and not self._overran and o.mistakes and self._rng.random() < o.mistakes:
@@ -103,7 +106,7 @@ class ScriptedExpert:
 
     def heading_target_deg(self) -> float:
         # Drift towards the corridor's centre line with a small heading offset.
-        return max(-10.0, min(10.0, -self.world.robot.y * 40.0))
+        return max(-20.0, min(20.0, -self.world.robot.y * 80.0))
 
     def decide(self, lookahead_s: float) -> int:
         """The action the operator wants, judging the state ``lookahead_s`` ahead."""
@@ -125,6 +128,13 @@ class ScriptedExpert:
         err_ahead = err + yaw_rate * lookahead_s
         region = self._arm_region()
         climbing = region is not None and self._front_x() > region[0]
+        if distance - speed * lookahead_s <= o.stop_at_cm + 1.0:
+            # The door comes first: stop, creep closer if still too far, then deliver.
+            if r.v_left or r.v_right:
+                return IDLE_ID
+            if distance >= w.params.deliver_within_cm - 1.0:
+                return self._a("middle", move=1)
+            return self._a("deliver")
         if o.steering and not climbing and distance > 5:
             turning = self._current % 9 in (1, 7)
             if turning:
@@ -135,10 +145,6 @@ class ScriptedExpert:
                     return self._current
             elif abs(err_ahead) > o.steer_start_deg:
                 return self._a("middle", steer=1 if err_ahead > 0 else -1)
-        if distance - speed * lookahead_s <= o.stop_at_cm + 1.0:
-            if abs(r.v_left) + abs(r.v_right) > 0 or distance >= w.params.deliver_within_cm:
-                return IDLE_ID if distance < w.params.deliver_within_cm else self._a("middle", move=1)
-            return self._a("deliver")
         if region is not None and o.arm:
             if not w.arm_at_back():
                 return self._a("back")

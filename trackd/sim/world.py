@@ -94,6 +94,7 @@ class SimWorld:
         self._time = 0.0
         self._names = self.primitives.names
         self._arm = 0
+        self._arm_label = self._names[0]
         self._arm_since = 0.0
         self._arm_done = False  # the commanded timed primitive has completed
         self._deliver_ok = False
@@ -124,6 +125,7 @@ class SimWorld:
         # is a held command, not a restart.
         if primitive_index != self._arm:
             self._arm = int(primitive_index)
+            self._arm_label = self._names[self._arm] if 0 <= self._arm < len(self._names) else ""
             self._arm_since = self._time
             self._arm_done = False
             self._deliver_ok = self._arm_name() == "deliver" and self.front_distance_cm() < self.params.deliver_within_cm
@@ -177,7 +179,7 @@ class SimWorld:
     # -- physics ---------------------------------------------------------------------------------
 
     def _arm_name(self) -> str:
-        return self._names[self._arm] if 0 <= self._arm < len(self._names) else ""
+        return self._arm_label
 
     def _end(self, outcome: str, reason: str) -> None:
         self.outcome, self.outcome_time_s, self.outcome_reason = outcome, self._time, reason
@@ -259,22 +261,19 @@ class SimWorld:
         return self._near
 
     def _height(self, px: float, py: float) -> float:
-        best = 0.0
-        for b in self._near_blocks(px):
-            if b.height > best and b.contains(px, py):
-                best = b.height
-        return best
+        return _height_among(self._near_blocks(px), px, py)
 
     def _contact_heights(self, x: float, y: float, yaw: float) -> list[float]:
         """Terrain under (front-left, rear-left, front-right, rear-right) track ends."""
+        near = self._near_blocks(x)
+        if not near:
+            return [0.0, 0.0, 0.0, 0.0]
         p = self.params
         c, s = math.cos(yaw), math.sin(yaw)
         ax, ay = c * p.track_length_m / 2, s * p.track_length_m / 2
         gx, gy = -s * p.track_gauge_m / 2, c * p.track_gauge_m / 2
-        self._near_blocks(x)
-        hgt = self._height
-        return [hgt(x + ax + gx, y + ay + gy), hgt(x - ax + gx, y - ay + gy),
-                hgt(x + ax - gx, y + ay - gy), hgt(x - ax - gx, y - ay - gy)]
+        return [_height_among(near, x + ax + gx, y + ay + gy), _height_among(near, x - ax + gx, y - ay + gy),
+                _height_among(near, x + ax - gx, y + ay - gy), _height_among(near, x - ax - gx, y - ay - gy)]
 
     def _settle(self) -> None:
         """Pitch, roll and height from the terrain under the tracks (each rests on its highest points)."""
@@ -284,8 +283,12 @@ class SimWorld:
         yaw = math.radians(r.yaw_deg)
         c, s = math.cos(yaw), math.sin(yaw)
         gx, gy = -s * p.track_gauge_m / 2, c * p.track_gauge_m / 2
-        mid_l = self._height(r.x + gx, r.y + gy)
-        mid_r = self._height(r.x - gx, r.y - gy)
+        near = self._near_blocks(r.x)
+        if not near:
+            r.pitch_deg = r.roll_deg = r.z = 0.0
+            return
+        mid_l = _height_among(near, r.x + gx, r.y + gy)
+        mid_r = _height_among(near, r.x - gx, r.y - gy)
         fl, rl, fr, rr = self._corners
         front = (max(fl, mid_l) + max(fr, mid_r)) / 2
         rear = (max(rl, mid_l) + max(rr, mid_r)) / 2
@@ -340,6 +343,14 @@ class SimWorld:
             return
         if self._time >= self.course.time_limit_s:
             self._end(TIMEOUT, f"no delivery within {self.course.time_limit_s:g} s")
+
+
+def _height_among(blocks: list[Block], px: float, py: float) -> float:
+    best = 0.0
+    for b in blocks:
+        if b.height > best and b.contains(px, py):
+            best = b.height
+    return best
 
 
 #: Heading change when one track climbs an obstacle (it loses travel on the edge), per cm of height.
