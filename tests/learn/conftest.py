@@ -60,7 +60,7 @@ def exported(tmp_path, primitives):
 
 def demo_records(n: int = 120, seed: int = 0, mode: str = "mobility", t0: float = 0.0, idle_ends: bool = True,
                  source: str = "teleop"):
-    """A synthetic demo at 10 Hz: steer back towards yaw 0, stop near a wall; idle at both ends.
+    """A synthetic demo at 10 Hz: steer back towards yaw 0; idle at both ends, where a wall is near.
 
     The action depends on the current observation only, so a tiny LSTM learns it quickly.
     """
@@ -69,21 +69,19 @@ def demo_records(n: int = 120, seed: int = 0, mode: str = "mobility", t0: float 
 
     rng = np.random.default_rng(seed)
     records = []
-    yaw = 0.0
     for i in range(n):
         t = t0 + 0.1 * i
-        yaw += rng.normal(0, 4)
-        distance = float(rng.uniform(20, 300))
+        yaw = float(rng.choice([-20.0, 0.0, 0.0, 20.0]) + rng.normal(0, 2))  # pushed off heading, or on it
+        distance = float(rng.uniform(40, 300))
         if idle_ends and (i < 3 or i >= n - 3):
             applied = IDLE_ID
+            distance = float(rng.uniform(5, 14))  # at a wall: the robot stands still
         elif yaw > 6:
             applied = action_id(0, -1, 0)  # 1: turn left in place
         elif yaw < -6:
             applied = action_id(0, 1, 0)  # 7: turn right
         else:
             applied = action_id(0, 0, 1)  # 5: forward
-        if applied in (1, 7):
-            yaw *= 0.6
         records.append(ImuSample(t - 0.01, i, yaw, 0.0, 0.0))
         records.append(Tick(t, i, mode, [yaw, 0.0, 0.0, distance], [0.0] * 4, None, applied, source))
     records.append(Event(t0 + 0.05, "mark", "start"))

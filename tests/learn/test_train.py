@@ -1,0 +1,123 @@
+"""Training is seeded, deterministic, resumable, stops early, learns, and transfers."""
+
+import numpy as np
+import pytest
+import torch
+
+from trackd.actions import PrimitiveTable
+from trackd.errors import InputError
+from trackd.learn.dataset import build_windows
+from trackd.learn.export import export_policy, load_init_weights
+from trackd.learn.policyfile import load_policy_file
+from trackd.learn.report import format_report
+from trackd.learn.train import TrainSettings, load_checkpoint, net_from_checkpoint, train
+from trackd.learn.transfer import compare_transfer
+
+from .conftest import make_run
+
+SMALL = dict(hidden=16, batch=32, val_every=10, patience=100, lr=1e-2, threads=1)  # tiny and quick: tests only
+
+
+def sets(n_runs=3, n=80, window=4):
+    runs = [make_run(f"r{i}", seed=i, n=n) for i in range(n_runs)]
+    ws = build_windows(runs, mode="mobility", window=window, classes=45)
+    return ws.subset(list(range(n_runs - 1))), ws.subset([n_runs - 1])
+
+
+def params(net):
+    return torch.cat([p.detach().flatten() for p in net.parameters()])
+
+
+def test_same_seed_same_weights_and_it_learns():
+    tr, va = sets()
+    a = train(tr, va, TrainSettings(steps=150, **SMALL))
+    b = train(tr, va, TrainSettings(steps=150, **SMALL))
+    assert torch.equal(params(a.net), params(b.net))
+    assert a.report["train"]["accuracy"] > 0.7 and a.report["val"]["accuracy"] > 0.6
+    c = train(tr, va, TrainSettings(steps=20, seed=1, **SMALL))
+    assert not torch.equal(params(c.net)[:50], params(train(tr, va, TrainSettings(steps=20, **SMALL)).net)[:50])
+
+
+def test_resumed_training_equals_uninterrupted(tmp_path):
+    tr, va = sets()
+    whole = train(tr, va, TrainSettings(steps=40, **SMALL))
+    ckpt = tmp_path / "c.pt"
+    train(tr, va, TrainSettings(steps=20, checkpoint=str(ckpt), checkpoint_every=10, **SMALL))
+    assert load_checkpoint(ckpt)["state"]["step"] == 20
+    resumed = train(tr, va, TrainSettings(steps=40, checkpoint=str(ckpt), **SMALL), resume=True)
+    assert torch.equal(params(whole.net), params(resumed.net))
+    assert [h["loss"] for h in resumed.history] == [h["loss"] for h in whole.history]
+
+
+def test_early_stopping_keeps_the_best_validation_weights():
+    tr, va = sets()
+    result = train(tr, va, TrainSettings(steps=2000, hidden=16, batch=32, val_every=5, patience=2, lr=1e-2, threads=1))
+    assert result.report["stopped"].startswith("early") and result.report["steps"] < 2000
+    best = max(h["val_accuracy"] for h in result.history if "val_accuracy" in h)
+    assert result.report["val"]["accuracy"] == pytest.approx(best)
+
+
+def test_report_has_per_class_recall_and_confusion():
+    tr, va = sets()
+    result = train(tr, va, TrainSettings(steps=30, **SMALL))
+    val = result.report["val"]
+    assert set(val["recall"]) <= set(val["classes"]) and 4 in val["classes"]
+    assert np.asarray(val["confusion"]).sum() == val["samples"] == len(va)
+    text = format_report(result.report, PrimitiveTable.default())
+    assert "per-class recall" in text and "4:middle/none/stop" in text and "confusion" in text
+
+
+def test_single_run_trains_without_validation():
+    runs = [make_run("only", n=60)]
+    ws = build_windows(runs, mode="mobility", window=4, classes=45)
+    result = train(ws, None, TrainSettings(steps=15, **SMALL))
+    assert result.report["steps"] == 15 and "val" not in result.report
+
+
+def test_no_windows_in_the_mode_is_a_clear_error():
+    runs = [make_run("m", n=30)]
+    ws = build_windows(runs, mode="manipulation", window=4, classes=45)
+    with pytest.raises(InputError, match="no manipulation training windows"):
+        train(ws, None, TrainSettings(steps=5, **SMALL))
+
+
+def test_export_then_plugin_acts_like_the_trained_net(tmp_path):
+    tr, va = sets()
+    result = train(tr, va, TrainSettings(steps=30, **SMALL))
+    table = PrimitiveTable.default()
+    export_policy(result.net, tmp_path / "p.npz", mode="mobility", primitives=table, provenance={"steps": 30})
+    from trackd_plugins.lstm_policy import LstmPolicy
+
+    policy = LstmPolicy(load_policy_file(tmp_path / "p.npz"), defer_advance=False)
+    obs = va.x[0].tolist() + [w[-1].tolist() for w in va.x[1:20]]
+    acts = [policy.step(np.asarray(o)) for o in obs]
+    windows = torch.as_tensor(np.stack([np.asarray(obs[t - 3 : t + 1], np.float32) for t in range(3, len(obs))]))
+    with torch.no_grad():
+        assert acts[3:] == result.net(windows).argmax(1).tolist()
+
+
+def test_transfer_restores_lstm_and_reinitialises_the_head(tmp_path):
+    tr, va = sets()
+    source = train(tr, va, TrainSettings(steps=60, **SMALL))
+    export_policy(source.net, tmp_path / "src.npz", mode="mobility", primitives=PrimitiveTable.default())
+    init = load_init_weights(tmp_path / "src.npz")
+    from trackd.learn.train import build_net
+
+    net = build_net(tr, TrainSettings(seed=7, **SMALL), init)
+    assert torch.equal(net.lstm.weight_hh_l1, source.net.lstm.weight_hh_l1)
+    assert not torch.equal(net.fc.weight, source.net.fc.weight)
+    comparison = compare_transfer(tr, va, TrainSettings(steps=300, **SMALL), init, target_accuracy=0.6)
+    steps = comparison["steps"]
+    assert steps["transfer"] is not None and steps["scratch"] is not None
+    assert steps["transfer"] <= steps["scratch"]
+    with pytest.raises(InputError, match="--init-from"):
+        build_net(tr, TrainSettings(hidden=8), init)
+
+
+def test_checkpoint_round_trip_and_damaged_checkpoint(tmp_path):
+    tr, va = sets()
+    train(tr, va, TrainSettings(steps=10, checkpoint=str(tmp_path / "c.pt"), **SMALL))
+    assert net_from_checkpoint(tmp_path / "c.pt").spec.hidden == 16
+    (tmp_path / "bad.pt").write_bytes(b"\x00" * 64)
+    with pytest.raises(InputError, match="not a readable checkpoint"):
+        load_checkpoint(tmp_path / "bad.pt")

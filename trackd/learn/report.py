@@ -1,0 +1,139 @@
+"""Training reports: accuracy, per-class recall, confusion matrix, a progress bar, and curves."""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from trackd.actions import PrimitiveTable
+
+
+def confusion(labels: np.ndarray, predicted: np.ndarray, classes: int) -> np.ndarray:
+    """(classes, classes) counts; row = true class, column = predicted."""
+    m = np.zeros((classes, classes), dtype=np.int64)
+    np.add.at(m, (labels, predicted), 1)
+    return m
+
+
+def metrics(labels: np.ndarray, predicted: np.ndarray, classes: int) -> dict[str, Any]:
+    m = confusion(labels, predicted, classes)
+    support = m.sum(axis=1)
+    present = [int(c) for c in np.flatnonzero(support | m.sum(axis=0))]
+    recall = {int(c): float(m[c, c] / support[c]) for c in present if support[c]}
+    return {
+        "accuracy": float(np.trace(m) / max(1, m.sum())),
+        "samples": int(m.sum()),
+        "recall": recall,
+        "support": {int(c): int(support[c]) for c in present},
+        "classes": present,
+        "confusion": m[np.ix_(present, present)].tolist(),
+    }
+
+
+def format_report(report: dict[str, Any], table: PrimitiveTable | None = None) -> str:
+    """Plain-text report: accuracies, steps, per-class recall and the confusion matrix."""
+
+    def name(c: int) -> str:
+        return table.describe(c) if table is not None and c < table.num_classes else str(c)
+
+    lines = [f"mode {report.get('mode', '?')}: {report.get('steps', 0)} steps, stopped: {report.get('stopped', '?')}"]
+    for split in ("train", "val"):
+        part = report.get(split)
+        if part:
+            lines.append(f"{split:5s} accuracy {100 * part['accuracy']:6.2f}% over {part['samples']} windows")
+        elif split == "val":
+            lines.append("val   none (a single run: every window trains, as in the paper)")
+    if report.get("best_step") is not None:
+        lines.append(f"best validation at step {report['best_step']}")
+    if report.get("target_accuracy") is not None:
+        reached = report.get("steps_to_target")
+        lines.append(f"steps to {100 * report['target_accuracy']:.1f}% validation accuracy: {reached if reached is not None else 'not reached'}")
+    part = report.get("val") or report.get("train")
+    if part:
+        which = "val" if report.get("val") else "train"
+        lines.append(f"per-class recall ({which}):")
+        for c in part["classes"]:
+            if str(c) in part["recall"] or c in part["recall"]:
+                r = part["recall"].get(c, part["recall"].get(str(c)))
+                s = part["support"].get(c, part["support"].get(str(c)))
+                lines.append(f"  {name(c):32s} {100 * r:6.2f}%  (n={s})")
+        lines.append(f"confusion ({which}; rows true, columns predicted): " + " ".join(str(c) for c in part["classes"]))
+        for c, row in zip(part["classes"], part["confusion"]):
+            lines.append(f"  {c:>3} " + " ".join(f"{v:5d}" for v in row))
+    return "\n".join(lines)
+
+
+class ProgressBar:
+    """A one-line progress bar with loss and accuracy, redrawn in place on a terminal."""
+
+    def __init__(self, total: int, stream: TextIO | None = None, width: int = 24) -> None:
+        self.total = max(1, total)
+        self.stream = stream or sys.stderr
+        self.width = width
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self._last_line = ""
+
+    def update(self, step: int, loss: float, accuracy: float, val_accuracy: float | None = None) -> None:
+        done = int(self.width * min(step, self.total) / self.total)
+        val = f" val {100 * val_accuracy:5.1f}%" if val_accuracy is not None else ""
+        line = f"step {step:>6}/{self.total} [{'#' * done}{'.' * (self.width - done)}] loss {loss:.4f} acc {100 * accuracy:5.1f}%{val}"
+        self._last_line = line
+        if self.tty:
+            self.stream.write("\r" + line)
+            self.stream.flush()
+        elif step == self.total or step % max(1, self.total // 10) == 0:
+            self.stream.write(line + "\n")
+
+    def close(self) -> None:
+        if self.tty and self._last_line:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def save_history(path: str | Path, history: Sequence[dict[str, Any]], report: dict[str, Any]) -> None:
+    Path(path).write_text(json.dumps({"history": list(history), "report": report}, indent=1))
+
+
+def load_history(path: str | Path) -> dict[str, Any]:
+    from trackd.errors import InputError
+
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such training report; `trackd learn train --report PATH` writes one") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not a training report ({exc})") from None
+    if not isinstance(data, dict) or "history" not in data:
+        raise InputError(f"{path}: not a training report (no 'history')")
+    return data
+
+
+def plot_curves(histories: dict[str, Sequence[dict[str, Any]]], out: str | Path) -> None:
+    """Loss and accuracy against step for one or more trainings (e.g. transfer vs scratch)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_loss, ax_acc) = plt.subplots(1, 2, figsize=(10, 4))
+    for label, history in histories.items():
+        steps = [h["step"] for h in history]
+        ax_loss.plot(steps, [h["loss"] for h in history], label=f"{label} train")
+        ax_acc.plot(steps, [100 * h["accuracy"] for h in history], label=f"{label} train")
+        val = [(h["step"], h["val_loss"], h["val_accuracy"]) for h in history if h.get("val_accuracy") is not None]
+        if val:
+            ax_loss.plot([v[0] for v in val], [v[1] for v in val], "--", label=f"{label} val")
+            ax_acc.plot([v[0] for v in val], [100 * v[2] for v in val], "--", label=f"{label} val")
+    ax_loss.set(xlabel="step", ylabel="class-weighted cross-entropy", title="loss")
+    ax_acc.set(xlabel="step", ylabel="accuracy [%]", title="accuracy")
+    for ax in (ax_loss, ax_acc):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)

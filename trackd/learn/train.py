@@ -1,0 +1,227 @@
+"""Training: class-weighted cross-entropy, Adam, seeded and deterministic, resumable, early stopping.
+
+One step draws a batch of windows (with replacement, from a seeded generator whose state is in
+the checkpoint, so a resumed run continues exactly as an uninterrupted one). Validation runs every
+``val_every`` steps; training stops when validation accuracy has not improved for ``patience``
+evaluations, and the best weights are kept. With one run there is no validation set (the paper's
+case): every window trains and training runs its ``steps``.
+
+Under ``torchrun`` (``torch.distributed`` initialised) the model is wrapped in
+DistributedDataParallel: every rank draws its own batches (generator seeded with seed + rank),
+gradients are averaged, and rank 0 alone writes checkpoints and prints progress.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from trackd.errors import InputError
+from trackd.learn.dataset import WindowSet, class_weights, normalisation
+from trackd.learn.model import DEFAULT_HIDDEN, DEFAULT_LAYERS, ModelSpec, PolicyNet, default_fill
+from trackd.learn.report import metrics
+
+CHECKPOINT_FORMAT = "trackd-train-checkpoint/1"
+
+
+@dataclass
+class TrainSettings:
+    steps: int = 1000
+    batch: int = 64
+    lr: float = 1e-3
+    seed: int = 0
+    hidden: int = DEFAULT_HIDDEN
+    layers: int = DEFAULT_LAYERS
+    val_every: int = 50
+    patience: int = 8
+    #: Validation accuracy whose first crossing is reported (transfer vs scratch); None: not tracked.
+    target_accuracy: float | None = None
+    #: Stop as soon as the target is reached (comparisons of steps-to-target).
+    stop_at_target: bool = False
+    checkpoint: str | None = None
+    checkpoint_every: int = 100
+    #: torch threads for training (the machine's cores by default).
+    threads: int | None = None
+
+
+@dataclass
+class TrainResult:
+    net: PolicyNet
+    history: list[dict[str, Any]]
+    report: dict[str, Any]
+    settings: TrainSettings
+    provenance: dict[str, Any] = field(default_factory=dict)
+
+
+def _distributed() -> tuple[int, int]:
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        return torch.distributed.get_rank(), torch.distributed.get_world_size()
+    return 0, 1
+
+
+def build_net(train_set: WindowSet, settings: TrainSettings, init_from: Any = None) -> PolicyNet:
+    """A fresh seeded network; with ``init_from`` (LstmWeights) its LSTM layers are restored."""
+    torch.manual_seed(settings.seed)
+    spec = ModelSpec(classes=train_set.classes, window=train_set.window, hidden=settings.hidden,
+                     layers=settings.layers, features=train_set.features)
+    fill = default_fill(train_set.features)
+    mean, std = normalisation(train_set.x, fill)
+    net = PolicyNet(spec, mean, std, fill)
+    if init_from is not None:
+        try:
+            net.load_lstm(init_from)  # the fully connected layer keeps its fresh seeded initialisation
+        except ValueError as exc:
+            raise InputError(f"--init-from: {exc}; train with --hidden/--layers of the source policy") from None
+    return net
+
+
+def evaluate(net: nn.Module, data: WindowSet, weights: torch.Tensor, batch: int = 1024) -> tuple[float, float, np.ndarray]:
+    """(weighted loss, accuracy, predictions) over all of ``data``."""
+    loss_fn = nn.CrossEntropyLoss(weight=weights, reduction="sum")
+    preds = []
+    total_loss = 0.0
+    net.eval()
+    with torch.no_grad():
+        for i in range(0, len(data), batch):
+            x = torch.from_numpy(data.x[i : i + batch])
+            y = torch.from_numpy(data.y[i : i + batch])
+            logits = net(x)
+            total_loss += float(loss_fn(logits, y))
+            preds.append(logits.argmax(1).numpy())
+    net.train()
+    pred = np.concatenate(preds) if preds else np.zeros(0, dtype=np.int64)
+    norm = float(weights[torch.from_numpy(data.y)].sum()) if len(data) else 1.0
+    return total_loss / max(norm, 1e-12), float((pred == data.y).mean()) if len(data) else 0.0, pred
+
+
+def train(train_set: WindowSet, val_set: WindowSet | None, settings: TrainSettings, *, init_from: Any = None,
+          resume: bool = False, progress: Callable[[int, float, float, float | None], None] | None = None) -> TrainResult:
+    if len(train_set) == 0:
+        raise InputError(f"no {train_set.mode} training windows: the runs hold no teleop ticks in that mode "
+                         f"with {train_set.window} consecutive ticks")
+    rank, world = _distributed()
+    if settings.threads:
+        torch.set_num_threads(settings.threads)
+    torch.use_deterministic_algorithms(True)
+    net = build_net(train_set, settings, init_from)
+    weights = torch.as_tensor(class_weights(train_set.y, train_set.classes), dtype=torch.float32)
+    loss_fn = nn.CrossEntropyLoss(weight=weights)
+    model: nn.Module = net
+    if world > 1:
+        model = nn.parallel.DistributedDataParallel(net)
+    optim = torch.optim.Adam(model.parameters(), lr=settings.lr)
+    gen = torch.Generator().manual_seed(settings.seed * 1000 + rank)
+    state = {"step": 0, "history": [], "best": None, "best_acc": -1.0, "best_step": None, "since_best": 0,
+             "steps_to_target": None, "stopped": "steps"}
+    ckpt = Path(settings.checkpoint) if settings.checkpoint else None
+    if resume and ckpt is not None and ckpt.exists():
+        saved = load_checkpoint(ckpt)
+        if saved["spec"] != net.spec.to_dict() or saved["world"] != world:
+            raise InputError(f"{ckpt}: checkpoint is for another model ({saved['spec']}, {saved['world']} processes); "
+                             "delete it or train with its settings")
+        net.load_state_dict(saved["model"])
+        optim.load_state_dict(saved["optim"])
+        gen.set_state(saved["generators"][rank])
+        state.update(saved["state"])
+    x_all = torch.from_numpy(train_set.x)
+    y_all = torch.from_numpy(train_set.y)
+    val_acc: float | None = None
+    while state["step"] < settings.steps:
+        idx = torch.randint(len(train_set), (settings.batch,), generator=gen)
+        x, y = x_all[idx], y_all[idx]
+        optim.zero_grad(set_to_none=True)
+        logits = model(x)
+        loss = loss_fn(logits, y)
+        loss.backward()
+        optim.step()
+        state["step"] += 1
+        step = state["step"]
+        entry: dict[str, Any] = {"step": step, "loss": float(loss.detach()),
+                                 "accuracy": float((logits.detach().argmax(1) == y).float().mean())}
+        stop = False
+        if val_set is not None and len(val_set) and (step % settings.val_every == 0 or step == settings.steps):
+            entry["val_loss"], val_acc, _ = evaluate(net, val_set, weights)
+            entry["val_accuracy"] = val_acc
+            if val_acc > state["best_acc"]:
+                state.update(best={k: v.clone() for k, v in net.state_dict().items()}, best_acc=val_acc, best_step=step, since_best=0)
+            else:
+                state["since_best"] += 1
+            target = settings.target_accuracy
+            if target is not None and state["steps_to_target"] is None and val_acc >= target:
+                state["steps_to_target"] = step
+                if settings.stop_at_target:
+                    state["stopped"], stop = "target", True
+            if state["since_best"] >= settings.patience:
+                state["stopped"], stop = "early (validation stopped improving)", True
+        state["history"].append(entry)
+        if progress is not None and rank == 0:
+            progress(step, entry["loss"], entry["accuracy"], val_acc)
+        if world > 1:  # every rank stops together, on rank 0's decision
+            flag = torch.tensor([1 if stop else 0])
+            torch.distributed.broadcast(flag, 0)
+            stop = bool(flag.item())
+        if ckpt is not None and (step % settings.checkpoint_every == 0 or stop or step == settings.steps):
+            save_checkpoint(ckpt, net, optim, gen, state, world)
+        if stop:
+            break
+    if state["best"] is not None:
+        net.load_state_dict(state["best"])
+    report = _report(net, train_set, val_set, weights, state, settings)
+    return TrainResult(net, state["history"], report, settings)
+
+
+def _report(net: PolicyNet, train_set: WindowSet, val_set: WindowSet | None, weights: torch.Tensor,
+            state: dict[str, Any], settings: TrainSettings) -> dict[str, Any]:
+    report: dict[str, Any] = {"mode": train_set.mode, "steps": state["step"], "stopped": state["stopped"],
+                              "best_step": state["best_step"], "target_accuracy": settings.target_accuracy,
+                              "steps_to_target": state["steps_to_target"], "settings": dataclasses.asdict(settings)}
+    _, _, pred = evaluate(net, train_set, weights)
+    report["train"] = metrics(train_set.y, pred, train_set.classes)
+    if val_set is not None and len(val_set):
+        _, _, pred = evaluate(net, val_set, weights)
+        report["val"] = metrics(val_set.y, pred, val_set.classes)
+    return report
+
+
+def save_checkpoint(path: Path, net: PolicyNet, optim: torch.optim.Optimizer, gen: torch.Generator,
+                    state: dict[str, Any], world: int) -> None:
+    rank, _ = _distributed()
+    gens = [gen.get_state()]
+    if world > 1:
+        gathered: list[Any] = [None] * world
+        torch.distributed.all_gather_object(gathered, gen.get_state())
+        gens = gathered
+    if rank != 0:
+        return
+    payload = {"format": CHECKPOINT_FORMAT, "spec": net.spec.to_dict(), "model": net.state_dict(),
+               "optim": optim.state_dict(), "generators": gens, "state": state, "world": world}
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(payload, tmp)
+    tmp.replace(path)
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    try:
+        saved = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such checkpoint") from None
+    except Exception as exc:  # torch raises many kinds for a damaged file
+        raise InputError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {str(exc)[:120]})") from None
+    if not isinstance(saved, dict) or saved.get("format") != CHECKPOINT_FORMAT:
+        raise InputError(f"{path}: not a trackd training checkpoint")
+    return saved
+
+
+def net_from_checkpoint(path: str | Path) -> PolicyNet:
+    saved = load_checkpoint(path)
+    net = PolicyNet(ModelSpec.from_dict(saved["spec"]))
+    state = saved["state"]["best"] or saved["model"]
+    net.load_state_dict(state)
+    return net
