@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -121,7 +122,6 @@ class SerialLink:
 
     async def run(self, sink: SampleSink) -> None:
         import serial
-        import serial_asyncio
 
         loop = asyncio.get_running_loop()
         self._sink = sink
@@ -134,9 +134,8 @@ class SerialLink:
                 self.session.connecting(f"opening {device}")
                 self._report()
                 try:
-                    transport, _ = await serial_asyncio.create_serial_connection(
-                        loop, lambda: _Port(self), url=device, baudrate=self.options.baud
-                    )
+                    port = serial.serial_for_url(device, baudrate=self.options.baud)
+                    transport = _quiet_transport_class()(loop, _Port(self), port)
                 except (serial.SerialException, OSError, ValueError) as exc:
                     self._errors["open_failures"] += 1
                     self.session.lost(f"cannot open {device}: {_why(exc)}")
@@ -235,6 +234,23 @@ class SerialLink:
                 from trackd.records import Event
 
                 self._emit(Event(fault.t, "mcu-fault", fault.name, {"code": fault.code, "detail": fault.detail}))
+
+
+@functools.cache
+def _quiet_transport_class() -> type[asyncio.Transport]:
+    import serial
+    import serial_asyncio
+
+    class QuietSerialTransport(serial_asyncio.SerialTransport):  # type: ignore[misc]
+        """A vanished device is reported once, by the link, as "device lost" — not as a traceback."""
+
+        def _fatal_error(self, exc: BaseException, message: str = "Fatal error on serial transport") -> None:
+            if isinstance(exc, (serial.SerialException, OSError)):
+                self._abort(exc)
+            else:
+                super()._fatal_error(exc, message)
+
+    return QuietSerialTransport
 
 
 def _why(exc: BaseException | None) -> str:

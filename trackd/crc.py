@@ -1,11 +1,14 @@
 """CRC-16/IBM-3740 (also known as CRC-16/CCITT-FALSE), the checksum of every MCU frame.
 
 poly 0x1021, init 0xFFFF, refin false, refout false, xorout 0x0000; check value 0x29B1 for the
-ASCII bytes ``123456789``. Table-driven on the host; the bitwise form below is the one a
-firmware author copies (docs/protocol.md), and the tests hold the two equal.
+ASCII bytes ``123456789``. ``binascii.crc_hqx`` computes exactly this polynomial, unreflected,
+from a given start value, in C; the bitwise form below is the one a firmware author copies
+(docs/protocol.md), and the tests hold the two equal.
 """
 
 from __future__ import annotations
+
+import binascii
 
 CRC16_POLY = 0x1021
 CRC16_INIT = 0xFFFF
@@ -22,16 +25,6 @@ def crc16_bitwise(data: bytes, crc: int = CRC16_INIT) -> int:
     return crc
 
 
-def _table() -> tuple[int, ...]:
-    return tuple(crc16_bitwise(bytes([i]), 0) for i in range(256))
-
-
-_TABLE = _table()
-
-
 def crc16(data: bytes | bytearray | memoryview, crc: int = CRC16_INIT) -> int:
     """CRC-16/IBM-3740 of ``data`` (pass a previous result as ``crc`` to continue a message)."""
-    table = _TABLE
-    for byte in data:
-        crc = ((crc << 8) & 0xFFFF) ^ table[(crc >> 8) ^ byte]
-    return crc
+    return binascii.crc_hqx(data, crc)

@@ -31,6 +31,13 @@ def message_strategy(cls: type[p.Message]) -> st.SearchStrategy[p.Message]:
 any_message = st.one_of(*(message_strategy(c) for c in p.MESSAGE_TYPES.values()))
 
 
+@given(st.binary(max_size=80), st.integers(0, 0xFFFF))
+def test_fast_crc_equals_the_bitwise_reference_of_the_spec(data, start):
+    from trackd.crc import crc16_bitwise
+
+    assert crc16(data, start) == crc16_bitwise(data, start)
+
+
 @given(st.binary(max_size=300))
 def test_cobs_round_trip_and_no_zero_bytes(data):
     encoded = cobs_encode(data)
