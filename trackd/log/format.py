@@ -20,7 +20,6 @@ import struct
 import zlib
 from collections.abc import Callable
 from dataclasses import fields
-from operator import attrgetter
 from typing import Any
 
 import msgpack
@@ -89,28 +88,34 @@ def make_packer() -> msgpack.Packer:
 
 
 class RecordEncoder:
-    """Record → payload bytes. Not thread-safe: one per thread (it reuses a Packer)."""
+    """Record → payload bytes. Not thread-safe: one per thread (it reuses a Packer).
+
+    Each type gets an encoder function compiled from its field list (as :mod:`dataclasses` builds
+    ``__init__``): a flat tuple built by attribute access is the fastest input msgpack takes, and
+    this runs on the control loop for every record.
+    """
 
     def __init__(self) -> None:
         self._pack = make_packer().pack
-        self._getters: dict[type, tuple[int, Callable[[Any], tuple[Any, ...]]]] = {}
-        for name, cls in RECORD_TYPES.items():
-            names = [f.name for f in fields(cls)]  # type: ignore[arg-type]
-            self._getters[cls] = (TYPE_CODES[name], _tuple_getter(names))
+        self.encoders: dict[type, Callable[[Any], bytes]] = {
+            cls: _compile_encoder(TYPE_CODES[name], [f.name for f in fields(cls)], self._pack)  # type: ignore[arg-type]
+            for name, cls in RECORD_TYPES.items()
+        }
 
     def encode(self, record: Record) -> bytes:
-        code, get = self._getters[type(record)]
-        return self._pack((code, *get(record)))
+        return self.encoders[type(record)](record)
 
     def encode_header(self, header: dict[str, Any]) -> bytes:
         return self._pack((HEADER_CODE, header))
 
 
-def _tuple_getter(names: list[str]) -> Callable[[Any], tuple[Any, ...]]:
-    if len(names) == 1:
-        single = attrgetter(names[0])
-        return lambda r: (single(r),)
-    return attrgetter(*names)  # type: ignore[return-value]
+def _compile_encoder(code: int, names: list[str], pack: Callable[[Any], bytes]) -> Callable[[Any], bytes]:
+    if not all(name.isidentifier() for name in names):
+        raise ValueError(f"field names must be identifiers: {names}")
+    body = ", ".join([str(code)] + [f"r.{name}" for name in names])
+    namespace: dict[str, Any] = {"pack": pack}
+    exec(f"def encode(r):\n    return pack(({body},))\n", namespace)  # noqa: S102 - names checked above
+    return namespace["encode"]  # type: ignore[no-any-return]
 
 
 def unpack_payload(payload: bytes | memoryview) -> Any:
@@ -126,7 +131,9 @@ class RecordDecoder:
     """
 
     def __init__(self, log_schema: dict[str, Any] | None = None) -> None:
-        self.builders: dict[int, tuple[str, Callable[[list[Any]], Record]]] = {}
+        #: type code -> function building the record from the payload's values (code first)
+        self.builders: dict[int, Callable[[list[Any]], Record]] = {}
+        self.names: dict[int, str] = {}
         declared = log_schema if isinstance(log_schema, dict) and log_schema else schema()
         for name, spec in declared.items():
             cls = RECORD_TYPES.get(name)
@@ -137,14 +144,13 @@ class RecordDecoder:
             if cls is None:
                 continue
             current = [f.name for f in fields(cls)]  # type: ignore[arg-type]
-            self.builders[code] = (name, _builder(cls, logged, current))
+            self.builders[code] = _builder(cls, logged, current)
+            self.names[code] = name
 
     def decode(self, values: list[Any]) -> Record | None:
         """None for a type code the schema does not name (a newer writer's record type)."""
-        entry = self.builders.get(values[0])
-        if entry is None:
-            return None
-        return entry[1](values)
+        build = self.builders.get(values[0])
+        return None if build is None else build(values)
 
 
 def _builder(cls: type, logged: list[str], current: list[str]) -> Callable[[list[Any]], Record]:

@@ -9,6 +9,7 @@ Only an unknown format version or a file that is not a log at all is an error
 
 from __future__ import annotations
 
+import struct
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -32,6 +33,8 @@ from trackd.log.format import (
     RecordDecoder,
 )
 from trackd.records import Record
+
+_CRC_LENGTH = struct.Struct("<II")
 
 # Why a frame at some offset was not taken.
 TORN_TAIL = "torn tail"  # the last frame ends past the end of the file (a crash mid-write)
@@ -138,15 +141,17 @@ class LogReader:
     # -- reading -------------------------------------------------------------------------------
 
     def __iter__(self) -> Iterator[Record]:
-        for _, record in self.entries():
-            yield record
+        return self._scan(False)  # type: ignore[return-value]
 
     def entries(self) -> Iterator[tuple[int, Record]]:
         """(byte offset of the frame, record) for each readable record."""
+        return self._scan(True)  # type: ignore[return-value]
+
+    def _scan(self, with_offsets: bool) -> Iterator[Record | tuple[int, Record]]:
+        # One loop for both forms: this is the hot path of every offline tool.
         data = self._data
-        view = memoryview(data)
         end = len(data)
-        unpack_header = FRAME_HEADER.unpack_from
+        unpack_crc_length = _CRC_LENGTH.unpack_from
         crc32 = zlib.crc32
         unpackb = msgpack.unpackb
         builders = self.decoder.builders
@@ -161,17 +166,17 @@ class LogReader:
                 if pos + FRAME_HEADER_SIZE > end:
                     reason = TORN_TAIL
                 else:
-                    _, crc, n = unpack_header(data, pos)
+                    crc, n = unpack_crc_length(data, pos + 4)
                     stop = pos + FRAME_HEADER_SIZE + n
                     if n > MAX_PAYLOAD or stop > end:
                         reason = BAD_LENGTH
-                    elif crc32(view[pos + 8 : stop]) != crc:
+                    elif crc32(data[pos + 8 : stop]) != crc:
                         reason = BAD_CRC
                     else:
                         try:
-                            values = unpackb(view[pos + FRAME_HEADER_SIZE : stop], raw=False, strict_map_key=False)
-                            entry = builders.get(values[0])
-                            record = entry[1](values) if entry is not None else None
+                            values = unpackb(data[pos + FRAME_HEADER_SIZE : stop], raw=False, strict_map_key=False)
+                            build = builders.get(values[0])
+                            record = build(values) if build is not None else None
                         except Exception:
                             reason = UNDECODABLE
                         else:
@@ -180,8 +185,10 @@ class LogReader:
                                 skip_start = -1
                             if record is None:
                                 self.unknown_records += 1
-                            else:
+                            elif with_offsets:
                                 yield pos, record
+                            else:
+                                yield record
                             pos = stop
                             continue
             elif end - pos < len(MARKER) and MARKER.startswith(data[pos:end]):

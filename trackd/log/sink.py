@@ -92,7 +92,7 @@ class MsgpackLogSink:
         self._open_file = open_file
         self._threaded = threaded
         self._poll_s = min(poll_s, self.options.fsync_interval_s / 2)
-        self._encode = RecordEncoder().encode
+        self._encoders = RecordEncoder().encoders
         self._queue: deque[bytes] = deque()
         self._bound = self.options.queue_records
         self._wake_at = max(1, self._bound // 4)
@@ -129,17 +129,18 @@ class MsgpackLogSink:
 
     def write(self, record: Record) -> None:
         try:
-            payload = self._encode(record)
+            payload = self._encoders[type(record)](record)
         except Exception:  # a record that cannot be encoded must not reach the tick
             self.encode_errors += 1
             return
         queue = self._queue
-        if len(queue) >= self._bound:
+        n = len(queue)
+        if n >= self._bound:
             self.dropped += 1
             return
         queue.append(payload)
         self.accepted += 1
-        if len(queue) >= self._wake_at:
+        if n == self._wake_at:  # wake the writer early rather than let the queue fill
             self._wake.set()
 
     def stats(self) -> Mapping[str, Any]:
