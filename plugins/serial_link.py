@@ -113,6 +113,7 @@ class SerialLink:
         while not self.session.safe_stop_acked(token):
             remaining = deadline - self._clock()
             if remaining <= 0:
+                self.session.cancel_safe_stop(token)
                 return False
             self._acked.clear()
             with contextlib.suppress(TimeoutError):

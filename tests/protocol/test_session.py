@@ -136,3 +136,15 @@ def test_noisy_link_still_delivers_samples_and_counts_the_damage():
     assert counters["seq_gaps"] > 0 and counters["resyncs"] > 0
     assert all(not math.isnan(s.yaw_deg) for s in bench.samples if isinstance(s, ImuSample))
     assert all(s.yaw_deg == 12.5 for s in bench.samples if isinstance(s, ImuSample))
+
+
+def test_an_abandoned_safe_stop_is_not_sent_once_the_link_returns():
+    bench = Bench()
+    bench.cut = True
+    token, data = bench.host.begin_safe_stop(0.0)
+    assert data == b""  # not up yet: nothing to send
+    bench.host.cancel_safe_stop(token)
+    bench.cut = False
+    bench.run(0.5, every_tick=lambda h: h.motors(0.4, 0.4))
+    assert bench.host.state is LinkState.UP and not bench.host.safe_stop_acked(token)
+    assert bench.world.motors == (0.4, 0.4) and bench.fw.state == p.MCU_RUNNING

@@ -165,6 +165,11 @@ class LinkSession:
     def safe_stop_acked(self, token: int) -> bool:
         return token in self._acked
 
+    def cancel_safe_stop(self, token: int) -> None:
+        """Stop resending (the caller gave up): a late SafeStop must not stop a resumed robot."""
+        if self._pending_safe_stop == token:
+            self._pending_safe_stop = None
+
     def all_counters(self) -> dict[str, int]:
         return {**self.stream.all_counters(), **self.counters}
 
