@@ -23,6 +23,10 @@ def test_config_check_prints_the_effective_config():
     assert out.returncode == 0, out.stderr
     assert out.stdout.startswith("# etc/trackd-sim.toml: ok")
     assert "cutoff_hz = 3.0" in out.stdout
+    import tomllib
+
+    printed = tomllib.loads(out.stdout)  # the output is itself a valid config
+    assert printed["imu"]["rate_hz"] == 30.0
 
 
 def test_config_check_json():

@@ -44,7 +44,8 @@ def to_toml(data: dict, prefix: str = "") -> str:
     if prefix and (scalars or not tables):
         out.append(f"\n[{prefix}]")
     for key, value in scalars.items():
-        out.append(f"{key} = {_toml_value(value)}")
+        # TOML has no null: an unset optional setting is shown as a comment.
+        out.append(f"# {key} unset" if value is None else f"{key} = {_toml_value(value)}")
     for key, value in tables.items():
         out.append(to_toml(value, f"{prefix}.{key}" if prefix else key))
     return "\n".join(out)
