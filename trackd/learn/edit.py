@@ -188,7 +188,9 @@ def write_run(run: Run, path: str) -> None:
     from trackd.log.header import make_header
     from trackd.log.writer import LogWriter
 
-    header = make_header(None, **{k: v for k, v in run.header.items() if k in ("config", "plugins", "models", "course", "seed")})
+    header = make_header(None)
+    # What the source run was recorded with still describes the data; the rest is this file's own.
+    header.update({k: v for k, v in run.header.items() if k in ("config", "plugins", "models", "course", "seed")})
     header["edit"] = run.header.get("edit", {})
     with LogWriter(path, header) as writer:
         for record in run.records:

@@ -49,6 +49,8 @@ class TrainSettings:
     checkpoint_every: int = 100
     #: torch threads for training (the machine's cores by default).
     threads: int | None = None
+    #: "cpu", or "cuda" (under torchrun each rank takes the GPU of its LOCAL_RANK).
+    device: str = "cpu"
 
 
 @dataclass
@@ -82,22 +84,34 @@ def build_net(train_set: WindowSet, settings: TrainSettings, init_from: Any = No
     return net
 
 
+def device_for(settings: TrainSettings) -> torch.device:
+    if settings.device.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise InputError("--device cuda: no CUDA GPU is available here; train with --device cpu")
+        import os
+
+        return torch.device(f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}" if settings.device == "cuda" else settings.device)
+    return torch.device(settings.device)
+
+
 def evaluate(net: nn.Module, data: WindowSet, weights: torch.Tensor, batch: int = 1024) -> tuple[float, float, np.ndarray]:
     """(weighted loss, accuracy, predictions) over all of ``data``."""
+    device = next(net.parameters()).device
+    weights = weights.to(device)
     loss_fn = nn.CrossEntropyLoss(weight=weights, reduction="sum")
     preds = []
     total_loss = 0.0
     net.eval()
     with torch.no_grad():
         for i in range(0, len(data), batch):
-            x = torch.from_numpy(data.x[i : i + batch])
-            y = torch.from_numpy(data.y[i : i + batch])
+            x = torch.from_numpy(data.x[i : i + batch]).to(device)
+            y = torch.from_numpy(data.y[i : i + batch]).to(device)
             logits = net(x)
             total_loss += float(loss_fn(logits, y))
-            preds.append(logits.argmax(1).numpy())
+            preds.append(logits.argmax(1).cpu().numpy())
     net.train()
     pred = np.concatenate(preds) if preds else np.zeros(0, dtype=np.int64)
-    norm = float(weights[torch.from_numpy(data.y)].sum()) if len(data) else 1.0
+    norm = float(weights.cpu()[torch.from_numpy(data.y)].sum()) if len(data) else 1.0
     return total_loss / max(norm, 1e-12), float((pred == data.y).mean()) if len(data) else 0.0, pred
 
 
@@ -109,13 +123,18 @@ def train(train_set: WindowSet, val_set: WindowSet | None, settings: TrainSettin
     rank, world = _distributed()
     if settings.threads:
         torch.set_num_threads(settings.threads)
-    torch.use_deterministic_algorithms(True)
-    net = build_net(train_set, settings, init_from)
+    device = device_for(settings)
+    if device.type == "cuda":
+        import os
+
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+    torch.use_deterministic_algorithms(True, warn_only=device.type != "cpu")
+    net = build_net(train_set, settings, init_from).to(device)
     weights = torch.as_tensor(class_weights(train_set.y, train_set.classes), dtype=torch.float32)
-    loss_fn = nn.CrossEntropyLoss(weight=weights)
+    loss_fn = nn.CrossEntropyLoss(weight=weights.to(device))
     model: nn.Module = net
     if world > 1:
-        model = nn.parallel.DistributedDataParallel(net)
+        model = nn.parallel.DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None)
     optim = torch.optim.Adam(model.parameters(), lr=settings.lr)
     gen = torch.Generator().manual_seed(settings.seed * 1000 + rank)
     state = {"step": 0, "history": [], "best": None, "best_acc": -1.0, "best_step": None, "since_best": 0,
@@ -126,7 +145,7 @@ def train(train_set: WindowSet, val_set: WindowSet | None, settings: TrainSettin
         if saved["spec"] != net.spec.to_dict() or saved["world"] != world:
             raise InputError(f"{ckpt}: checkpoint is for another model ({saved['spec']}, {saved['world']} processes); "
                              "delete it or train with its settings")
-        net.load_state_dict(saved["model"])
+        net.load_state_dict(saved["model"])  # load_state_dict copies onto the net's device
         optim.load_state_dict(saved["optim"])
         gen.set_state(saved["generators"][rank])
         state.update(saved["state"])
@@ -135,7 +154,7 @@ def train(train_set: WindowSet, val_set: WindowSet | None, settings: TrainSettin
     val_acc: float | None = None
     while state["step"] < settings.steps:
         idx = torch.randint(len(train_set), (settings.batch,), generator=gen)
-        x, y = x_all[idx], y_all[idx]
+        x, y = x_all[idx].to(device), y_all[idx].to(device)
         optim.zero_grad(set_to_none=True)
         logits = model(x)
         loss = loss_fn(logits, y)
@@ -150,7 +169,8 @@ def train(train_set: WindowSet, val_set: WindowSet | None, settings: TrainSettin
             entry["val_loss"], val_acc, _ = evaluate(net, val_set, weights)
             entry["val_accuracy"] = val_acc
             if val_acc > state["best_acc"]:
-                state.update(best={k: v.clone() for k, v in net.state_dict().items()}, best_acc=val_acc, best_step=step, since_best=0)
+                state.update(best={k: v.detach().cpu().clone() for k, v in net.state_dict().items()}, best_acc=val_acc,
+                             best_step=step, since_best=0)
             else:
                 state["since_best"] += 1
             target = settings.target_accuracy
@@ -164,7 +184,7 @@ def train(train_set: WindowSet, val_set: WindowSet | None, settings: TrainSettin
         if progress is not None and rank == 0:
             progress(step, entry["loss"], entry["accuracy"], val_acc)
         if world > 1:  # every rank stops together, on rank 0's decision
-            flag = torch.tensor([1 if stop else 0])
+            flag = torch.tensor([1 if stop else 0], device=device)
             torch.distributed.broadcast(flag, 0)
             stop = bool(flag.item())
         if ckpt is not None and (step % settings.checkpoint_every == 0 or stop or step == settings.steps):
@@ -173,6 +193,7 @@ def train(train_set: WindowSet, val_set: WindowSet | None, settings: TrainSettin
             break
     if state["best"] is not None:
         net.load_state_dict(state["best"])
+    net = net.cpu()
     report = _report(net, train_set, val_set, weights, state, settings)
     return TrainResult(net, state["history"], report, settings)
 

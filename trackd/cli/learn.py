@@ -1,0 +1,281 @@
+"""``trackd learn``: logged runs → dataset → edit → train (transfer) → export → plot.
+
+    trackd learn dataset RUN.tlog... --mode mobility -o windows.npz
+    trackd learn edit RUN.tlog --cut 12.5:20 --cut @oversteer:@ok -o trimmed.tlog
+    trackd learn edit a.tlog b.tlog -o merged.tlog               # merge at idle states
+    trackd learn train RUN.tlog... --mode mobility -o mobility.npz --report report.json
+    trackd learn train NEW.tlog... --init-from mobility.npz --target-accuracy 0.9 --compare-scratch
+    trackd learn export checkpoint.pt --mode mobility -o mobility.npz
+    trackd learn plot report.json -o curves.png                  # or --run RUN.tlog for sensor curves
+    torchrun --nproc-per-node 2 -m trackd.learn.distributed RUN.tlog... -o mobility.npz
+
+The default model is small (64 hidden units, see trackd.learn.model) so that training takes
+minutes on a 2-core CPU; ``--paper-size`` gives the paper's 800 units.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+COMMAND = "learn"
+HELP = "build datasets from logged runs, edit demos, train, export and plot LSTM policies"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="learn_command", metavar="ACTION", required=True)
+
+    p = sub.add_parser("dataset", help="windows of m observations labelled with the teleop action")
+    p.add_argument("runs", nargs="+", metavar="RUN", help="log files")
+    _mode_args(p)
+    p.add_argument("-o", "--out", required=True, help="dataset file (.npz)")
+
+    p = sub.add_parser("edit", help="cut spans of a demo or merge demos, only at idle states")
+    p.add_argument("runs", nargs="+", metavar="RUN", help="log files; several are merged in order")
+    p.add_argument("--cut", action="append", default=[], metavar="[RUN=]START:END",
+                   help="remove a span: seconds from the run's start, @mark, @mark#N, or empty for start/end")
+    p.add_argument("--keep", metavar="[RUN=]START:END", action="append", default=[], help="keep only this span")
+    p.add_argument("-o", "--out", required=True, help="the edited run's log file")
+
+    p = sub.add_parser("train", help="train a policy (class-weighted CE, Adam), report, export")
+    p.add_argument("runs", nargs="+", metavar="RUN", help="log files, or one dataset file from `learn dataset`")
+    _mode_args(p)
+    p.add_argument("--hidden", type=int, default=None, help="hidden units per LSTM layer (default 64)")
+    p.add_argument("--layers", type=int, default=2)
+    p.add_argument("--paper-size", action="store_true", help="800 hidden units, as in the paper (~0.5 s/step on 2 cores)")
+    p.add_argument("--steps", type=int, default=1000, help="most Adam steps (default 1000)")
+    p.add_argument("--batch", type=int, default=64)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--val", action="append", default=[], metavar="RUN", help="a validation run by file name (repeatable)")
+    p.add_argument("--val-fraction", type=float, default=0.25, help="share of runs held out when --val is not given")
+    p.add_argument("--val-every", type=int, default=50)
+    p.add_argument("--patience", type=int, default=8, help="validations without improvement before stopping")
+    p.add_argument("--checkpoint", help="checkpoint file, written as training goes")
+    p.add_argument("--resume", action="store_true", help="continue from --checkpoint")
+    p.add_argument("--init-from", metavar="POLICY", help="transfer learning: restore LSTM layers from a policy or checkpoint")
+    p.add_argument("--target-accuracy", type=float, help="report the steps to reach this validation accuracy")
+    p.add_argument("--compare-scratch", action="store_true", help="with --init-from: also train from scratch, compare steps")
+    p.add_argument("--threads", type=int, default=None, help="torch threads")
+    p.add_argument("--device", default="cpu", help="cpu or cuda (under torchrun: one GPU per rank)")
+    p.add_argument("--report", help="write history and report (JSON) here, for `learn plot`")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("-o", "--out", help="export the trained policy here (.npz)")
+
+    p = sub.add_parser("export", help="export a training checkpoint as a policy file")
+    p.add_argument("checkpoint")
+    p.add_argument("--mode", required=True, choices=("mobility", "manipulation"))
+    p.add_argument("-o", "--out", required=True)
+
+    p = sub.add_parser("info", help="print a policy file's schema, hash and provenance")
+    p.add_argument("policy")
+
+    p = sub.add_parser("plot", help="draw training curves, or a run's sensors with action shading")
+    p.add_argument("reports", nargs="*", metavar="REPORT", help="training reports (JSON from --report)")
+    p.add_argument("--run", help="a log file: sensor curves with the applied actions shaded")
+    p.add_argument("-o", "--out", required=True, help="image file (.png, .svg, .pdf)")
+
+
+def _mode_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--mode", default="mobility", choices=("mobility", "manipulation"))
+    p.add_argument("--window", type=int, default=None, help="m (default 25 mobility, 55 manipulation)")
+
+
+def run(args: argparse.Namespace) -> int:
+    handler = {"dataset": _dataset, "edit": _edit, "train": _train, "export": _export, "info": _info, "plot": _plot}
+    return handler[args.learn_command](args)
+
+
+def _primitives() -> Any:
+    from trackd.plugins import get_host
+
+    return get_host().primitives()
+
+
+def _window(args: argparse.Namespace) -> int:
+    from trackd.errors import UsageError
+    from trackd.learn.model import PAPER_WINDOWS
+
+    window = args.window or PAPER_WINDOWS[args.mode]
+    if window < 1:
+        raise UsageError(f"--window must be >= 1, got {window}")
+    return window
+
+
+def _windows(args: argparse.Namespace) -> Any:
+    from trackd.errors import InputError
+    from trackd.learn.dataset import WindowSet, build_windows, read_runs
+
+    table = _primitives()
+    if len(args.runs) == 1 and args.runs[0].endswith(".npz"):
+        ws = WindowSet.load(args.runs[0])
+        if ws.mode != args.mode or (args.window and ws.window != args.window) or ws.classes != table.num_classes:
+            raise InputError(f"{args.runs[0]}: dataset is mode {ws.mode}, m = {ws.window}, {ws.classes} classes; "
+                             f"asked for {args.mode}, m = {args.window or ws.window}, {table.num_classes} classes")
+        return ws, table
+    return build_windows(read_runs(args.runs), mode=args.mode, window=_window(args), classes=table.num_classes), table
+
+
+def _dataset(args: argparse.Namespace) -> int:
+    ws, table = _windows(args)
+    ws.save(args.out)
+    counts = ws.class_counts()
+    print(f"{args.out}: {len(ws)} {ws.mode} windows of m = {ws.window} from {len(ws.runs)} runs")
+    for c in counts.nonzero()[0]:
+        print(f"  {table.describe(int(c)):32s} {counts[c]}")
+    return 0
+
+
+def _edit(args: argparse.Namespace) -> int:
+    from trackd.errors import UsageError
+    from trackd.learn.dataset import read_runs
+    from trackd.learn.edit import keep_span, merge_runs, parse_span, remove_spans, write_run
+
+    table = _primitives()
+    runs = read_runs(args.runs)
+    names = [Path(p).name for p in args.runs]
+
+    def specs_for(options: list[str], name: str) -> list[str]:
+        out = []
+        for spec in options:
+            target, sep, span = spec.partition("=")
+            if not sep:
+                out.append(spec)
+            elif target not in names:
+                raise UsageError(f"{spec!r}: {target!r} is not one of the runs ({', '.join(names)})")
+            elif target == name:
+                out.append(span)
+        return out
+
+    edited = []
+    for run, name in zip(runs, names):
+        for spec in specs_for(args.keep, name):
+            run = keep_span(run, parse_span(run, spec), table)
+        cuts = specs_for(args.cut, name)
+        if cuts:
+            run = remove_spans(run, [parse_span(run, s) for s in cuts], table)
+        edited.append(run)
+    if not args.cut and not args.keep and len(edited) == 1:
+        raise UsageError("nothing to do: give --cut or --keep, or several runs to merge")
+    result = merge_runs(edited, table=table) if len(edited) > 1 else edited[0]
+    write_run(result, args.out)
+    ops = "; ".join(result.header["edit"]["operations"])
+    print(f"{args.out}: {len(result.ticks)} ticks ({ops})")
+    return 0
+
+
+def _settings(args: argparse.Namespace) -> Any:
+    from trackd.learn.model import DEFAULT_HIDDEN, PAPER_HIDDEN
+    from trackd.learn.train import TrainSettings
+
+    hidden = args.hidden or (PAPER_HIDDEN if args.paper_size else DEFAULT_HIDDEN)
+    return TrainSettings(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed, hidden=hidden, layers=args.layers,
+                         val_every=args.val_every, patience=args.patience, target_accuracy=args.target_accuracy,
+                         checkpoint=args.checkpoint, threads=args.threads, device=args.device)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from trackd.errors import UsageError
+    from trackd.learn.dataset import split_runs
+    from trackd.learn.distributed import init_from_environment, is_main_process
+    from trackd.learn.export import export_policy, load_init_weights
+    from trackd.learn.report import ProgressBar, format_report, save_history
+    from trackd.learn.train import train
+    from trackd.learn.transfer import compare_transfer
+
+    if args.resume and not args.checkpoint:
+        raise UsageError("--resume needs --checkpoint")
+    if args.compare_scratch and not (args.init_from and args.target_accuracy):
+        raise UsageError("--compare-scratch needs --init-from and --target-accuracy")
+    init_from_environment(args.device)
+    ws, table = _windows(args)
+    train_idx, val_idx = split_runs(ws.runs, val_fraction=args.val_fraction, seed=args.seed, val_names=args.val)
+    tr, va = ws.subset(train_idx), (ws.subset(val_idx) if val_idx else None)
+    settings = _settings(args)
+    init = load_init_weights(args.init_from) if args.init_from else None
+    main = is_main_process()
+    bar = ProgressBar(settings.steps) if main and not args.no_progress else None
+    progress = bar.update if bar else None
+    if args.compare_scratch:
+        if va is None:
+            raise UsageError("--compare-scratch needs validation runs (give several runs or --val)")
+        comparison = compare_transfer(tr, va, settings, init, args.target_accuracy, progress=progress)
+        result = comparison["transfer"]
+        result.report["comparison"] = {"steps_to_target": comparison["steps"], "saving": comparison["saving"]}
+    else:
+        result = train(tr, va, settings, init_from=init, resume=args.resume, progress=progress)
+    if bar:
+        bar.close()
+    if not main:
+        return 0
+    print(format_report(result.report, table))
+    if args.compare_scratch:
+        s = comparison["steps"]
+        saving = comparison["saving"]
+        print(f"steps to {100 * args.target_accuracy:.1f}%: transfer {s['transfer']}, scratch {s['scratch']}"
+              + (f" ({100 * saving:.0f}% fewer)" if saving is not None else ""))
+    if args.report:
+        histories = {"transfer": comparison["transfer"].history, "scratch": comparison["scratch"].history} if args.compare_scratch else None
+        save_history(args.report, result.history, {**result.report, "histories": histories} if histories else result.report)
+    if args.out:
+        provenance = {
+            "runs": [ws.runs[i] for i in train_idx], "val_runs": [ws.runs[i] for i in val_idx],
+            "run_digests": {ws.runs[i]: ws.run_digests[i] for i in range(len(ws.runs)) if i < len(ws.run_digests)},
+            "steps": result.report["steps"], "seed": settings.seed, "hidden": settings.hidden, "lr": settings.lr,
+            "batch": settings.batch, "init_from": args.init_from,
+            "train_accuracy": result.report["train"]["accuracy"],
+            "val_accuracy": (result.report.get("val") or {}).get("accuracy"),
+        }
+        digest = export_policy(result.net, args.out, mode=args.mode, primitives=table, provenance=provenance)
+        print(f"{args.out}: exported (sha256 {digest[:16]}…)")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from trackd.learn.export import export_policy
+    from trackd.learn.train import net_from_checkpoint
+
+    net = net_from_checkpoint(args.checkpoint)
+    digest = export_policy(net, args.out, mode=args.mode, primitives=_primitives(), provenance={"checkpoint": args.checkpoint})
+    print(f"{args.out}: exported (sha256 {digest[:16]}…)")
+    return 0
+
+
+def _info(args: argparse.Namespace) -> int:
+    from trackd.learn.policyfile import load_policy_file
+
+    pf = load_policy_file(args.policy)
+    meta = {k: v for k, v in pf.meta.items() if k != "primitives"}
+    meta["primitives"] = [p["name"] for p in pf.meta["primitives"]]
+    meta["file_sha256"] = pf.file_sha256
+    json.dump(meta, sys.stdout, indent=1, sort_keys=True)
+    print()
+    return 0
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from trackd.errors import UsageError
+    from trackd.learn.report import load_history, plot_curves
+
+    if args.run:
+        from trackd.learn.dataset import read_run
+        from trackd.learn.plot_run import plot_run
+
+        plot_run(read_run(args.run), _primitives(), args.out)
+    elif args.reports:
+        histories: dict[str, Any] = {}
+        for path in args.reports:
+            data = load_history(path)
+            inner = data["report"].get("histories")
+            if inner:
+                histories.update({f"{Path(path).stem} {k}": v for k, v in inner.items()})
+            else:
+                histories[Path(path).stem] = data["history"]
+        plot_curves(histories, args.out)
+    else:
+        raise UsageError("give training reports to plot, or --run LOG")
+    print(f"{args.out}: written")
+    return 0
