@@ -42,7 +42,8 @@ class RobotParams:
     turn_rate_deg_s: float = 42.0
     climb_limit_cm: float = 6.5
     climb_limit_arm_back_cm: float = 12.0
-    tip_limit_deg: float = 20.0
+    #: Stairs pitch the robot 18–32°; small obstacles (≤ 3.5 cm) no more than 7°.
+    tip_limit_deg: float = 16.0
     tip_limit_arm_back_deg: float = 50.0
     #: Pushing against an obstacle this long is a stall.
     stall_s: float = 2.5
