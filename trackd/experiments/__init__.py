@@ -1,0 +1,1 @@
+"""The reproduction of the paper: demonstrations → edited demos → trained controllers → evaluation, and its ablations."""
