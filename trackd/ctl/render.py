@@ -105,6 +105,8 @@ def render_status(status: Mapping[str, Any], describe: Describe | None = None) -
         ok = not reasons
     else:
         ok, reasons = None, []
+    if latched and not any("e-stop" in r for r in reasons):
+        reasons.append("e-stop latched")
     state = "ok" if ok is True else ("STOPPED" if ok is False else "?")
     lines.extend(_wrap("health    ", state + (f": {'; '.join(reasons)}" if reasons else "")))
     if latched:
