@@ -167,3 +167,24 @@ def test_writer_fsyncs_on_the_interval_it_was_given(tmp_path, monkeypatch):
     assert len(synced) == at_open + 1 and writer.records_synced == 3
     writer.close()
     assert writer.closed
+
+
+def test_the_reader_sketched_in_the_format_doc_reads_a_real_log(tmp_path):
+    """docs/log-format.md must be enough to read a log without trackd."""
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "log-format.md").read_text()
+    code = doc.split("```python\n", 1)[1].split("```", 1)[0]
+    namespace: dict = {}
+    exec(code, namespace)
+    records = one_of_each()
+    path = tmp_path / "run.tdlog"
+    with LogWriter(path, make_header(None)) as writer:
+        for record in records:
+            writer.write(record)
+    data = bytearray(path.read_bytes())
+    data[-5] ^= 0xFF  # the sketch must resynchronise too
+    path.write_bytes(bytes(data))
+    back = list(namespace["read"](str(path)))
+    assert [name for name, _ in back] == [r.TYPE for r in records[:-1]]
+    assert back[0][1] == records[0].to_dict()
