@@ -151,7 +151,7 @@ class SerialLink:
                 await asyncio.sleep(backoff)
         finally:
             self._drop_transport()
-            self.session.lost("link closed")
+            self.session.closed()
             self._report()
 
     async def close(self) -> None:
@@ -159,6 +159,8 @@ class SerialLink:
         # Best effort on the way out: the MCU's dead-man would stop the tracks anyway.
         self._write(self.session.motors(0.0, 0.0))
         self._drop_transport()
+        if self._lost is not None:
+            self._lost.set()
 
     # -- internals -------------------------------------------------------------------------------
 

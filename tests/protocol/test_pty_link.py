@@ -165,3 +165,24 @@ def test_sim_mcu_command_prints_its_path_and_serves(tmp_path):
         proc.terminate()
         proc.wait(10)
     assert not link_path.exists()  # it cleans up after itself
+
+
+def test_the_mcu_never_replaces_a_real_file_with_its_link(tmp_path):
+    from trackd.errors import InputError
+
+    precious = tmp_path / "notes.txt"
+    precious.write_text("keep me")
+    with pytest.raises(InputError, match="not a symlink"):
+        SimulatedMcu(StationaryWorld(), link_path=str(precious)).open()
+    assert precious.read_text() == "keep me"
+
+
+def test_closing_the_link_reports_down_without_counting_a_loss(tmp_path):
+    async def scenario(mcu, link, sink, world):
+        await until(lambda: link.state is LinkState.UP)
+        await link.close()
+        await until(lambda: link.state is LinkState.DOWN)
+        assert sink.states[-1] == (LinkState.DOWN, "link closed")
+        assert link.counters()["device_losses"] == 0
+
+    run_link_against_mcu(tmp_path, scenario)

@@ -91,6 +91,10 @@ class LinkSession:
             self.counters["device_losses"] += 1
         self._set(LinkState.DOWN, reason)
 
+    def closed(self) -> None:
+        """We closed the link on purpose (shutdown): down, but not a loss."""
+        self._set(LinkState.DOWN, "link closed")
+
     # -- time and bytes --------------------------------------------------------------------------
 
     def poll(self, now: float) -> bytes:

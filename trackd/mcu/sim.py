@@ -16,6 +16,7 @@ import tty
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
+from trackd.errors import InputError
 from trackd.mcu.faults import FaultInjector, FaultSettings
 from trackd.mcu.firmware import FirmwareModel
 
@@ -66,6 +67,9 @@ class SimulatedMcu:
     def open(self) -> str:
         """Create the pty (and the symlink); returns :attr:`path`. Idempotent."""
         if self._master is None:
+            if self.link_path and os.path.lexists(self.link_path) and not os.path.islink(self.link_path):
+                # Never replace a real file: the link path is only ever our own symlink.
+                raise InputError(f"{self.link_path}: exists and is not a symlink; choose another link path")
             master, slave = os.openpty()
             tty.setraw(slave)  # no echo, no line discipline: 0x00 and 0x0A are data here
             os.set_blocking(master, False)
