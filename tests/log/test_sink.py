@@ -2,6 +2,7 @@
 
 import asyncio
 import errno
+import threading
 
 import pytest
 
@@ -227,9 +228,14 @@ def test_a_directory_that_cannot_be_created_degrades_instead_of_raising(tmp_path
 
 
 def test_threaded_sink_on_an_event_loop_never_fails_a_tick_with_the_disk_full(tmp_path):
-    events, disk = [], FailingDisk()
+    events, threads, disk = [], set(), FailingDisk()
+
+    def emit(event):  # loop code: the sink must call it on the loop's thread only
+        threads.add(threading.get_ident())
+        events.append(event)
+
     opts = MsgpackLogOptions(directory=str(tmp_path / "logs"), fsync_interval_s=0.2, retry_s=0.05)
-    sink = MsgpackLogSink(opts, emit=events.append, open_file=disk.open, poll_s=0.01)
+    sink = MsgpackLogSink(opts, emit=emit, open_file=disk.open, poll_s=0.01)
 
     async def control_loop():
         sink.open({})
@@ -245,6 +251,7 @@ def test_threaded_sink_on_an_event_loop_never_fails_a_tick_with_the_disk_full(tm
         return done
 
     assert asyncio.run(control_loop()) == 400
+    assert threads == {threading.get_ident()}
     stats = sink.stats()
     assert stats["written"] + stats["lost_write_errors"] == stats["accepted"]
     assert stats["lost_write_errors"] > 0 and "log-error" in [e.kind for e in events]

@@ -167,7 +167,10 @@ class MsgpackLogSink:
             self.report()
 
     async def close(self) -> None:
-        await asyncio.to_thread(self.close_sync)
+        """As :meth:`close_sync`, with the disk work in a thread and the events emitted on the loop."""
+        await asyncio.to_thread(self._stop_writer)
+        self.report()  # on the loop: ``emit`` is loop code
+        await asyncio.to_thread(self._close_file)
 
     def report(self) -> None:
         """Emit an event for every notice and for records dropped since the last report."""
@@ -196,14 +199,20 @@ class MsgpackLogSink:
             self._service(batch, self._clock(), force_sync)
 
     def close_sync(self) -> None:
-        """Stop the writer, write everything queued, fsync and close the file."""
+        """Stop the writer, write everything queued, fsync and close the file (no event loop)."""
+        self._stop_writer()
+        self.report()  # after the last rotation, so that its notice is logged too
+        self._close_file()
+
+    def _stop_writer(self) -> None:
         if self._thread is not None:
             self._stopping = True
             self._wake.set()
             self._thread.join()
             self._thread = None
         self.pump()
-        self.report()  # after the last rotation, so that its notice is logged too
+
+    def _close_file(self) -> None:
         self.pump(force_sync=True)
         with self._lock:
             self._close_segment()
