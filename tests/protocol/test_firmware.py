@@ -136,8 +136,14 @@ def test_arm_primitive_is_applied_once_and_unknown_indices_are_refused():
     fw = linked(world, primitive_count=5)
     fw.receive(frames(p.ArmPrimitiveCommand(4)), 0.1)
     assert world.arm == 4
+    world.arm = -7  # watch for a restart
+    fw.receive(frames(p.ArmPrimitiveCommand(4)), 0.15)
+    assert world.arm == -7  # repeating the running primitive does not restart it
     fw.receive(frames(p.ArmPrimitiveCommand(9)), 0.2)
-    assert world.arm == 4 and fw.faults & (1 << (p.FAULT_BAD_COMMAND - 1))
+    assert world.arm == -7 and fw.faults & (1 << (p.FAULT_BAD_COMMAND - 1))
+    fw.receive(frames(p.SafeStop(1)), 0.25)
+    fw.receive(frames(p.ArmPrimitiveCommand(4)), 0.3)
+    assert world.arm == 4  # interrupted by the safe stop: the next command starts it again
 
 
 def test_session_times_out_after_a_second_of_host_silence():

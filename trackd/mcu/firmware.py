@@ -186,9 +186,10 @@ class FirmwareModel:
         self.faults &= ~(1 << (code - 1))
 
     def _stop_motors(self) -> None:
-        # "Arm hold": the arm stays where it is; the world has no finer notion of it.
-        if self.motors != (0, 0):
-            self.motors = (0, 0)
+        # "Arm hold": the arm stays where it is (the world has no finer notion of it), and the
+        # interrupted primitive is forgotten so that the next command for it starts it again.
+        self.motors = (0, 0)
+        self.arm = -1
         self.world.set_motors(0.0, 0.0)
 
     def _advance_world(self, now: float) -> None:
