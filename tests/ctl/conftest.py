@@ -44,7 +44,8 @@ class FakeDaemon:
             "estop": {"latched": self.estopped, "reason": "operator" if self.estopped else ""},
             "link": {"state": "up", "reason": "", "counters": {"rx_frames": 1200, "crc_errors": 0}},
             "tasks": {
-                "imu": {"rate_hz": 30.01, "target_hz": 30, "jitter_ms": {"p50": 0.4, "p99": 1.2, "max": 3.1}, "overruns": 0, "skipped": 0},
+                "imu": {"rate_hz": 30.01, "target_hz": 30, "jitter_ms": {"p50": 0.4, "p99": 1.2, "max": 3.1}, "overruns": 0, "skipped": 0,
+                        "work_ms": {"mean": 0.3, "max": 2.1}},
                 "tick": {"rate_hz": 10.0, "target_hz": 10, "jitter_ms": {"p50": 0.5, "p99": 1.5, "max": 2.0}, "overruns": 1, "skipped": 0},
             },
             "action": {"proposed": 13, "applied": 4, "source": "override"},

@@ -68,13 +68,15 @@ def _spread(value: Any) -> str:
 
 
 def render_tasks(tasks: Mapping[str, Any]) -> list[str]:
-    rows = [f"  {'task':<10} {'rate Hz':>15} {'jitter ms p50/p99/max':>24} {'overruns':>9} {'skipped':>8}"]
+    rows = [f"  {'task':<10} {'rate Hz':>13} {'jitter ms p50/p99/max':>22} {'work ms mean/max':>17} {'overruns':>9} {'skipped':>8}"]
     for name, raw in tasks.items():
         t = _table(raw)
         rate = f"{_num(t.get('rate_hz'))}/{_num(t.get('target_hz'), 'g')}"
         jitter = _spread(t.get("jitter_ms", t.get("period_error_ms")))
+        work = _table(t.get("work_ms"))
+        busy = f"{_num(work.get('mean'), '.2f')}/{_num(work.get('max'), '.2f')}" if work else "?"
         rows.append(
-            f"  {name:<10} {rate:>15} {jitter:>24} {_num(t.get('overruns'), 'd'):>9} {_num(t.get('skipped'), 'd'):>8}"
+            f"  {name:<10} {rate:>13} {jitter:>22} {busy:>17} {_num(t.get('overruns'), 'd'):>9} {_num(t.get('skipped'), 'd'):>8}"
         )
     return rows
 
