@@ -126,7 +126,7 @@ class ScriptedExpert:
         yaw_rate = (r.v_right - r.v_left) / 2 * w.params.turn_rate_deg_s
         err = r.yaw_deg - self.heading_target_deg()
         err_ahead = err + yaw_rate * lookahead_s
-        region = self._arm_region()
+        region = self._arm_region(speed / 100 * lookahead_s)
         climbing = region is not None and self._front_x() > region[0]
         if distance - speed * lookahead_s <= o.stop_at_cm + 1.0:
             # The door comes first: stop, creep closer if still too far, then deliver.
@@ -155,8 +155,8 @@ class ScriptedExpert:
         r = self.world.robot
         return r.x + self.world.params.track_length_m / 2 * math.cos(math.radians(r.yaw_deg))
 
-    def _arm_region(self) -> tuple[float, float] | None:
-        front = self._front_x()
+    def _arm_region(self, ahead_m: float = 0.0) -> tuple[float, float] | None:
+        front = self._front_x() + max(0.0, ahead_m)
         rear = self.world.robot.x - self.world.params.track_length_m / 2
         for start, end in self._arm_regions:
             if front >= start - 0.06 and rear <= end + 0.03:
@@ -179,3 +179,17 @@ def _arm_regions(world: SimWorld) -> list[tuple[float, float]]:
             # Only the ascent needs the arm; the way down does not.
             regions.append((f.x_m, f.end_m() + 0.05))
     return regions
+
+
+def drive_with_expert(world: SimWorld, expert: ScriptedExpert, tick_hz: float = 10.0) -> str:
+    """The expert's hands straight on the world, no daemon in between: a quick check that a
+    course can be done. Lockstep runs through the controller are :mod:`trackd.sim.lockstep`'s."""
+    from trackd.actions import Action
+
+    dt = 1.0 / tick_hz
+    while world.outcome is None:
+        action = Action.from_id(expert.act())
+        world.set_motors(*action.motors())
+        world.set_arm(action.arm)
+        world.advance(dt)
+    return world.outcome
