@@ -111,8 +111,8 @@ def plot_run(paths: Sequence[str | Path], out: str | Path, *, title: str | None 
         ax.grid(True, alpha=0.3)
         ax.tick_params(labelbottom=False)
     handles = [matplotlib.patches.Patch(color=colour[i], alpha=0.5, label=describe(table, i)) for i in sorted({v for _, _, v in applied_runs})]
-    if handles:
-        sensor_axes[0].legend(handles=handles, title="applied action", loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8, title_fontsize=8)
+    if handles:  # beside the figure, so that a long action list never squeezes an axis
+        fig.legend(handles=handles, title="applied action", loc="outside right upper", fontsize=8, title_fontsize=8)
 
     # The mode: a strip, and a dashed line across the sensor axes at each change.
     mode_runs = runs(tick_t, [r.mode for r in ticks], t_end)
@@ -160,13 +160,16 @@ def plot_run(paths: Sequence[str | Path], out: str | Path, *, title: str | None 
         "no policy proposals in this log" if not proposed else "policy and applied agree on every tick")
     action_ax.set_title(f"proposed vs applied — {note}", fontsize=9, loc="left")
     if ticks:
-        action_ax.legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8)
+        fig.legend(handles=action_ax.get_legend_handles_labels()[0], loc="outside right lower", fontsize=8)
     action_ax.set_xlim(0, max(t_end, 1e-3))
 
     name = title or ", ".join(Path(p).name for p in paths)
     what = [f"{t_end:.1f} s", f"{len(ticks)} ticks"]
-    if header.get("course"):
-        what.append(f"course {header['course']}")
+    course = header.get("course")
+    if isinstance(course, dict):  # the simulator logs the whole course description
+        course = course.get("name")
+    if course:
+        what.append(f"course {course}")
     fig.suptitle(f"{name} ({', '.join(what)})", fontsize=10)
     fig.savefig(out, dpi=110)
     plt.close(fig)
