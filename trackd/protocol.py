@@ -12,6 +12,7 @@ returns the frames they completed, counting everything it had to throw away.
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 import zlib
@@ -138,6 +139,11 @@ class FrameDecoder:
 # Messages. Each is a fixed little-endian struct; HelloAck ends in a variable firmware id.
 
 
+@functools.cache
+def _layout(layout: str) -> struct.Struct:
+    return struct.Struct("<" + layout)
+
+
 class MalformedMessage(ValueError):
     """A frame with a good CRC whose payload does not fit its message (or an unknown id)."""
 
@@ -150,11 +156,11 @@ class Message:
     TO_MCU: ClassVar[bool]
 
     def payload(self) -> bytes:
-        return struct.pack("<" + self.LAYOUT, *(getattr(self, f.name) for f in fields(self)))
+        return _layout(self.LAYOUT).pack(*(getattr(self, f.name) for f in fields(self)))
 
     @classmethod
     def from_payload(cls, payload: bytes) -> Message:
-        fmt = struct.Struct("<" + cls.LAYOUT)
+        fmt = _layout(cls.LAYOUT)
         if len(payload) != fmt.size:
             raise MalformedMessage(f"{cls.__name__}: payload of {len(payload)} bytes, expected {fmt.size}")
         return cls(*fmt.unpack(payload))
@@ -261,7 +267,7 @@ class HelloAck(Message):
 
     @classmethod
     def from_payload(cls, payload: bytes) -> HelloAck:
-        fmt = struct.Struct("<" + cls.LAYOUT)
+        fmt = _layout(cls.LAYOUT)
         if len(payload) < fmt.size:
             raise MalformedMessage(f"HelloAck: payload of {len(payload)} bytes, expected at least {fmt.size}")
         return cls(*fmt.unpack_from(payload), firmware_id=bytes(payload[fmt.size :]))
