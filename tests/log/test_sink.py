@@ -2,6 +2,7 @@
 
 import asyncio
 import errno
+import os
 import threading
 
 import pytest
@@ -264,3 +265,23 @@ def test_segment_due():
     assert segment_due(100, 0.0, 0.0, rotate_bytes=100, rotate_s=0)
     assert segment_due(0, 0.0, 10.0, rotate_bytes=0, rotate_s=10.0)
     assert not segment_due(99, 0.0, 9.9, rotate_bytes=100, rotate_s=10.0)
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
+def test_a_real_enospc_from_dev_full_degrades_logging_and_control_goes_on(tmp_path):
+    """/dev/full answers every write with ENOSPC, as a full filesystem does."""
+    events = []
+    opts = MsgpackLogOptions(directory=str(tmp_path / "logs"), retry_s=1.0)
+    clock = FakeClock()
+    sink = MsgpackLogSink(opts, clock=clock, emit=events.append, threaded=False,
+                          open_file=lambda path: open("/dev/full", "wb", buffering=0))
+    sink.open({})
+    for step in range(50):
+        clock.now += 0.1
+        sink.write(ImuSample(clock.now, step, 0, 0, 0))
+        if step % 5 == 4:
+            sink.pump()
+            sink.report()
+    sink.close_sync()
+    assert [e.kind for e in events] == ["log-error"] and "No space left" in events[0].message
+    assert sink.stats()["lost_write_errors"] == 50 and sink.stats()["written"] == 0
