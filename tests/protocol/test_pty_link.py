@@ -186,3 +186,35 @@ def test_closing_the_link_reports_down_without_counting_a_loss(tmp_path):
         assert link.counters()["device_losses"] == 0
 
     run_link_against_mcu(tmp_path, scenario)
+
+
+def test_scheduled_disconnects_are_survived(tmp_path):
+    from trackd.mcu.faults import FaultSettings
+
+    async def scenario(mcu, link, sink, world):
+        await until(lambda: link.counters()["reconnects"] >= 2 and link.state is LinkState.UP, 20)
+        assert mcu.faults.counters["disconnects"] >= 2
+
+    run_link_against_mcu(tmp_path, scenario, faults=FaultSettings(disconnect_every_s=0.4, disconnect_s=0.2))
+
+
+def test_a_failing_sink_is_counted_and_does_not_take_the_link_down(tmp_path):
+    class BrokenSink(RecordingSink):
+        def on_imu(self, sample) -> None:
+            raise RuntimeError("sink bug")
+
+    async def main():
+        mcu = SimulatedMcu(StationaryWorld(), link_path=str(tmp_path / "mcu"))
+        link = SerialLink(SerialOptions(device=mcu.open()))
+        sink = BrokenSink()
+        tasks = [asyncio.create_task(mcu.serve()), asyncio.create_task(link.run(sink))]
+        try:
+            await until(lambda: link.counters()["sink_errors"] >= 3 and len(sink.sonar) >= 3)
+            assert link.state is LinkState.UP and link.counters()["reconnects"] == 0
+        finally:
+            await link.close()
+            for task in tasks:
+                task.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+
+    asyncio.run(main())
