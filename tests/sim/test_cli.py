@@ -1,0 +1,81 @@
+"""``trackd sim record|eval|show`` end to end, and their one-line errors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from trackd.cli import main
+from trackd.log.reader import LogReader
+from trackd.records import Tick
+
+
+def test_record_writes_a_demonstration_log(tmp_path, capsys):
+    assert main(["sim", "record", "--course", "paper-demo", "-o", str(tmp_path / "demos"), "--seed", "3"]) == 0
+    path = tmp_path / "demos" / "demo-paper-demo-s3.tdlog"
+    assert f"{path}: delivered" in capsys.readouterr().out
+    reader = LogReader(path)
+    assert reader.header["course"]["name"] == "paper-demo" and reader.header["seed"] == 3
+    ticks = [r for r in reader if isinstance(r, Tick)]
+    assert ticks and all(t.source == "teleop" for t in ticks)
+    assert {40, 13, 14, 22, 31} <= {t.applied for t in ticks}  # deliver, arm back, both recoveries
+    assert not reader.skipped
+
+
+def test_record_several_runs_with_mistakes(tmp_path, capsys):
+    assert main(["sim", "record", "--course", "random:2", "-o", str(tmp_path), "--runs", "2",
+                 "--mistakes", "0.1"]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["demo-random-2-d0.5-s0.tdlog", "demo-random-2-d0.5-s1.tdlog"]
+
+
+def test_eval_expert_prints_a_success_rate(capsys):
+    assert main(["sim", "eval", "--policy", "expert", "-n", "3", "--seed", "10"]) == 0
+    out = capsys.readouterr().out
+    assert "success rate: 100.0% (3/3 delivered)" in out and "time to delivery" in out
+
+
+def test_eval_json_reports_failures_by_kind(capsys):
+    assert main(["sim", "eval", "--policy", "expert", "--option", "arm=false", "--course", "paper-demo",
+                 "-n", "1", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["success_rate"] == 0.0 and report["failures"] == {"stalled": 1}
+    assert report["runs"][0]["course"] == "paper-demo"
+
+
+def test_eval_idle_policy_times_out(capsys):
+    assert main(["sim", "eval", "--policy", "idle", "--course", "random:1:0", "-n", "1", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["failures"] == {"timeout": 1}
+
+
+def test_show_writes_a_png(tmp_path, capsys):
+    out = tmp_path / "run.png"
+    assert main(["sim", "show", "--course", "test-variants", "-o", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["sim", "show", "--course", "paper-demo", "--no-run", "-o", str(tmp_path / "c.png")]) == 0
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["sim", "record", "--course", "nowhere", "-o", "x"], "unknown course 'nowhere'"),
+    (["sim", "record", "-o", "x", "--runs", "0"], "--runs must be at least 1"),
+    (["sim", "eval", "--policy", "nosuch", "-n", "1"], "unknown policy 'nosuch'"),
+    (["sim", "eval", "--policy", "expert", "--option", "mistakes=7", "-n", "1"], "mistakes"),
+    (["sim", "eval", "--policy", "expert", "--option", "novalue", "-n", "1"], "expected KEY=VALUE"),
+    (["sim", "eval", "--difficulty", "3"], "--difficulty must lie in 0..1"),
+    (["sim", "eval", "--config", "/nonexistent.toml"], "no such config file"),
+])
+def test_errors_are_one_line(argv, message, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+
+
+def test_expert_outside_the_simulator_says_what_to_do():
+    from trackd.actions import PrimitiveTable
+    from trackd.config import Config
+    from trackd.errors import TrackdError
+    from trackd.interfaces import PluginContext
+    from trackd_plugins.expert import make_teleop
+
+    with pytest.raises(TrackdError, match='transport = "sim"'):
+        make_teleop(None, PluginContext(Config(), PrimitiveTable.default()))
