@@ -218,13 +218,17 @@ class MsgpackLogSink:
             self._close_segment()
 
     def _writer_main(self) -> None:
+        failing = False
         while not self._stopping:
             self._wake.wait(self._poll_s)
             self._wake.clear()
             try:
                 self.pump()
-            except Exception as exc:  # never let the thread die silently: note it and go on
-                self._notices.append(Notice("log-error", f"frame log writer failed: {type(exc).__name__}: {exc}", {}))
+                failing = False
+            except Exception as exc:  # never let the thread die silently: note it (once) and go on
+                if not failing:
+                    self._notices.append(Notice("log-error", f"frame log writer failed: {type(exc).__name__}: {exc}", {}))
+                failing = True
 
     def _service(self, batch: list[bytes], now: float, force_sync: bool) -> None:
         if self.error is not None and now < self._retry_at:
