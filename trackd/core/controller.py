@@ -107,6 +107,7 @@ class Controller:
         self.last_report: WatchdogReport | None = None
         self._pending_faults: dict[str, str] = {}
         self._sent_arm: int | None = None
+        self.last_teleop: TeleopCommand | None = None
         self._now = 0.0
         self.mode = getattr(mission, "mode", MODE_MOBILITY)
 
@@ -294,6 +295,7 @@ class Controller:
         except Exception as exc:
             self._pending_faults[PLUGIN_ERROR] = f"teleop source raised {type(exc).__name__}: {exc}"
             return None
+        self.last_teleop = command
         if command is None:
             return None
         if command.estop:

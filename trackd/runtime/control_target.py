@@ -89,12 +89,7 @@ class DaemonControl:
                 sinks[name] = {"error": str(exc)}
         first = next(iter(sinks.values()), {})
         teleop = self.parts.teleop
-        command = None
-        if teleop is not None:
-            try:
-                command = teleop.poll(now)
-            except Exception:
-                command = None
+        command = c.last_teleop  # never poll here: a poll may advance the source (the expert)
         base.update(
             {
                 "mode": c.arbiter.operator_mode,

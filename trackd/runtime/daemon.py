@@ -222,7 +222,7 @@ class Daemon(DaemonControl):
 
     async def _every(self, keeper: RateKeeper, work: Callable[[float], Any]) -> None:
         clock = self.clock
-        while True:
+        while not self._stopping:
             await asyncio.sleep(keeper.delay(clock()))
             now = clock()
             keeper.wake(now)
@@ -257,12 +257,15 @@ class Daemon(DaemonControl):
             start = time.perf_counter()
             future = worker.submit(request.policy.step, request.array())
             future.add_done_callback(_consume)
-            try:
-                proposed = await asyncio.wait_for(asyncio.shield(future), wd.tick_budget / self.config.tick.rate_hz)
-            except asyncio.TimeoutError:
-                pass  # latency above the budget: the controller records an overrun and stops
-            except Exception as exc:
-                error = f"{type(exc).__name__}: {exc}"
+            # asyncio.wait, not wait_for: it never cancels the call, and never swallows our own
+            # cancellation when the call completes at the same moment (Python 3.11's wait_for can).
+            await asyncio.wait({future}, timeout=wd.tick_budget / self.config.tick.rate_hz)
+            if future.done():
+                try:
+                    proposed = future.result()
+                except Exception as exc:
+                    error = f"{type(exc).__name__}: {exc}"
+            # else: still running past the budget; the controller records an overrun and stops
             latency_ms = (time.perf_counter() - start) * 1000.0
             self._latency.append(latency_ms)
         tick = controller.finish_tick(now, request, proposed, latency_ms, error=error, hung=hung)
@@ -270,6 +273,8 @@ class Daemon(DaemonControl):
 
     def _apply(self, tick: Tick) -> None:
         assert self.controller is not None and self.parts is not None
+        if self._stopping:
+            return  # shutting down: the safe stop is the last command the MCU gets
         act = self.controller.actuation(tick)
         link = self.parts.link
         link.send_motors(float(act.v_left), float(act.v_right))

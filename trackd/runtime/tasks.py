@@ -57,11 +57,19 @@ class TaskSupervisor:
         """Cancel tasks (all, or those named) and wait up to ``timeout_s``; returns the names of
         any still running after that (a task that swallows cancellation)."""
         chosen = [t for t, n in self._tasks.items() if names is None or n in names]
-        for task in chosen:
-            task.cancel()
         if not chosen:
             return []
-        done, pending = await asyncio.wait(chosen, timeout=timeout_s)
+        loop = asyncio.get_running_loop()
+        end = loop.time() + timeout_s
+        pending = set(chosen)
+        done: set[asyncio.Task[Any]] = set()
+        while pending and loop.time() < end:
+            # Cancel again each round: a task may absorb one cancellation (and some library
+            # code does); it must still stop.
+            for task in pending:
+                task.cancel()
+            finished, pending = await asyncio.wait(pending, timeout=min(0.1, max(0.0, end - loop.time())))
+            done |= finished
         for task in done:
             if not task.cancelled() and task.exception() is not None:
                 exc = task.exception()
