@@ -198,7 +198,8 @@ class SerialLink:
                         sink.on_sonar(sample)  # type: ignore[arg-type]
                 except Exception:  # a sink's bug must not take the link down with it
                     self._errors["sink_errors"] += 1
-                    _log().exception("link sink failed", sample=sample.TYPE)
+                    if self._errors["sink_errors"] % 1000 == 1:  # at 50 samples/s, don't flood the log
+                        _log().exception("link sink failed", sample=sample.TYPE, errors=self._errors["sink_errors"])
         if self._acked is not None and self.session.counters["safe_stops_acked"]:
             self._acked.set()
         self._report()
