@@ -173,7 +173,23 @@ def bench_tick(ticks: int, directory: Path) -> dict[str, dict[str, float]]:
     raw, logged = _percentiles(raw_times), _percentiles(logged_times)
     sink.close_sync()
     logged["dropped"] = float(sink.dropped)
-    return {"raw msgpack.pack of the same values (baseline)": raw, "sink.write, writer thread running": logged}
+    # Warm: the same ticks back to back (caches hot, no sleeps), mean per tick.
+    warm_sink = MsgpackLogSink(MsgpackLogOptions(directory=str(directory / "warm"), queue_records=10 * len(batches) * 6 + 10),
+                               threaded=False)
+    warm_sink.open({})
+    warm = {
+        "raw msgpack.pack, warm loop (mean)": timed(lambda: [raw_tick(v) for v in tuples]) / len(tuples) * 1e6,
+        "sink.write, warm loop (mean)": timed(lambda: [sink_tick_on(warm_sink, b) for b in batches]) / len(batches) * 1e6,
+    }
+    warm_sink.close_sync()
+    return {"raw msgpack.pack of the same values (baseline)": raw, "sink.write, writer thread running": logged,
+            "warm": warm}
+
+
+def sink_tick_on(sink: MsgpackLogSink, batch: list) -> None:
+    write = sink.write
+    for r in batch:
+        write(r)
 
 
 def main() -> int:
@@ -199,8 +215,11 @@ def main() -> int:
     for name, rate in read.items():
         print(f"  {name:<45} {rate / 1e3:8.0f} k records/s   {rate / raw_r:5.2f} x raw")
     print(f"\non the loop, per tick of 6 records, {args.ticks} ticks, 0.5 ms sleep between ticks")
+    warm = tick.pop("warm")
     for name, row in tick.items():
         print(f"  {name:<45} median {row['median us']:6.1f} us   p99 {row['p99 us']:6.1f} us   max {row['max us']:7.1f} us")
+    for name, mean in warm.items():
+        print(f"  {name:<45} {mean:6.1f} us")
     logged = tick["sink.write, writer thread running"]
     print(f"  dropped by the sink: {int(logged['dropped'])}")
     goals = [

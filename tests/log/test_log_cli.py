@@ -152,3 +152,22 @@ def test_plot_of_a_log_with_ticks_only_and_no_policy(tmp_path):
 def test_a_missing_file_is_a_clear_error(tmp_path, capsys):
     assert main(["log", "info", str(tmp_path / "nope.tdlog")]) == 2
     assert "no such log file" in capsys.readouterr().err
+
+
+def test_cat_and_export_follow_a_rotated_run_across_its_segments(tmp_path, capsys):
+    from trackd.log.sink import MsgpackLogOptions, MsgpackLogSink
+
+    sink = MsgpackLogSink(MsgpackLogOptions(directory=str(tmp_path), rotate_bytes=8192), threaded=False)
+    sink.open({})
+    records = a_demo_run(10.0)
+    for i, record in enumerate(records):
+        sink.write(record)
+        if i % 20 == 0:
+            sink.pump()
+    sink.close_sync()
+    files = [str(p) for p in sorted(tmp_path.glob("*.tdlog"))]
+    assert len(files) > 3
+    assert main(["log", "cat", *files, "--type", "tick"]) == 0
+    ticks = [json.loads(line)["tick"] for line in capsys.readouterr().out.splitlines()]
+    assert ticks == list(range(100))
+    assert main(["log", "verify", *files]) == 0
