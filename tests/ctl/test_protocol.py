@@ -101,7 +101,6 @@ def test_status_with_nan_is_valid_json_with_null() -> None:
         (b'{"v": 1, "cmd": "mark", "args": {}}', E_BAD_ARGS),
         (b'{"v": 1, "cmd": "mark", "args": {"label": "   "}}', E_BAD_ARGS),
         (b'{"v": 1, "cmd": "mark", "args": {"label": "a\\nb"}}', E_BAD_ARGS),
-        (b'{"v": 1, "cmd": "estop", "args": {"reason": 3}}', E_BAD_ARGS),
     ],
 )
 def test_bad_requests_are_answered_with_an_error_and_close_the_connection(raw: bytes, code: str) -> None:
@@ -172,3 +171,20 @@ def test_the_dispatch_knows_every_command_of_the_allow_list() -> None:
     source = protocol.execute.__code__.co_consts
     for cmd in COMMANDS:
         assert cmd in source
+
+
+@pytest.mark.parametrize(
+    "raw",
+    [
+        b'{"v": 1, "cmd": "estop", "args": {"reason": 3}}',
+        b'{"v": 1, "cmd": "estop", "args": {"reason": "\\u0000' + b"x" * 500 + b'"}}',
+        b'{"v": 9, "cmd": "estop"}',
+        b'{"cmd": "estop", "args": {"reason": null}}',
+    ],
+)
+def test_an_estop_is_carried_out_whatever_its_version_or_reason(raw: bytes) -> None:
+    target = FakeDaemon()
+    body, keep = answer(target, raw)
+    assert body["ok"] and keep and target.estopped
+    (_, reason), = target.calls
+    assert reason and len(reason) <= 200 and reason.isprintable()

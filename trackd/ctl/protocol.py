@@ -111,7 +111,10 @@ def _no_args(args: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def _estop_args(args: Mapping[str, Any]) -> dict[str, Any]:
-    return {"reason": _text(args, "reason", required=False, default="trackctl estop") or "trackctl estop"}
+    # Stopping is always the safe answer: a bad reason is cleaned up, never a refusal.
+    reason = args.get("reason")
+    text = "".join(ch for ch in str(reason if reason is not None else "") if ch.isprintable())[:MAX_TEXT_CHARS]
+    return {"reason": text.strip() or "trackctl estop"}
 
 
 def _override_args(args: Mapping[str, Any]) -> dict[str, Any]:
@@ -168,7 +171,7 @@ def decode_request(line: bytes) -> Request:
         raise ProtocolError(E_MALFORMED, f"not a JSON object: {str(exc)[:80]}") from None
     if not isinstance(data, dict):
         raise ProtocolError(E_MALFORMED, "a request is a JSON object")
-    if data.get("v") != PROTOCOL_VERSION:
+    if data.get("v") != PROTOCOL_VERSION and data.get("cmd") != "estop":  # an e-stop of any version stops
         raise ProtocolError(E_VERSION, f"protocol version {PROTOCOL_VERSION} expected (\"v\": {PROTOCOL_VERSION})")
     ident = data.get("id")
     if ident is not None and (isinstance(ident, bool) or not isinstance(ident, (int, str)) or len(str(ident)) > 64):
