@@ -3,6 +3,10 @@ import inspect
 
 import pytest
 
+from trackd.plugins import PluginHost
+
+from .fakes import FakePlugin
+
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_pyfunc_call(pyfuncitem):
@@ -12,3 +16,15 @@ def pytest_pyfunc_call(pyfuncitem):
         asyncio.run(pyfuncitem.obj(**{name: pyfuncitem.funcargs[name] for name in names}))
         return True
     return None
+
+
+@pytest.fixture
+def fake():
+    return FakePlugin()
+
+
+@pytest.fixture
+def host(fake):
+    host = PluginHost()
+    host.register(fake, "fake-test")
+    return host

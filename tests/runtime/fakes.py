@@ -7,6 +7,7 @@ import time
 from collections.abc import Mapping
 
 from trackd import hookimpl
+from trackd.config import Config, parse_config
 from trackd.interfaces import LinkState, SampleSink
 from trackd.records import ImuSample, SonarSample
 
@@ -107,3 +108,18 @@ class FakePlugin:
     @hookimpl
     def trackd_register_policies(self, register):
         register("forward", lambda options, context: self.policy, description="test policy")
+
+
+def make_config(tmp_path, **extra) -> Config:
+    """A config on the fake link and the forward policy, no socket, no log; ``extra`` merges sections."""
+    data = {
+        "daemon": {"runtime_dir": str(tmp_path), "state_dir": str(tmp_path), "shutdown_stage_s": 1.0},
+        "link": {"transport": "fake"},
+        "mission": {"controller": "delivery"},
+        "policies": {"mobility": {"plugin": "forward"}, "manipulation": {"plugin": "idle"}},
+        "control": {"socket": ""},
+        "log": {"sinks": []},
+    }
+    for key, value in extra.items():
+        data[key] = {**data.get(key, {}), **value}
+    return parse_config(data)

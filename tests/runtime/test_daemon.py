@@ -5,42 +5,14 @@ import socket
 
 import pytest
 
-from trackd.config import parse_config
 from trackd.errors import TrackdError
-from trackd.plugins import PluginHost
 from trackd.records import Event, Tick
 from trackd.runtime.daemon import Daemon
 from trackd.runtime.notify import Notifier
 
-from .fakes import FakePlugin
+from .fakes import make_config
 
 pytestmark = pytest.mark.timeout(60)
-
-
-def make_config(tmp_path, **extra):
-    data = {
-        "daemon": {"runtime_dir": str(tmp_path), "state_dir": str(tmp_path), "shutdown_stage_s": 1.0},
-        "link": {"transport": "fake"},
-        "mission": {"controller": "delivery"},
-        "policies": {"mobility": {"plugin": "forward"}, "manipulation": {"plugin": "idle"}},
-        "control": {"socket": ""},
-        "log": {"sinks": []},
-    }
-    for key, value in extra.items():
-        data[key] = {**data.get(key, {}), **value}
-    return parse_config(data)
-
-
-@pytest.fixture
-def fake():
-    return FakePlugin()
-
-
-@pytest.fixture
-def host(fake):
-    host = PluginHost()
-    host.register(fake, "fake-test")
-    return host
 
 
 class Recorder:
