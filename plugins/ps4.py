@@ -166,6 +166,7 @@ class PadState:
         self.keys.clear()
         self.axes.clear()
         self._pending.clear()
+        self.arm_index = 0  # a new session: nothing carried over from before the unplug
         self.in_sync = True
 
     def disconnect(self) -> None:

@@ -10,10 +10,14 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
 
 from trackd import __version__
 from trackd.ctl.protocol import MAX_OVERRIDE_S, OPERATOR_MODES
+
+if TYPE_CHECKING:
+    from trackd.ctl.client import ControlClient
 
 MOVES = {"forward": 1, "stop": 0, "back": -1}
 STEERS = {"left": -1, "none": 0, "right": 1}
@@ -37,13 +41,13 @@ def _connection_options(parser: argparse.ArgumentParser, *, defaults: bool) -> N
     parser.add_argument("--timeout", type=float, metavar="S", help="seconds to wait for the daemon (default 3)", **({"default": 3.0} | kw))
 
 
-def _client(args: argparse.Namespace):  # -> ControlClient
+def _client(args: argparse.Namespace) -> ControlClient:
     from trackd.ctl.client import ControlClient, resolve_socket
 
     return ControlClient(resolve_socket(args.socket, args.config), timeout_s=args.timeout)
 
 
-def _describer():  # -> Callable[[int], str] | None
+def _describer() -> Callable[[int], str] | None:
     try:
         from trackd.plugins import get_host
 
@@ -52,7 +56,7 @@ def _describer():  # -> Callable[[int], str] | None
         return None
 
 
-def _request(args: argparse.Namespace, cmd: str, payload: dict | None = None) -> dict:
+def _request(args: argparse.Namespace, cmd: str, payload: dict[str, Any] | None = None) -> dict[str, Any]:
     with _client(args) as client:
         return client.request(cmd, payload)
 
@@ -137,7 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
     _connection_options(common, defaults=False)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    def add(name: str, run, help: str) -> argparse.ArgumentParser:
+    def add(name: str, run: Callable[[argparse.Namespace], int], help: str) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help, description=help, parents=[common])
         p.set_defaults(_run=run)
         return p
