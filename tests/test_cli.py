@@ -89,3 +89,14 @@ def test_log_level_filters():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert "loud" in out.stdout and "quiet" not in out.stdout
+
+
+def test_logging_follows_a_replaced_stderr(capsys):
+    from trackd.logsetup import configure_logging, get_logger
+
+    configure_logging("info", json=True)
+    get_logger("t").info("first")
+    assert "first" in capsys.readouterr().err
+    get_logger("t").info("second")  # the stream captured above is gone; this must not raise
+    assert "second" in capsys.readouterr().err
+    configure_logging("warning")
