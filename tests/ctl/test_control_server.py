@@ -287,3 +287,28 @@ def test_line_framer_splits_lines_and_bounds_them() -> None:
     framer.feed(b"123456")
     with pytest.raises(Exception, match="at most 8 bytes"):
         framer.next_line()
+
+
+def test_closing_leaves_a_successors_socket_alone(socket_dir: Path) -> None:
+    first = ServedDaemon(socket_dir).__enter__()
+    os.unlink(first.path)  # e.g. removed by hand, and a new daemon started
+    with ServedDaemon(socket_dir) as second:
+        first.__exit__(None, None, None)
+        assert os.path.exists(second.path) and still_serves(second.path)
+
+
+def test_an_idle_connection_is_closed_with_a_timeout(socket_dir: Path) -> None:
+    with ServedDaemon(socket_dir, idle_timeout_s=0.2) as daemon:
+        sock = raw_connection(daemon.path)
+        sock.sendall(encode_request("hello"))
+        responses = read_all(sock)  # answered, then closed once idle
+        assert responses[0]["ok"] and responses[-1]["error"]["code"] == E_TIMEOUT
+
+
+def test_counters_count_requests_errors_and_refused_peers(served: ServedDaemon) -> None:
+    still_serves(served.path)
+    sock = raw_connection(served.path)
+    sock.sendall(b"nonsense\n")
+    read_all(sock)
+    counters = served.server.counters
+    assert counters["connections"] == 2 and counters["requests"] == 2 and counters["errors"] == 1
