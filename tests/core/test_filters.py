@@ -51,16 +51,27 @@ def test_lowpass_step_response_and_attenuation():
     assert np.abs(out[60:]).max() < 0.15
 
 
-def test_lowpass_streaming_matches_batch_filtering():
+@pytest.mark.parametrize("order", [1, 2, 3, 4])
+@pytest.mark.parametrize("cutoff", [0.5, 3.0, 8.0, 14.0])
+def test_lowpass_is_the_butterworth_design_of_scipy(order, cutoff):
     from scipy import signal
 
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(order)
     x = rng.normal(size=200)
-    lp = ButterworthLowPass(3.0, 30.0, order=2, channels=1)
+    lp = ButterworthLowPass(cutoff, 30.0, order=order, channels=1)
     streamed = np.array([lp([v])[0] for v in x])
-    sos = signal.butter(2, 3.0, fs=30.0, output="sos")
+    sos = signal.butter(order, cutoff, fs=30.0, output="sos")
     batch, _ = signal.sosfilt(sos, x, zi=signal.sosfilt_zi(sos) * x[0])
-    assert streamed == pytest.approx(batch)
+    assert streamed == pytest.approx(batch, abs=1e-9)
+
+
+def test_lowpass_filters_channels_independently():
+    lp = ButterworthLowPass(3.0, 30.0, order=2, channels=2)
+    lp([0.0, 5.0])
+    out = lp([1.0, 5.0])
+    assert out[1] == pytest.approx(5.0) and 0 < out[0] < 1
+    with pytest.raises(ValueError):
+        lp([1.0])
 
 
 def test_sonar_filter_drops_a_single_spike_but_follows_a_real_change():

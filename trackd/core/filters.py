@@ -1,4 +1,5 @@
-"""Sensor filters, sans-IO: an IMU low-pass with streaming state, yaw unwrapping, sonar outliers.
+"""Sensor filters, sans-IO: a Butterworth IMU low-pass with streaming state, yaw unwrapping,
+sonar outliers.
 
 Each filter takes one sample at a time and keeps its own state, so the daemon (wall clock) and the
 simulator's lockstep evaluator (virtual time) get the same numbers from the same samples.
@@ -6,8 +7,10 @@ simulator's lockstep evaluator (virtual time) get the same numbers from the same
 
 from __future__ import annotations
 
+import cmath
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -49,44 +52,72 @@ def check_cutoff(cutoff_hz: float, rate_hz: float) -> None:
         )
 
 
+def butterworth_sections(order: int, cutoff_hz: float, rate_hz: float) -> list[tuple[float, float, float, float, float]]:
+    """A digital Butterworth low-pass as second-order sections ``(b0, b1, b2, a1, a2)``.
+
+    The analog prototype's poles, pre-warped to the cut-off, through the bilinear transform;
+    zeros at z = -1; each section scaled to unit gain at DC. This is the design
+    ``scipy.signal.butter(order, cutoff_hz, fs=rate_hz, output="sos")`` makes (the tests compare
+    the two); done here because importing scipy.signal costs the daemon ~1 s and ~50 MB.
+    """
+    check_cutoff(cutoff_hz, rate_hz)
+    fs2 = 2.0 * rate_hz
+    warped = fs2 * math.tan(math.pi * cutoff_hz / rate_hz)
+    sections = []
+    for k in range(order // 2):
+        s = warped * cmath.exp(1j * math.pi * (2 * k + order + 1) / (2 * order))
+        z = (fs2 + s) / (fs2 - s)
+        a1, a2 = -2.0 * z.real, abs(z) ** 2
+        g = (1.0 + a1 + a2) / 4.0
+        sections.append((g, 2.0 * g, g, a1, a2))
+    if order % 2:
+        z = (fs2 - warped) / (fs2 + warped)  # the real pole s = -warped
+        g = (1.0 - z) / 2.0
+        sections.append((g, g, 0.0, -z, 0.0))
+    return sections
+
+
 class ButterworthLowPass:
     """A Butterworth low-pass over ``channels`` signals, one sample vector at a time.
 
-    Designed with scipy (imported here, not at module level: plugin and CLI imports stay cheap)
-    as second-order sections. The state starts at the steady state of the first sample, so a robot
-    that starts tilted does not see a fake step from zero.
+    Second-order sections in transposed direct form II, in plain Python (a few multiplications
+    per channel: cheaper than any array call at 30 Hz). The state starts at the steady state of
+    the first sample, so a robot that starts tilted does not see a fake step from zero.
     """
 
     def __init__(self, cutoff_hz: float, rate_hz: float, order: int = 1, channels: int = 3) -> None:
-        check_cutoff(cutoff_hz, rate_hz)
         if not 1 <= order <= 8:
             raise InputError(f"low-pass order must be 1..8, got {order}")
-        import numpy as np
-        from scipy import signal
-
         self.cutoff_hz = cutoff_hz
         self.rate_hz = rate_hz
         self.order = order
         self.channels = channels
-        self._np = np
-        self._sosfilt = signal.sosfilt
-        self._sos = signal.butter(order, cutoff_hz, btype="low", fs=rate_hz, output="sos")
-        # One steady-state template per unit input; scaled by the first sample.
-        self._zi_unit = signal.sosfilt_zi(self._sos)
-        self._zi: Any = None
+        self.sections = butterworth_sections(order, cutoff_hz, rate_hz)
+        # state[channel][section] = [s1, s2]
+        self._state: list[list[list[float]]] | None = None
 
     def reset(self) -> None:
-        self._zi = None
+        self._state = None
 
-    def __call__(self, values: Any) -> Any:
-        """Filter one sample (a sequence of ``channels`` numbers); returns the filtered vector."""
-        np = self._np
-        x = np.asarray(values, dtype=float).reshape(self.channels, 1)
-        if self._zi is None:
-            # zi shape: (sections, channels, 2) once broadcast over the channel axis.
-            self._zi = self._zi_unit[:, None, :] * x[None, :, :]
-        y, self._zi = self._sosfilt(self._sos, x, axis=1, zi=self._zi)
-        return y[:, 0]
+    def __call__(self, values: Sequence[float]) -> list[float]:
+        """Filter one sample (``channels`` numbers); returns the filtered values."""
+        if len(values) != self.channels:
+            raise ValueError(f"expected {self.channels} values, got {len(values)}")
+        if self._state is None:
+            self._state = [
+                [[(b1 - a1 + b2 - a2) * x, (b2 - a2) * x] for b0, b1, b2, a1, a2 in self.sections]
+                for x in map(float, values)
+            ]
+        out = []
+        for x, states in zip(values, self._state):
+            y = float(x)
+            for (b0, b1, b2, a1, a2), state in zip(self.sections, states):
+                x_in = y
+                y = b0 * x_in + state[0]
+                state[0] = b1 * x_in - a1 * y + state[1]
+                state[1] = b2 * x_in - a2 * y
+            out.append(y)
+        return out
 
 
 @dataclass
