@@ -130,3 +130,24 @@ def test_a_non_member_is_refused_by_the_running_daemon(daemon: tuple[Path, subpr
     outcome = connect_as(str(config.parent / "ctl.sock"), NOBODY, NOBODY, [])
     assert outcome.startswith("refused:"), outcome
     assert status(config)["health"]["ok"] is True
+
+
+def test_watch_follows_the_running_daemon_in_tmux(daemon: tuple[Path, subprocess.Popen[str]]) -> None:
+    import shutil
+
+    if shutil.which("tmux") is None:
+        pytest.skip("tmux is not installed")
+    from .test_watch_tmux import Tmux
+
+    config, _ = daemon
+    tmux = Tmux()
+    try:
+        tmux.start(f"cd {REPO} && {sys.executable} -m trackd.ctl.cli --config {config} watch; echo EXIT_STATUS=$?; sleep 60")
+        screen = tmux.wait_for(lambda s: "link      up" in s and "watchdog" in s, "the daemon's status")
+        assert "mode      auto" in screen
+        assert trackctl(config, "mode", "hold").returncode == 0
+        tmux.wait_for(lambda s: "mode      hold" in s, "the mode change")
+        tmux("send-keys", "-t", "w", "q")
+        assert "EXIT_STATUS=0" in tmux.wait_for(lambda s: "EXIT_STATUS=" in s, "watch exiting")
+    finally:
+        tmux.close()
