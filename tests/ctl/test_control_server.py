@@ -312,3 +312,34 @@ def test_counters_count_requests_errors_and_refused_peers(served: ServedDaemon) 
     read_all(sock)
     counters = served.server.counters
     assert counters["connections"] == 2 and counters["requests"] == 2 and counters["errors"] == 1
+
+
+@needs_root
+def test_a_daemon_outside_the_configured_group_says_so_at_start(socket_dir: Path) -> None:
+    group = _existing_group()
+    writable = socket_dir / "nobody"
+    writable.mkdir()
+    os.chmod(writable, 0o777)
+    read_end, write_end = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        outcome = "crashed"
+        try:
+            os.setgroups([])
+            os.setgid(NOBODY)
+            os.setuid(NOBODY)
+            server = ControlServer(FakeDaemon(), ControlSection(socket=str(writable / "ctl.sock"), group=group.gr_name))
+            try:
+                asyncio.run(server.start())
+                outcome = "started"
+            except TrackdError as exc:
+                outcome = str(exc)
+        finally:
+            os.write(write_end, outcome.encode())
+            os._exit(0)
+    os.close(write_end)
+    os.waitpid(pid, 0)
+    with os.fdopen(read_end, "rb") as pipe:
+        outcome = pipe.read().decode()
+    assert f"group {group.gr_name!r}" in outcome and "must be a member" in outcome
+    assert not (writable / "ctl.sock").exists()

@@ -178,7 +178,15 @@ class ControlServer:
             sock.bind(str(path))
             # The file exists with the umask's mode for an instant; the peer check covers it.
             os.chmod(path, self.config.mode)
-            os.chown(path, -1, gid)
+            try:
+                os.chown(path, -1, gid)
+            except PermissionError:
+                path.unlink(missing_ok=True)
+                sock.close()
+                raise TrackdError(
+                    f"cannot give the control socket {path} to group {self.config.group!r}: the daemon's user "
+                    "must be a member of it (or run as root); or set [control] group = \"\""
+                ) from None
             st = path.stat()
             self._inode = (st.st_dev, st.st_ino)
         except OSError as exc:
