@@ -180,6 +180,7 @@ def test_the_dispatch_knows_every_command_of_the_allow_list() -> None:
         b'{"v": 1, "cmd": "estop", "args": {"reason": "\\u0000' + b"x" * 500 + b'"}}',
         b'{"v": 9, "cmd": "estop"}',
         b'{"cmd": "estop", "args": {"reason": null}}',
+        b'{"v": 1, "cmd": "estop", "id": [1], "args": "now"}',
     ],
 )
 def test_an_estop_is_carried_out_whatever_its_version_or_reason(raw: bytes) -> None:

@@ -171,12 +171,16 @@ def decode_request(line: bytes) -> Request:
         raise ProtocolError(E_MALFORMED, f"not a JSON object: {str(exc)[:80]}") from None
     if not isinstance(data, dict):
         raise ProtocolError(E_MALFORMED, "a request is a JSON object")
-    if data.get("v") != PROTOCOL_VERSION and data.get("cmd") != "estop":  # an e-stop of any version stops
-        raise ProtocolError(E_VERSION, f"protocol version {PROTOCOL_VERSION} expected (\"v\": {PROTOCOL_VERSION})")
     ident = data.get("id")
-    if ident is not None and (isinstance(ident, bool) or not isinstance(ident, (int, str)) or len(str(ident)) > 64):
-        raise ProtocolError(E_MALFORMED, "'id' must be an integer or a short string")
+    id_ok = ident is None or (not isinstance(ident, bool) and isinstance(ident, (int, str)) and len(str(ident)) <= 64)
     cmd = data.get("cmd")
+    if cmd == "estop":  # stopping is always the safe answer: no version, id or args can refuse it
+        args = data.get("args")
+        return Request("estop", _estop_args(args if isinstance(args, dict) else {}), ident if id_ok else None)
+    if data.get("v") != PROTOCOL_VERSION:
+        raise ProtocolError(E_VERSION, f"protocol version {PROTOCOL_VERSION} expected (\"v\": {PROTOCOL_VERSION})")
+    if not id_ok:
+        raise ProtocolError(E_MALFORMED, "'id' must be an integer or a short string")
     validate = COMMANDS.get(cmd) if isinstance(cmd, str) else None
     if validate is None:
         shown = repr(cmd)[:40]
