@@ -281,7 +281,8 @@ def find_devices(options: Ps4Options) -> tuple[Any, Any | None]:
             for d in devices:
                 d.close()
             raise FileNotFoundError(f"no input device named like {options.name!r}")
-        pad, others = pads[0], [d for d in devices if d is not pad]
+        pad = pads[0]
+        others = [d for d in devices if d is not pad]
     motion = None
     for d in others:
         same_pad = (d.uniq or "") == (pad.uniq or "") and (d.phys or "").split("/")[0] == (pad.phys or "").split("/")[0]

@@ -261,3 +261,82 @@ def test_reader_survives_unplug_and_reopens_the_pad(monkeypatch: pytest.MonkeyPa
     assert seen[-1].deadman and teleop.reconnects == 2
     assert opened[0].closed and opened[1].closed
     assert teleop.status()["connected"] is False  # the cancelled reader let go
+
+
+class FakeInputDevice:
+    def __init__(self, path: str, name: str, uniq: str = "", phys: str = "") -> None:
+        self.path, self.name, self.uniq, self.phys = path, name, uniq, phys
+        self.closed = False
+
+    def close(self) -> None:
+        self.closed = True
+
+
+def fake_evdev(monkeypatch: pytest.MonkeyPatch, devices: list[FakeInputDevice]) -> None:
+    import evdev
+
+    by_path = {d.path: d for d in devices}
+    monkeypatch.setattr(evdev, "list_devices", lambda: list(by_path))
+    monkeypatch.setattr(evdev, "InputDevice", lambda path: by_path[path])
+
+
+def test_find_the_pad_by_name_with_its_own_motion_sensors(monkeypatch: pytest.MonkeyPatch) -> None:
+    other_motion = FakeInputDevice("/dev/input/event1", "Wireless Controller Motion Sensors", "aa:bb", "usb-1/input0")
+    pad = FakeInputDevice("/dev/input/event3", "Sony Interactive Entertainment Wireless Controller", "cc:dd", "usb-2/input0")
+    touchpad = FakeInputDevice("/dev/input/event4", "Sony Interactive Entertainment Wireless Controller Touchpad", "cc:dd", "usb-2/input0")
+    motion = FakeInputDevice("/dev/input/event5", "Sony Interactive Entertainment Wireless Controller Motion Sensors", "cc:dd", "usb-2/input0")
+    keyboard = FakeInputDevice("/dev/input/event0", "AT Translated Set 2 keyboard")
+    fake_evdev(monkeypatch, [other_motion, pad, touchpad, motion, keyboard])
+    found, heartbeat = ps4.find_devices(Ps4Options())
+    assert found is pad and heartbeat is motion
+    assert other_motion.closed and touchpad.closed and keyboard.closed and not pad.closed
+
+
+def test_find_the_pad_by_path_and_report_an_absent_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    pad = FakeInputDevice("/dev/input/event9", "8BitDo Pro 2")
+    fake_evdev(monkeypatch, [pad])
+    assert ps4.find_devices(Ps4Options(device="/dev/input/event9")) == (pad, None)
+    with pytest.raises(FileNotFoundError, match="Wireless Controller"):
+        ps4.find_devices(Ps4Options())
+    assert pad.closed
+
+
+def test_the_reader_takes_axis_ranges_and_state_from_the_device() -> None:
+    import evdev
+
+    class RangedPad(FakePad):
+        def capabilities(self) -> dict:
+            return {evdev.ecodes.EV_ABS: [(ps4.CODES["ABS_Y"], evdev.AbsInfo(-32768, -32768, 32767, 0, 0, 0))]}
+
+        def absinfo(self, code: int):
+            return evdev.AbsInfo(-32768, -32768, 32767, 0, 0, 0)
+
+        def active_keys(self) -> list[int]:
+            return [ps4.CODES["BTN_TL"]]  # the dead-man already held when the pad appears
+
+    teleop = Ps4Teleop(Ps4Options(), default_mapping(), clock=lambda: 0.0)
+
+    async def scenario() -> object:
+        task = asyncio.ensure_future(teleop._serve(RangedPad([], then_unplug=False), None))
+        await asyncio.sleep(0.01)
+        command = teleop.poll(0.0)
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+        return command
+
+    command = asyncio.run(scenario())
+    assert command.deadman and command.action == FORWARD  # stick fully up on a ±32767 axis
+
+
+def test_the_factory_needs_evdev_and_says_how_to_get_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+
+    from trackd.config import Config
+    from trackd.errors import TrackdError
+    from trackd.interfaces import PluginContext
+
+    context = PluginContext(Config(), PrimitiveTable.default())
+    assert isinstance(ps4.make_ps4(None, context), Ps4Teleop)
+    monkeypatch.setitem(sys.modules, "evdev", None)
+    with pytest.raises(TrackdError, match=r"trackd\[ps4\]"):
+        ps4.make_ps4(None, context)
