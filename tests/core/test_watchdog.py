@@ -94,9 +94,15 @@ def test_overrun_and_hung_policy_stop_this_tick():
     tick = c.finish_tick(1.0, req, 5, latency_ms=95.0)  # budget: 0.8 × 100 ms
     assert _stops_now(rig, tick) and tick.health == [wd.TICK_OVERRUN]
     req = c.begin_tick(1.1)
-    tick = c.finish_tick(1.1, req, None, latency_ms=600.0, hung=True)
+    tick = c.finish_tick(1.1, req, None, latency_ms=85.0, hung=True)  # late, not yet hung
+    assert _stops_now(rig, tick) and wd.TICK_OVERRUN in tick.health
+    assert wd.PLUGIN_HUNG not in tick.health and wd.POLICY_INVALID not in tick.health
+    req = c.begin_tick(1.2)
+    tick = c.finish_tick(1.2, req, None, latency_ms=600.0, hung=True)
     assert _stops_now(rig, tick) and wd.PLUGIN_HUNG in tick.health
     assert "not returned" in tick_reason(rig, wd.PLUGIN_HUNG)
+    # Neither is a broken policy: both clear by themselves once calls return in time.
+    assert rig.run_until(3.0)[-1].source == SOURCE_POLICY
 
 
 def tick_reason(rig, fault):

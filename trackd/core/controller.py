@@ -229,13 +229,15 @@ class Controller:
         hung: bool = False,
     ) -> Tick:
         """Arbitrate and record. ``error``: the policy raised (its message); ``hung``: the
-        policy call has not returned (the runtime gave up waiting for it)."""
+        policy call has not returned (the runtime stopped waiting for it after ``latency_ms``):
+        a tick overrun, and a hung plugin once that reaches ``watchdog.hang_timeout_s``."""
         self._now = now
         faults = self._pending_faults
         self._pending_faults = {}
         checked: int | None = None
         if hung:
-            faults[PLUGIN_HUNG] = f"policy call not returned after {latency_ms:.0f} ms"
+            if latency_ms >= self.config.watchdog.hang_timeout_s * 1000.0:
+                faults[PLUGIN_HUNG] = f"policy call not returned after {latency_ms:.0f} ms"
         elif error is not None:
             faults[POLICY_ERROR] = f"policy raised {error}"
         elif request.policy is not None:

@@ -246,26 +246,27 @@ class Daemon(DaemonControl):
     async def _policy_tick(self, now: float) -> None:
         controller, worker = self.controller, self.worker
         assert controller is not None and worker is not None
-        wd = self.config.watchdog
+        budget_s = self.config.watchdog.tick_budget / self.config.tick.rate_hz
         request = controller.begin_tick(now)
         proposed, error, hung, latency_ms = None, None, False, 0.0
         if worker.busy_since is not None:
             # The previous call never returned: no new call (policies are not re-entrant).
             latency_ms = (time.perf_counter() - worker.busy_since) * 1000.0
-            hung = latency_ms >= wd.hang_timeout_s * 1000.0
+            hung = True
         elif request.policy is not None:
             start = time.perf_counter()
             future = worker.submit(request.policy.step, request.array())
             future.add_done_callback(_consume)
             # asyncio.wait, not wait_for: it never cancels the call, and never swallows our own
             # cancellation when the call completes at the same moment (Python 3.11's wait_for can).
-            await asyncio.wait({future}, timeout=wd.tick_budget / self.config.tick.rate_hz)
+            await asyncio.wait({future}, timeout=budget_s)
             if future.done():
                 try:
                     proposed = future.result()
                 except Exception as exc:
                     error = f"{type(exc).__name__}: {exc}"
-            # else: still running past the budget; the controller records an overrun and stops
+            else:
+                hung = True  # still running past the budget: an overrun (hung once it lasts)
             latency_ms = (time.perf_counter() - start) * 1000.0
             self._latency.append(latency_ms)
         tick = controller.finish_tick(now, request, proposed, latency_ms, error=error, hung=hung)
