@@ -83,6 +83,7 @@ def test_a_daemon_bug_behind_a_request_exits_1_and_the_daemon_keeps_serving(serv
         ["mode", "turbo"],
         ["mark"],
         ["frobnicate"],
+        ["--timeout", "0", "status"],
     ],
 )
 def test_usage_errors_exit_2_and_send_nothing(served: ServedDaemon, argv: list[str]) -> None:

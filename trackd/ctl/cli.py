@@ -38,7 +38,7 @@ def _connection_options(parser: argparse.ArgumentParser, *, defaults: bool) -> N
     kw = {} if defaults else {"default": argparse.SUPPRESS}
     parser.add_argument("--socket", metavar="PATH", help="the daemon's control socket", **({"default": None} | kw))
     parser.add_argument("--config", metavar="FILE", help="take the socket from this config's [control] socket", **({"default": None} | kw))
-    parser.add_argument("--timeout", type=float, metavar="S", help="seconds to wait for the daemon (default 3)", **({"default": 3.0} | kw))
+    parser.add_argument("--timeout", type=_positive_seconds, metavar="S", help="seconds to wait for the daemon (default 3)", **({"default": 3.0} | kw))
 
 
 def _client(args: argparse.Namespace) -> ControlClient:
@@ -151,8 +151,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("watch", cmd_watch, "the status, live and full-screen (q or Ctrl-C quits)")
     p.add_argument("--interval", type=_positive_seconds, default=0.25, metavar="S", help="seconds between refreshes (default 0.25)")
     p = add("override", cmd_override, "drive with one action for a while (below e-stop and teleop, above the policy)")
-    p.add_argument("--move", choices=list(MOVES), default="stop")
-    p.add_argument("--steer", choices=list(STEERS), default="none")
+    p.add_argument("--move", choices=list(MOVES), default="stop", help="u_m (default stop)")
+    p.add_argument("--steer", choices=list(STEERS), default="none", help="u_s (default none)")
     p.add_argument("--arm", metavar="NAME", default=None, help="arm primitive by name (default: the first, middle)")
     p.add_argument("--for", dest="seconds", type=_positive_seconds, required=True, metavar="SECONDS", help="how long it lasts")
     p = add("estop", cmd_estop, "stop the motors now and latch until trackctl resume")
