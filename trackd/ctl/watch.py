@@ -71,3 +71,5 @@ def watch(client: ControlClient, describe: Describe | None, interval_s: float = 
         return curses.wrapper(loop)
     except KeyboardInterrupt:
         return 0
+    except curses.error as exc:  # e.g. TERM unset or unknown
+        raise UsageError(f"watch cannot drive this terminal ({exc}); check TERM, or use: trackctl status") from None
