@@ -127,7 +127,7 @@ class ScriptedExpert:
         err = r.yaw_deg - self.heading_target_deg()
         err_ahead = err + yaw_rate * lookahead_s
         region = self._arm_region(speed / 100 * lookahead_s)
-        climbing = region is not None and self._front_x() > region[0]
+        climbing = self._on_obstacle()
         if distance - speed * lookahead_s <= o.stop_at_cm + 1.0:
             # The door comes first: stop, creep closer if still too far, then deliver.
             if r.v_left or r.v_right:
@@ -156,16 +156,26 @@ class ScriptedExpert:
         return r.x + self.world.params.track_length_m / 2 * math.cos(math.radians(r.yaw_deg))
 
     def _arm_region(self, ahead_m: float = 0.0) -> tuple[float, float] | None:
-        front = self._front_x() + max(0.0, ahead_m)
+        front = self._front_x()
         rear = self.world.robot.x - self.world.params.track_length_m / 2
-        for start, end in self._arm_regions:
-            if front >= start - 0.06 and rear <= end + 0.03:
+        for start, end, until_rear in self._arm_regions:
+            done = rear > end + 0.03 if until_rear else front > end + 0.04
+            if front + max(0.0, ahead_m) >= start - 0.06 and not done:
                 return (start, end)
         return None
 
 
-def _arm_regions(world: SimWorld) -> list[tuple[float, float]]:
-    """Spans of the corridor the robot needs the arm at back for: large obstacles, stair ascents."""
+    def _on_obstacle(self) -> bool:
+        """Some of the robot is over a large obstacle or a stair's ascent: no turning there."""
+        front = self._front_x()
+        rear = self.world.robot.x - self.world.params.track_length_m / 2
+        return any(front > start and rear <= end + 0.03 for start, end, _ in self._arm_regions)
+
+
+def _arm_regions(world: SimWorld) -> list[tuple[float, float, bool]]:
+    """Spans the robot needs the arm at back for, and whether the arm must stay back until the
+    rear is past (a stair: the pitch stays steep all the way up) or only until the front is over
+    (a large obstacle: once the nose is over, the robot tips forwards, not back)."""
     regions = []
     for f in world.course.features:
         if f.kind == "large":
@@ -174,10 +184,10 @@ def _arm_regions(world: SimWorld) -> list[tuple[float, float]]:
                     and b.xmax >= f.x_m - 0.3]
             lo = min((b.xmin for b in near), default=f.x_m)
             hi = max((b.xmax for b in near), default=f.end_m())
-            regions.append((lo, hi))
+            regions.append((lo, hi, False))
         elif f.kind == "stair":
             # Only the ascent needs the arm; the way down does not.
-            regions.append((f.x_m, f.end_m() + 0.05))
+            regions.append((f.x_m, f.end_m() + 0.05, True))
     return regions
 
 

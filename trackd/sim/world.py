@@ -108,6 +108,7 @@ class SimWorld:
         self._slips = [f for f in course.features if f.kind == "slip"]
         self._cache_x = math.inf
         self._near: list[Block] = []
+        self._mids = (0.0, 0.0)  # terrain under the middle of the left and right tracks
         self._corners = self._contact_heights(self.robot.x, self.robot.y, math.radians(self.robot.yaw_deg))
         self._settle()
 
@@ -246,7 +247,18 @@ class SimWorld:
         nx, ny, nyaw = r.x + forward * math.cos(mid), r.y + forward * math.sin(mid), yaw + dyaw
         corners = self._contact_heights(nx, ny, nyaw)
         limit = (p.climb_limit_arm_back_cm if self.arm_at_back() else p.climb_limit_cm) / 100
-        if max(new - old for new, old in zip(corners, self._corners)) > limit:
+        # Driving, the leading ends of the tracks meet the edges (the trailing ends are drawn up
+        # by the tracks). Turning in place, any end may sweep into an edge, except onto a block
+        # its track already rests on (the track's other end is up there too).
+        old = self._corners
+        if forward > 1e-12:
+            rise = max(corners[0] - old[0], corners[2] - old[2])
+        elif forward < -1e-12:
+            rise = max(corners[1] - old[1], corners[3] - old[3])
+        else:
+            mids = self._mids
+            rise = max(corners[i] - max(old[i], old[i ^ 1], mids[i // 2]) for i in range(4))
+        if rise > limit:
             self.blocked = True
             return
         self.blocked = False
@@ -287,9 +299,11 @@ class SimWorld:
         near = self._near_blocks(r.x)
         if not near:
             r.pitch_deg = r.roll_deg = r.z = 0.0
+            self._mids = (0.0, 0.0)
             return
         mid_l = _height_among(near, r.x + gx, r.y + gy)
         mid_r = _height_among(near, r.x - gx, r.y - gy)
+        self._mids = (mid_l, mid_r)
         fl, rl, fr, rr = self._corners
         front = (max(fl, mid_l) + max(fr, mid_r)) / 2
         rear = (max(rl, mid_l) + max(rr, mid_r)) / 2
