@@ -343,3 +343,9 @@ def test_a_daemon_outside_the_configured_group_says_so_at_start(socket_dir: Path
         outcome = pipe.read().decode()
     assert f"group {group.gr_name!r}" in outcome and "must be a member" in outcome
     assert not (writable / "ctl.sock").exists()
+
+
+def test_status_carries_the_sockets_own_counters(served: ServedDaemon) -> None:
+    with ControlClient(served.path) as client:
+        control = client.request("status")["control"]
+    assert control["connections"] == 1 and control["clients"] == 1 and control["refused_peers"] == 0

@@ -151,6 +151,9 @@ def render_status(status: Mapping[str, Any], describe: Describe | None = None) -
     )
     log = _table(status.get("log"))
     lines.append(f"log       {log.get('file') or '-'}" + (f"  {_counters({k: v for k, v in log.items() if k != 'file'})}" if len(log) > 1 else ""))
+    control = _table(status.get("control"))
+    if control:
+        lines.append(f"control   {_counters(control)}")
     tasks = _table(status.get("tasks"))
     if tasks:
         lines.append("tasks")

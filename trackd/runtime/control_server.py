@@ -156,6 +156,7 @@ class ControlServer:
         self.access: AccessPolicy | None = None
         #: Connections refused, requests answered with an error: shown in the daemon's status.
         self.counters = {"connections": 0, "refused_peers": 0, "errors": 0, "requests": 0}
+        self._view = _WithServerCounters(target, self)
 
     # -- lifecycle -----------------------------------------------------------------------------
 
@@ -278,7 +279,7 @@ class ControlServer:
                 self.counters["errors"] += 1
                 await self._send(writer, encode_error(E_BUSY, f"{self.max_clients} clients connected; only estop is served"))
                 return
-            reply = respond(self.target, line, self._on_crash)
+            reply = respond(self._view, line, self._on_crash)
             if not reply.ok:
                 self.counters["errors"] += 1
             await self._send(writer, reply.data)
@@ -313,6 +314,22 @@ class ControlServer:
 
     def _on_crash(self, request: Request, exc: BaseException) -> None:
         log.error("control request crashed", cmd=request.cmd, error=f"{type(exc).__name__}: {exc}", exc_info=exc)
+
+
+class _WithServerCounters:
+    """The target as the protocol sees it: its status also tells how the socket is doing."""
+
+    def __init__(self, target: ControlTarget, server: ControlServer) -> None:
+        self._target = target
+        self._server = server
+
+    def status(self) -> dict[str, Any]:
+        status = dict(self._target.status())
+        status.setdefault("control", {**self._server.counters, "clients": len(self._server._clients)})
+        return status
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._target, name)
 
 
 def _is_estop(line: bytes) -> bool:
