@@ -18,7 +18,6 @@ import signal
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 from trackd.config import Config
@@ -33,38 +32,12 @@ from trackd.runtime.assembly import Parts, build_parts
 from trackd.runtime.control_target import DaemonControl
 from trackd.runtime.notify import Notifier
 from trackd.runtime.policy_worker import PolicyWorker
+from trackd.runtime.summary import RunResult, Stage
 from trackd.runtime.tasks import TaskSupervisor
 
 log = get_logger("trackd.daemon")
 
 LOOP_TASKS = ("imu", "sonar", "tick", "watchdog")
-
-
-@dataclass
-class Stage:
-    name: str
-    ok: bool
-    seconds: float
-    detail: str = ""
-
-
-@dataclass
-class RunResult:
-    """What a run did: for ``--demo``, the bench and the tests."""
-
-    reason: str = ""
-    outcome: str | None = None
-    started: float = 0.0
-    ready_after_s: float | None = None
-    duration_s: float = 0.0
-    ticks: int = 0
-    tasks: dict[str, Any] = field(default_factory=dict)
-    faults: dict[str, int] = field(default_factory=dict)
-    stages: list[Stage] = field(default_factory=list)
-    log_paths: list[str] = field(default_factory=list)
-    safe_stop_acked: bool | None = None
-    crashes: list[tuple[str, str]] = field(default_factory=list)
-    sources: dict[str, int] = field(default_factory=dict)
 
 
 class Daemon(DaemonControl):

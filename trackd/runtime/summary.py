@@ -2,15 +2,43 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from typing import Any
+
+
+@dataclass
+class Stage:
+    name: str
+    ok: bool
+    seconds: float
+    detail: str = ""
+
+
+@dataclass
+class RunResult:
+    """What a run did: for ``--demo``, the bench and the tests."""
+
+    reason: str = ""
+    outcome: str | None = None
+    started: float = 0.0
+    ready_after_s: float | None = None
+    duration_s: float = 0.0
+    ticks: int = 0
+    tasks: dict[str, Any] = field(default_factory=dict)
+    faults: dict[str, int] = field(default_factory=dict)
+    stages: list[Stage] = field(default_factory=list)
+    log_paths: list[str] = field(default_factory=list)
+    safe_stop_acked: bool | None = None
+    crashes: list[tuple[str, str]] = field(default_factory=list)
+    sources: dict[str, int] = field(default_factory=dict)
 
 
 def _fmt(value: Any, spec: str = ".2f") -> str:
     return format(value, spec) if isinstance(value, (int, float)) else "?"
 
 
-def summary_lines(result: Any) -> list[str]:
-    """Lines for a :class:`trackd.runtime.daemon.RunResult`."""
+def summary_lines(result: RunResult) -> list[str]:
+    """Lines for a :class:`RunResult`."""
     outcome = result.outcome or "unfinished"
     verdict = "DELIVERED" if outcome == "delivered" else f"NOT DELIVERED ({outcome})"
     lines = [
