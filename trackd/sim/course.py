@@ -36,7 +36,7 @@ else:  # pragma: no cover
 KINDS = ("small", "large", "stair", "push", "topple", "slip")
 SIDES = ("both", "left", "right")
 #: Lateral offset of a track's centre line from the robot's, where a one-track obstacle is laid.
-TRACK_OFFSET_M = 0.09
+TRACK_OFFSET_M = 0.10
 #: The robot starts with its centre at x = START_X_M; features keep clear of it.
 START_X_M = 0.2
 START_CLEAR_M = 0.5
@@ -48,7 +48,7 @@ class Feature:
     x_m: float
     height_cm: float = 0.0
     length_cm: float = 10.0
-    width_cm: float = 0.0  # 0: the corridor's width (or a track's width for a one-side obstacle)
+    width_cm: float = 0.0  # 0: across the corridor (14 cm under that track for a one-side obstacle)
     y_m: float | None = None
     yaw_deg: float = 0.0
     side: str = "both"
@@ -152,7 +152,9 @@ def build_blocks(features: tuple[Feature, ...], corridor_width_m: float) -> tupl
             else:
                 offset = TRACK_OFFSET_M if f.side == "left" else -TRACK_OFFSET_M
                 y = offset if f.y_m is None else f.y_m
-                width = f.width_cm / 100 if f.width_cm else 0.08
+                # Broad enough to meet that track a few cm either side of the centre line, and
+                # narrow enough to stay clear of the other.
+                width = f.width_cm / 100 if f.width_cm else 0.14
             length = f.length_cm / 100
             blocks.append(Block.make(f.x_m + length / 2, y, length, width, f.height_cm / 100, f.yaw_deg))
         elif f.kind == "stair":

@@ -317,7 +317,12 @@ class SimWorld:
         r = self.robot
         while self._triggers and r.x >= self._triggers[0].x_m:
             f = self._triggers.pop(0)
-            if f.kind in ("push", "kick"):
+            if f.kind == "kick":
+                # Only if that track is the one up on the obstacle (the robot may have missed it).
+                mid_l, mid_r = self._mids
+                if f.side == "both" or (mid_l > mid_r if f.side == "left" else mid_r > mid_l):
+                    self._turn_pending += math.radians(f.turn_deg)
+            elif f.kind == "push":
                 self._turn_pending += math.radians(f.turn_deg)
             elif not r.toppled:
                 self._topple(f)
@@ -385,5 +390,5 @@ def _triggers(course: Course) -> list[Feature]:
         else:
             kick = KICK_DEG_PER_CM * f.height_cm * (1 if f.side == "left" else -1)
         if kick:
-            out.append(Feature("kick", f.x_m + f.length_cm / 200, turn_deg=kick))
+            out.append(Feature("kick", f.x_m + f.length_cm / 200, turn_deg=kick, side=f.side))
     return out
