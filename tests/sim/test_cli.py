@@ -79,3 +79,10 @@ def test_expert_outside_the_simulator_says_what_to_do():
 
     with pytest.raises(TrackdError, match='transport = "sim"'):
         make_teleop(None, PluginContext(Config(), PrimitiveTable.default()))
+
+
+def test_eval_judges_the_configs_policies_not_its_teleop(tmp_path, capsys):
+    config = tmp_path / "sim.toml"
+    config.write_text('[policies.mobility]\nplugin = "idle"\n\n[teleop]\nsource = "expert"\n')
+    assert main(["sim", "eval", "--config", str(config), "--course", "random:1:0", "-n", "1", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["failures"] == {"timeout": 1}

@@ -146,6 +146,8 @@ def _eval(args: argparse.Namespace) -> int:
     policy = args.policy or (None if args.config else "expert")
     if args.option and policy is None:
         raise UsageError("--option needs --policy")
+    # The policies are what is judged: a teleop source in the config would drive instead.
+    config = sim_config(config, teleop="")
     if policy is not None:
         config = sim_config(config, policy=policy, policy_options=_parse_options(args.option))
     if not config.policies:
@@ -170,7 +172,7 @@ def _show(args: argparse.Namespace) -> int:
     course = load_course(args.course)
     result = None
     if not args.no_run:
-        config = sim_config(config, policy=args.policy, policy_options=_parse_options(args.option))
+        config = sim_config(config, policy=args.policy, policy_options=_parse_options(args.option), teleop="")
         result = run_course(course, args.seed, config, trace=True, host=host)
     path = render(course, result, args.output)
     print(f"{path}" + ("" if result is None else f": {result.outcome} in {result.time_s:.1f} s"))
