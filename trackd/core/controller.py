@@ -72,9 +72,12 @@ class Controller:
         emit: Callable[[Record], None] | None = None,
         *,
         latency_clock: Callable[[], float] | None = None,
+        event_clock: Callable[[], float] | None = None,
     ) -> None:
         """``latency_clock`` (e.g. ``time.perf_counter``) times the inline policy call of
-        :meth:`tick`; left None, inline ticks report 0 ms so lockstep runs stay deterministic."""
+        :meth:`tick`; left None, inline ticks report 0 ms so lockstep runs stay deterministic.
+        ``event_clock`` (the clock ``now`` comes from) stamps events that happen between ticks
+        (link state, operator commands); left None, they carry the latest time seen."""
         self.config = config
         self.primitives = primitives
         self.mission = mission
@@ -82,6 +85,7 @@ class Controller:
         self.teleop = teleop
         self._emit = emit
         self._latency_clock = latency_clock
+        self._event_clock = event_clock
         self.observations = ObservationBuilder(
             config.imu.rate_hz,
             config.imu.cutoff_hz,
@@ -113,6 +117,11 @@ class Controller:
 
     # -- inputs ------------------------------------------------------------------------------
 
+    def _stamp(self) -> float:
+        if self._event_clock is not None:
+            return self._event_clock()
+        return max(self._now, self.observations.imu_t, self.observations.sonar_t)
+
     def emit(self, record: Record) -> None:
         if self._emit is not None:
             self._emit(record)
@@ -127,7 +136,7 @@ class Controller:
 
     def on_link_state(self, state: LinkState, reason: str) -> None:
         if state != self.link_state:
-            self.emit(Event(self._now, "link", reason, {"state": state.value}))
+            self.emit(Event(self._stamp(), "link", reason, {"state": state.value}))
         self.link_state = state
         self.link_reason = reason
 
@@ -135,23 +144,23 @@ class Controller:
 
     def estop(self, reason: str = "operator") -> None:
         if self.arbiter.estop(reason):
-            self.emit(Event(self._now, "estop", reason))
+            self.emit(Event(self._stamp(), "estop", reason))
 
     def resume(self) -> None:
         """Release the e-stop and latched faults; o_t's yaw is measured from here on."""
         was_estopped = self.arbiter.resume()
         dropped = self.watchdog.clear()
         self.observations.rebase()
-        self.emit(Event(self._now, "resume", "operator resume", {"estop": was_estopped, "cleared": dropped}))
+        self.emit(Event(self._stamp(), "resume", "operator resume", {"estop": was_estopped, "cleared": dropped}))
 
     def override(self, action_id: int, until: float) -> None:
         self.primitives.decode(action_id)  # ValueError for an ID outside the table
         self.arbiter.set_override(action_id, until)
-        self.emit(Event(self._now, "override", self.primitives.describe(action_id), {"action": action_id, "until": until}))
+        self.emit(Event(self._stamp(), "override", self.primitives.describe(action_id), {"action": action_id, "until": until}))
 
     def clear_override(self) -> None:
         self.arbiter.clear_override()
-        self.emit(Event(self._now, "override", "cleared", {}))
+        self.emit(Event(self._stamp(), "override", "cleared", {}))
 
     def set_mode(self, name: str) -> None:
         """An operator mode (``auto``, ``teleop``, ``hold``; ``auto`` also hands the mission mode
@@ -164,10 +173,10 @@ class Controller:
             self.forced_mode = name
         else:
             raise ValueError(f"unknown mode {name!r}; expected one of: {', '.join(OPERATOR_MODES + MODES)}")
-        self.emit(Event(self._now, "mode-set", name, {"mode": name}))
+        self.emit(Event(self._stamp(), "mode-set", name, {"mode": name}))
 
     def mark(self, label: str) -> None:
-        self.emit(Event(self._now, "mark", label))
+        self.emit(Event(self._stamp(), "mark", label))
 
     # -- the tick ----------------------------------------------------------------------------
 

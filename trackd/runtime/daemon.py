@@ -128,8 +128,11 @@ class Daemon(DaemonControl):
         self.parts = await build_parts(config, self.host, self.context)
         self._open_sinks()
         self.controller = Controller(
-            config, self.context.primitives, self.parts.mission, self.parts.policies, self.parts.teleop, emit=self._emit
+            config, self.context.primitives, self.parts.mission, self.parts.policies, self.parts.teleop,
+            emit=self._emit, event_clock=self.clock,
         )
+        import numpy  # noqa: F401  (o_t becomes an array each tick: import it now, not in the first tick)
+
         self.worker = PolicyWorker()
         now = self.clock()
         rates = {"imu": config.imu.rate_hz, "sonar": config.sonar.rate_hz, "tick": config.tick.rate_hz, "watchdog": config.watchdog.rate_hz}
