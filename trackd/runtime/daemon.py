@@ -81,6 +81,7 @@ class Daemon(DaemonControl):
         self._sink_errors = 0
         self._latency = deque(maxlen=600)
         self._status_line = ""
+        self._last_ping = -float("inf")
         self._control_server: Any = None
         self.events: deque[Event] = deque(maxlen=50)
 
@@ -285,8 +286,16 @@ class Daemon(DaemonControl):
         # WATCHDOG=1 says "this process works": faults the daemon handles itself (a stale
         # sensor, the link down) keep it; stalled loops or a hung plugin call end it, so
         # systemd restarts a daemon that can no longer act.
-        if self.ready.is_set() and not stalled and not worker_hung:
+        interval = self.notifier.watchdog_interval_s()
+        if (
+            interval is not None
+            and self.ready.is_set()
+            and not stalled
+            and not worker_hung
+            and now - self._last_ping >= min(interval, 1.0)
+        ):
             self.notifier.watchdog()
+            self._last_ping = now
         text = self._status_text()
         if text != self._status_line:
             self._status_line = text
