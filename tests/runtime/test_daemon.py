@@ -254,3 +254,23 @@ async def test_trackctl_reaches_the_daemon_over_its_socket(tmp_path, host, fake)
         daemon.request_stop("test")
         await asyncio.wait_for(task, 10)
     assert not sock.exists()
+
+
+async def test_every_shutdown_stage_is_bounded_even_when_the_link_hangs(tmp_path, host, fake):
+    async def never(*args):
+        await asyncio.Event().wait()
+
+    fake.link.safe_stop = never
+    fake.link.close = never
+    config = make_config(tmp_path, daemon={"shutdown_stage_s": 0.3, "safe_stop_timeout_s": 0.2})
+    daemon = Daemon(config, host, install_signals=False)
+    task = asyncio.create_task(daemon.run())
+    while not (daemon.ready.is_set() and fake.link.moving):
+        await asyncio.sleep(0.02)
+    daemon.request_stop("test")
+    result = await asyncio.wait_for(task, 10)
+    stages = {s.name: s for s in result.stages}
+    assert not stages["safe stop"].ok and "timed out" in stages["safe stop"].detail
+    assert not stages["close link"].ok
+    assert result.safe_stop_acked is False
+    assert fake.link.motors[-1] == (0.0, 0.0)  # zeroed before the acknowledged stop was tried
