@@ -3,7 +3,7 @@
 Both run on one thread in the same process, on the same random paper-size weights (800 hidden,
 2 layers, 45 classes); the first run's logits are checked against the torch recompute.
 
-    .venv/bin/python bench/bench_policy.py                 # m = 25 and 55, 200 ticks each
+    .venv/bin/python bench/bench_policy.py                 # m = 25 and 55, 100 ticks each
     .venv/bin/python bench/bench_policy.py --ticks 1000 --windows 25
 """
 
@@ -39,25 +39,24 @@ def run(window: int, ticks: int, hidden: int, naive_ticks: int) -> None:
     runner = SlidingWindowLSTM(net.to_weights(), window)
     for o in obs[: window - 1]:
         runner.push(o)
-    ours, whole, logits = [], [], []
-    for o in obs[window - 1 :]:
-        t0 = time.perf_counter()
-        out = runner.act(o)
-        t1 = time.perf_counter()
-        runner.advance()
-        t2 = time.perf_counter()
-        ours.append((t1 - t0) * 1e3)
-        whole.append((t2 - t0) * 1e3)
-        logits.append(out)
-    naive = []
+    # Interleaved, one of each per tick, so that load from other processes hits both alike.
+    ours, whole, naive = [], [], []
     max_err = 0.0
     with torch.inference_mode():
-        for t in range(window - 1, window - 1 + naive_ticks):
-            x = torch.from_numpy(obs[t - window + 1 : t + 1][None])
+        for t in range(window - 1, window - 1 + ticks):
             t0 = time.perf_counter()
-            ref = net(x)
-            naive.append((time.perf_counter() - t0) * 1e3)
-            max_err = max(max_err, float(np.max(np.abs(ref.numpy()[0] - logits[t - window + 1]))))
+            out = runner.act(obs[t])
+            t1 = time.perf_counter()
+            runner.advance()
+            t2 = time.perf_counter()
+            ours.append((t1 - t0) * 1e3)
+            whole.append((t2 - t0) * 1e3)
+            if len(naive) < naive_ticks:
+                x = torch.from_numpy(obs[t - window + 1 : t + 1][None])
+                t0 = time.perf_counter()
+                ref = net(x)
+                naive.append((time.perf_counter() - t0) * 1e3)
+                max_err = max(max_err, float(np.max(np.abs(ref.numpy()[0] - out))))
     med, p99 = statistics.median(ours), percentile(ours, 99)
     nmed, np99 = statistics.median(naive), percentile(naive, 99)
     wmed, wp99 = statistics.median(whole), percentile(whole, 99)
@@ -71,8 +70,8 @@ def run(window: int, ticks: int, hidden: int, naive_ticks: int) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--windows", type=int, nargs="+", default=[25, 55])
-    parser.add_argument("--ticks", type=int, default=200)
-    parser.add_argument("--naive-ticks", type=int, default=40)
+    parser.add_argument("--ticks", type=int, default=100)
+    parser.add_argument("--naive-ticks", type=int, default=100)
     parser.add_argument("--hidden", type=int, default=PAPER_HIDDEN)
     args = parser.parse_args()
     torch.set_num_threads(1)

@@ -55,11 +55,13 @@ class LstmPolicy:
 
         from trackd.learn.sliding import SlidingWindowLSTM
 
-        self.file = policy_file
+        self.path: str = policy_file.path
+        self.meta: dict[str, Any] = policy_file.meta
         self.window: int = policy_file.window
         self.model_sha256: str = policy_file.file_sha256
         self._np = np
         self._runner = SlidingWindowLSTM(policy_file.weights, self.window, dtype=getattr(np, precision))
+        # The runner holds its own (re-laid-out) copy; the file's arrays are not kept.
         self._threads = threads
         self._threads_set: set[int] = set()
         self._lock = threading.Lock()

@@ -70,7 +70,7 @@ def content_hash(meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> str:
     for name in sorted(arrays):
         arr = np.ascontiguousarray(arrays[name])
         digest.update(f"{name}|{arr.dtype.str}|{arr.shape}|".encode())
-        digest.update(arr.tobytes())
+        digest.update(memoryview(arr).cast("B"))  # no copy: paper-size weights are 30 MB
     return digest.hexdigest()
 
 
@@ -116,14 +116,19 @@ def write_policy_file(
 def load_policy_file(path: str | Path) -> PolicyFile:
     """Read and verify a policy file; any problem is one :class:`InputError` line."""
     path = Path(path)
+    file_digest = hashlib.sha256()
     try:
-        raw = path.read_bytes()
+        with path.open("rb") as f:  # streamed: the daemon should not hold the file twice
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                file_digest.update(chunk)
     except FileNotFoundError:
         raise InputError(f"{path}: no such policy file; export one with `trackd learn export`") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a directory, not a policy file") from None
     except OSError as exc:
         raise InputError(f"{path}: cannot read policy file: {exc.strerror}") from None
     try:
-        with np.load(io.BytesIO(raw), allow_pickle=False) as archive:
+        with np.load(path, allow_pickle=False) as archive:
             arrays = {name: archive[name] for name in archive.files}
     except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as exc:
         raise InputError(f"{path}: not a readable policy file (corrupt or not .npz: {exc}); re-export it") from None
@@ -151,7 +156,7 @@ def load_policy_file(path: str | Path) -> PolicyFile:
             raise ValueError("window must be >= 1")
     except (KeyError, ValueError, TypeError) as exc:
         raise InputError(f"{path}: malformed policy file: {exc}; re-export it") from None
-    return PolicyFile(str(path), meta, weights, hashlib.sha256(raw).hexdigest(), arrays)
+    return PolicyFile(str(path), meta, weights, file_digest.hexdigest(), arrays)
 
 
 def check_schema(

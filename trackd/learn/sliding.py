@@ -25,12 +25,17 @@ import numpy as np
 
 @dataclass(frozen=True)
 class LstmWeights:
-    """Weights in torch's own layout (``nn.LSTM`` gate order i, f, g, o), as the policy file holds them.
+    """Weights in torch's own layout (``nn.LSTM`` gate order i, f, g, o).
 
     ``w_ih[l]``: (4h, in_l), ``w_hh[l]``: (4h, h), ``b_ih[l]``, ``b_hh[l]``: (4h,);
     ``fc_w``: (classes, h), ``fc_b``: (classes,). The normalisation maps a raw observation x to
     ``(x' - mean) / std`` where x' is x with each non-finite feature replaced by ``fill``
     (a sonar that heard no echo reads NaN: it means "nothing in range").
+
+    The policy file stores the two LSTM matrices transposed (``lstm.{l}.w_ih_t``: (in_l, 4h),
+    ``lstm.{l}.w_hh_t``: (h, 4h)), the layout the runtime multiplies by, so loading a file
+    yields arrays the runtime uses as they are, with no second copy of 30 MB of weights; the
+    torch-layout matrices here are then transposed views of them.
     """
 
     w_ih: Sequence[np.ndarray]
@@ -62,8 +67,8 @@ class LstmWeights:
     def to_arrays(self) -> dict[str, np.ndarray]:
         arrays = {"fc.w": self.fc_w, "fc.b": self.fc_b, "norm.mean": self.mean, "norm.std": self.std, "norm.fill": self.fill}
         for layer in range(self.layers):
-            arrays[f"lstm.{layer}.w_ih"] = self.w_ih[layer]
-            arrays[f"lstm.{layer}.w_hh"] = self.w_hh[layer]
+            arrays[f"lstm.{layer}.w_ih_t"] = self.w_ih[layer].T
+            arrays[f"lstm.{layer}.w_hh_t"] = self.w_hh[layer].T
             arrays[f"lstm.{layer}.b_ih"] = self.b_ih[layer]
             arrays[f"lstm.{layer}.b_hh"] = self.b_hh[layer]
         return {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in arrays.items()}
@@ -72,13 +77,13 @@ class LstmWeights:
     def from_arrays(cls, arrays: Mapping[str, np.ndarray]) -> LstmWeights:
         """Inverse of :meth:`to_arrays`; raises KeyError/ValueError on missing or misshapen arrays."""
         layers = 0
-        while f"lstm.{layers}.w_ih" in arrays:
+        while f"lstm.{layers}.w_ih_t" in arrays:
             layers += 1
         if layers == 0:
-            raise KeyError("lstm.0.w_ih")
+            raise KeyError("lstm.0.w_ih_t")
         weights = cls(
-            w_ih=[np.asarray(arrays[f"lstm.{i}.w_ih"]) for i in range(layers)],
-            w_hh=[np.asarray(arrays[f"lstm.{i}.w_hh"]) for i in range(layers)],
+            w_ih=[np.asarray(arrays[f"lstm.{i}.w_ih_t"]).T for i in range(layers)],
+            w_hh=[np.asarray(arrays[f"lstm.{i}.w_hh_t"]).T for i in range(layers)],
             b_ih=[np.asarray(arrays[f"lstm.{i}.b_ih"]) for i in range(layers)],
             b_hh=[np.asarray(arrays[f"lstm.{i}.b_hh"]) for i in range(layers)],
             fc_w=np.asarray(arrays["fc.w"]),
@@ -104,24 +109,23 @@ class LstmWeights:
             _shape(arr, (f,), name)
         if not np.all(self.std > 0):
             raise ValueError("norm.std must be positive")
-        for name, arr in self.to_arrays().items():
-            if not np.all(np.isfinite(arr)):
+        for name, arr in self._named():
+            if arr.dtype.kind != "f":
+                raise ValueError(f"{name} has dtype {arr.dtype}, expected floating point")
+            if not np.isfinite(arr).all():
                 raise ValueError(f"{name} holds non-finite values")
+
+    def _named(self) -> list[tuple[str, np.ndarray]]:
+        named = [("fc.w", self.fc_w), ("fc.b", self.fc_b), ("norm.mean", self.mean), ("norm.std", self.std), ("norm.fill", self.fill)]
+        for k in range(self.layers):
+            named += [(f"lstm.{k}.w_ih", self.w_ih[k]), (f"lstm.{k}.w_hh", self.w_hh[k]),
+                      (f"lstm.{k}.b_ih", self.b_ih[k]), (f"lstm.{k}.b_hh", self.b_hh[k])]
+        return named
 
 
 def _shape(arr: np.ndarray, expected: tuple[int, ...], name: str) -> None:
     if arr.shape != expected:
         raise ValueError(f"{name} has shape {arr.shape}, expected {expected}")
-
-
-def _reorder_gates(w: np.ndarray, hidden: int) -> np.ndarray:
-    """torch's (i, f, g, o) rows → (i, f, o, g), with i, f, o halved.
-
-    sigmoid(z) = (1 + tanh(z/2)) / 2, so one tanh over all four gates serves both nonlinearities;
-    halving is exact in binary floating point.
-    """
-    i, f, g, o = (w[k * hidden : (k + 1) * hidden] for k in range(4))
-    return np.concatenate([0.5 * i, 0.5 * f, 0.5 * o, g], axis=0)
 
 
 class SlidingWindowLSTM:
@@ -152,15 +156,13 @@ class SlidingWindowLSTM:
         self._fill = weights.fill.astype(np.float64)
 
         def prep(w: np.ndarray) -> np.ndarray:
-            return np.ascontiguousarray(_reorder_gates(w, h).T, dtype=dt)
+            # A policy file's matrices are already stored this way: no copy is made then.
+            return np.ascontiguousarray(w.T, dtype=dt)
 
         self._w_ih = [prep(w) for w in weights.w_ih]  # (in_l, 4h)
         self._w_hh = [prep(w) for w in weights.w_hh]  # (h, 4h)
-        self._bias = [
-            np.ascontiguousarray(_reorder_gates(weights.b_ih[k].astype(np.float64) + weights.b_hh[k], h), dtype=dt)
-            for k in range(self.layers)
-        ]
-        self._fc_w = np.ascontiguousarray(weights.fc_w.T, dtype=dt)
+        self._bias = [(weights.b_ih[k].astype(np.float64) + weights.b_hh[k]).astype(dt) for k in range(self.layers)]
+        self._fc_w = prep(weights.fc_w)
         self._fc_b = np.ascontiguousarray(weights.fc_b, dtype=dt)
         L = self.layers
         self._h = np.zeros((L, m, h), dtype=dt)
@@ -249,16 +251,22 @@ class SlidingWindowLSTM:
 
 
 def _cell(gates: np.ndarray, c: np.ndarray, h_out: np.ndarray, tmp: np.ndarray, h: int) -> None:
-    """LSTM cell update in place; ``gates`` holds pre-activations in (i/2, f/2, o/2, g) order."""
-    np.tanh(gates, out=gates)
-    sig = gates[:, : 3 * h]
-    sig *= 0.5
-    sig += 0.5
+    """LSTM cell update in place; ``gates`` holds pre-activations in torch's (i, f, g, o) order.
+
+    sigmoid(z) = (1 + tanh(z/2)) / 2: one vectorised tanh serves both nonlinearities.
+    """
+    i_f, g, o = gates[:, : 2 * h], gates[:, 2 * h : 3 * h], gates[:, 3 * h :]
+    for sig in (i_f, o):
+        sig *= 0.5
+        np.tanh(sig, out=sig)
+        sig *= 0.5
+        sig += 0.5
+    np.tanh(g, out=g)
     c *= gates[:, h : 2 * h]
-    np.multiply(gates[:, :h], gates[:, 3 * h :], out=tmp)
+    np.multiply(gates[:, :h], g, out=tmp)
     c += tmp
     np.tanh(c, out=tmp)
-    np.multiply(gates[:, 2 * h : 3 * h], tmp, out=h_out)
+    np.multiply(o, tmp, out=h_out)
 
 
 def window_logits(weights: LstmWeights, windows: np.ndarray) -> np.ndarray:
