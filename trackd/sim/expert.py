@@ -52,6 +52,7 @@ class ScriptedExpert:
         self._arm_regions = _arm_regions(world)
         self._backing = False
         self._overrun_until: float | None = None
+        self._engaged: set[int] = set()
         self._overran = False
 
     # -- the human part ---------------------------------------------------------------------------
@@ -152,18 +153,29 @@ class ScriptedExpert:
         return self._a("middle", move=1)
 
     def _front_x(self) -> float:
-        r = self.world.robot
-        return r.x + self.world.params.track_length_m / 2 * math.cos(math.radians(r.yaw_deg))
+        """The foremost point of the tracks (a corner, when the robot is not square on)."""
+        r, p = self.world.robot, self.world.params
+        yaw = math.radians(r.yaw_deg)
+        return r.x + p.track_length_m / 2 * math.cos(yaw) + p.track_gauge_m / 2 * abs(math.sin(yaw))
 
     def _arm_region(self, ahead_m: float = 0.0) -> tuple[float, float] | None:
         front = self._front_x()
         rear = self.world.robot.x - self.world.params.track_length_m / 2
-        for start, end, until_rear in self._arm_regions:
+        for i, (start, end, until_rear) in enumerate(self._arm_regions):
             done = rear > end + 0.03 if until_rear else front > end + 0.04
-            if front + max(0.0, ahead_m) >= start - 0.06 and not done:
+            if done:
+                self._engaged.discard(i)
+                continue
+            # The operator drives up until the robot meets the edge (a large obstacle stops it
+            # and lifts its nose; a stair's first step tilts it), so the IMU shows why the arm
+            # goes back, then braces the arm before the next step would tip it over. Once
+            # engaged, an obstacle stays engaged until the robot is over it.
+            touch = 0.02 if until_rear else 0.0
+            near = front + 0.1 >= start
+            if i in self._engaged or front + max(0.0, ahead_m) >= start + touch or (near and self.world.blocked):
+                self._engaged.add(i)
                 return (start, end)
         return None
-
 
     def _on_obstacle(self) -> bool:
         """Some of the robot is over a large obstacle or a stair's ascent: no turning there."""

@@ -259,6 +259,10 @@ class SimWorld:
             mids = self._mids
             rise = max(corners[i] - max(old[i], old[i ^ 1], mids[i // 2]) for i in range(4))
         if rise > limit:
+            if not self.blocked and forward > 0:
+                # Pushing against the face, the tracks ride up it to the climb limit: the nose
+                # lifts (what the IMU feels of a stall), and drops again when the push stops.
+                r.pitch_deg = max(r.pitch_deg, math.degrees(math.atan2(limit, p.track_length_m)))
             self.blocked = True
             return
         self.blocked = False
@@ -356,8 +360,9 @@ class SimWorld:
                 return
         else:
             self._blocked_s = 0.0
-            if not moving:
+            if not moving and self.blocked:
                 self.blocked = False
+                self._settle()
         if self.delivered_at_s is not None and self.front_distance_cm() >= p.backed_away_cm:
             self._end(DELIVERED, f"delivered at t={self.delivered_at_s:.1f} s and backed away")
             return
