@@ -129,7 +129,7 @@ class ScriptedExpert:
         err_ahead = err + yaw_rate * lookahead_s
         region = self._arm_region(speed / 100 * lookahead_s)
         climbing = self._on_obstacle()
-        if distance - speed * lookahead_s <= o.stop_at_cm + 1.0:
+        if distance - speed * lookahead_s <= o.stop_at_cm + 1.0 or distance < w.params.deliver_within_cm - 1.0:
             # The door comes first: stop, creep closer if still too far, then deliver.
             if r.v_left or r.v_right:
                 return IDLE_ID
