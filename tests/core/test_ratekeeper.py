@@ -70,3 +70,11 @@ def test_percentiles_over_a_spread():
 def test_bad_rate_is_refused():
     with pytest.raises(ValueError, match="positive"):
         RateKeeper("x", 0.0, start=0.0)
+
+
+def test_recent_percentiles_cover_the_last_wakes_only():
+    k = RateKeeper("imu", 5.0, start=0.0)
+    run(k, [0.1] * 50 + [0.001] * 50)
+    assert k.stats(recent=50)["period_error_ms"]["p99"] == pytest.approx(1.0)
+    assert k.stats()["period_error_ms"]["p99"] == pytest.approx(100.0)
+    assert k.stats(recent=50)["period_error_ms"]["max"] == pytest.approx(100.0)  # max is all-time

@@ -121,7 +121,20 @@ def test_mission_controller_that_raises_is_a_fault():
 
     rig = make_rig(mission=Broken())
     tick = rig.run_until(1.0)[-1]
-    assert tick.source == SOURCE_SAFE_STOP and wd.POLICY_ERROR in tick.health
+    assert tick.source == SOURCE_SAFE_STOP and wd.PLUGIN_ERROR in tick.health
+    assert "mission controller raised KeyError" in rig.controller.watchdog.active[wd.PLUGIN_ERROR]
+
+
+def test_teleop_source_that_raises_is_a_fault_from_the_next_tick():
+    from .harness import ScriptedTeleop
+
+    class Broken(ScriptedTeleop):
+        def poll(self, now):
+            raise OSError("device gone")
+
+    rig = make_rig(teleop=Broken())
+    ticks = rig.run_until(1.0)
+    assert all(wd.PLUGIN_ERROR in t.health for t in ticks[1:])
 
 
 def test_watchdog_rule_table_directly():

@@ -24,6 +24,7 @@ from trackd.core.arbiter import OPERATOR_AUTO, OPERATOR_MODES, Arbiter, Decision
 from trackd.core.filters import SonarFilter
 from trackd.core.observation import Observation, ObservationBuilder
 from trackd.core.watchdog import (
+    PLUGIN_ERROR,
     PLUGIN_HUNG,
     POLICY_ERROR,
     POLICY_INVALID,
@@ -32,9 +33,6 @@ from trackd.core.watchdog import (
 )
 from trackd.interfaces import LinkState, MissionController, Policy, TeleopCommand, TeleopSource
 from trackd.records import MODE_MOBILITY, MODES, Event, ImuSample, Record, SonarSample, Tick
-
-PLUGIN_ERROR = POLICY_ERROR  # a mission controller or teleop source that raises is handled alike
-
 
 @dataclass(frozen=True, slots=True)
 class PolicyRequest:

@@ -8,6 +8,7 @@ catch-up ticks, which would feed the MCU a flurry of stale commands.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -98,9 +99,14 @@ class RateKeeper:
             self.overruns += 1
         return overran
 
-    def stats(self) -> dict[str, Any]:
-        """Live figures: rate achieved, period error p50/p99/max (ms), skipped, overruns, work."""
-        late = sorted(self._late)
+    def stats(self, recent: int | None = None) -> dict[str, Any]:
+        """Rate achieved, period error p50/p99/max (ms), skipped, overruns, work.
+
+        ``recent``: percentiles over the last that many wake-ups only (live status asks often,
+        and sorting a whole run's history each time would hold the event loop); max is all-time.
+        """
+        history = self._late if recent is None else itertools.islice(reversed(self._late), recent)
+        late = sorted(history)
         served = self.ticks + self.skipped
         span = self.last_wake - self.first_wake
         rate = (self.ticks - 1) / span if self.ticks > 1 and span > 0 else 0.0

@@ -9,8 +9,12 @@ Resume rules (the e-stop is not a fault here: it latches in the arbiter and neve
   call — clear by themselves once the condition has been absent for ``resume_after_ticks``
   consecutive ticks. Each of these is a property of the moment; once the data flows again the
   robot may drive again.
-* *Latched* faults — a policy that raised or returned a non-finite or unknown action — stay until
-  an explicit resume: a broken model does not heal, and driving on its next output is unsafe.
+* *Latched* faults — a policy that raised or returned a non-finite or unknown action, a mission
+  controller or teleop source that raised — stay until an explicit resume (``trackctl resume``):
+  a broken plugin does not heal, and driving on its next output is unsafe.
+
+A plugin call that blocks the event loop itself cannot be seen from inside; there the MCU's own
+dead-man timeout stops the motors, and systemd's watchdog (no WATCHDOG=1 any more) restarts us.
 """
 
 from __future__ import annotations
@@ -25,9 +29,11 @@ TICK_OVERRUN = "tick-overrun"
 PLUGIN_HUNG = "plugin-hung"
 POLICY_ERROR = "policy-error"
 POLICY_INVALID = "policy-invalid"
+#: A mission controller or teleop source that raised.
+PLUGIN_ERROR = "plugin-error"
 
 TRANSIENT = frozenset({IMU_STALE, SONAR_STALE, LINK_DOWN, TICK_OVERRUN, PLUGIN_HUNG})
-LATCHED = frozenset({POLICY_ERROR, POLICY_INVALID})
+LATCHED = frozenset({POLICY_ERROR, POLICY_INVALID, PLUGIN_ERROR})
 
 
 @dataclass(frozen=True, slots=True)

@@ -16,6 +16,9 @@ from trackd.errors import TrackdError
 if TYPE_CHECKING:
     from trackd.runtime.daemon import Daemon
 
+#: Wake-ups the live percentiles cover (~30 s of the 30 Hz task).
+LIVE_WINDOW = 1000
+
 
 def _refused(message: str) -> TrackdError:
     try:
@@ -66,7 +69,7 @@ class DaemonControl:
             "pid": os.getpid(),
             "uptime_s": now - self.result.started if self.result.started else 0.0,
             "ready": self.ready.is_set(),
-            "tasks": {name: keeper.stats() for name, keeper in self.keepers.items()},
+            "tasks": {name: keeper.stats(recent=LIVE_WINDOW) for name, keeper in self.keepers.items()},
             "task_names": self.tasks.names(),
         }
         if c is None or self.parts is None:
