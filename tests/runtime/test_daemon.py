@@ -5,6 +5,7 @@ import socket
 
 import pytest
 
+from trackd import hookimpl
 from trackd.errors import TrackdError
 from trackd.records import Event, Tick
 from trackd.runtime.daemon import Daemon
@@ -274,3 +275,20 @@ async def test_every_shutdown_stage_is_bounded_even_when_the_link_hangs(tmp_path
     assert not stages["close link"].ok
     assert result.safe_stop_acked is False
     assert fake.link.motors[-1] == (0.0, 0.0)  # zeroed before the acknowledged stop was tried
+
+
+async def test_a_plugin_failing_at_start_closes_the_link_already_built(tmp_path, host, fake):
+    config = make_config(tmp_path, policies={"mobility": {"plugin": "forward"}, "manipulation": {"plugin": "broken"}})
+
+    class BrokenPolicyPlugin:
+        @hookimpl
+        def trackd_register_policies(self, register):
+            def factory(options, context):
+                raise RuntimeError("model file truncated")
+
+            register("broken", factory)
+
+    host.register(BrokenPolicyPlugin(), "broken-test")
+    with pytest.raises(TrackdError, match="policy 'broken' failed to start: RuntimeError: model file truncated"):
+        await Daemon(config, host, install_signals=False).run()
+    assert fake.link.closed

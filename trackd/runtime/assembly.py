@@ -48,6 +48,14 @@ async def build_parts(config: Config, host: PluginHost, context: PluginContext) 
     """Check every plugin choice and build the parts; raises TrackdError with a one-line reason."""
     options = check_plugins(config, host)
     link = await _make(host.transports(), config.link.transport, options["link.transport"], context, "transport")
+    try:
+        return await _build_rest(config, host, context, options, link)
+    except BaseException:
+        await link.close()  # e.g. the sim transport's pty and its temporary directory
+        raise
+
+
+async def _build_rest(config: Config, host: PluginHost, context: PluginContext, options: dict[str, Any], link: Link) -> Parts:
     mission = await _make(
         host.missions(), config.mission.controller, options["mission.controller"], context, "mission controller"
     )
