@@ -77,3 +77,13 @@ def test_wrong_observation_width_is_refused():
     runner = SlidingWindowLSTM(tiny_net().to_weights(), 5)
     with pytest.raises(ValueError, match="3 features"):
         runner.push(np.zeros(3))
+
+
+def test_act_alone_catches_up_on_the_deferred_advance():
+    net = tiny_net(window=6)
+    obs = observations(25)
+    pushed, acted = SlidingWindowLSTM(net.to_weights(), 6), SlidingWindowLSTM(net.to_weights(), 6)
+    a = [pushed.push(o) for o in obs][5:]
+    b = [acted.act(o) for o in obs][5:]
+    assert acted.pending and not pushed.pending
+    np.testing.assert_array_equal(np.stack(a), np.stack(b))

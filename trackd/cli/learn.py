@@ -37,7 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("runs", nargs="+", metavar="RUN", help="log files; several are merged in order")
     p.add_argument("--cut", action="append", default=[], metavar="[RUN=]START:END",
                    help="remove a span: seconds from the run's start, @mark, @mark#N, or empty for start/end")
-    p.add_argument("--keep", metavar="[RUN=]START:END", action="append", default=[], help="keep only this span")
+    p.add_argument("--keep", metavar="[RUN=]START:END", action="append", default=[],
+                   help="keep only this span (applied before --cut, whose times then count from the span's start)")
     p.add_argument("-o", "--out", required=True, help="the edited run's log file")
 
     p = sub.add_parser("train", help="train a policy (class-weighted CE, Adam), report, export")
