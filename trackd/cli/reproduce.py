@@ -1,0 +1,72 @@
+"""``trackd reproduce``: the paper end to end on the simulator, with its ablations and docs/results.md.
+
+    trackd reproduce --out runs/reproduce                    # reduced model size (64 units), ~30 min here
+    trackd reproduce --out runs/reproduce --paper-size       # 800 units, as the paper
+    trackd reproduce --out /tmp/r --tiny                     # wiring check: tiny model, few steps, 3 courses
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+COMMAND = "reproduce"
+HELP = "record demos, trim and merge, train, transfer, evaluate, ablate; write docs/results.md"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", default="runs/reproduce", help="folder for demos, policies, reports, results.json")
+    parser.add_argument("--config", default="etc/trackd-sim-learned.toml",
+                        help="the daemon config evaluated (rates, filters, mission); default etc/trackd-sim-learned.toml")
+    parser.add_argument("--paper-size", action="store_true", help="800 hidden units and the paper's step counts")
+    parser.add_argument("--tiny", action="store_true", help="a wiring check: 8 units, 20 steps, 3 courses")
+    parser.add_argument("--hidden", type=int, default=None, help="hidden units per LSTM layer (default 64)")
+    parser.add_argument("--steps", type=int, default=None, help="most Adam steps of each mobility training")
+    parser.add_argument("--courses", type=int, default=None, help="evaluation courses (default 100)")
+    parser.add_argument("--ablation-courses", type=int, default=None, help="courses per ablation (default 30)")
+    parser.add_argument("--eval-seed", type=int, default=None, help="first evaluation course random:SEED (default 10000)")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads")
+    parser.add_argument("--ship", metavar="DIR", default=None,
+                        help="copy the trained controllers here (trackd/data/policies to update the shipped ones)")
+    parser.add_argument("--docs", metavar="DIR", default=None, help="write results.md and results/ figures here (docs)")
+
+
+def settings_from(args: argparse.Namespace) -> object:
+    from trackd.errors import UsageError
+    from trackd.experiments.pipeline import PipelineSettings
+
+    s = PipelineSettings(out=Path(args.out), config=Path(args.config), threads=args.threads)
+    if args.paper_size and args.tiny:
+        raise UsageError("--paper-size and --tiny exclude each other")
+    if args.paper_size:
+        s.hidden, s.steps_mobility, s.steps_manipulation, s.paper_size = 800, 3500, 800, True
+    if args.tiny:
+        s.hidden, s.steps_mobility, s.steps_manipulation = 8, 20, 10
+        s.val_every, s.eval_courses, s.ablation_courses, s.train_seeds = 10, 3, 2, (1,)
+    for name, value in (("hidden", args.hidden), ("steps_mobility", args.steps), ("eval_courses", args.courses),
+                        ("ablation_courses", args.ablation_courses), ("eval_seed", args.eval_seed)):
+        if value is not None:
+            if value < (0 if name == "eval_seed" else 1):
+                raise UsageError(f"--{name.replace('_', '-')} must be positive, got {value}")
+            setattr(s, name, value)
+    s.ship = Path(args.ship) if args.ship else None
+    s.docs = Path(args.docs) if args.docs else None
+    return s
+
+
+def run(args: argparse.Namespace) -> int:
+    from trackd.experiments.pipeline import TARGETS, run_pipeline
+
+    s = settings_from(args)
+    res = run_pipeline(s, say=lambda line: print(line, flush=True))  # type: ignore[arg-type]
+    ev = res["evaluation"]
+    tr = res["training"]
+    print(f"mobility val accuracy {100 * (tr['mobility']['val_accuracy'] or 0):.2f}% "
+          f"(target {100 * TARGETS['mobility_accuracy']:.1f}%), manipulation "
+          f"{100 * (tr['manipulation']['val_accuracy'] or 0):.2f}% (target {100 * TARGETS['manipulation_accuracy']:.1f}%)")
+    frac = res["transfer"]["fraction"]
+    print("transfer learning: " + (f"{100 * frac:.0f}% of the scratch steps" if frac is not None else "did not reach the target")
+          + f" (target ≤ {100 * TARGETS['transfer_step_fraction']:.0f}%)")
+    print(f"deliveries on {ev['courses']} unseen courses: {100 * ev['success_rate']:.1f}% "
+          f"(target {100 * TARGETS['success_rate']:.0f}%); failures: {ev['failures'] or 'none'}")
+    return 0

@@ -1,0 +1,68 @@
+"""The paper's three claims as ablations, each against the configuration the daemon ships.
+
+1. Explicit window of m observations (the shipped mobility controller) vs an LSTM fed one
+   observation per tick with its state carried (:mod:`trackd.experiments.implicit`).
+2. Two controllers + the state machine vs one controller whose window (``single_window``) is
+   long enough for the 5 s delivery, under the ``mobility-only`` mission; its demos are recorded
+   under that mission, so they hold no mode switches.
+3. Transfer learning vs from scratch: in the pipeline itself (steps to the same validation accuracy).
+
+Also evaluated: the mobility controller before it learned the new skill (slip), on the same courses.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from trackd.config import Config
+
+
+def run_ablations(s: Any, st: Any, config: Config, main_config: Config, two: Any, combined: Any, with_new: Any,
+                  val_new: list[Any], base: dict[str, Any], table: Any, host: Any) -> dict[str, Any]:
+    from trackd.experiments import demos as demo_stage
+    from trackd.experiments.courses import SKILLS
+    from trackd.experiments.implicit import StatefulLstmPolicy, sequences, train_implicit
+    from trackd.experiments.pipeline import evaluation, fit, learned_config, train_settings, windows_of
+    from trackd.learn.dataset import read_run
+
+    n, seed, d = s.ablation_courses, s.eval_seed, s.difficulty
+    out: dict[str, Any] = {"courses": n, "first_course": f"random:{seed}:{d:g}"}
+    m = s.windows["mobility"]
+
+    # The shipped configuration on the ablation courses (the first n of the main evaluation).
+    out["windowed"] = st.run(f"ablation: shipped configuration on {n} courses", lambda: evaluation(
+        main_config, n, seed, d, host))
+
+    implicit = st.run("ablation: train the implicit-memory LSTM (one observation per tick)", lambda: train_implicit(
+        sequences([with_new.run], "mobility"), sequences(val_new, "mobility"), classes=table.num_classes,
+        hidden=s.hidden, layers=s.layers, steps=s.steps_mobility, batch=max(8, s.batch // 4), lr=s.lr, seed=s.seed,
+        val_every=s.val_every, skip=m - 1))
+    weights = implicit["weights"]
+    out["implicit"] = st.run(f"ablation: implicit-memory LSTM on {n} courses", lambda: evaluation(
+        main_config, n, seed, d, host, overrides=lambda: {"mobility": StatefulLstmPolicy(weights)}))
+    out["implicit"]["training"] = {k: v for k, v in implicit.items() if k != "weights"}
+
+    single_cfg = demo_stage.single_controller_config(config)
+    w = s.single_window
+    kinds = ("mobility", *SKILLS, "manipulation", "slip")
+    single_demos = st.run("ablation: record the demos under one controller (no state machine)", lambda: demo_stage.record_set(
+        single_cfg, {"mobility": w}, s.out / "demos-single", kinds, train_seeds=s.train_seeds, val_seeds=s.val_seeds,
+        mistakes=s.mistakes, host=host))
+    merged = st.run("ablation: trim and merge the single-controller demos", lambda: demo_stage.merge_demos(
+        single_demos.of(["slip"]) + demo_stage.mobility_order(single_demos) + single_demos.of(["manipulation"]), table,
+        s.out / "edited" / "single.tdlog"))
+    val_single = [read_run(x.path) for x in single_demos.val]
+    single = st.run(f"ablation: train one controller with m = {w}", lambda: fit(
+        "single", windows_of([merged.run], "mobility", w, table), windows_of(val_single, "mobility", w, table),
+        train_settings(s, s.steps_mobility), s.out, table))
+    single_run_cfg = learned_config(single_cfg, {"mobility": Path(single["policy"])})
+    out["single"] = st.run(f"ablation: one controller on {n} courses", lambda: evaluation(
+        single_run_cfg, n, seed, d, host))
+    out["single"]["training"] = {k: v for k, v in single.items() if k not in ("weights", "history")}
+    out["single"]["demo_seeds"] = single_demos.seeds()
+
+    before = learned_config(config, {"mobility": Path(base["policy"]), "manipulation": Path(main_config.policies["manipulation"].options["model"])})
+    out["before_new_skill"] = st.run(f"ablation: mobility controller before the new skill on {n} courses", lambda: evaluation(
+        before, n, seed, d, host))
+    return out

@@ -1,0 +1,119 @@
+"""The demonstrator of the reproduction: the scripted expert, adapted to what the robot can sense.
+
+Two changes to :class:`trackd.sim.expert.ScriptedExpert`, both because a policy sees only
+o_t = [yaw − yaw_ref, pitch, roll, distance] and the simulated sonar sees only the door:
+
+- **Braced cruising.** The stock expert puts the arm at ``back`` just before a large obstacle or a
+  stair, which it sees in the world's ground truth; nothing in o_t announces them, so no policy can
+  copy that timing (measured: 0/10 deliveries, see docs/results.md). Reacting on contact is too late
+  for a stair: its second step comes 7–9 cm (0.4 s) after the first, the arm needs 1 s. So this
+  operator drives forward with the arm braced at ``back`` (action 14) and brings it to the middle
+  only to steer, recover or deliver — the same ten actions of the paper's table. After each of
+  those it braces again standing still (action 13) before driving on.
+- **Idle between manoeuvres.** Between driving and turning it lets go of the sticks for one
+  reaction time (action 4, the idle state), as a human does; the paper cuts demos only at idle
+  states, so an over-steered correction becomes a span that can be cut.
+
+:class:`DemoTeleop` is the teleop source around it. After every mode switch it holds idle for the
+m − 1 ticks the deployed policy needs to fill its window (the controller resets the policy at each
+switch), so the demonstration starts each mode the way the learned controller will. It also
+records the spans of over-steered corrections, for trimming.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from trackd.actions import IDLE_ID
+from trackd.interfaces import TeleopCommand
+from trackd.sim.expert import ExpertOptions, ScriptedExpert
+
+TURNS = (1, 7)  # middle, steer left/right, stopped
+
+
+def _is_turn(ident: int) -> bool:
+    return ident % 9 in TURNS and ident // 9 == 0
+
+
+class BracedExpert(ScriptedExpert):
+    """The scripted expert driving with the arm at ``back`` and pausing at idle around turns."""
+
+    def __init__(self, world: Any, options: ExpertOptions | None = None) -> None:
+        super().__init__(world, options)
+        self._forward_middle = self._a("middle", move=1)
+        self._forward_back = self._a("back", move=1)
+        self._stop_back = self._a("back")
+
+    def decide(self, lookahead_s: float) -> int:
+        wanted = super().decide(lookahead_s)
+        if wanted in (self._forward_middle, self._stop_back, self._forward_back):
+            # Brace first (stopped), then drive: a large obstacle met with the arm still on its
+            # way back would tip the robot over backwards.
+            wanted = self._forward_back if self.world.arm_at_back() else self._stop_back
+        current = self._current
+        r = self.world.robot
+        moving = r.v_left != 0.0 or r.v_right != 0.0
+        # From driving into a turn, or out of one into driving: through idle, once stopped.
+        if _is_turn(wanted) and not _is_turn(current) and current != IDLE_ID:
+            return IDLE_ID
+        if _is_turn(current) and not _is_turn(wanted) and wanted != IDLE_ID:
+            return IDLE_ID
+        if _is_turn(wanted) and moving and current != wanted:
+            return IDLE_ID
+        return wanted
+
+    @property
+    def oversteering(self) -> bool:
+        return self._overrun_until is not None
+
+
+@dataclass
+class DemoTeleop:
+    """Teleop source ``expert`` for recording: warm-up idle after mode switches, mistake spans.
+
+    ``windows`` maps a mission mode to the m of its policy; ``mission`` is read for the mode.
+    """
+
+    expert: BracedExpert
+    mission: Any
+    windows: dict[str, int]
+    #: (start, end) times of steering episodes that held an over-steer, from idle to idle.
+    mistake_spans: list[tuple[float, float]] = field(default_factory=list)
+    _mode: str = ""
+    _ticks_in_mode: int = 0
+    _last_idle_t: float = 0.0
+    _episode_start: float | None = None
+    _episode_bad: bool = False
+
+    async def run(self) -> None:  # pragma: no cover - lockstep only polls
+        import asyncio
+
+        await asyncio.Event().wait()
+
+    def poll(self, now: float) -> TeleopCommand:
+        mode = getattr(self.mission, "mode", "mobility")
+        if mode != self._mode:
+            self._mode, self._ticks_in_mode = mode, 0
+        else:
+            self._ticks_in_mode += 1
+        wanted = self.expert.act(now)
+        action = IDLE_ID if self._ticks_in_mode < self.windows.get(mode, 1) - 1 else wanted
+        self._track(now, action)
+        return TeleopCommand(action=action, deadman=True)
+
+    def _track(self, now: float, action: int) -> None:
+        if action == IDLE_ID:
+            self._last_idle_t = now
+            return
+        if _is_turn(action):
+            if self._episode_start is None:
+                self._episode_start, self._episode_bad = self._last_idle_t, False
+            if self.expert.oversteering:
+                self._episode_bad = True
+            return
+        # Driving again: the steering episode (if any) ended at the last idle tick.
+        if self._episode_start is not None:
+            if self._episode_bad and self._last_idle_t > self._episode_start:
+                self.mistake_spans.append((self._episode_start, self._last_idle_t))
+            self._episode_start, self._episode_bad = None, False

@@ -1,0 +1,108 @@
+"""Stage 1 and 2 of the reproduction: record the paper's demonstrations, trim and merge them.
+
+Training demos are recorded with the demonstrator's mistakes switched on; their over-steered
+corrections are cut (idle to idle) and the short skill demos are merged with the long mobility
+demo at idle states — the paper's "trimming and merging" — with ``trackd learn edit``'s own
+functions. Validation demos are separate runs of the same kinds on other seeds, without mistakes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from trackd.config import Config, MissionSection
+from trackd.experiments.courses import SKILLS, demo_course
+from trackd.experiments.record import Demo, last_idle_time, record_demo, relative_spans
+
+
+@dataclass
+class DemoSet:
+    """Every recorded demo of one mission setup, by role."""
+
+    train: list[Demo] = field(default_factory=list)
+    val: list[Demo] = field(default_factory=list)
+
+    def of(self, kinds: Sequence[str], role: str = "train") -> list[Demo]:
+        demos = self.train if role == "train" else self.val
+        return [d for d in demos if d.kind in kinds]
+
+    def seeds(self) -> list[int]:
+        return sorted({d.seed for d in self.train + self.val})
+
+
+def record_set(config: Config, windows: Mapping[str, int], out: Path, kinds: Sequence[str], *,
+               train_seeds: Sequence[int], val_seeds: Sequence[int], mistakes: float, host: Any) -> DemoSet:
+    """Record ``kinds`` for each training seed (with mistakes) and validation seed (without)."""
+    out.mkdir(parents=True, exist_ok=True)
+    demos = DemoSet()
+    for role, seeds, p in (("train", train_seeds, mistakes), ("val", val_seeds, 0.0)):
+        for seed in seeds:
+            for kind in kinds:
+                if kind == "mobility" and role == "val" and seed != val_seeds[0]:
+                    continue  # the long demo's course is fixed: one validation run of it is enough
+                demo = record_demo(kind, demo_course(kind, seed), seed, config, windows, out, mistakes=p, host=host)
+                if not demo.result.success:
+                    from trackd.errors import TrackdError
+
+                    raise TrackdError(f"{demo.path}: the demonstrator failed ({demo.result.outcome}: "
+                                      f"{demo.result.reason}); a demo must deliver")
+                (demos.train if role == "train" else demos.val).append(demo)
+    return demos
+
+
+def single_controller_config(config: Config) -> Config:
+    """The ablation's mission: one controller for everything, no state machine."""
+    return replace(config, mission=MissionSection("mobility-only", {}))
+
+
+@dataclass
+class Edited:
+    run: Any
+    path: Path
+    operations: list[str]
+
+
+def trimmed(demo: Demo, table: Any, *, keep_end: bool) -> tuple[Any, list[str]]:
+    """The demo's run with its over-steers cut; unless ``keep_end``, it stops at its last idle state
+    (the door and the backing away follow in the last demo of a merge)."""
+    from trackd.learn.dataset import read_run
+    from trackd.learn.edit import keep_span, remove_spans
+
+    run = read_run(demo.path)
+    ops = []
+    spans = relative_spans(run, demo.mistake_spans)
+    if spans:
+        run = remove_spans(run, spans, table)
+        ops.append(f"{demo.path.name}: cut {len(spans)} over-steered corrections "
+                   + ", ".join(f"{a:.1f}–{b:.1f} s" for a, b in spans))
+    if not keep_end:
+        end = last_idle_time(run)
+        run = keep_span(run, (0.0, end), table)
+        ops.append(f"{demo.path.name}: kept 0–{end:.1f} s (to its last idle state)")
+    return run, ops
+
+
+def merge_demos(demos: Sequence[Demo], table: Any, path: Path) -> Edited:
+    """Trim each demo, merge them in order at idle states, write the result as a log."""
+    from trackd.learn.edit import merge_runs, write_run
+
+    pieces, operations = [], []
+    for i, demo in enumerate(demos):
+        run, ops = trimmed(demo, table, keep_end=i == len(demos) - 1)
+        pieces.append(run)
+        operations.extend(ops)
+    merged = merge_runs(pieces, table=table) if len(pieces) > 1 else pieces[0]
+    operations.append("merged at idle states: " + " + ".join(d.path.name for d in demos))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_run(merged, str(path))
+    from trackd.learn.dataset import read_run
+
+    return Edited(read_run(path), path, operations)
+
+
+def mobility_order(demos: DemoSet, skills: Sequence[str] = SKILLS) -> list[Demo]:
+    """The merge order: the short skill demos, then the long mobility demo (which ends at the door)."""
+    return demos.of(skills) + demos.of(["mobility"])

@@ -1,0 +1,134 @@
+"""The paper-style figures of docs/results.md.
+
+- the combined mobility demo and the manipulation demo: observations, actions as shading
+  (the paper's "Sensor observations and human operator's control actions"), by ``trackd learn plot``'s
+  :func:`~trackd.learn.plot_run.plot_run`;
+- a test course the controllers never saw: the demonstrator's actions against the trained
+  mobility controller's, window by window over the same observations (the paper's "Observations
+  and network's output actions"), and the closed-loop run of the shipped configuration on it;
+- transfer learning vs scratch: validation accuracy against training step.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def draw_all(folder: Path, res: dict[str, Any], combined: Any, two: Any, config: Any, shipped: dict[str, Path],
+             table: Any, host: Any, test_seed: int, difficulty: float, windows: dict[str, int]) -> dict[str, str]:
+    from trackd.learn.dataset import read_run
+    from trackd.learn.plot_run import plot_run
+
+    folder.mkdir(parents=True, exist_ok=True)
+    files: dict[str, str] = {}
+    plot_run(combined.run, table, folder / "demo-mobility.png")
+    files["demo_mobility"] = "demo-mobility.png"
+    manip = two.of(["manipulation"])[0]
+    plot_run(read_run(manip.path), table, folder / "demo-manipulation.png")
+    files["demo_manipulation"] = "demo-manipulation.png"
+    res["test_course"] = policy_vs_expert(folder / "test-course.png", config, shipped, table, host, test_seed,
+                                          difficulty, windows)
+    files["test_course"] = "test-course.png"
+    transfer_curves(folder / "transfer.png", res["transfer"])
+    files["transfer"] = "transfer.png"
+    return files
+
+
+def policy_vs_expert(path: Path, config: Any, shipped: dict[str, Path], table: Any, host: Any, seed: int,
+                     difficulty: float, windows: dict[str, int]) -> dict[str, Any]:
+    """Demonstrator on ``random:seed`` (for reference only, never trained on), the trained
+    mobility controller's action on each of its windows, and the shipped configuration's own run."""
+    import tempfile
+
+    from trackd.experiments.record import record_demo, run_policies
+    from trackd.learn.dataset import read_run
+    from trackd.learn.policyfile import load_policy_file
+    from trackd.learn.sliding import window_logits
+    from trackd.sim.generator import random_course
+
+    course = random_course(seed, difficulty)
+    with tempfile.TemporaryDirectory() as tmp:
+        demo = record_demo("test", course, seed, config, windows, Path(tmp), mistakes=0.0, host=host)
+        run = read_run(demo.path)
+    ticks = [t for t in run.ticks if t.mode == "mobility"]
+    pf = load_policy_file(shipped["mobility"])
+    m = pf.window
+    t0 = run.ticks[0].t
+    times, expert, policy, obs = [], [], [], []
+    seg: list[Any] = []
+    for t in run.ticks:
+        if seg and (t.mode != seg[-1].mode or t.tick != seg[-1].tick + 1):
+            seg = []
+        seg.append(t)
+        if t.mode == "mobility" and len(seg) >= m:
+            window = np.asarray([k.obs for k in seg[-m:]], dtype=np.float32)[None]
+            policy.append(int(np.argmax(window_logits(pf.weights, window)[0])))
+            expert.append(t.applied)
+            times.append(t.t - t0)
+            obs.append(t.obs)
+    agree = float(np.mean(np.asarray(policy) == np.asarray(expert))) if policy else 0.0
+    closed = run_policies(course, seed, config, host=host)
+    _draw_policy_vs_expert(path, np.asarray(times), np.asarray(obs, dtype=float), np.asarray(expert),
+                           np.asarray(policy), table, f"{course.name}: demonstrator vs trained mobility controller "
+                           f"({100 * agree:.1f}% agree); closed loop: {closed.outcome}")
+    return {"course": course.name, "seed": seed, "agreement": agree, "windows": len(policy), "mobility_ticks": len(ticks),
+            "closed_loop": closed.summary()}
+
+
+def _draw_policy_vs_expert(path: Path, t: np.ndarray, obs: np.ndarray, expert: np.ndarray, policy: np.ndarray,
+                           table: Any, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from trackd.learn.plot_run import LABELS, action_spans
+    from trackd.records import OBSERVATION_FEATURES
+
+    present = sorted(set(expert.tolist()) | set(policy.tolist()))
+    cmap = plt.get_cmap("tab10" if len(present) <= 10 else "tab20")
+    colour = {a: cmap(i % cmap.N) for i, a in enumerate(present)}
+    fig, axes = plt.subplots(len(OBSERVATION_FEATURES) + 1, 1, figsize=(11, 8), sharex=True,
+                             gridspec_kw={"height_ratios": [1] * len(OBSERVATION_FEATURES) + [0.6]})
+    for ax, (k, name) in zip(axes, enumerate(OBSERVATION_FEATURES)):
+        for start, end, action in action_spans(t, expert):
+            ax.axvspan(start, end, color=colour[action], alpha=0.25, lw=0)
+        ax.plot(t, obs[:, k], color="black", lw=0.8)
+        ax.set_ylabel(LABELS.get(name, name), fontsize=8)
+    bars = axes[-1]
+    for row, actions in ((1, expert), (0, policy)):
+        for start, end, action in action_spans(t, actions):
+            bars.axvspan(start, end, ymin=row / 2 + 0.05, ymax=row / 2 + 0.45, color=colour[action], alpha=0.8, lw=0)
+    bars.set_yticks([0.25, 0.75], ["policy", "demonstrator"], fontsize=8)
+    bars.set_xlabel("time [s]")
+    handles = [plt.Rectangle((0, 0), 1, 1, color=colour[a], alpha=0.5) for a in present]
+    fig.legend(handles, [table.describe(a) for a in present], loc="upper center", ncol=min(5, len(present)), fontsize=7)
+    fig.suptitle(title, y=0.995, fontsize=9)
+    fig.tight_layout(rect=(0, 0, 1, 0.93))
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def transfer_curves(path: Path, transfer: dict[str, Any]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for label, key in (("from scratch", "scratch_history"), ("transfer learning", "transfer_history")):
+        val = [(h["step"], 100 * h["val_accuracy"]) for h in transfer[key] if h.get("val_accuracy") is not None]
+        if val:
+            ax.plot([v[0] for v in val], [v[1] for v in val], marker=".", label=label)
+    target = transfer.get("target_accuracy")
+    if target:
+        ax.axhline(100 * target, color="grey", ls="--", lw=0.8, label=f"scratch's best {100 * target:.1f}%")
+    ax.set(xlabel="training step", ylabel="validation accuracy [%]", title="new skill: transfer learning vs from scratch")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

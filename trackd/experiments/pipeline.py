@@ -1,0 +1,275 @@
+"""The reproduction end to end: demos → trimmed and merged demos → controllers → transfer → evaluation.
+
+:func:`run_pipeline` runs every stage with trackd's own functions (the ones behind ``trackd sim``
+and ``trackd learn``), writes its artefacts under ``settings.out`` and returns (and saves as
+``results.json``) every number docs/results.md shows. Nothing in it is tuned per number: the
+settings below are the whole of the experiment.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from trackd.config import Config, PolicySlot
+
+PAPER = {"mobility_accuracy": 0.9358, "manipulation_accuracy": 0.9537, "transfer_saving": 0.60,
+         "mobility_steps": 3500, "manipulation_steps": 800, "transfer_steps": 1500, "hidden": 800}
+TARGETS = {"mobility_accuracy": 0.936, "manipulation_accuracy": 0.954, "success_rate": 0.95,
+           "transfer_step_fraction": 0.40, "pipeline_minutes": 30.0}
+
+
+@dataclass
+class PipelineSettings:
+    out: Path = Path("runs/reproduce")
+    config: Path = Path("etc/trackd-sim-learned.toml")
+    hidden: int = 64
+    layers: int = 2
+    steps_mobility: int = 1500
+    steps_manipulation: int = 300
+    batch: int = 64
+    lr: float = 1e-3
+    seed: int = 0
+    val_every: int = 50
+    patience: int = 8
+    windows: dict[str, int] = field(default_factory=lambda: {"mobility": 25, "manipulation": 55})
+    #: The single controller's window: long enough to hold the whole 5 s delivery.
+    single_window: int = 55
+    mistakes: float = 0.15
+    train_seeds: tuple[int, ...] = (1, 3)
+    val_seeds: tuple[int, ...] = (2,)
+    eval_courses: int = 100
+    eval_seed: int = 10_000
+    difficulty: float = 0.5
+    ablation_courses: int = 30
+    threads: int | None = None
+    #: Copy the exported controllers here (the package's trackd/data/policies/), if set.
+    ship: Path | None = None
+    #: Write results.md and its figures here (docs/), if set.
+    docs: Path | None = None
+    paper_size: bool = False
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        return {k: (str(v) if isinstance(v, Path) else v) for k, v in d.items()}
+
+
+class Stages:
+    """Wall-clock time of each stage, for the results' cost table."""
+
+    def __init__(self, say: Callable[[str], None]) -> None:
+        self.say = say
+        self.times: dict[str, float] = {}
+        self._start = time.perf_counter()
+
+    def run(self, name: str, fn: Callable[[], Any]) -> Any:
+        self.say(f"[{time.perf_counter() - self._start:6.0f} s] {name}")
+        t = time.perf_counter()
+        value = fn()
+        self.times[name] = round(time.perf_counter() - t, 1)
+        return value
+
+    @property
+    def total(self) -> float:
+        return round(time.perf_counter() - self._start, 1)
+
+
+def train_settings(s: PipelineSettings, steps: int, **extra: Any) -> Any:
+    from trackd.learn.train import TrainSettings
+
+    return TrainSettings(steps=steps, batch=s.batch, lr=s.lr, seed=s.seed, hidden=s.hidden, layers=s.layers,
+                         val_every=s.val_every, patience=s.patience, threads=s.threads, **extra)
+
+
+def windows_of(runs: list[Any], mode: str, window: int, table: Any) -> Any:
+    from trackd.learn.dataset import build_windows
+
+    return build_windows(runs, mode=mode, window=window, classes=table.num_classes)
+
+
+def fit(name: str, train_set: Any, val_set: Any, settings: Any, out: Path, table: Any, *, init: Any = None,
+        mode: str = "mobility") -> dict[str, Any]:
+    """Train, export the policy file and return a summary (the report's numbers, without the net)."""
+    from trackd.learn.export import export_policy
+    from trackd.learn.report import save_history
+    from trackd.learn.train import train
+
+    result = train(train_set, val_set, settings, init_from=init)
+    path = out / "policies" / f"{name}.npz"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    report = result.report
+    export_policy(result.net, path, mode=mode, primitives=table, provenance={
+        "experiment": name, "runs": train_set.runs, "steps": report["steps"], "hidden": settings.hidden,
+        "seed": settings.seed, "transfer": init is not None,
+        "train_accuracy": report["train"]["accuracy"], "val_accuracy": (report.get("val") or {}).get("accuracy"),
+    })
+    (out / "reports").mkdir(parents=True, exist_ok=True)
+    save_history(out / "reports" / f"{name}.json", result.history, report)
+    return {"name": name, "policy": str(path), "windows": len(train_set), "val_windows": len(val_set) if val_set else 0,
+            "steps": report["steps"], "best_step": report["best_step"], "stopped": report["stopped"],
+            "steps_to_target": report["steps_to_target"], "train_accuracy": report["train"]["accuracy"],
+            "val_accuracy": (report.get("val") or {}).get("accuracy"), "val_recall": (report.get("val") or {}).get("recall"),
+            "history": result.history, "weights": result.net.to_weights()}
+
+
+def paper_size_step_s(window: int, steps: int = 3) -> float:
+    """Seconds per Adam step of the paper's 800-unit network on a batch of 64 windows (median of ``steps``)."""
+    import statistics
+
+    import torch
+
+    from trackd.learn.model import PAPER_HIDDEN, ModelSpec, PolicyNet
+
+    torch.manual_seed(0)
+    net = PolicyNet(ModelSpec(classes=45, window=window, hidden=PAPER_HIDDEN))
+    optim = torch.optim.Adam(net.parameters(), lr=1e-3)
+    x, y = torch.randn(64, window, 4), torch.randint(0, 45, (64,))
+    times = []
+    for _ in range(steps + 1):
+        t = time.perf_counter()
+        optim.zero_grad(set_to_none=True)
+        torch.nn.functional.cross_entropy(net(x), y).backward()
+        optim.step()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times[1:])
+
+
+def first_step_reaching(history: list[dict[str, Any]], target: float) -> int | None:
+    for h in history:
+        if h.get("val_accuracy") is not None and h["val_accuracy"] >= target - 1e-12:
+            return int(h["step"])
+    return None
+
+
+def learned_config(config: Config, policies: dict[str, Path]) -> Config:
+    """``config`` with the lstm policy of each mode loaded from ``policies``."""
+    return replace(config, policies={mode: PolicySlot("lstm", {"model": str(path.resolve()), "mode": mode})
+                                     for mode, path in policies.items()})
+
+
+def evaluation(config: Config, n: int, seed: int, difficulty: float, host: Any, overrides: Any = None) -> dict[str, Any]:
+    """Lockstep runs on random courses ``random:seed … seed+n−1`` → success rate, failures by kind."""
+    from trackd.experiments.record import run_policies
+    from trackd.sim.evaluate import EvalReport, eval_courses
+
+    report = EvalReport()
+    for course, run_seed in eval_courses(n, seed, difficulty):
+        policies = overrides() if overrides is not None else None
+        report.runs.append(run_policies(course, run_seed, config, policies, host=host))
+    d = report.to_dict(runs=True)
+    d["first_course"] = f"random:{seed}:{difficulty:g}"
+    return d
+
+
+def run_pipeline(s: PipelineSettings, say: Callable[[str], None] = print) -> dict[str, Any]:
+    from trackd.config import load_config
+    from trackd.experiments import ablations, demos as demo_stage
+    from trackd.experiments.courses import SKILLS
+    from trackd.plugins import get_host
+
+    if s.threads:
+        import torch
+
+        torch.set_num_threads(s.threads)
+    host = get_host()
+    table = host.primitives()
+    config = load_config(s.config, host)
+    out = s.out
+    out.mkdir(parents=True, exist_ok=True)
+    st = Stages(say)
+    res: dict[str, Any] = {"settings": s.to_dict(), "paper": PAPER, "targets": TARGETS}
+
+    kinds = ("mobility", *SKILLS, "manipulation", "slip")
+    two = st.run("record the demonstrations (two controllers + state machine)", lambda: demo_stage.record_set(
+        config, s.windows, out / "demos", kinds, train_seeds=s.train_seeds, val_seeds=s.val_seeds,
+        mistakes=s.mistakes, host=host))
+    res["demos"] = {"train": [d.summary() for d in two.train], "val": [d.summary() for d in two.val]}
+    demo_seeds = two.seeds()
+
+    combined = st.run("trim and merge: the combined mobility demo", lambda: demo_stage.merge_demos(
+        demo_stage.mobility_order(two), table, out / "edited" / "combined.tdlog"))
+    with_new = st.run("trim and merge: combined + the new skill (slip)", lambda: demo_stage.merge_demos(
+        two.of(["slip"]) + demo_stage.mobility_order(two), table, out / "edited" / "combined+slip.tdlog"))
+    res["edits"] = {"combined": combined.operations, "combined+slip": with_new.operations}
+
+    from trackd.learn.dataset import read_run
+
+    val_runs = [read_run(d.path) for d in two.of(("mobility", *SKILLS), "val")]
+    val_new = val_runs + [read_run(d.path) for d in two.of(["slip"], "val")]
+    m_mob, m_man = s.windows["mobility"], s.windows["manipulation"]
+    mob_train, mob_val = windows_of([combined.run], "mobility", m_mob, table), windows_of(val_runs, "mobility", m_mob, table)
+    new_train, new_val = windows_of([with_new.run], "mobility", m_mob, table), windows_of(val_new, "mobility", m_mob, table)
+    man_train = windows_of([read_run(d.path) for d in two.of(["manipulation"])], "manipulation", m_man, table)
+    man_val = windows_of([read_run(d.path) for d in two.of(["manipulation"], "val")], "manipulation", m_man, table)
+
+    base = st.run("train the mobility controller (combined demo)", lambda: fit(
+        "mobility-base", mob_train, mob_val, train_settings(s, s.steps_mobility), out, table))
+    manip = st.run("train the manipulation controller", lambda: fit(
+        "manipulation", man_train, man_val, train_settings(s, s.steps_manipulation), out, table, mode="manipulation"))
+    scratch = st.run("new skill from scratch (combined + slip)", lambda: fit(
+        "mobility-scratch", new_train, new_val, train_settings(s, s.steps_mobility), out, table))
+    target = scratch["val_accuracy"] or 0.0
+    transfer = st.run("new skill by transfer learning (LSTM layers restored, head re-initialised)", lambda: fit(
+        "mobility", new_train, new_val, train_settings(s, s.steps_mobility, target_accuracy=target), out, table,
+        init=base["weights"]))
+    steps_scratch = first_step_reaching(scratch["history"], target)
+    steps_tl = first_step_reaching(transfer["history"], target)
+    res["transfer"] = {"target_accuracy": target, "steps_scratch": steps_scratch, "steps_transfer": steps_tl,
+                       "fraction": (steps_tl / steps_scratch) if steps_tl and steps_scratch else None,
+                       "scratch_history": scratch["history"], "transfer_history": transfer["history"]}
+    res["training"] = {k: {kk: vv for kk, vv in v.items() if kk not in ("history", "weights")}
+                       for k, v in (("mobility-base", base), ("manipulation", manip), ("mobility-scratch", scratch),
+                                    ("mobility", transfer))}
+
+    shipped = {"mobility": Path(transfer["policy"]), "manipulation": Path(manip["policy"])}
+    main_config = learned_config(config, shipped)
+    eval_seed = s.eval_seed
+    overlap = set(range(eval_seed, eval_seed + s.eval_courses)) & set(demo_seeds)
+    if overlap:
+        from trackd.errors import UsageError
+
+        raise UsageError(f"evaluation seeds {sorted(overlap)} were used for demonstrations; pick another --eval-seed")
+    res["evaluation"] = st.run(f"evaluate the daemon's configuration on {s.eval_courses} unseen courses", lambda: evaluation(
+        main_config, s.eval_courses, eval_seed, s.difficulty, host))
+    res["evaluation"]["demo_seeds"] = demo_seeds
+
+    res["ablations"] = ablations.run_ablations(s, st, config, main_config, two, combined, with_new, val_new, base,
+                                               table, host)
+    if not s.paper_size:
+        res["paper_size_step_s"] = st.run("measure one paper-size training step", lambda: paper_size_step_s(m_mob))
+    res["stages_s"] = st.times
+    res["total_s"] = st.total
+    res["figures"] = st.run("figures", lambda: _figures(s, res, combined, two, main_config, shipped, table, host))
+    if s.ship is not None:
+        _ship(shipped, s.ship)
+    res["stages_s"] = st.times
+    res["total_s"] = st.total
+    (out / "results.json").write_text(json.dumps(res, indent=1, default=str))
+    if s.docs is not None:
+        from trackd.experiments.results_doc import write_results
+
+        write_results(res, s.docs)
+    say(f"done in {res['total_s']:.0f} s; results in {out / 'results.json'}")
+    return res
+
+
+def _figures(s: PipelineSettings, res: dict[str, Any], combined: Any, two: Any, config: Config,
+             shipped: dict[str, Path], table: Any, host: Any) -> dict[str, str]:
+    from trackd.experiments import figures
+
+    folder = (s.docs / "results") if s.docs is not None else (s.out / "figures")
+    test_seed = s.eval_seed + s.eval_courses  # outside the evaluation range and every demo's seeds
+    return figures.draw_all(folder, res, combined, two, config, shipped, table, host, test_seed, s.difficulty,
+                            s.windows)
+
+
+def _ship(policies: dict[str, Path], folder: Path) -> None:
+    import shutil
+
+    folder.mkdir(parents=True, exist_ok=True)
+    for mode, path in policies.items():
+        shutil.copyfile(path, folder / f"{mode}.npz")

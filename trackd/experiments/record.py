@@ -1,0 +1,105 @@
+"""Recording demonstrations and running policies in lockstep, assembled as the daemon assembles them.
+
+A demonstration is a lockstep run of the daemon's controller (``trackd.sim.session``) with the
+demonstrator of :mod:`trackd.experiments.demonstrator` as its teleop source, written through the
+frame log's :class:`~trackd.log.writer.LogWriter`: exactly what ``trackd sim record`` writes, plus
+the spans of the demonstrator's over-steers, which :func:`trim` cuts with ``trackd learn edit``'s
+functions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from trackd.config import Config
+from trackd.experiments.demonstrator import BracedExpert, DemoTeleop
+from trackd.sim.course import Course
+from trackd.sim.expert import ExpertOptions
+from trackd.sim.lockstep import LockstepRunner, RunResult
+
+
+@dataclass
+class Demo:
+    kind: str
+    seed: int
+    path: Path
+    result: RunResult
+    mistakes: float
+    #: Over-steered corrections, (start, end) in seconds from the run's start, idle at both ends.
+    mistake_spans: list[tuple[float, float]] = field(default_factory=list)
+
+    def summary(self) -> dict[str, Any]:
+        return {"kind": self.kind, "seed": self.seed, "file": self.path.name, "mistakes": self.mistakes,
+                "outcome": self.result.outcome, "time_s": round(self.result.time_s, 1), "ticks": self.result.ticks,
+                "mistake_spans": [[round(a, 2), round(b, 2)] for a, b in self.mistake_spans]}
+
+
+def _runner(world: Any, controller: Any, config: Config, trace: bool = False) -> LockstepRunner:
+    return LockstepRunner(world, controller, imu_hz=config.imu.rate_hz, sonar_hz=config.sonar.rate_hz,
+                          tick_hz=config.tick.rate_hz, trace=trace)
+
+
+def record_demo(kind: str, course: Course, seed: int, config: Config, windows: Mapping[str, int], out: Path, *,
+                mistakes: float, host: Any) -> Demo:
+    """One demonstration of ``course`` by the demonstrator, written to ``out``/demo-KIND-sSEED.tdlog."""
+    from trackd.log.header import make_header
+    from trackd.log.writer import LogWriter
+    from trackd.sim import build_world
+    from trackd.sim.session import build_controller, sim_config
+
+    run_config = sim_config(config, policy="idle")
+    world = build_world(course, seed, primitives=host.primitives())
+    path = out / f"demo-{kind}-s{seed}.tdlog"
+    expert_options = ExpertOptions(seed=seed, mistakes=mistakes)
+    header = make_header(run_config, course=course.to_dict(), seed=seed, recorder="trackd reproduce",
+                         expert={"seed": seed, "mistakes": mistakes, "demonstrator": "braced", "windows": dict(windows)})
+    with LogWriter(path, header) as writer:
+        controller = build_controller(world, run_config, emit=writer.write, host=host)
+        teleop = DemoTeleop(BracedExpert(world, expert_options), controller.mission, dict(windows))
+        controller.teleop = teleop
+        result = _runner(world, controller, run_config).run()
+    return Demo(kind, seed, path, result, mistakes, list(teleop.mistake_spans))
+
+
+def run_policies(course: Course, seed: int, config: Config, policies: Mapping[str, Any] | None = None, *,
+                 host: Any, trace: bool = False, emit: Any = None) -> RunResult:
+    """A lockstep run of ``config`` with no teleop; ``policies`` replaces the config's (by mode).
+
+    Policies built in code (the ablations' stateful LSTM) run under the same controller, mission
+    controller and arbiter as the plugins the config names.
+    """
+    from dataclasses import replace
+
+    from trackd.config import TeleopSection
+    from trackd.sim import build_world
+    from trackd.sim.session import build_controller
+
+    config = replace(config, teleop=TeleopSection(""))
+    world = build_world(course, seed, primitives=host.primitives())
+    controller = build_controller(world, config, emit=emit, host=host)
+    if policies is not None:
+        controller.policies = dict(policies)
+    try:
+        return _runner(world, controller, config, trace).run()
+    finally:
+        for policy in {id(p): p for p in controller.policies.values()}.values():
+            close = getattr(policy, "close", None)
+            if close is not None:
+                close()
+
+
+def relative_spans(run: Any, spans: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    origin = min(r.t for r in run.records)
+    return [(a - origin, b - origin) for a, b in spans]
+
+
+def last_idle_time(run: Any) -> float:
+    """Seconds from the run's start to its last idle tick (where a merged demo may end)."""
+    from trackd.actions import IDLE_ID
+
+    origin = min(r.t for r in run.records)
+    idle = [t.t for t in run.ticks if t.applied == IDLE_ID]
+    return (idle[-1] if idle else origin) - origin

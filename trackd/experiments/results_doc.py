@@ -1,0 +1,196 @@
+"""docs/results.md from a pipeline's results (``results.json``): every number here comes from a run.
+
+``python -m trackd.experiments.results_doc runs/reproduce/results.json docs`` rewrites the page
+from a saved run without re-running it.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+
+def _pct(x: float | None, digits: int = 1) -> str:
+    return "—" if x is None else f"{100 * x:.{digits}f}%"
+
+
+def _met(ok: bool | None) -> str:
+    return "—" if ok is None else ("met" if ok else "**missed**")
+
+
+def _by(value: float | None, target: float, higher: bool = True, unit: str = "pp") -> str:
+    if value is None:
+        return ""
+    gap = (target - value) if higher else (value - target)
+    if gap <= 0:
+        return ""
+    return f" (short by {100 * gap:.1f} {unit})" if unit == "pp" else f" (over by {gap:.1f} {unit})"
+
+
+def summary_rows(res: dict[str, Any]) -> list[list[str]]:
+    p, t, tr, ev = res["paper"], res["targets"], res["training"], res["evaluation"]
+    mob, man = tr["mobility"], tr["manipulation"]
+    frac = res["transfer"]["fraction"]
+    minutes = res["total_s"] / 60
+    rows = [
+        ["mobility controller, validation accuracy", _pct(p["mobility_accuracy"], 2) + " (training)",
+         "≥ " + _pct(t["mobility_accuracy"]), _pct(mob["val_accuracy"], 2) + _by(mob["val_accuracy"], t["mobility_accuracy"]),
+         _met(None if mob["val_accuracy"] is None else mob["val_accuracy"] >= t["mobility_accuracy"])],
+        ["mobility controller, training accuracy", _pct(p["mobility_accuracy"], 2), "", _pct(mob["train_accuracy"], 2), ""],
+        ["manipulation controller, validation accuracy", _pct(p["manipulation_accuracy"], 2) + " (training)",
+         "≥ " + _pct(t["manipulation_accuracy"]), _pct(man["val_accuracy"], 2) + _by(man["val_accuracy"], t["manipulation_accuracy"]),
+         _met(None if man["val_accuracy"] is None else man["val_accuracy"] >= t["manipulation_accuracy"])],
+        ["manipulation controller, training accuracy", _pct(p["manipulation_accuracy"], 2), "", _pct(man["train_accuracy"], 2), ""],
+        ["transfer learning: steps to the scratch accuracy, share of scratch's", f"≤ {_pct(1 - p['transfer_saving'], 0)} (saves ≥ 60%)",
+         "≤ " + _pct(t["transfer_step_fraction"], 0), "not reached" if frac is None else _pct(frac, 0) + _by(frac, t["transfer_step_fraction"], higher=False),
+         _met(None if frac is None else frac <= t["transfer_step_fraction"]) if frac is not None else "**missed**"],
+        [f"deliveries on {ev['courses']} unseen random courses (difficulty {res['settings']['difficulty']:g})", "not measured (real arena)",
+         "≥ " + _pct(t["success_rate"], 0), _pct(ev["success_rate"]) + _by(ev["success_rate"], t["success_rate"]),
+         _met(ev["success_rate"] >= t["success_rate"])],
+        ["whole pipeline, wall clock on this machine", "—", f"≤ {t['pipeline_minutes']:g} min", f"{minutes:.1f} min",
+         _met(minutes <= t["pipeline_minutes"])],
+    ]
+    return rows
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    out += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return out
+
+
+def _eval_row(name: str, ev: dict[str, Any], acc: float | None = None) -> list[str]:
+    failures = ", ".join(f"{k} {v}" for k, v in ev["failures"].items()) or "none"
+    t = ev.get("time_to_delivery_s")
+    return [name, _pct(acc, 2), f"{_pct(ev['success_rate'])} ({ev['delivered']}/{ev['courses']})", failures,
+            "—" if not t else f"{t['median']:.1f} s"]
+
+
+def render(res: dict[str, Any]) -> str:
+    s, tr, ev, ab, tl = res["settings"], res["training"], res["evaluation"], res["ablations"], res["transfer"]
+    size = "paper size" if s.get("paper_size") else "reduced size"
+    lines = [
+        "# Results: the paper reproduced on the simulator",
+        "",
+        f"Written by `trackd reproduce` ({size}: {s['hidden']} hidden units × {s['layers']} layers, windows "
+        f"m = {s['windows']['mobility']} mobility / {s['windows']['manipulation']} manipulation, at most "
+        f"{s['steps_mobility']} Adam steps per mobility training, batch {s['batch']}, lr {s['lr']:g}). "
+        f"Every number on this page comes from that run's `results.json`; `make reproduce` rewrites it. "
+        f"The run took {res['total_s'] / 60:.1f} min of wall clock on this machine (2 shared cores).",
+        "",
+        "## The paper's figures and this run",
+        "",
+    ]
+    lines += _table(["", "paper", "target", "this run", ""], summary_rows(res))
+    lines += ["", "The paper reports training accuracy on its single demo (it had no validation set); here the "
+              "accuracy that counts is on held-out validation demos recorded on other seeds, without mistakes.", ""]
+
+    lines += ["## Deliveries on unseen courses", "",
+              f"The shipped configuration (etc/trackd-sim-learned.toml: the `delivery` state machine, the `lstm` "
+              f"mobility and manipulation controllers, no teleop) in lockstep on courses "
+              f"`random:{s['eval_seed']}` … `random:{s['eval_seed'] + ev['courses'] - 1}` at difficulty "
+              f"{s['difficulty']:g}. Demonstration seeds: {', '.join(map(str, ev['demo_seeds']))} (demo courses "
+              "are built by trackd.experiments.courses, not by the random generator).", ""]
+    lines += _table(["configuration", "val. accuracy", "delivered", "failures by kind", "median time to delivery"],
+                    [_eval_row("two controllers + state machine (shipped)", ev, tr["mobility"]["val_accuracy"])])
+    failed = [r for r in ev["runs"] if r["outcome"] != "delivered"]
+    if failed:
+        lines += ["", "Failed runs:", ""] + [f"- `{r['course']}`: {r['outcome']} — {r['reason']}" for r in failed[:20]]
+        if len(failed) > 20:
+            lines.append(f"- … and {len(failed) - 20} more (see results.json)")
+    lines.append("")
+
+    lines += ["## Ablations", "",
+              f"Each on the first {ab['courses']} courses of the evaluation (`random:{s['eval_seed']}` on).", ""]
+    imp = ab["implicit"]
+    single = ab["single"]
+    lines += _table(["configuration", "val. accuracy", "delivered", "failures by kind", "median time to delivery"], [
+        _eval_row(f"explicit window, m = {s['windows']['mobility']} (shipped)", ab["windowed"], tr["mobility"]["val_accuracy"]),
+        _eval_row("implicit memory: one observation per tick, state carried", imp, imp["training"]["val_accuracy"]),
+        _eval_row(f"one controller, m = {s['single_window']}, no state machine", single, single["training"]["val_accuracy"]),
+        _eval_row("mobility controller before the new skill (slip)", ab["before_new_skill"], tr["mobility-base"]["val_accuracy"]),
+    ])
+    lines += ["", "Validation accuracies of the ablations are per tick on the same held-out demos (the implicit-memory "
+              f"LSTM scored on the ticks a window of m = {s['windows']['mobility']} is scored on; the single controller on its own "
+              "demos, recorded without the state machine, so its number also covers the delivery).", ""]
+
+    lines += ["## Transfer learning", "",
+              f"New skill: slippery patches (`slip` demo), merged with the combined demo. From scratch, validation accuracy "
+              f"peaked at {_pct(tl['target_accuracy'], 2)}, first reached at step {tl['steps_scratch']}. Transfer learning "
+              f"(LSTM layers restored from the mobility controller, fully connected layer re-initialised, as the paper) reached "
+              f"it at step {tl['steps_transfer'] if tl['steps_transfer'] is not None else 'never'}"
+              + (f": {_pct(tl['fraction'], 0)} of the steps, a saving of {_pct(1 - tl['fraction'], 0)}." if tl["fraction"] else "."),
+              "", "![transfer learning vs scratch](results/transfer.png)", ""]
+
+    lines += ["## Training", ""]
+    rows = []
+    for name, t in tr.items():
+        rows.append([name, str(t["windows"]), str(t["val_windows"]), str(t["steps"]), str(t["best_step"]), t["stopped"],
+                     _pct(t["train_accuracy"], 2), _pct(t["val_accuracy"], 2)])
+    lines += _table(["policy", "train windows", "val windows", "steps", "best step", "stopped", "train acc.", "val acc."], rows)
+    lines.append("")
+
+    lines += ["## Demonstrations, trimmed and merged", ""]
+    for d in res["demos"]["train"]:
+        lines.append(f"- `{d['file']}` ({d['kind']}, mistakes {d['mistakes']:g}): {d['time_s']} s, "
+                     f"{len(d['mistake_spans'])} over-steered corrections")
+    lines += ["", "Edits (cuts and joints only at idle states):", ""]
+    for name, ops in res["edits"].items():
+        lines += [f"- **{name}**: " + "; ".join(ops)]
+    lines += ["", "Validation demos: " + ", ".join(f"`{d['file']}`" for d in res["demos"]["val"]) + ".", ""]
+
+    tc = res.get("test_course")
+    lines += ["## Figures", "",
+              "The combined mobility demo: observations (black) and the demonstrator's actions (shading).", "",
+              "![combined mobility demo](results/demo-mobility.png)", "",
+              "The manipulation demo.", "", "![manipulation demo](results/demo-manipulation.png)", ""]
+    if tc:
+        lines += [f"A test course no controller saw (`random:{tc['seed']}`): the demonstrator's actions against the trained "
+                  f"mobility controller's on the same observation windows ({_pct(tc['agreement'])} agree over "
+                  f"{tc['windows']} windows); the shipped configuration on that course in closed loop: "
+                  f"{tc['closed_loop']['outcome']} ({tc['closed_loop']['reason']}).", "", "![test course](results/test-course.png)", ""]
+
+    lines += ["## Cost", ""]
+    lines += _table(["stage", "wall clock [s]"], [[k, f"{v:.1f}"] for k, v in res["stages_s"].items()])
+    ps = res.get("paper_size_step_s")
+    if ps:
+        est = ps * (4 * res["paper"]["mobility_steps"] + res["paper"]["manipulation_steps"]) / 60
+        lines += ["", f"`--paper-size` (800 hidden units, the paper's 3,500 / 800 steps): one Adam step measured at "
+                  f"{ps * 1000:.0f} ms in this run, so its five trainings (four mobility-sized, one manipulation) cost "
+                  f"about {est:.0f} min of training alone on this machine, before early stopping."]
+    lines += ["", "## How this differs from the paper", "",
+              "- **Demonstrator.** The simulated sonar sees only the door, so nothing the policy observes announces a "
+              "large obstacle or a stair; the stock scripted expert raises the arm from ground truth just before them, "
+              "which no policy can copy. The demonstrator here (trackd.experiments.demonstrator) drives with the arm "
+              "braced at `back` (action 14), brings it to the middle only to steer, recover or deliver, braces again "
+              "standing still (13), and releases the sticks (idle, 4) between manoeuvres — the paper's ten actions, and "
+              "cuts at idle states become possible around each correction.",
+              f"- **Windows at a mode switch.** trackd's controller restarts a policy's window at every switch, so the "
+              f"manipulation controller (m = {s['windows']['manipulation']}) acts only after m − 1 ticks; the state "
+              f"machine's timer covers that, and the demonstrator waits the same m − 1 ticks after each switch.",
+              "- **Validation.** Accuracy is measured on held-out demos; the paper reported training accuracy.",
+              ""]
+    return "\n".join(lines)
+
+
+def write_results(res: dict[str, Any], docs: Path) -> Path:
+    docs.mkdir(parents=True, exist_ok=True)
+    path = docs / "results.md"
+    path.write_text(render(res))
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) != 2:
+        print("usage: python -m trackd.experiments.results_doc RESULTS.json DOCS_DIR", file=sys.stderr)
+        return 2
+    res = json.loads(Path(argv[0]).read_text())
+    print(write_results(res, Path(argv[1])))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
