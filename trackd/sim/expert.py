@@ -32,10 +32,14 @@ class ExpertOptions:
     recovery: bool = True
     steering: bool = True
     #: Heading error that starts a correction, and where the correction aims to stop.
-    steer_start_deg: float = setting(15.0, gt=0.0, le=90.0)
+    steer_start_deg: float = setting(12.0, gt=0.0, le=90.0)
     steer_stop_deg: float = setting(2.0, ge=0.0, le=45.0)
     #: Where the operator wants the robot to stop before the door.
     stop_at_cm: float = setting(10.0, gt=2.0, le=14.0)
+
+
+#: Drift from the corridor's centre line the operator lets pass without aiming back.
+LATERAL_FREE_M = 0.08
 
 
 class ScriptedExpert:
@@ -106,8 +110,12 @@ class ScriptedExpert:
         return action_id(self._idx[arm], steer, move)
 
     def heading_target_deg(self) -> float:
-        # Drift towards the corridor's centre line with a small heading offset.
-        return max(-20.0, min(20.0, -self.world.robot.y * 80.0))
+        """The heading the operator steers for: the start's (yaw 0), as in the paper's demos,
+        unless the robot has drifted towards a side of the corridor; then a little towards the
+        middle. (Kept rare: a policy sees the yaw, not where in the corridor it is.)"""
+        y = self.world.robot.y
+        off = max(0.0, abs(y) - LATERAL_FREE_M) * 120.0
+        return -math.copysign(min(20.0, off), y)
 
     def decide(self, lookahead_s: float) -> int:
         """The action the operator wants, judging the state ``lookahead_s`` ahead."""
