@@ -22,7 +22,8 @@ from trackd.sim.world import SimWorld
 
 @dataclass
 class ExpertOptions:
-    seed: int = 0
+    #: The operator's own randomness (reaction times, mistakes); -1: the world's seed.
+    seed: int = setting(-1, ge=-1)
     reaction_min_s: float = setting(0.2, ge=0.0, le=2.0)
     reaction_max_s: float = setting(0.4, ge=0.0, le=2.0)
     #: Probability that one decision is a mistake (an over-steer, or a late reaction).
@@ -48,7 +49,8 @@ class ScriptedExpert:
     def __init__(self, world: SimWorld, options: ExpertOptions | None = None) -> None:
         self.world = world
         self.options = options or ExpertOptions()
-        self._rng = random.Random(f"expert-{self.options.seed}")
+        seed = self.options.seed if self.options.seed >= 0 else world.seed
+        self._rng = random.Random(f"expert-{seed}")
         self._current = IDLE_ID
         self._pending: tuple[int, float] | None = None
         self._next_delay = self._sample_delay()
