@@ -61,3 +61,13 @@ def test_same_seed_same_noise_other_seed_other_noise():
 
     assert repr(stream(4)) == repr(stream(4))
     assert repr(stream(4)) != repr(stream(5))
+
+
+def test_sonar_after_a_full_turn_sees_the_door_again():
+    world = build_world("paper-demo", 0)
+    world.sonar.dropout = world.sonar.outlier = 0.0
+    world.robot.x = world.course.wall_x - 1.15
+    world.robot.yaw_deg = 360.0
+    assert abs(world.read_sonar() - 100.0) < 5
+    world.robot.yaw_deg = 180.0  # facing back down the corridor: nothing in range
+    assert math.isnan(world.read_sonar())

@@ -33,8 +33,12 @@ def terrain_profile(course: Course, y: float = 0.0, step_m: float = 0.005) -> tu
 
 
 def render(course: Course, result: RunResult | None, path: str | Path, *, title: str | None = None) -> Path:
-    import matplotlib
+    try:
+        import matplotlib
+    except ImportError:
+        from trackd.errors import TrackdError
 
+        raise TrackdError("drawing needs matplotlib: pip install 'trackd[plot]'") from None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.patches import Polygon, Rectangle

@@ -140,7 +140,8 @@ class SimWorld:
         r = self.robot
         if r.toppled:
             return self.sonar.read(math.nan)
-        incidence = math.hypot(r.yaw_deg, r.pitch_deg)
+        heading = (r.yaw_deg + 180.0) % 360.0 - 180.0  # the wall's normal is yaw 0
+        incidence = math.hypot(heading, r.pitch_deg)
         return self.sonar.read(self.sonar.true_range_cm(self.front_distance_cm(), incidence))
 
     def advance(self, dt: float) -> None:
