@@ -5,12 +5,15 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from trackd.actions import action_id
 from trackd.sim import build_world
 from trackd.sim.course import Feature
 from trackd.sim.world import (
     DELIVERED,
+    FAILURES,
     HIT_WALL,
     LEFT_CORRIDOR,
     STALLED,
@@ -221,3 +224,16 @@ def test_advance_in_uneven_steps_matches_even_steps():
         b.advance(0.05)
         b.advance(0.15)
     assert a.robot.x == pytest.approx(b.robot.x, abs=1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), actions=st.lists(st.sampled_from(range(45)), min_size=1, max_size=60))
+def test_any_action_sequence_keeps_the_world_sane(seed, actions):
+    world = build_world(f"random:{seed}", seed)
+    for ident in actions:
+        drive(world, ident, 0.5)
+    r = world.robot
+    assert all(math.isfinite(v) for v in (r.x, r.y, r.yaw_deg, r.z, r.pitch_deg, r.roll_deg))
+    assert -90 <= r.pitch_deg <= 90 and -90 <= r.roll_deg <= 90
+    assert world.outcome in (None, "delivered", *FAILURES)
+    assert world.front_distance_cm() > -30  # never through the door
