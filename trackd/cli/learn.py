@@ -60,6 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--init-from", metavar="POLICY", help="transfer learning: restore LSTM layers from a policy or checkpoint")
     p.add_argument("--target-accuracy", type=float, help="report the steps to reach this validation accuracy")
     p.add_argument("--compare-scratch", action="store_true", help="with --init-from: also train from scratch, compare steps")
+    p.add_argument("--no-class-weights", action="store_true", help="plain cross-entropy instead of the paper's class weighting")
     p.add_argument("--threads", type=int, default=None, help="torch threads")
     p.add_argument("--device", default="cpu", help="cpu or cuda (under torchrun: one GPU per rank)")
     p.add_argument("--report", help="write history and report (JSON) here, for `learn plot`")
@@ -175,7 +176,8 @@ def _settings(args: argparse.Namespace) -> Any:
     hidden = args.hidden or (PAPER_HIDDEN if args.paper_size else DEFAULT_HIDDEN)
     return TrainSettings(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed, hidden=hidden, layers=args.layers,
                          val_every=args.val_every, patience=args.patience, target_accuracy=args.target_accuracy,
-                         checkpoint=args.checkpoint, threads=args.threads, device=args.device)
+                         checkpoint=args.checkpoint, threads=args.threads, device=args.device,
+                         class_weighted=not args.no_class_weights)
 
 
 def _train(args: argparse.Namespace) -> int:

@@ -49,6 +49,8 @@ class TrainSettings:
     checkpoint_every: int = 100
     #: torch threads for training (the machine's cores by default).
     threads: int | None = None
+    #: Paper eq. 7: scale each class's loss by its inverse training frequency.
+    class_weighted: bool = True
     #: "cpu", or "cuda" (under torchrun each rank takes the GPU of its LOCAL_RANK).
     device: str = "cpu"
 
@@ -131,6 +133,8 @@ def train(train_set: WindowSet, val_set: WindowSet | None, settings: TrainSettin
     torch.use_deterministic_algorithms(True, warn_only=device.type != "cpu")
     net = build_net(train_set, settings, init_from).to(device)
     weights = torch.as_tensor(class_weights(train_set.y, train_set.classes), dtype=torch.float32)
+    if not settings.class_weighted:
+        weights = (weights > 0).float()
     loss_fn = nn.CrossEntropyLoss(weight=weights.to(device))
     model: nn.Module = net
     if world > 1:
