@@ -35,7 +35,8 @@ def test_every_demo_course_is_delivered_and_its_mistakes_cut_at_idle(tmp_path):
 
 def test_mistakes_produce_spans_to_cut(tmp_path):
     host = get_host()
-    demo = record_demo("pushes", demo_course("pushes", 1), 1, _config(host), WINDOWS, tmp_path, mistakes=1.0, host=host)
+    demo = record_demo("pushes", demo_course("pushes", 1), 1, _config(host), WINDOWS, tmp_path, mistakes=0.5, host=host)
+    assert demo.result.success
     assert demo.mistake_spans
     assert all(a < b for a, b in demo.mistake_spans)
 

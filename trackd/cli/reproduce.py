@@ -25,7 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--courses", type=int, default=None, help="evaluation courses (default 100)")
     parser.add_argument("--ablation-courses", type=int, default=None, help="courses per ablation (default 30)")
     parser.add_argument("--eval-seed", type=int, default=None, help="first evaluation course random:SEED (default 10000)")
-    parser.add_argument("--threads", type=int, default=None, help="torch threads")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default 1)")
     parser.add_argument("--ship", metavar="DIR", default=None,
                         help="copy the trained controllers here (trackd/data/policies to update the shipped ones)")
     parser.add_argument("--docs", metavar="DIR", default=None, help="write results.md and results/ figures here (docs)")
@@ -35,7 +35,9 @@ def settings_from(args: argparse.Namespace) -> object:
     from trackd.errors import UsageError
     from trackd.experiments.pipeline import PipelineSettings
 
-    s = PipelineSettings(out=Path(args.out), config=Path(args.config), threads=args.threads)
+    s = PipelineSettings(out=Path(args.out), config=Path(args.config))
+    if args.threads is not None:
+        s.threads = args.threads
     if args.paper_size and args.tiny:
         raise UsageError("--paper-size and --tiny exclude each other")
     if args.paper_size:

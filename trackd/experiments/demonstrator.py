@@ -1,6 +1,6 @@
 """The demonstrator of the reproduction: the scripted expert, adapted to what the robot can sense.
 
-Two changes to :class:`trackd.sim.expert.ScriptedExpert`, both because a policy sees only
+Three changes to :class:`trackd.sim.expert.ScriptedExpert`, all because a policy sees only
 o_t = [yaw − yaw_ref, pitch, roll, distance] and the simulated sonar sees only the door:
 
 - **Braced cruising.** The stock expert puts the arm at ``back`` just before a large obstacle or a
@@ -10,6 +10,11 @@ o_t = [yaw − yaw_ref, pitch, roll, distance] and the simulated sonar sees only
   operator drives forward with the arm braced at ``back`` (action 14) and brings it to the middle
   only to steer, recover or deliver — the same ten actions of the paper's table. After each of
   those it braces again standing still (action 13) before driving on.
+- **Steering on the heading alone.** The stock expert aims at the corridor's centre line from the
+  robot's lateral position, which no sensor gives. This one steers back to the original heading,
+  as the paper's operators did, and corrects small errors on the move with one track stopped
+  (forward + turn, eq. 2 of the paper): a turn in place moves 4.2° per 0.1 s tick, too coarse to
+  hold a 0.9 m corridor for 12 m; the arc's half rate is not (measured: 60/60 random courses).
 - **Idle between manoeuvres.** Between driving and turning it lets go of the sticks for one
   reaction time (action 4, the idle state), as a human does; the paper cuts demos only at idle
   states, so an over-steered correction becomes a span that can be cut.
@@ -30,6 +35,17 @@ from trackd.interfaces import TeleopCommand
 from trackd.sim.expert import ExpertOptions, ScriptedExpert
 
 TURNS = (1, 7)  # middle, steer left/right, stopped
+#: Heading errors up to ARC_MAX_DEG are corrected on the move from ARC_START_DEG down to ARC_STOP_DEG.
+ARC_MAX_DEG = 12.0
+ARC_START_DEG = 3.0
+ARC_STOP_DEG = 0.5
+#: Larger errors (pushes, topples) are turned in place, from STEER_START_DEG to STEER_STOP_DEG.
+STEER_START_DEG = 12.0
+STEER_STOP_DEG = 2.0
+
+
+def demonstrator_options(seed: int, mistakes: float) -> ExpertOptions:
+    return ExpertOptions(seed=seed, mistakes=mistakes, steer_start_deg=STEER_START_DEG, steer_stop_deg=STEER_STOP_DEG)
 
 
 def _is_turn(ident: int) -> bool:
@@ -44,6 +60,15 @@ class BracedExpert(ScriptedExpert):
         self._forward_middle = self._a("middle", move=1)
         self._forward_back = self._a("back", move=1)
         self._stop_back = self._a("back")
+        self._arcs = {-1: self._a("back", steer=-1, move=1), 1: self._a("back", steer=1, move=1)}
+
+    def _arc_direction(self, ident: int) -> int:
+        return next((d for d, a in self._arcs.items() if a == ident), 0)
+
+    def heading_target_deg(self) -> float:
+        # The paper's operators steer back to the original heading; the stock expert's aim at the
+        # corridor's centre line comes from the robot's lateral position, which no sensor measures.
+        return 0.0
 
     def decide(self, lookahead_s: float) -> int:
         wanted = super().decide(lookahead_s)
@@ -51,6 +76,10 @@ class BracedExpert(ScriptedExpert):
             # Brace first (stopped), then drive: a large obstacle met with the arm still on its
             # way back would tip the robot over backwards.
             wanted = self._forward_back if self.world.arm_at_back() else self._stop_back
+        if self._arm_region() is None:
+            arc = self._arc(wanted, lookahead_s)
+            if arc is not None:
+                return arc
         current = self._current
         r = self.world.robot
         moving = r.v_left != 0.0 or r.v_right != 0.0
@@ -62,6 +91,27 @@ class BracedExpert(ScriptedExpert):
         if _is_turn(wanted) and moving and current != wanted:
             return IDLE_ID
         return wanted
+
+    def _arc(self, wanted: int, lookahead_s: float) -> int | None:
+        """Small heading errors are corrected on the move, one track stopped (the paper's forward +
+        turn: half the turn rate, so a tick's residual is half a degree, not two)."""
+        w, o = self.world, self.options
+        r = w.robot
+        err = r.yaw_deg - self.heading_target_deg()
+        rate = (r.v_right - r.v_left) / 2 * w.params.turn_rate_deg_s
+        err_ahead = err + rate * lookahead_s
+        direction = self._arc_direction(self._current)
+        if direction:
+            if wanted != self._forward_back and not _is_turn(wanted):
+                return None  # something else needs the robot (a topple, the door): let it have it
+            if err_ahead * direction > ARC_STOP_DEG:
+                return self._current
+            return self._forward_back
+        if (_is_turn(wanted) and abs(err_ahead) <= ARC_MAX_DEG and w.arm_at_back()
+                and self._current == self._forward_back) or (
+                wanted == self._forward_back and abs(err_ahead) > ARC_START_DEG):
+            return self._arcs[1 if err_ahead > 0 else -1]
+        return None
 
     @property
     def oversteering(self) -> bool:

@@ -46,7 +46,9 @@ class PipelineSettings:
     eval_seed: int = 10_000
     difficulty: float = 0.5
     ablation_courses: int = 30
-    threads: int | None = None
+    #: torch threads. One: these small networks gain nothing from a second thread, and on a
+    #: shared 2-core machine two threads spin against each other (measured 80 vs 680 ms per step).
+    threads: int | None = 1
     #: Copy the exported controllers here (the package's trackd/data/policies/), if set.
     ship: Path | None = None
     #: Write results.md and its figures here (docs/), if set.

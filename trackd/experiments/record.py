@@ -15,9 +15,8 @@ from pathlib import Path
 from typing import Any
 
 from trackd.config import Config
-from trackd.experiments.demonstrator import BracedExpert, DemoTeleop
+from trackd.experiments.demonstrator import BracedExpert, DemoTeleop, demonstrator_options
 from trackd.sim.course import Course
-from trackd.sim.expert import ExpertOptions
 from trackd.sim.lockstep import LockstepRunner, RunResult
 
 
@@ -53,7 +52,7 @@ def record_demo(kind: str, course: Course, seed: int, config: Config, windows: M
     run_config = sim_config(config, policy="idle")
     world = build_world(course, seed, primitives=host.primitives())
     path = out / f"demo-{kind}-s{seed}.tdlog"
-    expert_options = ExpertOptions(seed=seed, mistakes=mistakes)
+    expert_options = demonstrator_options(seed, mistakes)
     header = make_header(run_config, course=course.to_dict(), seed=seed, recorder="trackd reproduce",
                          expert={"seed": seed, "mistakes": mistakes, "demonstrator": "braced", "windows": dict(windows)})
     with LogWriter(path, header) as writer:

@@ -1,0 +1,71 @@
+"""The reproduction's wiring end to end at a tiny size: every stage runs, its artefacts are what the
+next stage and the docs need, and bad settings are refused with one-line errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from trackd.cli import main as trackd_main
+from trackd.config import load_config
+from trackd.errors import UsageError
+from trackd.experiments.pipeline import PipelineSettings, run_pipeline
+from trackd.learn.policyfile import load_policy_file
+from trackd.plugins import get_host
+
+
+def tiny(tmp_path: Path, **extra) -> PipelineSettings:
+    return PipelineSettings(out=tmp_path / "run", hidden=4, steps_mobility=6, steps_manipulation=4, val_every=3,
+                            eval_courses=2, ablation_courses=1, train_seeds=(1,), ship=tmp_path / "ship",
+                            docs=tmp_path / "docs", **extra)
+
+
+@pytest.mark.timeout(120)
+def test_tiny_pipeline_runs_every_stage_and_writes_the_results_page(tmp_path):
+    lines: list[str] = []
+    res = run_pipeline(tiny(tmp_path), say=lines.append)
+    saved = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert saved["evaluation"]["courses"] == 2
+    assert set(saved["ablations"]) >= {"windowed", "implicit", "single", "before_new_skill"}
+    # Trimming and merging happened at idle states, through trackd learn edit's functions.
+    assert any("merged at idle states" in op for op in res["edits"]["combined"])
+    # The exported controllers are policy files the lstm plugin accepts for the config's modes.
+    host = get_host()
+    for mode in ("mobility", "manipulation"):
+        pf = load_policy_file(tmp_path / "ship" / f"{mode}.npz")
+        assert pf.mode == mode and pf.classes == host.primitives().num_classes
+    # Evaluation courses are disjoint from every demonstration's seed.
+    ev = res["evaluation"]
+    seeds = {int(r["seed"]) for r in ev["runs"]}
+    assert not seeds & set(ev["demo_seeds"])
+    page = (tmp_path / "docs" / "results.md").read_text()
+    for figure in res["figures"].values():
+        assert (tmp_path / "docs" / "results" / figure).stat().st_size > 0
+        assert f"results/{figure}" in page
+    assert "93.58%" in page and "95.37%" in page
+    assert any("evaluate" in line for line in lines)
+
+
+def test_evaluation_seeds_that_overlap_the_demos_are_refused(tmp_path):
+    with pytest.raises(UsageError, match="used for demonstrations"):
+        run_pipeline(tiny(tmp_path, eval_seed=0), say=lambda line: None)
+
+
+def test_cli_refuses_contradictory_sizes(capsys):
+    assert trackd_main(["reproduce", "--paper-size", "--tiny", "--out", "/nonexistent"]) != 0
+    assert "--paper-size and --tiny" in capsys.readouterr().err
+
+
+def test_cli_refuses_a_missing_config(tmp_path, capsys):
+    assert trackd_main(["reproduce", "--tiny", "--out", str(tmp_path), "--config", str(tmp_path / "none.toml")]) != 0
+    assert "none.toml" in capsys.readouterr().err
+
+
+def test_learned_config_is_valid_for_the_plugins():
+    host = get_host()
+    config = load_config("etc/trackd-sim-learned.toml", host)
+    assert config.teleop.source == ""
+    assert {slot.plugin for slot in config.policies.values()} == {"lstm"}
+    assert config.mission.options["manipulation_s"] >= PipelineSettings().windows["manipulation"] / config.tick.rate_hz + 5.0
