@@ -43,6 +43,8 @@ class LoopHoldMeter:
     def __init__(self) -> None:
         self.samples: list[float] = []
         self.recording = False
+        self.worst_s = 0.0
+        self.worst = ""
         self._original = asyncio.events.Handle._run
 
     def install(self) -> None:
@@ -52,7 +54,10 @@ class LoopHoldMeter:
             start = clock()
             original(handle)
             if meter.recording:
-                samples.append(clock() - start)
+                held = clock() - start
+                samples.append(held)
+                if held > meter.worst_s:
+                    meter.worst_s, meter.worst = held, repr(handle)[:160]
 
         asyncio.events.Handle._run = timed_run  # type: ignore[method-assign]
 
@@ -315,6 +320,7 @@ def main() -> int:
     holds = meter.samples
     print(f"loop hold per callback: p50 {pct(holds, 50) * 1e3:.3f} ms, p99 {pct(holds, 99) * 1e3:.3f} ms, "
           f"max {max(holds) * 1e3:.1f} ms, >2 ms: {sum(h > 0.002 for h in holds)} of {len(holds)}")
+    print(f"  longest: {meter.worst}")
     lat = run["latency_ms"]
     if lat:
         print(f"policy step (on its thread): p50 {pct(lat, 50):.1f} ms, p99 {pct(lat, 99):.1f} ms, max {max(lat):.1f} ms")
