@@ -82,6 +82,7 @@ class Daemon(DaemonControl):
         self._latency = deque(maxlen=600)
         self._status_line = ""
         self._last_ping = -float("inf")
+        self._trips_at_ready: dict[str, int] = {}
         self._control_server: Any = None
         self.events: deque[Event] = deque(maxlen=50)
 
@@ -265,6 +266,7 @@ class Daemon(DaemonControl):
         self.result.sources[tick.source] = self.result.sources.get(tick.source, 0) + 1
         if not self.ready.is_set() and self.controller.link_state == LinkState.UP:
             self.result.ready_after_s = self.clock() - self.result.started
+            self._trips_at_ready = dict(self.controller.watchdog.trips)
             self.ready.set()
             self.notifier.ready(self._status_text())
             log.info("ready", after_s=round(self.result.ready_after_s, 3))
@@ -394,6 +396,8 @@ class Daemon(DaemonControl):
         if self.controller is not None:
             r.ticks = self.controller.tick_count
             r.faults = dict(self.controller.watchdog.trips)
+            before = self._trips_at_ready
+            r.faults_after_ready = {k: n - before.get(k, 0) for k, n in r.faults.items() if n > before.get(k, 0)}
         if r.outcome is None and self.context is not None:
             r.outcome = getattr(self.context.shared.get("sim.world"), "outcome", None)
 

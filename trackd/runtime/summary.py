@@ -26,6 +26,8 @@ class RunResult:
     ticks: int = 0
     tasks: dict[str, Any] = field(default_factory=dict)
     faults: dict[str, int] = field(default_factory=dict)
+    #: Faults raised after READY (those before it are the start-up wait for link and samples).
+    faults_after_ready: dict[str, int] = field(default_factory=dict)
     stages: list[Stage] = field(default_factory=list)
     log_paths: list[str] = field(default_factory=list)
     safe_stop_acked: bool | None = None
@@ -57,8 +59,8 @@ def summary_lines(result: RunResult) -> list[str]:
             f"        {_fmt(err.get('p50'))}/{_fmt(err.get('p99'))}/{_fmt(err.get('max'))}"
             f"{s.get('skipped', 0):>17}{s.get('overruns', 0):>10}"
         )
-    faults = ", ".join(f"{k} ×{v}" for k, v in sorted(result.faults.items())) or "none"
-    lines.append(f"  safe stops    {faults}")
+    faults = ", ".join(f"{k} ×{v}" for k, v in sorted(result.faults_after_ready.items())) or "none"
+    lines.append(f"  safe stops    {faults} after READY (before it: waiting for the link and first samples)")
     if result.crashes:
         lines.append("  crashed tasks " + "; ".join(f"{n}: {e}" for n, e in result.crashes))
     acked = {True: "acknowledged", False: "NOT acknowledged", None: "not sent"}[result.safe_stop_acked]
