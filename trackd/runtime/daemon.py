@@ -194,7 +194,7 @@ class Daemon(DaemonControl):
     def on_link_state(self, state: LinkState, reason: str) -> None:
         if self.controller is not None:
             self.controller.on_link_state(state, reason)
-        log.info("link", state=state.value, reason=reason)
+        log.debug("link", state=state.value, reason=reason)
 
     # -- fixed-rate tasks ----------------------------------------------------------------------
 

@@ -40,7 +40,7 @@ class TaskSupervisor:
         exc = task.exception()
         if exc is None:
             if not self.closing:
-                log.info("task ended", task=name)
+                log.debug("task ended", task=name)
             return
         self.crashes.append((name, f"{type(exc).__name__}: {exc}"))
         log.error("task crashed", task=name, error=f"{type(exc).__name__}: {exc}", exc_info=exc)
