@@ -32,15 +32,14 @@ from trackd.runtime.assembly import Parts, build_parts
 from trackd.runtime.control_target import DaemonControl
 from trackd.runtime.notify import Notifier
 from trackd.runtime.policy_worker import PolicyWorker
-from trackd.runtime.summary import RunResult, Stage
+from trackd.runtime.shutdown import StagedShutdown
+from trackd.runtime.summary import RunResult
 from trackd.runtime.tasks import TaskSupervisor
 
 log = get_logger("trackd.daemon")
 
-LOOP_TASKS = ("imu", "sonar", "tick", "watchdog")
 
-
-class Daemon(DaemonControl):
+class Daemon(DaemonControl, StagedShutdown):
     """One run of trackd: ``await Daemon(config).run()``. Also the control socket's target."""
 
     def __init__(
@@ -338,83 +337,7 @@ class Daemon(DaemonControl):
         self._emit(Event(self.clock(), "task-crash", f"{name}: {type(exc).__name__}: {exc}", {"task": name}))
         self.request_stop(f"task {name} crashed: {type(exc).__name__}: {exc}")
 
-    # -- shutdown ------------------------------------------------------------------------------
-
-    async def _stage(self, name: str, coro: Any, timeout_s: float) -> Any:
-        start = time.perf_counter()
-        try:
-            value = await asyncio.wait_for(coro, timeout_s)
-            ok, detail = True, ""
-        except asyncio.TimeoutError:
-            value, ok, detail = None, False, f"timed out after {timeout_s:g} s"
-        except Exception as exc:
-            value, ok, detail = None, False, f"{type(exc).__name__}: {exc}"
-        if isinstance(value, list) and value:
-            ok, detail = False, "still running: " + ", ".join(value)
-        self.result.stages.append(Stage(name, ok, time.perf_counter() - start, detail))
-        (log.info if ok else log.warning)("shutdown stage", stage=name, ok=ok, detail=detail)
-        return value
-
-    async def _shutdown(self) -> None:
-        if self._stopping:
-            return
-        self._stopping = True
-        stage_s = self.config.daemon.shutdown_stage_s
-        self.notifier.stopping(f"stopping: {self.result.reason or 'start-up failed'}")
-        # 1. No more decisions, then the MCU's acknowledged safe stop (the link must still run).
-        await self._stage("halt loops", self.tasks.cancel(set(LOOP_TASKS), stage_s), stage_s + 0.5)
-        if self.parts is not None:
-            link = self.parts.link
-            link.send_motors(0.0, 0.0)
-            timeout = self.config.daemon.safe_stop_timeout_s
-            acked = await self._stage("safe stop", link.safe_stop(timeout), max(stage_s, timeout + 0.5))
-            self.result.safe_stop_acked = bool(acked)
-        # 2. Everything else: control socket, link reader, plugins' tasks.
-        self.tasks.closing = True
-        if self._control_server is not None:
-            await self._stage("control socket", self._control_server.close(), stage_s)
-        await self._stage("cancel tasks", self.tasks.cancel(None, stage_s), stage_s + 0.5)
-        self._finish_result()
-        # 3. Flush and close the logs, then the link.
-        if self.parts is not None:
-            for name, sink in self.parts.sinks:
-                self._emit(Event(self.clock(), "shutdown", self.result.reason, {"ticks": self.result.ticks}))
-                await self._stage(f"sink {name}", sink.close(), stage_s)
-                path = _sink_path(sink)
-                self.result.log_paths.extend(p for p in path if p not in self.result.log_paths)
-            await self._stage("close link", self.parts.link.close(), stage_s)
-        if self.worker is not None:
-            self.worker.close()
-        self.notifier.close()
-        gc.unfreeze()
-
-    def _finish_result(self) -> None:
-        r = self.result
-        r.duration_s = self.clock() - r.started
-        r.tasks = {name: keeper.stats() for name, keeper in self.keepers.items()}
-        r.crashes = list(self.tasks.crashes)
-        if self.controller is not None:
-            r.ticks = self.controller.tick_count
-            r.faults = dict(self.controller.watchdog.trips)
-            before = self._trips_at_ready
-            r.faults_after_ready = {k: n - before.get(k, 0) for k, n in r.faults.items() if n > before.get(k, 0)}
-        if r.outcome is None and self.context is not None:
-            r.outcome = getattr(self.context.shared.get("sim.world"), "outcome", None)
-
 
 def _consume(future: asyncio.Future[Any]) -> None:
     if not future.cancelled():
         future.exception()  # a late result or error of an abandoned call: read, so never "unretrieved"
-
-
-def _sink_path(sink: Any) -> list[str]:
-    paths = [str(p) for p in getattr(sink, "paths", []) or []]
-    if not paths:
-        try:
-            path = sink.stats().get("path")
-        except Exception:
-            path = None
-        if path:
-            paths.append(str(path))
-    return paths
-
