@@ -1,7 +1,9 @@
 """The exported policy file: what the ``lstm`` policy plugin loads. numpy only, no torch.
 
 An ``.npz`` archive (numpy's zip of arrays, read with ``allow_pickle=False``) holding the float32
-weights in torch's layout (see :class:`~trackd.learn.sliding.LstmWeights`) and one array
+weights (``lstm.{l}.w_ih_t``, ``lstm.{l}.w_hh_t``: the LSTM matrices transposed, the layout the
+runtime multiplies by; ``lstm.{l}.b_ih``, ``lstm.{l}.b_hh``, ``fc.w``, ``fc.b``, ``norm.mean``,
+``norm.std``, ``norm.fill``; see :class:`~trackd.learn.sliding.LstmWeights`) and one array
 ``__meta__``: UTF-8 JSON with
 
 - ``format`` = "trackd-policy", ``format_version``;
