@@ -51,8 +51,8 @@ def plot_run(run: Run, table: PrimitiveTable, out: str | Path) -> None:
     axes[-1].set_xlabel("time [s]")
     handles = [plt.Rectangle((0, 0), 1, 1, color=colour[a], alpha=0.4) for a in present]
     names = [table.describe(a) if 0 <= a < table.num_classes else str(a) for a in present]
-    fig.legend(handles, names, loc="upper center", ncol=min(5, len(present)), fontsize=7)
-    fig.suptitle(f"{run.name}: observations and applied actions", y=0.995, fontsize=9)
-    fig.tight_layout(rect=(0, 0, 1, 0.93))
+    fig.legend(handles, names, loc="lower center", ncol=min(5, len(present)), fontsize=7)
+    fig.suptitle(f"{run.name}: observations and applied actions (shaded)", fontsize=9)
+    fig.tight_layout(rect=(0, 0.07, 1, 0.98))
     fig.savefig(out, dpi=100)
     plt.close(fig)

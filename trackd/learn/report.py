@@ -123,8 +123,10 @@ def plot_curves(histories: dict[str, Sequence[dict[str, Any]]], out: str | Path)
     fig, (ax_loss, ax_acc) = plt.subplots(1, 2, figsize=(10, 4))
     for label, history in histories.items():
         steps = [h["step"] for h in history]
-        ax_loss.plot(steps, [h["loss"] for h in history], label=f"{label} train")
-        ax_acc.plot(steps, [100 * h["accuracy"] for h in history], label=f"{label} train")
+        # Per-batch figures are noisy: draw their running mean over ~2 % of the steps.
+        span = max(1, len(history) // 50)
+        ax_loss.plot(steps, _running_mean([h["loss"] for h in history], span), label=f"{label} train")
+        ax_acc.plot(steps, _running_mean([100 * h["accuracy"] for h in history], span), label=f"{label} train")
         val = [(h["step"], h["val_loss"], h["val_accuracy"]) for h in history if h.get("val_accuracy") is not None]
         if val:
             ax_loss.plot([v[0] for v in val], [v[1] for v in val], "--", label=f"{label} val")
@@ -137,3 +139,12 @@ def plot_curves(histories: dict[str, Sequence[dict[str, Any]]], out: str | Path)
     fig.tight_layout()
     fig.savefig(out, dpi=100)
     plt.close(fig)
+
+
+def _running_mean(values: Sequence[float], span: int) -> np.ndarray:
+    v = np.asarray(values, dtype=float)
+    if span <= 1 or len(v) < span:
+        return v
+    c = np.cumsum(np.insert(v, 0, 0.0))
+    head = c[1:span] / np.arange(1, span)
+    return np.concatenate([head, (c[span:] - c[:-span]) / span])
