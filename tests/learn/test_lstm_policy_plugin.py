@@ -201,3 +201,17 @@ def test_a_failing_deferred_advance_surfaces_at_the_next_step(lstm_host, exporte
     policy.step(np.ones(4))
     with pytest.raises(MemoryError):
         policy.step(np.ones(4))
+
+
+def test_refuses_a_hashed_file_with_a_missing_array(lstm_host, exported, primitives, tmp_path):
+    from trackd.learn.policyfile import META_KEY, content_hash
+
+    with np.load(exported[0]) as archive:
+        arrays = {k: archive[k].copy() for k in archive.files}
+    meta = json.loads(arrays.pop(META_KEY).tobytes())
+    del arrays["lstm.1.w_hh_t"]
+    meta["sha256"] = content_hash(meta, arrays)  # consistent hash, inconsistent content
+    arrays[META_KEY] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    np.savez(tmp_path / "partial.npz", **arrays)
+    with pytest.raises(InputError, match="malformed policy file: no array or key 'lstm.1.w_hh_t'"):
+        make(lstm_host, primitives, model=tmp_path / "partial.npz")

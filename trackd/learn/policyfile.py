@@ -156,7 +156,9 @@ def load_policy_file(path: str | Path) -> PolicyFile:
             raise ValueError("spec disagrees with the weights")
         if int(spec["window"]) < 1:
             raise ValueError("window must be >= 1")
-    except (KeyError, ValueError, TypeError) as exc:
+    except KeyError as exc:
+        raise InputError(f"{path}: malformed policy file: no array or key {exc.args[0]!r}; re-export it") from None
+    except (ValueError, TypeError) as exc:
         raise InputError(f"{path}: malformed policy file: {exc}; re-export it") from None
     return PolicyFile(str(path), meta, weights, file_digest.hexdigest(), arrays)
 
