@@ -119,6 +119,7 @@ class DaemonControl:
                 "log": {"file": first.get("path"), **{k: v for k, v in first.items() if k in ("written", "dropped_queue_full")}},
                 "sinks": sinks,
                 "sink_errors": self._sink_errors,
+                "control": dict(getattr(self._control_server, "counters", {}) or {}),
                 "obs": cs["obs"],
                 "fault_trips": cs["fault_trips"],
                 "wall_time": time.time(),
