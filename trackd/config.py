@@ -7,19 +7,13 @@ the file, the key path and what was expected (:class:`~trackd.errors.ConfigError
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from trackd.errors import ConfigError, ConfigErrors, InputError, UnknownNameError
 from trackd.records import MODES
-from trackd.settings import Parser, parse_options, setting, to_plain
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from trackd.settings import Parser, decode_toml, parse_options, setting, to_plain
 
 if TYPE_CHECKING:
     from trackd.plugins import PluginHost
@@ -198,13 +192,7 @@ def load_config(path: str | Path, host: PluginHost | None = None) -> Config:
         raise InputError(f"{path}: no such config file; copy etc/trackd-sim.toml or etc/trackd.toml") from None
     except OSError as exc:
         raise InputError(f"{path}: cannot read config: {exc.strerror}") from None
-    try:
-        data = tomllib.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError as exc:
-        raise InputError(f"{path}: not UTF-8 at byte {exc.start}; save the file as UTF-8") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: invalid TOML: {exc}") from None
-    return parse_config(data, str(path), host)
+    return parse_config(decode_toml(raw, str(path)), str(path), host)
 
 
 def _slots(config: Config) -> list[tuple[str, str, str, dict[str, Any]]]:

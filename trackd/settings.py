@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 import types
 import typing
 from collections.abc import Sequence
 from typing import Any, TypeVar
 
-from trackd.errors import ConfigError, ConfigErrors
+from trackd.errors import ConfigError, ConfigErrors, InputError
 
 T = TypeVar("T")
 
@@ -191,3 +192,18 @@ def to_plain(obj: Any) -> Any:
     if isinstance(obj, (list, tuple)):
         return [to_plain(v) for v in obj]
     return obj
+
+
+def decode_toml(raw: bytes, where: str) -> dict[str, Any]:
+    """Parse TOML bytes; a bad encoding or syntax is one line naming ``where`` and the position."""
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover
+        import tomli as tomllib
+
+    try:
+        return tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{where}: not UTF-8 at byte {exc.start}; save the file as UTF-8") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{where}: invalid TOML: {exc}") from None

@@ -20,18 +20,13 @@ and topples fire once when the robot's centre passes ``x_m``; slip acts over ``[
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from trackd.errors import InputError
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from trackd.settings import decode_toml
 
 KINDS = ("small", "large", "stair", "push", "topple", "slip")
 SIDES = ("both", "left", "right")
@@ -290,10 +285,4 @@ def load_course(name_or_path: str | Path) -> Course:
             )
         raw = resource.read_bytes()
         where = f"{text}.toml"
-    try:
-        data = tomllib.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError as exc:
-        raise InputError(f"{where}: not UTF-8 at byte {exc.start}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{where}: invalid TOML: {exc}") from None
-    return parse_course(data, where)
+    return parse_course(decode_toml(raw, where), where)
