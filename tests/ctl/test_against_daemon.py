@@ -59,6 +59,20 @@ def eventually(check: Callable[[], bool], what: str, timeout_s: float = 20.0) ->
     raise AssertionError(f"never: {what}")
 
 
+def status_when(config: Path, check: Callable[[dict[str, Any]], bool], what: str) -> dict[str, Any]:
+    """The first status that passes ``check``: a momentary safe stop on a loaded machine may
+    outrank an override for a tick, so a second, separate status call could see that tick."""
+    seen: list[dict[str, Any]] = []
+
+    def probe() -> bool:
+        current = status(config)
+        seen.append(current)
+        return check(current)
+
+    eventually(probe, what)
+    return seen[-1]
+
+
 @pytest.fixture
 def daemon(socket_dir: Path) -> Iterator[tuple[Path, subprocess.Popen[str]]]:
     config = sim_config(socket_dir)
@@ -88,8 +102,7 @@ def test_every_trackctl_command_against_the_simulator(daemon: tuple[Path, subpro
         assert expected in text.stdout, (expected, text.stdout)
 
     assert trackctl(config, "override", "--move", "forward", "--for", "20").returncode == 0
-    eventually(lambda: status(config)["action"]["source"] == "override", "the override applied")
-    overridden = status(config)
+    overridden = status_when(config, lambda s: s["action"]["source"] == "override", "the override applied")
     assert overridden["action"]["applied"] == 5 and overridden["override"]["action_id"] == 5
     assert "override  5:middle/none/forward for" in trackctl(config, "status").stdout
 
