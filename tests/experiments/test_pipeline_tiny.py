@@ -17,7 +17,7 @@ from trackd.plugins import get_host
 
 
 def tiny(tmp_path: Path, **extra) -> PipelineSettings:
-    return PipelineSettings(out=tmp_path / "run", hidden=4, steps_mobility=6, steps_manipulation=4, val_every=3,
+    return PipelineSettings(out=tmp_path / "run", hidden=4, manipulation_hidden=4, steps_mobility=6, steps_manipulation=4, val_every=3,
                             eval_courses=2, ablation_courses=1, train_seeds=(1,), ship=tmp_path / "ship",
                             docs=tmp_path / "docs", **extra)
 
@@ -28,7 +28,7 @@ def test_tiny_pipeline_runs_every_stage_and_writes_the_results_page(tmp_path):
     res = run_pipeline(tiny(tmp_path), say=lines.append)
     saved = json.loads((tmp_path / "run" / "results.json").read_text())
     assert saved["evaluation"]["courses"] == 2
-    assert set(saved["ablations"]) >= {"windowed", "implicit", "single", "before_new_skill"}
+    assert set(saved["ablations"]) >= {"windowed", "implicit", "single", "before_new_skill", "stock_expert"}
     # Trimming and merging happened at idle states, through trackd learn edit's functions.
     assert any("merged at idle states" in op for op in res["edits"]["combined"])
     # The exported controllers are policy files the lstm plugin accepts for the config's modes.

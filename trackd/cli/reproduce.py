@@ -41,9 +41,9 @@ def settings_from(args: argparse.Namespace) -> object:
     if args.paper_size and args.tiny:
         raise UsageError("--paper-size and --tiny exclude each other")
     if args.paper_size:
-        s.hidden, s.steps_mobility, s.steps_manipulation, s.paper_size = 800, 3500, 800, True
+        s.hidden, s.manipulation_hidden, s.steps_mobility, s.steps_manipulation, s.paper_size = 800, 800, 3500, 800, True
     if args.tiny:
-        s.hidden, s.steps_mobility, s.steps_manipulation = 8, 20, 10
+        s.hidden, s.manipulation_hidden, s.steps_mobility, s.steps_manipulation = 8, 8, 20, 10
         s.val_every, s.eval_courses, s.ablation_courses, s.train_seeds = 10, 3, 2, (1,)
     for name, value in (("hidden", args.hidden), ("steps_mobility", args.steps), ("eval_courses", args.courses),
                         ("ablation_courses", args.ablation_courses), ("eval_seed", args.eval_seed)):

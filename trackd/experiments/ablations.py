@@ -7,7 +7,9 @@
    under that mission, so they hold no mode switches.
 3. Transfer learning vs from scratch: in the pipeline itself (steps to the same validation accuracy).
 
-Also evaluated: the mobility controller before it learned the new skill (slip), on the same courses.
+Also evaluated on the same courses: the mobility controller before it learned the new skill (slip),
+and one trained on the same demos driven by the simulator's stock scripted expert (which uses
+ground truth no policy observes: why the reproduction's demonstrator differs).
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ def run_ablations(s: Any, st: Any, config: Config, main_config: Config, two: Any
         main_config, n, seed, d, host))
 
     implicit = st.run("ablation: train the implicit-memory LSTM (one observation per tick)", lambda: train_implicit(
-        sequences([with_new.run], "mobility"), sequences(val_new, "mobility"), classes=table.num_classes,
+        sequences([e.run for e in with_new], "mobility"), sequences(val_new, "mobility"), classes=table.num_classes,
         hidden=s.hidden, layers=s.layers, steps=s.steps_mobility, batch=max(8, s.batch // 4), lr=s.lr, seed=s.seed,
         val_every=s.val_every, skip=m - 1))
     weights = implicit["weights"]
@@ -49,18 +51,33 @@ def run_ablations(s: Any, st: Any, config: Config, main_config: Config, two: Any
     single_demos = st.run("ablation: record the demos under one controller (no state machine)", lambda: demo_stage.record_set(
         single_cfg, {"mobility": w}, s.out / "demos-single", kinds, train_seeds=s.train_seeds, val_seeds=s.val_seeds,
         mistakes=s.mistakes, host=host))
-    merged = st.run("ablation: trim and merge the single-controller demos", lambda: demo_stage.merge_demos(
-        single_demos.of(["slip"]) + demo_stage.mobility_order(single_demos) + single_demos.of(["manipulation"]), table,
-        s.out / "edited" / "single.tdlog"))
+    merged = st.run("ablation: trim and merge the single-controller demos", lambda: demo_stage.merge_each(
+        single_demos, lambda g: g.of(["slip"]) + demo_stage.mobility_order(g) + g.of(["manipulation"]), table,
+        s.out / "edited", "single"))
     val_single = [read_run(x.path) for x in single_demos.val]
     single = st.run(f"ablation: train one controller with m = {w}", lambda: fit(
-        "single", windows_of([merged.run], "mobility", w, table), windows_of(val_single, "mobility", w, table),
+        "single", windows_of([e.run for e in merged], "mobility", w, table), windows_of(val_single, "mobility", w, table),
         train_settings(s, s.steps_mobility), s.out, table))
     single_run_cfg = learned_config(single_cfg, {"mobility": Path(single["policy"])})
     out["single"] = st.run(f"ablation: one controller on {n} courses", lambda: evaluation(
         single_run_cfg, n, seed, d, host))
     out["single"]["training"] = {k: v for k, v in single.items() if k not in ("weights", "history")}
     out["single"]["demo_seeds"] = single_demos.seeds()
+
+    stock = st.run("ablation: record the same demos with the simulator's stock expert", lambda: demo_stage.record_set(
+        config, s.windows, s.out / "demos-stock", kinds, train_seeds=s.train_seeds, val_seeds=s.val_seeds,
+        mistakes=s.mistakes, host=host, stock=True))
+    stock_merged = st.run("ablation: trim and merge the stock expert's demos", lambda: demo_stage.merge_each(
+        stock, lambda g: g.of(["slip"]) + demo_stage.mobility_order(g), table, s.out / "edited", "stock"))
+    stock_val = [read_run(x.path) for x in stock.of(("mobility", *SKILLS, "slip"), "val")]
+    stock_fit = st.run("ablation: train the mobility controller on the stock expert's demos", lambda: fit(
+        "mobility-stock", windows_of([e.run for e in stock_merged], "mobility", m, table), windows_of(stock_val, "mobility", m, table),
+        train_settings(s, s.steps_mobility), s.out, table))
+    stock_cfg = learned_config(config, {"mobility": Path(stock_fit["policy"]),
+                                        "manipulation": Path(main_config.policies["manipulation"].options["model"])})
+    out["stock_expert"] = st.run(f"ablation: stock-expert controller on {n} courses", lambda: evaluation(
+        stock_cfg, n, seed, d, host))
+    out["stock_expert"]["training"] = {k: v for k, v in stock_fit.items() if k not in ("weights", "history")}
 
     before = learned_config(config, {"mobility": Path(base["policy"]), "manipulation": Path(main_config.policies["manipulation"].options["model"])})
     out["before_new_skill"] = st.run(f"ablation: mobility controller before the new skill on {n} courses", lambda: evaluation(

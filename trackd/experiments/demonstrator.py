@@ -5,7 +5,7 @@ o_t = [yaw − yaw_ref, pitch, roll, distance] and the simulated sonar sees only
 
 - **Braced cruising.** The stock expert puts the arm at ``back`` just before a large obstacle or a
   stair, which it sees in the world's ground truth; nothing in o_t announces them, so no policy can
-  copy that timing (measured: 0/10 deliveries, see docs/results.md). Reacting on contact is too late
+  copy that timing (docs/results.md measures a controller trained on its demos). Reacting on contact is too late
   for a stair: its second step comes 7–9 cm (0.4 s) after the first, the arm needs 1 s. So this
   operator drives forward with the arm braced at ``back`` (action 14) and brings it to the middle
   only to steer, recover or deliver — the same ten actions of the paper's table. After each of
@@ -125,7 +125,7 @@ class DemoTeleop:
     ``windows`` maps a mission mode to the m of its policy; ``mission`` is read for the mode.
     """
 
-    expert: BracedExpert
+    expert: ScriptedExpert
     mission: Any
     windows: dict[str, int]
     #: (start, end) times of steering episodes that held an over-steer, from idle to idle.
@@ -159,7 +159,7 @@ class DemoTeleop:
         if _is_turn(action):
             if self._episode_start is None:
                 self._episode_start, self._episode_bad = self._last_idle_t, False
-            if self.expert.oversteering:
+            if getattr(self.expert, "_overrun_until", None) is not None:
                 self._episode_bad = True
             return
         # Driving again: the steering episode (if any) ended at the last idle tick.

@@ -8,7 +8,7 @@ functions. Validation demos are separate runs of the same kinds on other seeds, 
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -29,12 +29,18 @@ class DemoSet:
         demos = self.train if role == "train" else self.val
         return [d for d in demos if d.kind in kinds]
 
+    def groups(self) -> list[DemoSet]:
+        """One set per training seed: what one combined demo is merged from."""
+        seeds = sorted({d.group for d in self.train})
+        return [DemoSet([d for d in self.train if d.group == g], self.val) for g in seeds]
+
     def seeds(self) -> list[int]:
         return sorted({d.seed for d in self.train + self.val})
 
 
 def record_set(config: Config, windows: Mapping[str, int], out: Path, kinds: Sequence[str], *,
-               train_seeds: Sequence[int], val_seeds: Sequence[int], mistakes: float, host: Any) -> DemoSet:
+               train_seeds: Sequence[int], val_seeds: Sequence[int], mistakes: float, host: Any,
+               stock: bool = False) -> DemoSet:
     """Record ``kinds`` for each training seed (with mistakes) and validation seed (without)."""
     out.mkdir(parents=True, exist_ok=True)
     demos = DemoSet()
@@ -43,14 +49,30 @@ def record_set(config: Config, windows: Mapping[str, int], out: Path, kinds: Seq
             for kind in kinds:
                 if kind == "mobility" and role == "val" and seed != val_seeds[0]:
                     continue  # the long demo's course is fixed: one validation run of it is enough
-                demo = record_demo(kind, demo_course(kind, seed), seed, config, windows, out, mistakes=p, host=host)
-                if not demo.result.success:
-                    from trackd.errors import TrackdError
-
-                    raise TrackdError(f"{demo.path}: the demonstrator failed ({demo.result.outcome}: "
-                                      f"{demo.result.reason}); a demo must deliver")
+                demo = _record_until_delivered(kind, seed, config, windows, out, p, host, stock)
+                demo.group = seed
                 (demos.train if role == "train" else demos.val).append(demo)
     return demos
+
+
+#: A failed demo is recorded again on the next seed (seed + RETRY_STRIDE), at most RETRIES times,
+#: as an operator redoes a botched demonstration; the failed log is removed.
+RETRIES = 4
+RETRY_STRIDE = 1000
+
+
+def _record_until_delivered(kind: str, seed: int, config: Config, windows: Mapping[str, int], out: Path, mistakes: float,
+                            host: Any, stock: bool = False) -> Demo:
+    from trackd.errors import TrackdError
+
+    for attempt in range(RETRIES + 1):
+        s = seed + attempt * RETRY_STRIDE
+        demo = record_demo(kind, demo_course(kind, s), s, config, windows, out, mistakes=mistakes, host=host, stock=stock)
+        if demo.result.success:
+            return demo
+        demo.path.unlink(missing_ok=True)
+    raise TrackdError(f"demo {kind}: the demonstrator failed {RETRIES + 1} times (last: {demo.result.outcome}: "
+                      f"{demo.result.reason}); a demo must deliver")
 
 
 def single_controller_config(config: Config) -> Config:
@@ -101,6 +123,12 @@ def merge_demos(demos: Sequence[Demo], table: Any, path: Path) -> Edited:
     from trackd.learn.dataset import read_run
 
     return Edited(read_run(path), path, operations)
+
+
+def merge_each(demos: DemoSet, order: Callable[[DemoSet], list[Demo]], table: Any, folder: Path, name: str) -> list[Edited]:
+    """One merged demo per training seed (each ends at the door, so each holds a delivery and the
+    backing away that only a demo's end has)."""
+    return [merge_demos(order(group), table, folder / f"{name}-{i + 1}.tdlog") for i, group in enumerate(demos.groups())]
 
 
 def mobility_order(demos: DemoSet, skills: Sequence[str] = SKILLS) -> list[Demo]:

@@ -28,19 +28,23 @@ class PipelineSettings:
     out: Path = Path("runs/reproduce")
     config: Path = Path("etc/trackd-sim-learned.toml")
     hidden: int = 64
+    #: The manipulation controller's task is simple (deliver at the door): a smaller network keeps
+    #: the shipped files small (64 units: 221 KB per file, 32: ~60 KB).
+    manipulation_hidden: int = 32
     layers: int = 2
-    steps_mobility: int = 1500
+    steps_mobility: int = 3000
     steps_manipulation: int = 300
     batch: int = 64
     lr: float = 1e-3
     seed: int = 0
-    val_every: int = 50
-    patience: int = 8
+    val_every: int = 100
+    #: Validation accuracy is noisy from one evaluation to the next: stop only after a long plateau.
+    patience: int = 15
     windows: dict[str, int] = field(default_factory=lambda: {"mobility": 25, "manipulation": 55})
     #: The single controller's window: long enough to hold the whole 5 s delivery.
     single_window: int = 55
     mistakes: float = 0.15
-    train_seeds: tuple[int, ...] = (1, 3)
+    train_seeds: tuple[int, ...] = (1, 3, 4, 5)
     val_seeds: tuple[int, ...] = (2,)
     eval_courses: int = 100
     eval_seed: int = 10_000
@@ -80,10 +84,10 @@ class Stages:
         return round(time.perf_counter() - self._start, 1)
 
 
-def train_settings(s: PipelineSettings, steps: int, **extra: Any) -> Any:
+def train_settings(s: PipelineSettings, steps: int, hidden: int | None = None, **extra: Any) -> Any:
     from trackd.learn.train import TrainSettings
 
-    return TrainSettings(steps=steps, batch=s.batch, lr=s.lr, seed=s.seed, hidden=s.hidden, layers=s.layers,
+    return TrainSettings(steps=steps, batch=s.batch, lr=s.lr, seed=s.seed, hidden=hidden or s.hidden, layers=s.layers,
                          val_every=s.val_every, patience=s.patience, threads=s.threads, **extra)
 
 
@@ -192,26 +196,27 @@ def run_pipeline(s: PipelineSettings, say: Callable[[str], None] = print) -> dic
     res["demos"] = {"train": [d.summary() for d in two.train], "val": [d.summary() for d in two.val]}
     demo_seeds = two.seeds()
 
-    combined = st.run("trim and merge: the combined mobility demo", lambda: demo_stage.merge_demos(
-        demo_stage.mobility_order(two), table, out / "edited" / "combined.tdlog"))
-    with_new = st.run("trim and merge: combined + the new skill (slip)", lambda: demo_stage.merge_demos(
-        two.of(["slip"]) + demo_stage.mobility_order(two), table, out / "edited" / "combined+slip.tdlog"))
-    res["edits"] = {"combined": combined.operations, "combined+slip": with_new.operations}
+    combined = st.run("trim and merge: the combined mobility demo", lambda: demo_stage.merge_each(
+        two, demo_stage.mobility_order, table, out / "edited", "combined"))
+    with_new = st.run("trim and merge: combined + the new skill (slip)", lambda: demo_stage.merge_each(
+        two, lambda g: g.of(["slip"]) + demo_stage.mobility_order(g), table, out / "edited", "combined+slip"))
+    res["edits"] = {**{e.path.name: e.operations for e in combined}, **{e.path.name: e.operations for e in with_new}}
 
     from trackd.learn.dataset import read_run
 
     val_runs = [read_run(d.path) for d in two.of(("mobility", *SKILLS), "val")]
     val_new = val_runs + [read_run(d.path) for d in two.of(["slip"], "val")]
     m_mob, m_man = s.windows["mobility"], s.windows["manipulation"]
-    mob_train, mob_val = windows_of([combined.run], "mobility", m_mob, table), windows_of(val_runs, "mobility", m_mob, table)
-    new_train, new_val = windows_of([with_new.run], "mobility", m_mob, table), windows_of(val_new, "mobility", m_mob, table)
+    mob_train, mob_val = windows_of([e.run for e in combined], "mobility", m_mob, table), windows_of(val_runs, "mobility", m_mob, table)
+    new_train, new_val = windows_of([e.run for e in with_new], "mobility", m_mob, table), windows_of(val_new, "mobility", m_mob, table)
     man_train = windows_of([read_run(d.path) for d in two.of(["manipulation"])], "manipulation", m_man, table)
     man_val = windows_of([read_run(d.path) for d in two.of(["manipulation"], "val")], "manipulation", m_man, table)
 
     base = st.run("train the mobility controller (combined demo)", lambda: fit(
         "mobility-base", mob_train, mob_val, train_settings(s, s.steps_mobility), out, table))
     manip = st.run("train the manipulation controller", lambda: fit(
-        "manipulation", man_train, man_val, train_settings(s, s.steps_manipulation), out, table, mode="manipulation"))
+        "manipulation", man_train, man_val, train_settings(s, s.steps_manipulation, s.manipulation_hidden), out, table,
+        mode="manipulation"))
     scratch = st.run("new skill from scratch (combined + slip)", lambda: fit(
         "mobility-scratch", new_train, new_val, train_settings(s, s.steps_mobility), out, table))
     target = scratch["val_accuracy"] or 0.0
@@ -245,7 +250,7 @@ def run_pipeline(s: PipelineSettings, say: Callable[[str], None] = print) -> dic
         res["paper_size_step_s"] = st.run("measure one paper-size training step", lambda: paper_size_step_s(m_mob))
     res["stages_s"] = st.times
     res["total_s"] = st.total
-    res["figures"] = st.run("figures", lambda: _figures(s, res, combined, two, main_config, shipped, table, host))
+    res["figures"] = st.run("figures", lambda: _figures(s, res, combined[0], two, main_config, shipped, table, host))
     if s.ship is not None:
         _ship(shipped, s.ship)
     res["stages_s"] = st.times

@@ -29,6 +29,8 @@ class Demo:
     mistakes: float
     #: Over-steered corrections, (start, end) in seconds from the run's start, idle at both ends.
     mistake_spans: list[tuple[float, float]] = field(default_factory=list)
+    #: The nominal seed of the demo set it belongs to (a redone demo runs on another seed).
+    group: int = 0
 
     def summary(self) -> dict[str, Any]:
         return {"kind": self.kind, "seed": self.seed, "file": self.path.name, "mistakes": self.mistakes,
@@ -42,8 +44,12 @@ def _runner(world: Any, controller: Any, config: Config, trace: bool = False) ->
 
 
 def record_demo(kind: str, course: Course, seed: int, config: Config, windows: Mapping[str, int], out: Path, *,
-                mistakes: float, host: Any) -> Demo:
-    """One demonstration of ``course`` by the demonstrator, written to ``out``/demo-KIND-sSEED.tdlog."""
+                mistakes: float, host: Any, stock: bool = False) -> Demo:
+    """One demonstration of ``course`` by the demonstrator (``stock``: the simulator's own scripted
+    expert, for the ablation that shows why the demonstrator differs), written to
+    ``out``/demo-KIND-sSEED.tdlog."""
+    from trackd.sim.expert import ExpertOptions, ScriptedExpert
+
     from trackd.log.header import make_header
     from trackd.log.writer import LogWriter
     from trackd.sim import build_world
@@ -52,12 +58,14 @@ def record_demo(kind: str, course: Course, seed: int, config: Config, windows: M
     run_config = sim_config(config, policy="idle")
     world = build_world(course, seed, primitives=host.primitives())
     path = out / f"demo-{kind}-s{seed}.tdlog"
-    expert_options = demonstrator_options(seed, mistakes)
+    expert_options = ExpertOptions(seed=seed, mistakes=mistakes) if stock else demonstrator_options(seed, mistakes)
     header = make_header(run_config, course=course.to_dict(), seed=seed, recorder="trackd reproduce",
-                         expert={"seed": seed, "mistakes": mistakes, "demonstrator": "braced", "windows": dict(windows)})
+                         expert={"seed": seed, "mistakes": mistakes, "demonstrator": "stock" if stock else "braced",
+                                 "windows": dict(windows)})
     with LogWriter(path, header) as writer:
         controller = build_controller(world, run_config, emit=writer.write, host=host)
-        teleop = DemoTeleop(BracedExpert(world, expert_options), controller.mission, dict(windows))
+        expert = (ScriptedExpert if stock else BracedExpert)(world, expert_options)
+        teleop = DemoTeleop(expert, controller.mission, dict(windows))
         controller.teleop = teleop
         result = _runner(world, controller, run_config).run()
     return Demo(kind, seed, path, result, mistakes, list(teleop.mistake_spans))

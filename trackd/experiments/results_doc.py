@@ -74,7 +74,8 @@ def render(res: dict[str, Any]) -> str:
     lines = [
         "# Results: the paper reproduced on the simulator",
         "",
-        f"Written by `trackd reproduce` ({size}: {s['hidden']} hidden units × {s['layers']} layers, windows "
+        f"Written by `trackd reproduce` ({size}: {s['hidden']} hidden units × {s['layers']} layers "
+        f"({s.get('manipulation_hidden', s['hidden'])} for manipulation), windows "
         f"m = {s['windows']['mobility']} mobility / {s['windows']['manipulation']} manipulation, at most "
         f"{s['steps_mobility']} Adam steps per mobility training, batch {s['batch']}, lr {s['lr']:g}). "
         f"Every number on this page comes from that run's `results.json`; `make reproduce` rewrites it. "
@@ -111,7 +112,8 @@ def render(res: dict[str, Any]) -> str:
         _eval_row("implicit memory: one observation per tick, state carried", imp, imp["training"]["val_accuracy"]),
         _eval_row(f"one controller, m = {s['single_window']}, no state machine", single, single["training"]["val_accuracy"]),
         _eval_row("mobility controller before the new skill (slip)", ab["before_new_skill"], tr["mobility-base"]["val_accuracy"]),
-    ])
+    ] + ([_eval_row("demos by the simulator's stock expert (ground-truth cues)", ab["stock_expert"],
+                    ab["stock_expert"]["training"]["val_accuracy"])] if "stock_expert" in ab else []))
     lines += ["", "Validation accuracies of the ablations are per tick on the same held-out demos (the implicit-memory "
               f"LSTM scored on the ticks a window of m = {s['windows']['mobility']} is scored on; the single controller on its own "
               "demos, recorded without the state machine, so its number also covers the delivery).", ""]
@@ -143,7 +145,7 @@ def render(res: dict[str, Any]) -> str:
 
     tc = res.get("test_course")
     lines += ["## Figures", "",
-              "The combined mobility demo: observations (black) and the demonstrator's actions (shading).", "",
+              "The first combined mobility demo: observations (black) and the demonstrator's actions (shading).", "",
               "![combined mobility demo](results/demo-mobility.png)", "",
               "The manipulation demo.", "", "![manipulation demo](results/demo-manipulation.png)", ""]
     if tc:
