@@ -5,13 +5,14 @@ Same run, same data (random windows), same batch, m and threads. trackd's step i
 sampling, deterministic algorithms); the baseline is the bare loop. Steps are interleaved (one of
 each in turn) and per-step times are medians, the first (warm-up) step excluded.
 
-    .venv/bin/python bench/bench_train.py                       # 800 hidden, m = 25, batch 64, 4 steps
+    .venv/bin/python bench/bench_train.py --bf16                # 800 hidden, m = 25, batch 64, 1 thread, 4 steps
     .venv/bin/python bench/bench_train.py --steps 10 --hidden 64
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import statistics
 import time
 
@@ -75,6 +76,22 @@ def interleaved_step_times(data: WindowSet, args: argparse.Namespace) -> dict[st
 
     settings = TrainSettings(steps=args.steps + 1, batch=args.batch, hidden=args.hidden, threads=args.threads, val_every=10**9)
     train(data, None, settings, progress=on_step)
+    if args.bf16:  # trackd's own bf16 option, interleaved with the fp32 baseline again
+        ours = "trackd train(bf16=True)"
+        times[ours] = []
+        last.clear()
+        base = baselines["plain nn.LSTM fp32 loop"]
+
+        def on_bf16_step(*_: object) -> None:
+            now = time.perf_counter()
+            if last:
+                times[ours].append(now - last[0])
+            t = base.step()
+            if last:
+                times["plain nn.LSTM fp32 loop"].append(t)
+            last[:] = [time.perf_counter()]
+
+        train(data, None, dataclasses.replace(settings, bf16=True), progress=on_bf16_step)
     return times
 
 
@@ -84,8 +101,8 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=64)
     parser.add_argument("--window", type=int, default=25)
     parser.add_argument("--hidden", type=int, default=PAPER_HIDDEN)
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--bf16", action="store_true", help="also time the plain loop under bf16 autocast")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (on a shared 2-core machine 1 beats 2)")
+    parser.add_argument("--bf16", action="store_true", help="also time bf16 autocast: the plain loop and trackd --bf16")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     data = random_windows(max(512, args.batch * 4), args.window)

@@ -121,3 +121,11 @@ def test_checkpoint_round_trip_and_damaged_checkpoint(tmp_path):
     (tmp_path / "bad.pt").write_bytes(b"\x00" * 64)
     with pytest.raises(InputError, match="not a readable checkpoint"):
         load_checkpoint(tmp_path / "bad.pt")
+
+
+def test_bf16_autocast_trains_fp32_weights_deterministically():
+    tr, va = sets()
+    a = train(tr, va, TrainSettings(steps=20, bf16=True, **SMALL))
+    b = train(tr, va, TrainSettings(steps=20, bf16=True, **SMALL))
+    assert torch.equal(params(a.net), params(b.net)) and params(a.net).dtype == torch.float32
+    assert not torch.equal(params(a.net), params(train(tr, va, TrainSettings(steps=20, **SMALL)).net))

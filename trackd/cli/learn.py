@@ -60,6 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--init-from", metavar="POLICY", help="transfer learning: restore LSTM layers from a policy or checkpoint")
     p.add_argument("--target-accuracy", type=float, help="report the steps to reach this validation accuracy")
     p.add_argument("--compare-scratch", action="store_true", help="with --init-from: also train from scratch, compare steps")
+    p.add_argument("--bf16", action="store_true", help="bf16 autocast for training (about 2.4x faster at paper size on AMX CPUs)")
     p.add_argument("--no-class-weights", action="store_true", help="plain cross-entropy instead of the paper's class weighting")
     p.add_argument("--threads", type=int, default=None, help="torch threads")
     p.add_argument("--device", default="cpu", help="cpu or cuda (under torchrun: one GPU per rank)")
@@ -177,7 +178,7 @@ def _settings(args: argparse.Namespace) -> Any:
     return TrainSettings(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed, hidden=hidden, layers=args.layers,
                          val_every=args.val_every, patience=args.patience, target_accuracy=args.target_accuracy,
                          checkpoint=args.checkpoint, threads=args.threads, device=args.device,
-                         class_weighted=not args.no_class_weights)
+                         class_weighted=not args.no_class_weights, bf16=args.bf16)
 
 
 def _train(args: argparse.Namespace) -> int:

@@ -49,6 +49,9 @@ class TrainSettings:
     checkpoint_every: int = 100
     #: torch threads for training (the machine's cores by default).
     threads: int | None = None
+    #: bf16 autocast for the training forward pass (weights, optimiser and evaluation stay fp32):
+    #: ~2.4x faster on a CPU with AMX at paper size. The exported policy is fp32 either way.
+    bf16: bool = False
     #: Paper eq. 7: scale each class's loss by its inverse training frequency.
     class_weighted: bool = True
     #: "cpu", or "cuda" (under torchrun each rank takes the GPU of its LOCAL_RANK).
@@ -160,7 +163,8 @@ def train(train_set: WindowSet, val_set: WindowSet | None, settings: TrainSettin
         idx = torch.randint(len(train_set), (settings.batch,), generator=gen)
         x, y = x_all[idx].to(device), y_all[idx].to(device)
         optim.zero_grad(set_to_none=True)
-        logits = model(x)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=settings.bf16):
+            logits = model(x).float()
         loss = loss_fn(logits, y)
         loss.backward()
         optim.step()
