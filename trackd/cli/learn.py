@@ -62,7 +62,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--compare-scratch", action="store_true", help="with --init-from: also train from scratch, compare steps")
     p.add_argument("--bf16", action="store_true", help="bf16 autocast for training (about 2.4x faster at paper size on AMX CPUs)")
     p.add_argument("--no-class-weights", action="store_true", help="plain cross-entropy instead of the paper's class weighting")
-    p.add_argument("--threads", type=int, default=None, help="torch threads")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch threads (default: torch's own, all cores; when other work shares the cores, 1 is often several times faster)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (under torchrun: one GPU per rank)")
     p.add_argument("--report", help="write history and report (JSON) here, for `learn plot`")
     p.add_argument("--no-progress", action="store_true")

@@ -18,9 +18,10 @@ from trackd.records import OBSERVATION_FEATURES
 #: Paper size: 800 hidden units per layer; windows of 25 (mobility) and 55 (manipulation) ticks.
 PAPER_HIDDEN = 800
 PAPER_WINDOWS = {"mobility": 25, "manipulation": 55}
-#: Default for this project's tools: 64 hidden units. The paper's size costs ~480 ms per Adam
-#: step on a 2-core CPU (~30 min for its 3,500 steps); 64 units train in seconds to minutes and
-#: still fit the paper's demos. ``--paper-size`` restores 800.
+#: Default for this project's tools: 64 hidden units. The paper's size costs ~0.5–0.65 s per Adam
+#: step (batch 64, m = 25) on this project's 2-core CPU, ~30–40 min for the paper's 3,500 steps
+#: (~0.27 s with ``--bf16``); 64 units train in a minute or two and fit the simulator's demos about
+#: as well (validation accuracy ~75 %). ``--paper-size`` restores 800.
 DEFAULT_HIDDEN = 64
 DEFAULT_LAYERS = 2
 #: A sonar with no echo reads NaN; the network sees the sensor's far limit instead.
