@@ -26,7 +26,6 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from trackd import hookimpl
@@ -121,18 +120,11 @@ class LstmPolicy:
             self._worker = None
 
 
-def resolve_model_path(model: str, config_source: str) -> Path:
-    path = Path(model).expanduser()
-    if not path.is_absolute() and config_source and not config_source.startswith("<"):
-        path = Path(config_source).resolve().parent / path
-    return path
-
-
 def make_lstm(options: LstmOptions, context: PluginContext) -> LstmPolicy:
     from trackd.learn.policyfile import check_schema, load_policy_file
     from trackd.records import OBSERVATION_FEATURES
 
-    policy_file = load_policy_file(resolve_model_path(options.model, context.config.source))
+    policy_file = load_policy_file(context.config.resolve_path(options.model))
     check_schema(
         policy_file,
         features=OBSERVATION_FEATURES,

@@ -1,4 +1,5 @@
 from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
 
@@ -158,3 +159,10 @@ def test_to_dict_round_trips():
     config = load_config("etc/trackd-sim.toml")
     again = parse_config(config.to_dict(), "again")
     assert again.to_dict() == config.to_dict()
+
+
+def test_paths_in_a_config_are_relative_to_its_folder(tmp_path):
+    config = load_config(write(tmp_path, "[log]\nsinks = []\n"))
+    assert config.resolve_path("models/m.npz") == tmp_path.resolve() / "models" / "m.npz"
+    assert config.resolve_path("/abs/m.npz") == Path("/abs/m.npz")
+    assert parse_config({}).resolve_path("m.npz") == Path("m.npz")  # built in code: as given

@@ -161,6 +161,13 @@ class Config:
             if mode not in MODES
         ]
 
+    def resolve_path(self, value: str) -> Path:
+        """A path named in this config: relative ones are relative to the config file's folder."""
+        path = Path(value).expanduser()
+        if not path.is_absolute() and self.source and not self.source.startswith("<"):
+            path = Path(self.source).resolve().parent / path
+        return path
+
     def to_dict(self) -> dict[str, Any]:
         data = to_plain(self)
         data.pop("source", None)

@@ -91,7 +91,7 @@ def model_hashes(config: Config | None) -> dict[str, dict[str, Any]]:
         if not model:
             continue
         entry: dict[str, Any] = {"plugin": slot.plugin, "path": str(model)}
-        entry.update(file_digest(Path(str(model))))
+        entry.update(file_digest(config.resolve_path(str(model))))
         out[mode] = entry
     return out
 
