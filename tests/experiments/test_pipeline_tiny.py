@@ -18,7 +18,7 @@ from trackd.plugins import get_host
 
 def tiny(tmp_path: Path, **extra) -> PipelineSettings:
     return PipelineSettings(out=tmp_path / "run", hidden=4, manipulation_hidden=4, steps_mobility=6, steps_manipulation=4, val_every=3,
-                            eval_courses=2, ablation_courses=1, train_seeds=(1,), ship=tmp_path / "ship",
+                            eval_courses=2, ablation_courses=1, train_seeds=(1,), demo_tries=1, ship=tmp_path / "ship",
                             docs=tmp_path / "docs", **extra)
 
 

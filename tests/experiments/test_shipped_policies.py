@@ -3,10 +3,11 @@ no demonstration used, under the daemon's own controller in lockstep."""
 
 from __future__ import annotations
 
-from importlib import resources
 from pathlib import Path
 
 import pytest
+
+import trackd
 
 from trackd.config import load_config
 from trackd.experiments.pipeline import PipelineSettings
@@ -16,7 +17,7 @@ from trackd.plugins import get_host
 from trackd.sim.course import load_course
 
 CONFIG = Path("etc/trackd-sim-learned.toml")
-SHIPPED = resources.files("trackd.data") / "policies"
+SHIPPED = Path(trackd.__file__).parent / "data" / "policies"
 
 
 def test_shipped_policies_are_small_and_match_the_config():

@@ -1,6 +1,7 @@
 """``trackd reproduce``: the paper end to end on the simulator, with its ablations and docs/results.md.
 
-    trackd reproduce --out runs/reproduce                    # reduced model size (64 units), ~30 min here
+    trackd reproduce --out runs/reproduce                    # reduced model size (64 units); rewrites
+                                                             # docs/results.md and trackd/data/policies/
     trackd reproduce --out runs/reproduce --paper-size       # 800 units, as the paper
     trackd reproduce --out /tmp/r --tiny                     # wiring check: tiny model, few steps, 3 courses
 """
@@ -27,8 +28,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--eval-seed", type=int, default=None, help="first evaluation course random:SEED (default 10000)")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default 1)")
     parser.add_argument("--ship", metavar="DIR", default=None,
-                        help="copy the trained controllers here (trackd/data/policies to update the shipped ones)")
-    parser.add_argument("--docs", metavar="DIR", default=None, help="write results.md and results/ figures here (docs)")
+                        help="copy the trained controllers here (default trackd/data/policies, the shipped ones; "
+                             "'' for nowhere; --tiny: nowhere)")
+    parser.add_argument("--docs", metavar="DIR", default=None,
+                        help="write results.md and its results/ figures here (default docs; '' for nowhere; --tiny: nowhere)")
 
 
 def settings_from(args: argparse.Namespace) -> object:
@@ -44,15 +47,18 @@ def settings_from(args: argparse.Namespace) -> object:
         s.hidden, s.manipulation_hidden, s.steps_mobility, s.steps_manipulation, s.paper_size = 800, 800, 3500, 800, True
     if args.tiny:
         s.hidden, s.manipulation_hidden, s.steps_mobility, s.steps_manipulation = 8, 8, 20, 10
-        s.val_every, s.eval_courses, s.ablation_courses, s.train_seeds = 10, 3, 2, (1,)
+        s.val_every, s.eval_courses, s.ablation_courses, s.train_seeds, s.demo_tries = 10, 3, 2, (1,), 1
     for name, value in (("hidden", args.hidden), ("steps_mobility", args.steps), ("eval_courses", args.courses),
                         ("ablation_courses", args.ablation_courses), ("eval_seed", args.eval_seed)):
         if value is not None:
             if value < (0 if name == "eval_seed" else 1):
                 raise UsageError(f"--{name.replace('_', '-')} must be positive, got {value}")
             setattr(s, name, value)
-    s.ship = Path(args.ship) if args.ship else None
-    s.docs = Path(args.docs) if args.docs else None
+    # A wiring check must not overwrite the shipped controllers or the results page.
+    ship = args.ship if args.ship is not None else ("" if args.tiny else "trackd/data/policies")
+    docs = args.docs if args.docs is not None else ("" if args.tiny else "docs")
+    s.ship = Path(ship) if ship else None
+    s.docs = Path(docs) if docs else None
     return s
 
 

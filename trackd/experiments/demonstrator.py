@@ -5,16 +5,19 @@ o_t = [yaw − yaw_ref, pitch, roll, distance] and the simulated sonar sees only
 
 - **Braced cruising.** The stock expert puts the arm at ``back`` just before a large obstacle or a
   stair, which it sees in the world's ground truth; nothing in o_t announces them, so no policy can
-  copy that timing (docs/results.md measures a controller trained on its demos). Reacting on contact is too late
-  for a stair: its second step comes 7–9 cm (0.4 s) after the first, the arm needs 1 s. So this
+  copy that timing (docs/results.md measures a controller trained on its demos). Reacting on
+  contact is too late for a stair: its second step comes 7–9 cm (0.4 s) after the first, the arm
+  needs 1 s. So this
   operator drives forward with the arm braced at ``back`` (action 14) and brings it to the middle
   only to steer, recover or deliver — the same ten actions of the paper's table. After each of
-  those it braces again standing still (action 13) before driving on.
+  those it braces again standing still (action 13) before driving on; at the start it braces on
+  the move, as the course keeps the first metre clear.
 - **Steering on the heading alone.** The stock expert aims at the corridor's centre line from the
   robot's lateral position, which no sensor gives. This one steers back to the original heading,
   as the paper's operators did, and corrects small errors on the move with one track stopped
   (forward + turn, eq. 2 of the paper): a turn in place moves 4.2° per 0.1 s tick, too coarse to
-  hold a 0.9 m corridor for 12 m; the arc's half rate is not (measured: 60/60 random courses).
+  hold a 0.9 m corridor for 12 m; the arc's half rate is not (tests/experiments checks that the
+  demonstrator delivers on random courses).
 - **Idle between manoeuvres.** Between driving and turning it lets go of the sticks for one
   reaction time (action 4, the idle state), as a human does; the paper cuts demos only at idle
   states, so an over-steered correction becomes a span that can be cut.
@@ -32,6 +35,7 @@ from typing import Any
 
 from trackd.actions import IDLE_ID
 from trackd.interfaces import TeleopCommand
+from trackd.sim.course import START_X_M
 from trackd.sim.expert import ExpertOptions, ScriptedExpert
 
 TURNS = (1, 7)  # middle, steer left/right, stopped
@@ -75,7 +79,10 @@ class BracedExpert(ScriptedExpert):
         if wanted in (self._forward_middle, self._stop_back, self._forward_back):
             # Brace first (stopped), then drive: a large obstacle met with the arm still on its
             # way back would tip the robot over backwards.
-            wanted = self._forward_back if self.world.arm_at_back() else self._stop_back
+            # Except at the start: nothing lies within the first second's 20 cm (courses keep the
+            # start clear), and a policy could not tell how long it has stood bracing, there.
+            at_start = self.world.robot.x <= START_X_M + 0.01
+            wanted = self._forward_back if self.world.arm_at_back() or at_start else self._stop_back
         if self._arm_region() is None:
             arc = self._arc(wanted, lookahead_s)
             if arc is not None:

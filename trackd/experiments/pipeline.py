@@ -50,6 +50,8 @@ class PipelineSettings:
     eval_seed: int = 10_000
     difficulty: float = 0.5
     ablation_courses: int = 30
+    #: Courses tried, from random:90001 on, for the one ``make demo`` drives.
+    demo_tries: int = 20
     #: torch threads. One: these small networks gain nothing from a second thread, and on a
     #: shared 2-core machine two threads spin against each other (measured 80 vs 680 ms per step).
     threads: int | None = 1
@@ -251,6 +253,8 @@ def run_pipeline(s: PipelineSettings, say: Callable[[str], None] = print) -> dic
     res["stages_s"] = st.times
     res["total_s"] = st.total
     res["figures"] = st.run("figures", lambda: _figures(s, res, combined[0], two, main_config, shipped, table, host))
+    res["demo_course"] = st.run("pick the demo course for trackd run --demo", lambda: demo_course_for(
+        main_config, demo_seeds, s, host))
     if s.ship is not None:
         _ship(shipped, s.ship)
     res["stages_s"] = st.times
@@ -272,6 +276,26 @@ def _figures(s: PipelineSettings, res: dict[str, Any], combined: Any, two: Any, 
     test_seed = s.eval_seed + s.eval_courses  # outside the evaluation range and every demo's seeds
     return figures.draw_all(folder, res, combined, two, config, shipped, table, host, test_seed, s.difficulty,
                             s.windows)
+
+
+DEMO_FIRST_SEED = 90_001
+
+
+def demo_course_for(config: Config, demo_seeds: list[int], s: PipelineSettings, host: Any) -> dict[str, Any]:
+    """The first course from ``random:90001`` on (never a demonstration's, outside the evaluation's
+    range) on which ``config`` delivers in lockstep: what etc/trackd-sim-learned.toml should drive."""
+    from trackd.experiments.record import run_policies
+    from trackd.sim.generator import random_course
+
+    tried = []
+    for seed in range(DEMO_FIRST_SEED, DEMO_FIRST_SEED + s.demo_tries):
+        if seed in demo_seeds or s.eval_seed <= seed < s.eval_seed + s.eval_courses:
+            continue
+        result = run_policies(random_course(seed, s.difficulty), seed, config, host=host)
+        tried.append({"seed": seed, "outcome": result.outcome, "time_s": round(result.time_s, 1)})
+        if result.success:
+            return {"course": f"random:{seed}", "seed": seed, "tried": tried}
+    return {"course": None, "seed": None, "tried": tried}
 
 
 def _ship(policies: dict[str, Path], folder: Path) -> None:

@@ -26,7 +26,7 @@ def _by(value: float | None, target: float, higher: bool = True, unit: str = "pp
     gap = (target - value) if higher else (value - target)
     if gap <= 0:
         return ""
-    return f" (short by {100 * gap:.1f} {unit})" if unit == "pp" else f" (over by {gap:.1f} {unit})"
+    return f" ({'short' if higher else 'over'} by {100 * gap:.1f} pp)"
 
 
 def summary_rows(res: dict[str, Any]) -> list[list[str]]:
@@ -103,6 +103,13 @@ def render(res: dict[str, Any]) -> str:
             lines.append(f"- … and {len(failed) - 20} more (see results.json)")
     lines.append("")
 
+    dc = res.get("demo_course")
+    if dc:
+        tried = ", ".join(f"{t['seed']}: {t['outcome']}" for t in dc["tried"])
+        lines += ["", "`make demo` drives " + (f"`{dc['course']}`" if dc["course"] else "no course (none delivered)")
+                  + f": the first course from `random:90001` on which the shipped configuration delivers in lockstep "
+                  f"(tried {len(dc['tried'])}: {tried}).", ""]
+
     lines += ["## Ablations", "",
               f"Each on the first {ab['courses']} courses of the evaluation (`random:{s['eval_seed']}` on).", ""]
     imp = ab["implicit"]
@@ -169,6 +176,14 @@ def render(res: dict[str, Any]) -> str:
               "braced at `back` (action 14), brings it to the middle only to steer, recover or deliver, braces again "
               "standing still (13), and releases the sticks (idle, 4) between manoeuvres — the paper's ten actions, and "
               "cuts at idle states become possible around each correction.",
+              "- **Steering.** The stock expert aims at the corridor's centre from the robot's lateral position, which no "
+              "sensor measures. The demonstrator steers back to the original heading, as the paper's operators did; a turn "
+              "in place moves 4.2° per 0.1 s tick, too coarse to hold the corridor over a 10–14 m course, so small errors "
+              "are corrected on the move with one track stopped (forward + turn, the paper's eq. 2; IDs 11 and 17, beyond "
+              "the paper's table of ten).",
+              f"- **Several combined demos.** One combined demo per training seed ({', '.join(map(str, s['train_seeds']))}), "
+              "each merged like the paper's single one; the backing away from the door exists only at a demo's end, so one "
+              "combined demo holds only one example of it.",
               f"- **Windows at a mode switch.** trackd's controller restarts a policy's window at every switch, so the "
               f"manipulation controller (m = {s['windows']['manipulation']}) acts only after m − 1 ticks; the state "
               f"machine's timer covers that, and the demonstrator waits the same m − 1 ticks after each switch.",
