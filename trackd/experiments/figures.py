@@ -105,9 +105,10 @@ def _draw_policy_vs_expert(path: Path, t: np.ndarray, obs: np.ndarray, expert: n
     bars.set_yticks([0.25, 0.75], ["policy", "demonstrator"], fontsize=8)
     bars.set_xlabel("time [s]")
     handles = [plt.Rectangle((0, 0), 1, 1, color=colour[a], alpha=0.5) for a in present]
-    fig.legend(handles, [table.describe(a) for a in present], loc="upper center", ncol=min(5, len(present)), fontsize=7)
+    fig.legend(handles, [table.describe(a) for a in present], loc="upper center", ncol=min(5, len(present)), fontsize=7,
+               bbox_to_anchor=(0.5, 0.965))
     fig.suptitle(title, y=0.995, fontsize=9)
-    fig.tight_layout(rect=(0, 0, 1, 0.93))
+    fig.tight_layout(rect=(0, 0, 1, 0.9))
     fig.savefig(path, dpi=100)
     plt.close(fig)
 

@@ -209,9 +209,12 @@ def run_pipeline(s: PipelineSettings, say: Callable[[str], None] = print) -> dic
     val_runs = [read_run(d.path) for d in two.of(("mobility", *SKILLS), "val")]
     val_new = val_runs + [read_run(d.path) for d in two.of(["slip"], "val")]
     m_mob, m_man = s.windows["mobility"], s.windows["manipulation"]
-    mob_train, mob_val = windows_of([e.run for e in combined], "mobility", m_mob, table), windows_of(val_runs, "mobility", m_mob, table)
-    new_train, new_val = windows_of([e.run for e in with_new], "mobility", m_mob, table), windows_of(val_new, "mobility", m_mob, table)
-    man_train = windows_of([read_run(d.path) for d in two.of(["manipulation"])], "manipulation", m_man, table)
+    man_runs = [read_run(d.path) for d in two.of(["manipulation"])]
+    res["mobility_runs"] = [e.path.name for e in with_new]
+    mob_train = windows_of([e.run for e in combined], "mobility", m_mob, table)
+    new_train = windows_of([e.run for e in with_new], "mobility", m_mob, table)
+    mob_val, new_val = windows_of(val_runs, "mobility", m_mob, table), windows_of(val_new, "mobility", m_mob, table)
+    man_train = windows_of(man_runs, "manipulation", m_man, table)
     man_val = windows_of([read_run(d.path) for d in two.of(["manipulation"], "val")], "manipulation", m_man, table)
 
     base = st.run("train the mobility controller (combined demo)", lambda: fit(

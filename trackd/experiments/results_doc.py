@@ -165,9 +165,10 @@ def render(res: dict[str, Any]) -> str:
     lines += _table(["stage", "wall clock [s]"], [[k, f"{v:.1f}"] for k, v in res["stages_s"].items()])
     ps = res.get("paper_size_step_s")
     if ps:
-        est = ps * (4 * res["paper"]["mobility_steps"] + res["paper"]["manipulation_steps"]) / 60
+        est = ps * (6 * res["paper"]["mobility_steps"] + res["paper"]["manipulation_steps"]) / 60
         lines += ["", f"`--paper-size` (800 hidden units, the paper's 3,500 / 800 steps): one Adam step measured at "
-                  f"{ps * 1000:.0f} ms in this run, so its five trainings (four mobility-sized, one manipulation) cost "
+                  f"{ps * 1000:.0f} ms in this run, so its seven trainings (six mobility-sized: base, scratch, transfer and "
+                  f"the three ablations; one manipulation) cost "
                   f"about {est:.0f} min of training alone on this machine, before early stopping."]
     lines += ["", "## How this differs from the paper", "",
               "- **Demonstrator.** The simulated sonar sees only the door, so nothing the policy observes announces a "
