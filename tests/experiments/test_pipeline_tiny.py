@@ -30,7 +30,7 @@ def test_tiny_pipeline_runs_every_stage_and_writes_the_results_page(tmp_path):
     assert saved["evaluation"]["courses"] == 2
     assert set(saved["ablations"]) >= {"windowed", "implicit", "single", "before_new_skill", "stock_expert"}
     # Trimming and merging happened at idle states, through trackd learn edit's functions.
-    assert any("merged at idle states" in op for op in res["edits"]["combined"])
+    assert any("merged at idle states" in op for op in res["edits"]["combined-1.tdlog"])
     # The exported controllers are policy files the lstm plugin accepts for the config's modes.
     host = get_host()
     for mode in ("mobility", "manipulation"):
