@@ -18,8 +18,11 @@ $(STAMP): $(BIN)/python pyproject.toml
 
 venv: $(STAMP)
 
+# The learned controllers shipped in trackd/data/policies/ drive the daemon on the simulator,
+# through the serial protocol, over a course no demonstration used. To watch the scripted
+# expert drive instead: $(BIN)/trackd run --config etc/trackd-sim.toml --demo
 demo: $(STAMP)
-	$(BIN)/trackd run --config etc/trackd-sim.toml --demo
+	$(BIN)/trackd run --config etc/trackd-sim-learned.toml --demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -8,7 +8,8 @@ COMMAND = "run"
 HELP = "run the daemon: drive the robot (or the simulator) from the configured policies"
 
 #: A demo that has not finished by then has failed; the paper's course takes about a minute.
-DEMO_LIMIT_S = 180.0
+# A backstop only: a simulated course ends itself at its own time limit (a "timeout" failure).
+DEMO_LIMIT_S = 600.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
