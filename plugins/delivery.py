@@ -30,7 +30,9 @@ class DeliveryOptions:
     #: Ticks the wall must be seen in a row, so one short sonar dip does not start a delivery.
     hold_ticks: int = setting(3, ge=1, le=100)
     #: The manipulation timer: the paper's 5 s deliver primitive plus 1 s for the manipulation
-    #: controller to start it.
+    #: controller to start it. Policies restart their window at every switch and answer idle
+    #: until it is full, so with a windowed policy of m ticks this must be at least
+    #: (m - 1) / tick rate + 5 s: 10.5 s for the paper's m = 55 at 10 Hz.
     manipulation_s: float = setting(6.0, gt=0, le=120)
     #: Hysteresis before the next delivery may start.
     rearm_margin_cm: float = setting(10.0, ge=0, le=400)
