@@ -21,8 +21,10 @@ venv: $(STAMP)
 # The learned controllers shipped in trackd/data/policies/ drive the daemon on the simulator,
 # through the serial protocol, over a course no demonstration used. To watch the scripted
 # expert drive instead: $(BIN)/trackd run --config etc/trackd-sim.toml --demo
+# `trackd run --demo` exits 1 when the course was not delivered: that is an outcome the summary
+# reports, not a failure of the demo; any other status is.
 demo: $(STAMP)
-	$(BIN)/trackd run --config etc/trackd-sim-learned.toml --demo
+	$(BIN)/trackd run --config etc/trackd-sim-learned.toml --demo || [ $$? -eq 1 ]
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
