@@ -111,6 +111,10 @@ class ScriptedExpert:
     def _a(self, arm: str, steer: int = 0, move: int = 0) -> int:
         return action_id(self._idx[arm], steer, move)
 
+    def heading_deg(self) -> float:
+        """The heading the operator judges: the robot's true yaw, as seen from beside the course."""
+        return self.world.robot.yaw_deg
+
     def heading_target_deg(self) -> float:
         """The heading the operator steers for: the start's (yaw 0), as in the paper's demos,
         unless the robot has drifted towards a side of the corridor; then a little towards the
@@ -135,7 +139,7 @@ class ScriptedExpert:
             return self._a("middle", move=-1) if distance < w.params.backed_away_cm + 10 else IDLE_ID
         speed = (r.v_left + r.v_right) / 2 * w.params.max_speed_m_s * 100
         yaw_rate = (r.v_right - r.v_left) / 2 * w.params.turn_rate_deg_s
-        err = r.yaw_deg - self.heading_target_deg()
+        err = self.heading_deg() - self.heading_target_deg()
         err_ahead = err + yaw_rate * lookahead_s
         region = self._arm_region(speed / 100 * lookahead_s)
         climbing = self._on_obstacle()
