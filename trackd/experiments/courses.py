@@ -5,6 +5,8 @@
 - ``pushes``: the heading perturbed many times while driving; steer back after each.
 - ``one-track``: obstacles of different sizes and shapes under one track only.
 - ``manipulation``: a short run to the door; stop, deliver, back away.
+- ``door``: the same, several per training seed, for the mobility controller's stop and back-away
+  (the long demo ends at one door only).
 - ``slip``: the new skill learned by transfer: slippery patches that pull the heading aside.
 
 None of them comes from the random-course generator, whose courses (``random:SEED``) are the
@@ -20,7 +22,7 @@ from typing import Any
 from trackd.sim.course import Course, load_course, parse_course
 
 SKILLS = ("topples", "pushes", "one-track")
-KINDS = ("mobility", *SKILLS, "manipulation", "slip")
+KINDS = ("mobility", *SKILLS, "manipulation", "door", "slip")
 
 
 def _course(name: str, length: float, features: list[dict[str, Any]], description: str) -> Course:
@@ -79,7 +81,8 @@ def _slip(rng: random.Random, name: str) -> Course:
 
 
 _BUILDERS: dict[str, Callable[[random.Random, str], Course]] = {
-    "topples": _topples, "pushes": _pushes, "one-track": _one_track, "manipulation": _manipulation, "slip": _slip,
+    "topples": _topples, "pushes": _pushes, "one-track": _one_track, "manipulation": _manipulation, "door": _manipulation,
+    "slip": _slip,
 }
 
 

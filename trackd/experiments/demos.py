@@ -40,8 +40,9 @@ class DemoSet:
 
 def record_set(config: Config, windows: Mapping[str, int], out: Path, kinds: Sequence[str], *,
                train_seeds: Sequence[int], val_seeds: Sequence[int], mistakes: float, host: Any,
-               stock: bool = False) -> DemoSet:
-    """Record ``kinds`` for each training seed (with mistakes) and validation seed (without)."""
+               stock: bool = False, doors: int = 0) -> DemoSet:
+    """Record ``kinds`` for each training seed (with mistakes) and validation seed (without), and
+    ``doors`` door demos per training seed (seeds SEED·100 + 1 …)."""
     out.mkdir(parents=True, exist_ok=True)
     demos = DemoSet()
     for role, seeds, p in (("train", train_seeds, mistakes), ("val", val_seeds, 0.0)):
@@ -52,6 +53,10 @@ def record_set(config: Config, windows: Mapping[str, int], out: Path, kinds: Seq
                 demo = _record_until_delivered(kind, seed, config, windows, out, p, host, stock)
                 demo.group = seed
                 (demos.train if role == "train" else demos.val).append(demo)
+            for k in range(doors if role == "train" else 0):
+                demo = _record_until_delivered("door", seed * 100 + 1 + k, config, windows, out, p, host, stock)
+                demo.group = seed
+                demos.train.append(demo)
     return demos
 
 
@@ -73,6 +78,14 @@ def _record_until_delivered(kind: str, seed: int, config: Config, windows: Mappi
         demo.path.unlink(missing_ok=True)
     raise TrackdError(f"demo {kind}: the demonstrator failed {RETRIES + 1} times (last: {demo.result.outcome}: "
                       f"{demo.result.reason}); a demo must deliver")
+
+
+def door_runs(demos: DemoSet) -> list[Any]:
+    """The door and manipulation demos of the training set: their mobility ticks (approach, stop,
+    back away) join the mobility controller's data."""
+    from trackd.learn.dataset import read_run
+
+    return [read_run(d.path) for d in demos.of(["door", "manipulation"])]
 
 
 def single_controller_config(config: Config) -> Config:
