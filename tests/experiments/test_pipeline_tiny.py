@@ -19,6 +19,7 @@ from trackd.plugins import get_host
 def tiny(tmp_path: Path, **extra) -> PipelineSettings:
     return PipelineSettings(out=tmp_path / "run", hidden=4, manipulation_hidden=4, steps_mobility=6, steps_manipulation=4, val_every=3,
                             eval_courses=2, ablation_courses=1, train_seeds=(1,), demo_tries=1, ship=tmp_path / "ship",
+                            door_demos=1, correction_rounds=1, correction_courses=1, steps_correction=4, selection_courses=1,
                             docs=tmp_path / "docs", **extra)
 
 
@@ -40,17 +41,28 @@ def test_tiny_pipeline_runs_every_stage_and_writes_the_results_page(tmp_path):
     ev = res["evaluation"]
     seeds = {int(r["seed"]) for r in ev["runs"]}
     assert not seeds & set(ev["demo_seeds"])
+    # Corrections ran on courses of their own, and so did the selection of the shipped round.
+    co = saved["corrections"]
+    assert [r["round"] for r in co["rounds"]] == [0, 1] and co["best_round"] in (0, 1)
+    assert co["rounds"][1]["ticks"] > 0
+    assert not seeds & (set(co["seeds"]) | set(co["selection_seeds"]))
     page = (tmp_path / "docs" / "results.md").read_text()
     for figure in res["figures"].values():
         assert (tmp_path / "docs" / "results" / figure).stat().st_size > 0
         assert f"results/{figure}" in page
     assert "93.58%" in page and "95.37%" in page
+    assert "## Corrections" in page
     assert any("evaluate" in line for line in lines)
 
 
 def test_evaluation_seeds_that_overlap_the_demos_are_refused(tmp_path):
     with pytest.raises(UsageError, match="used for demonstrations"):
         run_pipeline(tiny(tmp_path, eval_seed=0), say=lambda line: None)
+
+
+def test_evaluation_seeds_that_overlap_the_corrections_are_refused(tmp_path):
+    with pytest.raises(UsageError, match="corrections"):
+        run_pipeline(tiny(tmp_path, eval_seed=PipelineSettings().correction_seed), say=lambda line: None)
 
 
 def test_cli_refuses_contradictory_sizes(capsys):

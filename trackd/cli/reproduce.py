@@ -48,6 +48,7 @@ def settings_from(args: argparse.Namespace) -> object:
     if args.tiny:
         s.hidden, s.manipulation_hidden, s.steps_mobility, s.steps_manipulation = 8, 8, 20, 10
         s.val_every, s.eval_courses, s.ablation_courses, s.train_seeds, s.demo_tries = 10, 3, 2, (1,), 1
+        s.door_demos, s.correction_rounds, s.correction_courses, s.steps_correction, s.selection_courses = 1, 1, 1, 10, 1
     for name, value in (("hidden", args.hidden), ("steps_mobility", args.steps), ("eval_courses", args.courses),
                         ("ablation_courses", args.ablation_courses), ("eval_seed", args.eval_seed)):
         if value is not None:

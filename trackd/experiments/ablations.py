@@ -21,7 +21,8 @@ from trackd.config import Config
 
 
 def run_ablations(s: Any, st: Any, config: Config, main_config: Config, two: Any, combined: Any, with_new: Any,
-                  val_new: list[Any], base: dict[str, Any], table: Any, host: Any) -> dict[str, Any]:
+                  val_new: list[Any], base: dict[str, Any], table: Any, host: Any,
+                  transfer: dict[str, Any] | None = None) -> dict[str, Any]:
     from trackd.experiments import demos as demo_stage
     from trackd.experiments.courses import SKILLS
     from trackd.experiments.implicit import StatefulLstmPolicy, sequences, train_implicit
@@ -35,6 +36,14 @@ def run_ablations(s: Any, st: Any, config: Config, main_config: Config, two: Any
     # The shipped configuration on the ablation courses (the first n of the main evaluation).
     out["windowed"] = st.run(f"ablation: shipped configuration on {n} courses", lambda: evaluation(
         main_config, n, seed, d, host))
+    manipulation = Path(main_config.policies["manipulation"].options["model"])
+    if transfer is not None:
+        # The same controller before the operator's corrections: what the demos alone teach, the
+        # fair match for the ablations below (none of them gets corrections).
+        demos_only = learned_config(config, {"mobility": Path(transfer["policy"]), "manipulation": manipulation})
+        out["demos_only"] = st.run(f"ablation: explicit window, demos only, on {n} courses", lambda: evaluation(
+            demos_only, n, seed, d, host))
+        out["demos_only"]["val_accuracy"] = transfer["val_accuracy"]
 
     implicit = st.run("ablation: train the implicit-memory LSTM (one observation per tick)", lambda: train_implicit(
         sequences([e.run for e in with_new], "mobility"), sequences(val_new, "mobility"), classes=table.num_classes,
@@ -50,13 +59,13 @@ def run_ablations(s: Any, st: Any, config: Config, main_config: Config, two: Any
     kinds = ("mobility", *SKILLS, "manipulation", "slip")
     single_demos = st.run("ablation: record the demos under one controller (no state machine)", lambda: demo_stage.record_set(
         single_cfg, {"mobility": w}, s.out / "demos-single", kinds, train_seeds=s.train_seeds, val_seeds=s.val_seeds,
-        mistakes=s.mistakes, host=host))
+        mistakes=s.mistakes, host=host, doors=s.door_demos))
     merged = st.run("ablation: trim and merge the single-controller demos", lambda: demo_stage.merge_each(
         single_demos, lambda g: g.of(["slip"]) + demo_stage.mobility_order(g) + g.of(["manipulation"]), table,
         s.out / "edited", "single"))
     val_single = [read_run(x.path) for x in single_demos.val]
     single = st.run(f"ablation: train one controller with m = {w}", lambda: fit(
-        "single", windows_of([e.run for e in merged], "mobility", w, table), windows_of(val_single, "mobility", w, table),
+        "single", windows_of([e.run for e in merged] + demo_stage.door_runs(single_demos), "mobility", w, table), windows_of(val_single, "mobility", w, table),
         train_settings(s, s.steps_mobility), s.out, table))
     single_run_cfg = learned_config(single_cfg, {"mobility": Path(single["policy"])})
     out["single"] = st.run(f"ablation: one controller on {n} courses", lambda: evaluation(
@@ -66,20 +75,19 @@ def run_ablations(s: Any, st: Any, config: Config, main_config: Config, two: Any
 
     stock = st.run("ablation: record the same demos with the simulator's stock expert", lambda: demo_stage.record_set(
         config, s.windows, s.out / "demos-stock", kinds, train_seeds=s.train_seeds, val_seeds=s.val_seeds,
-        mistakes=s.mistakes, host=host, stock=True))
+        mistakes=s.mistakes, host=host, stock=True, doors=s.door_demos))
     stock_merged = st.run("ablation: trim and merge the stock expert's demos", lambda: demo_stage.merge_each(
         stock, lambda g: g.of(["slip"]) + demo_stage.mobility_order(g), table, s.out / "edited", "stock"))
     stock_val = [read_run(x.path) for x in stock.of(("mobility", *SKILLS, "slip"), "val")]
     stock_fit = st.run("ablation: train the mobility controller on the stock expert's demos", lambda: fit(
-        "mobility-stock", windows_of([e.run for e in stock_merged], "mobility", m, table), windows_of(stock_val, "mobility", m, table),
+        "mobility-stock", windows_of([e.run for e in stock_merged] + demo_stage.door_runs(stock), "mobility", m, table), windows_of(stock_val, "mobility", m, table),
         train_settings(s, s.steps_mobility), s.out, table))
-    stock_cfg = learned_config(config, {"mobility": Path(stock_fit["policy"]),
-                                        "manipulation": Path(main_config.policies["manipulation"].options["model"])})
+    stock_cfg = learned_config(config, {"mobility": Path(stock_fit["policy"]), "manipulation": manipulation})
     out["stock_expert"] = st.run(f"ablation: stock-expert controller on {n} courses", lambda: evaluation(
         stock_cfg, n, seed, d, host))
     out["stock_expert"]["training"] = {k: v for k, v in stock_fit.items() if k not in ("weights", "history")}
 
-    before = learned_config(config, {"mobility": Path(base["policy"]), "manipulation": Path(main_config.policies["manipulation"].options["model"])})
+    before = learned_config(config, {"mobility": Path(base["policy"]), "manipulation": manipulation})
     out["before_new_skill"] = st.run(f"ablation: mobility controller before the new skill on {n} courses", lambda: evaluation(
         before, n, seed, d, host))
     return out

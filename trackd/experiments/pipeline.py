@@ -44,6 +44,16 @@ class PipelineSettings:
     #: The single controller's window: long enough to hold the whole 5 s delivery.
     single_window: int = 55
     mistakes: float = 0.15
+    #: Door demos (approach, deliver, back away) per training seed, for the mobility controller.
+    door_demos: int = 3
+    #: Rounds of corrections (trackd.experiments.corrections), courses per round, their seeds.
+    correction_rounds: int = 4
+    correction_courses: int = 15
+    correction_seed: int = 50_000
+    steps_correction: int = 1500
+    #: Closed-loop scoring of each round's controller, to pick the one that ships.
+    selection_courses: int = 20
+    selection_seed: int = 60_000
     train_seeds: tuple[int, ...] = (1, 3, 4, 5)
     val_seeds: tuple[int, ...] = (2,)
     eval_courses: int = 100
@@ -194,7 +204,7 @@ def run_pipeline(s: PipelineSettings, say: Callable[[str], None] = print) -> dic
     kinds = ("mobility", *SKILLS, "manipulation", "slip")
     two = st.run("record the demonstrations (two controllers + state machine)", lambda: demo_stage.record_set(
         config, s.windows, out / "demos", kinds, train_seeds=s.train_seeds, val_seeds=s.val_seeds,
-        mistakes=s.mistakes, host=host))
+        mistakes=s.mistakes, host=host, doors=s.door_demos))
     res["demos"] = {"train": [d.summary() for d in two.train], "val": [d.summary() for d in two.val]}
     demo_seeds = two.seeds()
 
@@ -210,9 +220,10 @@ def run_pipeline(s: PipelineSettings, say: Callable[[str], None] = print) -> dic
     val_new = val_runs + [read_run(d.path) for d in two.of(["slip"], "val")]
     m_mob, m_man = s.windows["mobility"], s.windows["manipulation"]
     man_runs = [read_run(d.path) for d in two.of(["manipulation"])]
-    res["mobility_runs"] = [e.path.name for e in with_new]
-    mob_train = windows_of([e.run for e in combined], "mobility", m_mob, table)
-    new_train = windows_of([e.run for e in with_new], "mobility", m_mob, table)
+    doors = demo_stage.door_runs(two)
+    res["mobility_runs"] = [e.path.name for e in with_new] + [r.name for r in doors]
+    mob_train = windows_of([e.run for e in combined] + doors, "mobility", m_mob, table)
+    new_train = windows_of([e.run for e in with_new] + doors, "mobility", m_mob, table)
     mob_val, new_val = windows_of(val_runs, "mobility", m_mob, table), windows_of(val_new, "mobility", m_mob, table)
     man_train = windows_of(man_runs, "manipulation", m_man, table)
     man_val = windows_of([read_run(d.path) for d in two.of(["manipulation"], "val")], "manipulation", m_man, table)
@@ -226,38 +237,46 @@ def run_pipeline(s: PipelineSettings, say: Callable[[str], None] = print) -> dic
         "mobility-scratch", new_train, new_val, train_settings(s, s.steps_mobility), out, table))
     target = scratch["val_accuracy"] or 0.0
     transfer = st.run("new skill by transfer learning (LSTM layers restored, head re-initialised)", lambda: fit(
-        "mobility", new_train, new_val, train_settings(s, s.steps_mobility, target_accuracy=target), out, table,
+        "mobility-transfer", new_train, new_val, train_settings(s, s.steps_mobility, target_accuracy=target), out, table,
         init=base["weights"]))
     steps_scratch = first_step_reaching(scratch["history"], target)
     steps_tl = first_step_reaching(transfer["history"], target)
     res["transfer"] = {"target_accuracy": target, "steps_scratch": steps_scratch, "steps_transfer": steps_tl,
                        "fraction": (steps_tl / steps_scratch) if steps_tl and steps_scratch else None,
                        "scratch_history": scratch["history"], "transfer_history": transfer["history"]}
+    from trackd.experiments.corrections import run_corrections
+
+    corr = run_corrections(s, st, config, transfer, Path(manip["policy"]), [e.run for e in with_new] + doors, new_val,
+                           table, host)
+    final = corr["best"]
+    res["corrections"] = {k: v for k, v in corr.items() if k != "best"}
     res["training"] = {k: {kk: vv for kk, vv in v.items() if kk not in ("history", "weights")}
                        for k, v in (("mobility-base", base), ("manipulation", manip), ("mobility-scratch", scratch),
-                                    ("mobility", transfer))}
+                                    ("mobility-transfer", transfer), ("mobility", final))}
 
-    shipped = {"mobility": Path(transfer["policy"]), "manipulation": Path(manip["policy"])}
+    shipped = {"mobility": Path(final["policy"]), "manipulation": Path(manip["policy"])}
     main_config = learned_config(config, shipped)
     eval_seed = s.eval_seed
-    overlap = set(range(eval_seed, eval_seed + s.eval_courses)) & set(demo_seeds)
+    used = set(demo_seeds) | set(corr["seeds"]) | set(corr["selection_seeds"])
+    overlap = set(range(eval_seed, eval_seed + s.eval_courses)) & used
     if overlap:
         from trackd.errors import UsageError
 
-        raise UsageError(f"evaluation seeds {sorted(overlap)} were used for demonstrations; pick another --eval-seed")
+        raise UsageError(f"evaluation seeds {sorted(overlap)} were used for demonstrations, corrections or selection; "
+                         "pick another --eval-seed")
     res["evaluation"] = st.run(f"evaluate the daemon's configuration on {s.eval_courses} unseen courses", lambda: evaluation(
         main_config, s.eval_courses, eval_seed, s.difficulty, host))
     res["evaluation"]["demo_seeds"] = demo_seeds
 
     res["ablations"] = ablations.run_ablations(s, st, config, main_config, two, combined, with_new, val_new, base,
-                                               table, host)
+                                               table, host, transfer=transfer)
     if not s.paper_size:
         res["paper_size_step_s"] = st.run("measure one paper-size training step", lambda: paper_size_step_s(m_mob))
     res["stages_s"] = st.times
     res["total_s"] = st.total
     res["figures"] = st.run("figures", lambda: _figures(s, res, combined[0], two, main_config, shipped, table, host))
     res["demo_course"] = st.run("pick the demo course for trackd run --demo", lambda: demo_course_for(
-        main_config, demo_seeds, s, host))
+        main_config, sorted(used), s, host))
     if s.ship is not None:
         _ship(shipped, s.ship)
     res["stages_s"] = st.times

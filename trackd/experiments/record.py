@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from trackd.config import Config
-from trackd.experiments.demonstrator import BracedExpert, DemoTeleop, demonstrator_options
+from trackd.experiments.demonstrator import BracedExpert, CorrectingTeleop, DemoTeleop, demonstrator_options
 from trackd.sim.course import Course
 from trackd.sim.lockstep import LockstepRunner, RunResult
 
@@ -71,6 +71,43 @@ def record_demo(kind: str, course: Course, seed: int, config: Config, windows: M
     return Demo(kind, seed, path, result, mistakes, list(teleop.mistake_spans))
 
 
+def record_corrections(course: Course, seed: int, config: Config, windows: Mapping[str, int], out: Path, *,
+                       host: Any) -> tuple[Demo, CorrectingTeleop]:
+    """One correction run: ``config``'s learned controllers drive ``course``, the demonstrator
+    (no mistakes) takes over where they go wrong; written to ``out``/corrections-sSEED.tdlog.
+    The run counts whatever its outcome: every tick the demonstrator drove is a label."""
+    from dataclasses import replace
+
+    from trackd.config import TeleopSection
+    from trackd.log.header import make_header
+    from trackd.log.writer import LogWriter
+    from trackd.sim import build_world
+    from trackd.sim.session import build_controller
+
+    config = replace(config, teleop=TeleopSection(""))
+    world = build_world(course, seed, primitives=host.primitives())
+    path = out / f"corrections-s{seed}.tdlog"
+    header = make_header(config, course=course.to_dict(), seed=seed, recorder="trackd reproduce",
+                         expert={"seed": seed, "mistakes": 0.0, "demonstrator": "braced", "corrections": True,
+                                 "windows": dict(windows)})
+    with LogWriter(path, header) as writer:
+        controller = build_controller(world, config, emit=writer.write, host=host)
+        teleop = CorrectingTeleop(BracedExpert(world, demonstrator_options(seed, 0.0)), controller, dict(windows))
+        controller.teleop = teleop
+        try:
+            result = _runner(world, controller, config).run()
+        finally:
+            _close(controller)
+    return Demo("corrections", seed, path, result, 0.0), teleop
+
+
+def _close(controller: Any) -> None:
+    for policy in {id(p): p for p in controller.policies.values()}.values():
+        close = getattr(policy, "close", None)
+        if close is not None:
+            close()
+
+
 def run_policies(course: Course, seed: int, config: Config, policies: Mapping[str, Any] | None = None, *,
                  host: Any, trace: bool = False, emit: Any = None) -> RunResult:
     """A lockstep run of ``config`` with no teleop; ``policies`` replaces the config's (by mode).
@@ -92,10 +129,7 @@ def run_policies(course: Course, seed: int, config: Config, policies: Mapping[st
     try:
         return _runner(world, controller, config, trace).run()
     finally:
-        for policy in {id(p): p for p in controller.policies.values()}.values():
-            close = getattr(policy, "close", None)
-            if close is not None:
-                close()
+        _close(controller)
 
 
 def relative_spans(run: Any, spans: list[tuple[float, float]]) -> list[tuple[float, float]]:

@@ -70,6 +70,7 @@ def _eval_row(name: str, ev: dict[str, Any], acc: float | None = None) -> list[s
 
 def render(res: dict[str, Any]) -> str:
     s, tr, ev, ab, tl = res["settings"], res["training"], res["evaluation"], res["ablations"], res["transfer"]
+    co = res.get("corrections")
     size = "paper size" if s.get("paper_size") else "reduced size"
     lines = [
         "# Results: the paper reproduced on the simulator",
@@ -93,7 +94,10 @@ def render(res: dict[str, Any]) -> str:
               f"mobility and manipulation controllers, no teleop) in lockstep on courses "
               f"`random:{s['eval_seed']}` … `random:{s['eval_seed'] + ev['courses'] - 1}` at difficulty "
               f"{s['difficulty']:g}. Demonstration seeds: {', '.join(map(str, ev['demo_seeds']))} (demo courses "
-              "are built by trackd.experiments.courses, not by the random generator).", ""]
+              "are built by trackd.experiments.courses, not by the random generator)"
+              + (f"; correction courses `random:{co['seeds'][0]}` … `random:{co['seeds'][-1]}`, selection courses "
+                 f"`random:{co['selection_seeds'][0]}` … `random:{co['selection_seeds'][-1]}`" if co and co["seeds"] else "")
+              + ".", ""]
     lines += _table(["configuration", "val. accuracy", "delivered", "failures by kind", "median time to delivery"],
                     [_eval_row("two controllers + state machine (shipped)", ev, tr["mobility"]["val_accuracy"])])
     failed = [r for r in ev["runs"] if r["outcome"] != "delivered"]
@@ -110,12 +114,35 @@ def render(res: dict[str, Any]) -> str:
                   + f": the first course from `random:90001` on which the shipped configuration delivers in lockstep "
                   f"(tried {len(dc['tried'])}: {tried}).", ""]
 
+    if co:
+        lines += ["## Corrections", "",
+                  f"{len(co['rounds']) - 1} rounds: the current mobility controller drives {s.get('correction_courses')} "
+                  "random courses while the demonstrator watches and takes the sticks where it goes wrong "
+                  "(trackd.experiments.demonstrator.CorrectingTeleop; its ticks are labels, the controller's own ticks "
+                  "before them are the windows' history), then transfer learning on the demos plus every correction so "
+                  f"far ({s.get('steps_correction')} steps). Each round's controller is scored on "
+                  f"{s.get('selection_courses')} selection courses; round {co['best_round']} ships.", ""]
+        rows = []
+        for r in co["rounds"]:
+            took = "—" if r["round"] == 0 else f"{r['takeovers']} ({r['corrected_ticks']} of {r['ticks']} ticks)"
+            outcomes = "—" if r["round"] == 0 else ", ".join(f"{k} {v}" for k, v in r["outcomes"].items())
+            rows.append([str(r["round"]) + (" (shipped)" if r["round"] == co["best_round"] else ""), took, outcomes,
+                         str(r.get("windows", tr["mobility-transfer"]["windows"])), _pct(r["val_accuracy"], 2),
+                         _pct(r["selection"])])
+        lines += _table(["round", "takeovers (ticks the operator drove)", "correction runs' outcomes", "train windows",
+                         "val. accuracy", "delivered on selection courses"], rows)
+        lines.append("")
+
     lines += ["## Ablations", "",
-              f"Each on the first {ab['courses']} courses of the evaluation (`random:{s['eval_seed']}` on).", ""]
+              f"Each on the first {ab['courses']} courses of the evaluation (`random:{s['eval_seed']}` on). None of the "
+              "alternatives gets corrections, so the paper's claims compare them with the demos-only row.", ""]
     imp = ab["implicit"]
     single = ab["single"]
     lines += _table(["configuration", "val. accuracy", "delivered", "failures by kind", "median time to delivery"], [
-        _eval_row(f"explicit window, m = {s['windows']['mobility']} (shipped)", ab["windowed"], tr["mobility"]["val_accuracy"]),
+        _eval_row(f"explicit window, m = {s['windows']['mobility']}, demos + corrections (shipped)", ab["windowed"],
+                  tr["mobility"]["val_accuracy"]),
+    ] + ([_eval_row(f"explicit window, m = {s['windows']['mobility']}, demos only", ab["demos_only"],
+                    ab["demos_only"]["val_accuracy"])] if "demos_only" in ab else []) + [
         _eval_row("implicit memory: one observation per tick, state carried", imp, imp["training"]["val_accuracy"]),
         _eval_row(f"one controller, m = {s['single_window']}, no state machine", single, single["training"]["val_accuracy"]),
         _eval_row("mobility controller before the new skill (slip)", ab["before_new_skill"], tr["mobility-base"]["val_accuracy"]),
@@ -165,10 +192,13 @@ def render(res: dict[str, Any]) -> str:
     lines += _table(["stage", "wall clock [s]"], [[k, f"{v:.1f}"] for k, v in res["stages_s"].items()])
     ps = res.get("paper_size_step_s")
     if ps:
-        est = ps * (6 * res["paper"]["mobility_steps"] + res["paper"]["manipulation_steps"]) / 60
+        rounds = len(co["rounds"]) - 1 if co else 0
+        est = ps * (6 * res["paper"]["mobility_steps"] + res["paper"]["manipulation_steps"]
+                    + rounds * res["paper"]["transfer_steps"]) / 60
         lines += ["", f"`--paper-size` (800 hidden units, the paper's 3,500 / 800 steps): one Adam step measured at "
-                  f"{ps * 1000:.0f} ms in this run, so its seven trainings (six mobility-sized: base, scratch, transfer and "
-                  f"the three ablations; one manipulation) cost "
+                  f"{ps * 1000:.0f} ms in this run, so its trainings (six mobility-sized: base, scratch, transfer and "
+                  f"the three ablations; one manipulation; {rounds} correction rounds at the paper's 1,500 transfer "
+                  f"steps) cost "
                   f"about {est:.0f} min of training alone on this machine, before early stopping."]
     lines += ["", "## How this differs from the paper", "",
               "- **Demonstrator.** The simulated sonar sees only the door, so nothing the policy observes announces a "
@@ -182,6 +212,15 @@ def render(res: dict[str, Any]) -> str:
               "in place moves 4.2° per 0.1 s tick, too coarse to hold the corridor over a 10–14 m course, so small errors "
               "are corrected on the move with one track stopped (forward + turn, the paper's eq. 2; IDs 11 and 17, beyond "
               "the paper's table of ten).",
+              "- **A steady hand.** The demonstrator's reaction time is always 0.3 s (the stock expert draws 0.2–0.4 s "
+              "each time, which makes the tick a label changes on a coin toss) and it steers on the heading the robot "
+              "reports, gyro drift included: every label follows from what the policy sees.",
+              f"- **Door demos.** {s.get('door_demos', 0)} short door demos (approach, deliver, back away) per training "
+              "seed join the mobility controller's data; the long demo ends at one door only, and without them the "
+              "controller drives on into the wall after a delivery.",
+              "- **Corrections.** The paper retrains by transfer learning on new near-optimal demos; here the new "
+              "demos are the operator's corrections of the learned controller on training courses (DAgger-style), "
+              "because a controller cloned from demos alone drifts into states no demo shows.",
               f"- **Several combined demos.** One combined demo per training seed ({', '.join(map(str, s['train_seeds']))}), "
               "each merged like the paper's single one; the backing away from the door exists only at a demo's end, so one "
               "combined demo holds only one example of it.",

@@ -1,0 +1,87 @@
+"""Stage 4 of the reproduction: the operator corrects the learned mobility controller.
+
+A controller cloned from demos drifts into states the demos never show (a heading held just off
+the target, a back-away begun late, a pause that never ends), and there it has no right action
+to copy. In each round the current controller drives ``correction_courses`` random courses
+(seeds ``correction_seed`` on, never the evaluation's) while the demonstrator watches and takes
+over where it goes wrong (:class:`~trackd.experiments.demonstrator.CorrectingTeleop`); the runs
+are logged as any run is, the operator's ticks being labels, and the controller is retrained on
+everything so far by the paper's transfer learning (LSTM layers restored, final layer fresh).
+
+Each round's controller is scored on ``selection_courses`` other random courses (seeds
+``selection_seed`` on, also outside the evaluation's) and the best one ships: closed-loop
+results swing from round to round more than validation accuracy shows.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from trackd.config import Config
+
+
+def correction_seeds(s: Any) -> list[int]:
+    return list(range(s.correction_seed, s.correction_seed + s.correction_rounds * s.correction_courses))
+
+
+def selection_seeds(s: Any) -> list[int]:
+    return list(range(s.selection_seed, s.selection_seed + s.selection_courses))
+
+
+def run_corrections(s: Any, st: Any, config: Config, start: dict[str, Any], manipulation: Path, train_runs: list[Any],
+                    val_set: Any, table: Any, host: Any) -> dict[str, Any]:
+    """Rounds of corrections from the controller ``start`` (a :func:`~trackd.experiments.pipeline.fit`
+    result); returns every round's numbers and, under ``"best"``, the fit result that ships."""
+    from trackd.experiments.pipeline import evaluation, fit, learned_config, train_settings, windows_of
+    from trackd.experiments.record import record_corrections
+    from trackd.learn.dataset import read_run
+    from trackd.sim.generator import random_course
+
+    m = s.windows["mobility"]
+    folder = s.out / "corrections"
+    folder.mkdir(parents=True, exist_ok=True)
+
+    def select(fitted: dict[str, Any]) -> dict[str, Any]:
+        cfg = learned_config(config, {"mobility": Path(fitted["policy"]), "manipulation": manipulation})
+        return evaluation(cfg, s.selection_courses, s.selection_seed, s.difficulty, host)
+
+    current = start
+    sel = st.run(f"corrections: score the demos-only controller on {s.selection_courses} selection courses",
+                 lambda: select(start))
+    rounds = [{"round": 0, "policy": start["policy"], "val_accuracy": start["val_accuracy"],
+               "train_accuracy": start["train_accuracy"], "selection": sel["success_rate"],
+               "selection_failures": sel["failures"]}]
+    kept = [start]
+    runs = list(train_runs)
+    seeds = iter(correction_seeds(s))
+    for r in range(1, s.correction_rounds + 1):
+        cfg = learned_config(config, {"mobility": Path(current["policy"]), "manipulation": manipulation})
+
+        def correct(cfg: Config = cfg) -> dict[str, Any]:
+            info: dict[str, Any] = {"takeovers": 0, "ticks": 0, "corrected_ticks": 0, "outcomes": {}}
+            for _ in range(s.correction_courses):
+                seed = next(seeds)
+                demo, teleop = record_corrections(random_course(seed, s.difficulty), seed, cfg, s.windows, folder,
+                                                  host=host)
+                runs.append(read_run(demo.path))
+                info["takeovers"] += teleop.takeovers
+                info["corrected_ticks"] += teleop.corrected_ticks
+                info["ticks"] += demo.result.ticks
+                info["outcomes"][demo.result.outcome] = info["outcomes"].get(demo.result.outcome, 0) + 1
+            return info
+
+        info = st.run(f"corrections round {r}: the operator corrects the controller on {s.correction_courses} courses",
+                      correct)
+        train = windows_of(runs, "mobility", m, table)
+        current = st.run(f"corrections round {r}: transfer learning on demos + corrections", lambda: fit(
+            f"mobility-c{r}", train, val_set, train_settings(s, s.steps_correction), s.out, table, init=current["weights"]))
+        sel = st.run(f"corrections round {r}: score on {s.selection_courses} selection courses", lambda: select(current))
+        kept.append(current)
+        rounds.append({"round": r, "policy": current["policy"], "val_accuracy": current["val_accuracy"],
+                       "train_accuracy": current["train_accuracy"], "windows": len(train), "selection": sel["success_rate"],
+                       "selection_failures": sel["failures"], **info})
+    # The best on the selection courses; a tie goes to the later round (more corrections seen).
+    best = max(range(len(rounds)), key=lambda i: (rounds[i]["selection"], i))
+    return {"rounds": rounds, "best_round": best, "best": kept[best],
+            "seeds": correction_seeds(s), "selection_seeds": selection_seeds(s)}
