@@ -129,3 +129,31 @@ def test_bf16_autocast_trains_fp32_weights_deterministically():
     b = train(tr, va, TrainSettings(steps=20, bf16=True, **SMALL))
     assert torch.equal(params(a.net), params(b.net)) and params(a.net).dtype == torch.float32
     assert not torch.equal(params(a.net), params(train(tr, va, TrainSettings(steps=20, **SMALL)).net))
+
+
+def test_cosine_schedule_is_applied_and_deterministic():
+    tr, va = sets()
+    cosine = train(tr, va, TrainSettings(steps=40, schedule="cosine", **SMALL))
+    again = train(tr, va, TrainSettings(steps=40, schedule="cosine", **SMALL))
+    constant = train(tr, va, TrainSettings(steps=40, **SMALL))
+    assert torch.equal(params(cosine.net), params(again.net))
+    assert not torch.equal(params(cosine.net), params(constant.net))
+    assert cosine.report["settings"]["schedule"] == "cosine"
+
+
+def test_class_weight_power_between_balanced_and_plain():
+    tr, va = sets()
+    plain = train(tr, va, TrainSettings(steps=30, class_weighted=False, **SMALL))
+    zero = train(tr, va, TrainSettings(steps=30, class_weight_power=0.0, **SMALL))
+    assert torch.equal(params(plain.net), params(zero.net))  # power 0 is plain cross-entropy
+    half = train(tr, va, TrainSettings(steps=30, class_weight_power=0.5, **SMALL))
+    full = train(tr, va, TrainSettings(steps=30, **SMALL))
+    assert not torch.equal(params(half.net), params(full.net)) and not torch.equal(params(half.net), params(zero.net))
+
+
+def test_bad_schedule_or_power_is_a_clear_error():
+    tr, va = sets()
+    with pytest.raises(InputError, match="schedule must be one of constant, cosine"):
+        train(tr, va, TrainSettings(steps=2, schedule="linear", **SMALL))
+    with pytest.raises(InputError, match="class weight power must be in 0..1"):
+        train(tr, va, TrainSettings(steps=2, class_weight_power=2.0, **SMALL))

@@ -62,6 +62,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--compare-scratch", action="store_true", help="with --init-from: also train from scratch, compare steps")
     p.add_argument("--bf16", action="store_true", help="bf16 autocast for training (about 2.4x faster at paper size on AMX CPUs)")
     p.add_argument("--no-class-weights", action="store_true", help="plain cross-entropy instead of the paper's class weighting")
+    p.add_argument("--class-weight-power", type=float, default=1.0, metavar="P",
+                   help="class weights = inverse frequency ** P (default 1: balanced; 0.5 tempered; 0 none)")
+    p.add_argument("--schedule", choices=("constant", "cosine"), default="constant",
+                   help="learning rate over the run: constant (the paper's) or cosine down to zero")
     p.add_argument("--threads", type=int, default=None,
                    help="torch threads (default: torch's own, all cores; when other work shares the cores, 1 is often several times faster)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (under torchrun: one GPU per rank)")
@@ -179,7 +183,8 @@ def _settings(args: argparse.Namespace) -> Any:
     return TrainSettings(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed, hidden=hidden, layers=args.layers,
                          val_every=args.val_every, patience=args.patience, target_accuracy=args.target_accuracy,
                          checkpoint=args.checkpoint, threads=args.threads, device=args.device,
-                         class_weighted=not args.no_class_weights, bf16=args.bf16)
+                         class_weighted=not args.no_class_weights, class_weight_power=args.class_weight_power,
+                         schedule=args.schedule, bf16=args.bf16)
 
 
 def _train(args: argparse.Namespace) -> int:

@@ -14,6 +14,7 @@ gradients are averaged, and rank 0 alone writes checkpoints and prints progress.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +30,7 @@ from trackd.learn.model import DEFAULT_HIDDEN, DEFAULT_LAYERS, ModelSpec, Policy
 from trackd.learn.report import metrics
 
 CHECKPOINT_FORMAT = "trackd-train-checkpoint/1"
+SCHEDULES = ("constant", "cosine")
 
 
 @dataclass
@@ -52,10 +54,17 @@ class TrainSettings:
     #: bf16 autocast for the training forward pass (weights, optimiser and evaluation stay fp32):
     #: ~2.4x faster on a CPU with AMX at paper size. The exported policy is fp32 either way.
     bf16: bool = False
-    #: Paper eq. 7: scale each class's loss by its inverse training frequency.
+    #: Paper eq. 7: scale each class's loss by a weight, here its inverse training frequency raised
+    #: to ``class_weight_power`` (1: fully balanced; 0.5: tempered, which keeps rare actions'
+    #: recall without giving up so much accuracy on the common ones; 0 or ``class_weighted``
+    #: False: plain cross-entropy).
     class_weighted: bool = True
+    class_weight_power: float = 1.0
     #: "cpu", or "cuda" (under torchrun each rank takes the GPU of its LOCAL_RANK).
     device: str = "cpu"
+    #: Learning rate over the run: "constant" (the paper's Adam at ``lr``) or "cosine" (from ``lr``
+    #: down to zero at ``steps``: the last steps settle instead of jumping around the minimum).
+    schedule: str = "constant"
 
 
 @dataclass
@@ -125,6 +134,8 @@ def train(train_set: WindowSet, val_set: WindowSet | None, settings: TrainSettin
     if len(train_set) == 0:
         raise InputError(f"no {train_set.mode} training windows: the runs hold no teleop ticks in that mode "
                          f"with {train_set.window} consecutive ticks")
+    if settings.schedule not in SCHEDULES:
+        raise InputError(f"schedule must be one of {', '.join(SCHEDULES)}, got {settings.schedule!r}")
     rank, world = _distributed()
     if settings.threads:
         torch.set_num_threads(settings.threads)
@@ -135,7 +146,11 @@ def train(train_set: WindowSet, val_set: WindowSet | None, settings: TrainSettin
         os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
     torch.use_deterministic_algorithms(True, warn_only=device.type != "cpu")
     net = build_net(train_set, settings, init_from).to(device)
-    weights = torch.as_tensor(class_weights(train_set.y, train_set.classes), dtype=torch.float32)
+    if not 0.0 <= settings.class_weight_power <= 1.0:
+        raise InputError(f"class weight power must be in 0..1, got {settings.class_weight_power:g}")
+    inverse = class_weights(train_set.y, train_set.classes)
+    raw = np.where(inverse > 0, inverse ** settings.class_weight_power, 0.0)
+    weights = torch.as_tensor(raw, dtype=torch.float32)
     if not settings.class_weighted:
         weights = (weights > 0).float()
     loss_fn = nn.CrossEntropyLoss(weight=weights.to(device))
@@ -160,6 +175,9 @@ def train(train_set: WindowSet, val_set: WindowSet | None, settings: TrainSettin
     y_all = torch.from_numpy(train_set.y)
     val_acc: float | None = None
     while state["step"] < settings.steps:
+        if settings.schedule == "cosine":
+            for group in optim.param_groups:
+                group["lr"] = settings.lr * 0.5 * (1.0 + math.cos(math.pi * state["step"] / settings.steps))
         idx = torch.randint(len(train_set), (settings.batch,), generator=gen)
         x, y = x_all[idx].to(device), y_all[idx].to(device)
         optim.zero_grad(set_to_none=True)
