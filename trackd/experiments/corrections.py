@@ -77,6 +77,8 @@ def run_corrections(s: Any, st: Any, config: Config, start: dict[str, Any], mani
         current = st.run(f"corrections round {r}: transfer learning on demos + corrections", lambda: fit(
             f"mobility-c{r}", train, val_set, train_settings(s, s.steps_correction), s.out, table, init=current["weights"]))
         sel = st.run(f"corrections round {r}: score on {s.selection_courses} selection courses", lambda: select(current))
+        st.say(f"         round {r}: {info['takeovers']} takeovers, validation accuracy "
+               f"{100 * (current['val_accuracy'] or 0):.2f}%, {100 * sel['success_rate']:.0f}% delivered on the selection courses")
         kept.append(current)
         rounds.append({"round": r, "policy": current["policy"], "val_accuracy": current["val_accuracy"],
                        "train_accuracy": current["train_accuracy"], "windows": len(train), "selection": sel["success_rate"],

@@ -5,8 +5,8 @@
 - ``pushes``: the heading perturbed many times while driving; steer back after each.
 - ``one-track``: obstacles of different sizes and shapes under one track only.
 - ``manipulation``: a short run to the door; stop, deliver, back away.
-- ``door``: the same, several per training seed, for the mobility controller's stop and back-away
-  (the long demo ends at one door only).
+- ``door``: the same, pushed off heading just before the door; several per training seed, for the
+  mobility controller's stop and back-away (the long demo ends at one door only).
 - ``slip``: the new skill learned by transfer: slippery patches that pull the heading aside.
 
 None of them comes from the random-course generator, whose courses (``random:SEED``) are the
@@ -69,6 +69,16 @@ def _manipulation(rng: random.Random, name: str) -> Course:
     return _course(name, rng.uniform(1.5, 2.5), [], "approach the door, deliver, back away")
 
 
+def _door(rng: random.Random, name: str) -> Course:
+    """A door demo: like ``manipulation``, but a push just before the door turns the robot a few
+    degrees, so it stops, delivers and backs away askew, as a robot that met the door off its
+    heading must (the demonstrator does not steer that close to the wall)."""
+    length = rng.uniform(1.5, 2.5)
+    turn = rng.uniform(4.0, 14.0) * rng.choice((-1, 1))
+    push = {"kind": "push", "x_m": round(length - rng.uniform(0.30, 0.40), 2), "turn_deg": round(turn, 1)}
+    return _course(name, length, [push], "approach the door, pushed off heading just before it; deliver, back away")
+
+
 def _slip(rng: random.Random, name: str) -> Course:
     x, features = 0.8, []
     for i in range(4):
@@ -81,7 +91,7 @@ def _slip(rng: random.Random, name: str) -> Course:
 
 
 _BUILDERS: dict[str, Callable[[random.Random, str], Course]] = {
-    "topples": _topples, "pushes": _pushes, "one-track": _one_track, "manipulation": _manipulation, "door": _manipulation,
+    "topples": _topples, "pushes": _pushes, "one-track": _one_track, "manipulation": _manipulation, "door": _door,
     "slip": _slip,
 }
 

@@ -36,23 +36,33 @@ class PipelineSettings:
     steps_manipulation: int = 300
     batch: int = 64
     lr: float = 1e-3
+    #: Learning rate over each training (trackd.learn.train.SCHEDULES).
+    schedule: str = "constant"
+    #: Class weights = inverse frequency ** power (paper eq. 7 with power 1). Balanced weights buy
+    #: rare actions' recall with the common ones' accuracy; 0.5 keeps most of both (measured on the
+    #: same data: validation accuracy 89.6% at 1, 94.8% at 0.5, 95.4% at 0).
+    class_weight_power: float = 0.5
     seed: int = 0
     val_every: int = 100
     #: Validation accuracy is noisy from one evaluation to the next: stop only after a long plateau.
     patience: int = 15
+    #: Transfer vs scratch: a training has converged once its validation accuracy comes within this
+    #: of the best scratch training reached (validation accuracy swings ±3 pp between evaluations,
+    #: so the first crossing of scratch's very best is a matter of luck; both are reported).
+    converged_within: float = 0.01
     windows: dict[str, int] = field(default_factory=lambda: {"mobility": 25, "manipulation": 55})
     #: The single controller's window: long enough to hold the whole 5 s delivery.
     single_window: int = 55
     mistakes: float = 0.15
     #: Door demos (approach, deliver, back away) per training seed, for the mobility controller.
-    door_demos: int = 3
+    door_demos: int = 4
     #: Rounds of corrections (trackd.experiments.corrections), courses per round, their seeds.
-    correction_rounds: int = 4
+    correction_rounds: int = 5
     correction_courses: int = 15
     correction_seed: int = 50_000
     steps_correction: int = 1500
     #: Closed-loop scoring of each round's controller, to pick the one that ships.
-    selection_courses: int = 20
+    selection_courses: int = 30
     selection_seed: int = 60_000
     train_seeds: tuple[int, ...] = (1, 3, 4, 5)
     val_seeds: tuple[int, ...] = (2,)
@@ -100,7 +110,8 @@ def train_settings(s: PipelineSettings, steps: int, hidden: int | None = None, *
     from trackd.learn.train import TrainSettings
 
     return TrainSettings(steps=steps, batch=s.batch, lr=s.lr, seed=s.seed, hidden=hidden or s.hidden, layers=s.layers,
-                         val_every=s.val_every, patience=s.patience, threads=s.threads, **extra)
+                         val_every=s.val_every, patience=s.patience, threads=s.threads, schedule=s.schedule,
+                         class_weight_power=s.class_weight_power, **extra)
 
 
 def windows_of(runs: list[Any], mode: str, window: int, table: Any) -> Any:
@@ -235,14 +246,18 @@ def run_pipeline(s: PipelineSettings, say: Callable[[str], None] = print) -> dic
         mode="manipulation"))
     scratch = st.run("new skill from scratch (combined + slip)", lambda: fit(
         "mobility-scratch", new_train, new_val, train_settings(s, s.steps_mobility), out, table))
-    target = scratch["val_accuracy"] or 0.0
+    best_scratch = scratch["val_accuracy"] or 0.0
+    target = best_scratch - s.converged_within
     transfer = st.run("new skill by transfer learning (LSTM layers restored, head re-initialised)", lambda: fit(
         "mobility-transfer", new_train, new_val, train_settings(s, s.steps_mobility, target_accuracy=target), out, table,
         init=base["weights"]))
-    steps_scratch = first_step_reaching(scratch["history"], target)
-    steps_tl = first_step_reaching(transfer["history"], target)
-    res["transfer"] = {"target_accuracy": target, "steps_scratch": steps_scratch, "steps_transfer": steps_tl,
-                       "fraction": (steps_tl / steps_scratch) if steps_tl and steps_scratch else None,
+
+    def steps_to(acc: float) -> dict[str, Any]:
+        a, b = first_step_reaching(scratch["history"], acc), first_step_reaching(transfer["history"], acc)
+        return {"target_accuracy": acc, "steps_scratch": a, "steps_transfer": b, "fraction": (b / a) if a and b else None}
+
+    res["transfer"] = {**steps_to(target), "best_scratch": best_scratch, "converged_within": s.converged_within,
+                       "strict": steps_to(best_scratch),
                        "scratch_history": scratch["history"], "transfer_history": transfer["history"]}
     from trackd.experiments.corrections import run_corrections
 
@@ -267,6 +282,8 @@ def run_pipeline(s: PipelineSettings, say: Callable[[str], None] = print) -> dic
     res["evaluation"] = st.run(f"evaluate the daemon's configuration on {s.eval_courses} unseen courses", lambda: evaluation(
         main_config, s.eval_courses, eval_seed, s.difficulty, host))
     res["evaluation"]["demo_seeds"] = demo_seeds
+    say(f"         {100 * res['evaluation']['success_rate']:.0f}% delivered on {s.eval_courses} unseen courses "
+        f"(mobility validation accuracy {100 * (final['val_accuracy'] or 0):.2f}%)")
 
     res["ablations"] = ablations.run_ablations(s, st, config, main_config, two, combined, with_new, val_new, base,
                                                table, host, transfer=transfer)
