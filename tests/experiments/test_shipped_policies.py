@@ -44,6 +44,9 @@ def test_the_demo_course_was_never_a_demonstration():
     demo_seeds = set(s.train_seeds) | set(s.val_seeds)
     assert int(course.split(":")[1]) not in demo_seeds
     assert int(course.split(":")[1]) not in range(s.eval_seed, s.eval_seed + s.eval_courses)
+    from trackd.experiments.corrections import correction_seeds, selection_seeds
+
+    assert int(course.split(":")[1]) not in set(correction_seeds(s)) | set(selection_seeds(s))
 
 
 @pytest.mark.timeout(60)
