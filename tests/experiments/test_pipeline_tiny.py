@@ -45,6 +45,7 @@ def test_tiny_pipeline_runs_every_stage_and_writes_the_results_page(tmp_path):
     co = saved["corrections"]
     assert [r["round"] for r in co["rounds"]] == [0, 1] and co["best_round"] in (0, 1)
     assert co["rounds"][1]["ticks"] > 0
+    assert co["transfer_vs_scratch"]["steps_budget"] == {"scratch": 6, "transfer": 4}
     assert not seeds & (set(co["seeds"]) | set(co["selection_seeds"]))
     page = (tmp_path / "docs" / "results.md").read_text()
     for figure in res["figures"].values():

@@ -33,7 +33,7 @@ def run_corrections(s: Any, st: Any, config: Config, start: dict[str, Any], mani
                     val_set: Any, table: Any, host: Any) -> dict[str, Any]:
     """Rounds of corrections from the controller ``start`` (a :func:`~trackd.experiments.pipeline.fit`
     result); returns every round's numbers and, under ``"best"``, the fit result that ships."""
-    from trackd.experiments.pipeline import evaluation, fit, learned_config, train_settings, windows_of
+    from trackd.experiments.pipeline import evaluation, first_step_reaching, fit, learned_config, train_settings, windows_of
     from trackd.experiments.record import record_corrections
     from trackd.learn.dataset import read_run
     from trackd.sim.generator import random_course
@@ -55,6 +55,7 @@ def run_corrections(s: Any, st: Any, config: Config, start: dict[str, Any], mani
     kept = [start]
     runs = list(train_runs)
     seeds = iter(correction_seeds(s))
+    comparison: dict[str, Any] | None = None
     for r in range(1, s.correction_rounds + 1):
         cfg = learned_config(config, {"mobility": Path(current["policy"]), "manipulation": manipulation})
 
@@ -76,6 +77,19 @@ def run_corrections(s: Any, st: Any, config: Config, start: dict[str, Any], mani
         train = windows_of(runs, "mobility", m, table)
         current = st.run(f"corrections round {r}: transfer learning on demos + corrections", lambda: fit(
             f"mobility-c{r}", train, val_set, train_settings(s, s.steps_correction), s.out, table, init=current["weights"]))
+        if r == 1:
+            # The paper's other use of transfer learning: a new, better demo of skills the controller
+            # has. The same windows from scratch, for steps to the same validation accuracy.
+            scratch = st.run("corrections round 1: the same data from scratch (transfer vs scratch)", lambda: fit(
+                "mobility-c1-scratch", train, val_set, train_settings(s, s.steps_mobility), s.out, table))
+            best_scratch = scratch["val_accuracy"] or 0.0
+            target = best_scratch - s.converged_within
+            a = first_step_reaching(scratch["history"], target)
+            b = first_step_reaching(current["history"], target)
+            comparison = {"target_accuracy": target, "best_scratch": best_scratch, "converged_within": s.converged_within,
+                          "steps_scratch": a, "steps_transfer": b, "fraction": (b / a) if a and b else None,
+                          "steps_budget": {"scratch": s.steps_mobility, "transfer": s.steps_correction},
+                          "scratch_history": scratch["history"], "transfer_history": current["history"]}
         sel = st.run(f"corrections round {r}: score on {s.selection_courses} selection courses", lambda: select(current))
         st.say(f"         round {r}: {info['takeovers']} takeovers, validation accuracy "
                f"{100 * (current['val_accuracy'] or 0):.2f}%, {100 * sel['success_rate']:.0f}% delivered on the selection courses")
@@ -85,5 +99,5 @@ def run_corrections(s: Any, st: Any, config: Config, start: dict[str, Any], mani
                        "selection_failures": sel["failures"], **info})
     # The best on the selection courses; a tie goes to the later round (more corrections seen).
     best = max(range(len(rounds)), key=lambda i: (rounds[i]["selection"], i))
-    return {"rounds": rounds, "best_round": best, "best": kept[best],
+    return {"rounds": rounds, "best_round": best, "best": kept[best], "transfer_vs_scratch": comparison,
             "seeds": correction_seeds(s), "selection_seeds": selection_seeds(s)}

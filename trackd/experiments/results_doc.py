@@ -43,10 +43,19 @@ def summary_rows(res: dict[str, Any]) -> list[list[str]]:
          "≥ " + _pct(t["manipulation_accuracy"]), _pct(man["val_accuracy"], 2) + _by(man["val_accuracy"], t["manipulation_accuracy"]),
          _met(None if man["val_accuracy"] is None else man["val_accuracy"] >= t["manipulation_accuracy"])],
         ["manipulation controller, training accuracy", _pct(p["manipulation_accuracy"], 2), "", _pct(man["train_accuracy"], 2), ""],
-        [f"transfer learning: steps to converge (within {100 * res['transfer'].get('converged_within', 0):g} pp of "
+        [f"transfer learning of a new skill (slip): steps to converge (within {100 * res['transfer'].get('converged_within', 0):g} pp of "
          "scratch's best validation accuracy), share of scratch's", f"≤ {_pct(1 - p['transfer_saving'], 0)} (saves ≥ 60%)",
          "≤ " + _pct(t["transfer_step_fraction"], 0), "not reached" if frac is None else _pct(frac, 0) + _by(frac, t["transfer_step_fraction"], higher=False),
          _met(None if frac is None else frac <= t["transfer_step_fraction"]) if frac is not None else "**missed**"],
+    ]
+    tc = (res.get("corrections") or {}).get("transfer_vs_scratch")
+    if tc:
+        f2 = tc["fraction"]
+        rows.append([f"transfer learning on a new demo of known skills (the operator's first corrections): steps to "
+                     f"converge, share of scratch's", "≤ 40% (saves ≥ 60%)", "≤ " + _pct(t["transfer_step_fraction"], 0),
+                     "not reached" if f2 is None else _pct(f2, 0) + _by(f2, t["transfer_step_fraction"], higher=False),
+                     _met(None if f2 is None else f2 <= t["transfer_step_fraction"]) if f2 is not None else "**missed**"])
+    rows += [
         [f"deliveries on {ev['courses']} unseen random courses (difficulty {res['settings']['difficulty']:g})", "not measured (real arena)",
          "≥ " + _pct(t["success_rate"], 0), _pct(ev["success_rate"]) + _by(ev["success_rate"], t["success_rate"]),
          _met(ev["success_rate"] >= t["success_rate"])],
@@ -169,6 +178,17 @@ def render(res: dict[str, Any]) -> str:
         [f"{_pct(best, 2)} (scratch's very best)", _steps(strict["steps_scratch"]), _steps(strict["steps_transfer"]),
          _pct(strict["fraction"], 0)],
     ])
+    tc = (co or {}).get("transfer_vs_scratch")
+    if tc:
+        budget = tc["steps_budget"]
+        lines += ["", "The paper's other use of transfer learning is a new, better demo of skills the controller already has. "
+                  "Here that is the first round of corrections (the operator's takeovers, added to the demos): transfer "
+                  f"from the demos-only controller ({budget['transfer']} steps, as the round trains) against the same "
+                  f"windows from scratch ({budget['scratch']} steps):", ""]
+        lines += _table(["reached", "scratch", "transfer", "transfer / scratch"], [
+            [f"{_pct(tc['target_accuracy'], 2)} (converged: within {100 * tc['converged_within']:g} pp of scratch's best, "
+             f"{_pct(tc['best_scratch'], 2)})", _steps(tc["steps_scratch"]), _steps(tc["steps_transfer"]), _pct(tc["fraction"], 0)],
+        ])
     lines += ["", "Validation accuracy swings by a few points from one evaluation to the next (the curves below), so "
               "the first crossing of scratch's single best evaluation says more about luck than about speed; the "
               "target is judged on convergence.", "", "![transfer learning vs scratch](results/transfer.png)", ""]
