@@ -87,6 +87,22 @@ async def test_daemon_drives_then_shuts_down_with_the_mcu_stopped(tmp_path, host
     assert driving and driving[-1].applied == 5 and len(driving[-1].obs) == 4
 
 
+async def test_policies_are_closed_last_and_a_failing_close_does_not_stop_the_shutdown(tmp_path, host, fake):
+    closed = []
+
+    def close():
+        closed.append(fake.link.closed)
+        raise RuntimeError("helper thread already gone")
+
+    fake.policy.close = close
+    daemon = Daemon(make_config(tmp_path), host, install_signals=False)
+    result = await run_daemon(daemon, lambda d: d.controller.tick_count > 3)
+    assert closed == [True]  # once, after the link was closed (no more policy calls can come)
+    stage = [s for s in result.stages if s.name == "close policy mobility"]
+    assert len(stage) == 1 and not stage[0].ok and "helper thread already gone" in stage[0].detail
+    assert fake.link.motors[-1] == (0.0, 0.0) and result.safe_stop_acked is True
+
+
 async def test_policy_fault_stops_the_mcu_within_one_tick(tmp_path, host, fake):
     daemon = Daemon(make_config(tmp_path), host, install_signals=False)
     attach_recorder(daemon)

@@ -3,7 +3,8 @@
 1. halt the control loops (no more decisions), zero the motors, then the MCU's acknowledged safe
    stop — while the link reader still runs, so the acknowledgement can arrive;
 2. close the control socket, cancel every other task (link reader, plugins' tasks);
-3. flush and close the frame sinks, then close the link.
+3. flush and close the frame sinks, then close the link;
+4. close the policies that have a ``close()``.
 
 A stage that overruns its ``[daemon] shutdown_stage_s`` is recorded as failed and the next one
 starts anyway: a hung log disk must not keep the link open, nor a dead MCU the logs unflushed.
@@ -74,6 +75,15 @@ class StagedShutdown:
             await self._stage("close link", self.parts.link.close(), stage_s)
         if self.worker is not None:
             self.worker.close()
+        # 4. Policies that hold resources (the lstm plugin's helper thread) release them.
+        if self.controller is not None:
+            seen: set[int] = set()
+            for mode, policy in self.controller.policies.items():
+                close = getattr(policy, "close", None)
+                if id(policy) in seen or not callable(close):
+                    continue
+                seen.add(id(policy))
+                await self._stage(f"close policy {mode}", asyncio.to_thread(close), stage_s)
         self.notifier.close()
         gc.unfreeze()
 
