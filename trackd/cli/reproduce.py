@@ -73,9 +73,12 @@ def run(args: argparse.Namespace) -> int:
     print(f"mobility val accuracy {100 * (tr['mobility']['val_accuracy'] or 0):.2f}% "
           f"(target {100 * TARGETS['mobility_accuracy']:.1f}%), manipulation "
           f"{100 * (tr['manipulation']['val_accuracy'] or 0):.2f}% (target {100 * TARGETS['manipulation_accuracy']:.1f}%)")
-    frac = res["transfer"]["fraction"]
-    print("transfer learning: " + (f"{100 * frac:.0f}% of the scratch steps" if frac is not None else "did not reach the target")
-          + f" (target ≤ {100 * TARGETS['transfer_step_fraction']:.0f}%)")
+    def steps(frac: float | None) -> str:
+        return f"{100 * frac:.0f}% of the scratch steps" if frac is not None else "did not reach the target"
+
+    known = (res.get("corrections") or {}).get("transfer_vs_scratch") or {}
+    print(f"transfer learning: new skill {steps(res['transfer']['fraction'])}, new demo of known skills "
+          f"{steps(known.get('fraction'))} (target ≤ {100 * TARGETS['transfer_step_fraction']:.0f}%)")
     print(f"deliveries on {ev['courses']} unseen courses: {100 * ev['success_rate']:.1f}% "
           f"(target {100 * TARGETS['success_rate']:.0f}%); failures: {ev['failures'] or 'none'}")
     return 0
