@@ -53,7 +53,7 @@ STEER_STOP_DEG = 2.0
 
 #: One operator, one reaction time. The stock expert's 0.2–0.4 s draw makes the tick on which a
 #: label changes a coin toss the observations cannot explain (measured: validation accuracy
-#: ~84% with it, ~91% without, same demos otherwise); late reactions stay among the mistakes.
+#: 82% with it, 90% without, same demos otherwise); late reactions stay among the mistakes.
 REACTION_S = 0.3
 
 
