@@ -47,12 +47,13 @@ async def until(condition: Callable[[], bool], ceiling_s: float = 10.0) -> None:
         await asyncio.sleep(0.01)
 
 
-def run_link_against_mcu(tmp_path, scenario, **mcu_kwargs) -> None:
+def run_link_against_mcu(tmp_path, scenario, sink: RecordingSink | None = None, **mcu_kwargs) -> None:
     async def main() -> None:
         world = StationaryWorld(yaw_deg=-30.0, distance_cm=55.0)
         mcu = SimulatedMcu(world, link_path=str(tmp_path / "mcu"), **mcu_kwargs)
         link = SerialLink(SerialOptions(device=mcu.open(), reconnect_initial_s=0.05, reconnect_max_s=0.2))
-        sink = RecordingSink()
+        nonlocal sink
+        sink = sink if sink is not None else RecordingSink()
         tasks = [asyncio.create_task(mcu.serve()), asyncio.create_task(link.run(sink))]
         try:
             await scenario(mcu, link, sink, world)
@@ -203,18 +204,8 @@ def test_a_failing_sink_is_counted_and_does_not_take_the_link_down(tmp_path):
         def on_imu(self, sample) -> None:
             raise RuntimeError("sink bug")
 
-    async def main():
-        mcu = SimulatedMcu(StationaryWorld(), link_path=str(tmp_path / "mcu"))
-        link = SerialLink(SerialOptions(device=mcu.open()))
-        sink = BrokenSink()
-        tasks = [asyncio.create_task(mcu.serve()), asyncio.create_task(link.run(sink))]
-        try:
-            await until(lambda: link.counters()["sink_errors"] >= 3 and len(sink.sonar) >= 3)
-            assert link.state is LinkState.UP and link.counters()["reconnects"] == 0
-        finally:
-            await link.close()
-            for task in tasks:
-                task.cancel()
-            await asyncio.gather(*tasks, return_exceptions=True)
+    async def scenario(mcu, link, sink, world):
+        await until(lambda: link.counters()["sink_errors"] >= 3 and len(sink.sonar) >= 3)
+        assert link.state is LinkState.UP and link.counters()["reconnects"] == 0
 
-    asyncio.run(main())
+    run_link_against_mcu(tmp_path, scenario, sink=BrokenSink())

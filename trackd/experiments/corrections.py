@@ -33,7 +33,7 @@ def run_corrections(s: Any, st: Any, config: Config, start: dict[str, Any], mani
                     val_set: Any, table: Any, host: Any) -> dict[str, Any]:
     """Rounds of corrections from the controller ``start`` (a :func:`~trackd.experiments.pipeline.fit`
     result); returns every round's numbers and, under ``"best"``, the fit result that ships."""
-    from trackd.experiments.pipeline import evaluation, first_step_reaching, fit, learned_config, train_settings, windows_of
+    from trackd.experiments.pipeline import evaluation, fit, learned_config, steps_to_reach, train_settings, windows_of
     from trackd.experiments.record import record_corrections
     from trackd.learn.dataset import read_run
     from trackd.sim.generator import random_course
@@ -83,11 +83,8 @@ def run_corrections(s: Any, st: Any, config: Config, start: dict[str, Any], mani
             scratch = st.run("corrections round 1: the same data from scratch (transfer vs scratch)", lambda: fit(
                 "mobility-c1-scratch", train, val_set, train_settings(s, s.steps_mobility), s.out, table))
             best_scratch = scratch["val_accuracy"] or 0.0
-            target = best_scratch - s.converged_within
-            a = first_step_reaching(scratch["history"], target)
-            b = first_step_reaching(current["history"], target)
-            comparison = {"target_accuracy": target, "best_scratch": best_scratch, "converged_within": s.converged_within,
-                          "steps_scratch": a, "steps_transfer": b, "fraction": (b / a) if a and b else None,
+            comparison = {**steps_to_reach(scratch["history"], current["history"], best_scratch - s.converged_within),
+                          "best_scratch": best_scratch, "converged_within": s.converged_within,
                           "steps_budget": {"scratch": s.steps_mobility, "transfer": s.steps_correction},
                           "scratch_history": scratch["history"], "transfer_history": current["history"]}
         sel = st.run(f"corrections round {r}: score on {s.selection_courses} selection courses", lambda: select(current))

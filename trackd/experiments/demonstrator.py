@@ -142,8 +142,30 @@ class BracedExpert(ScriptedExpert):
         return self._overrun_until is not None
 
 
+class _ModeClock:
+    """What both teleop sources of the reproduction share: polled in lockstep, never run, and
+    counting the ticks since the mission's last mode switch (where the policies restart their
+    windows)."""
+
+    _mode: str = ""
+    _ticks_in_mode: int = 0
+
+    async def run(self) -> None:  # pragma: no cover - lockstep only polls
+        import asyncio
+
+        await asyncio.Event().wait()
+
+    def _clock(self, mode: str) -> bool:
+        """Count this tick; True on the first tick of a new mode."""
+        if mode != self._mode:
+            self._mode, self._ticks_in_mode = mode, 0
+            return True
+        self._ticks_in_mode += 1
+        return False
+
+
 @dataclass
-class DemoTeleop:
+class DemoTeleop(_ModeClock):
     """Teleop source ``expert`` for recording: warm-up idle after mode switches, mistake spans.
 
     ``windows`` maps a mission mode to the m of its policy; ``mission`` is read for the mode.
@@ -154,23 +176,13 @@ class DemoTeleop:
     windows: dict[str, int]
     #: (start, end) times of steering episodes that held an over-steer, from idle to idle.
     mistake_spans: list[tuple[float, float]] = field(default_factory=list)
-    _mode: str = ""
-    _ticks_in_mode: int = 0
     _last_idle_t: float = 0.0
     _episode_start: float | None = None
     _episode_bad: bool = False
 
-    async def run(self) -> None:  # pragma: no cover - lockstep only polls
-        import asyncio
-
-        await asyncio.Event().wait()
-
     def poll(self, now: float) -> TeleopCommand:
         mode = getattr(self.mission, "mode", "mobility")
-        if mode != self._mode:
-            self._mode, self._ticks_in_mode = mode, 0
-        else:
-            self._ticks_in_mode += 1
+        self._clock(mode)
         wanted = self.expert.act(now)
         action = IDLE_ID if self._ticks_in_mode < self.windows.get(mode, 1) - 1 else wanted
         self._track(now, action)
@@ -194,7 +206,7 @@ class DemoTeleop:
 
 
 @dataclass
-class CorrectingTeleop:
+class CorrectingTeleop(_ModeClock):
     """Teleop source for correction runs: the operator watches a learned controller drive and
     takes the sticks when it goes wrong (the dead-man held: the arbiter applies the operator's
     action, the policy's proposal is still logged).
@@ -219,20 +231,11 @@ class CorrectingTeleop:
     corrected_ticks: int = 0
     _engaged: bool = False
     _agree: int = 0
-    _mode: str = ""
-    _ticks_in_mode: int = 0
-
-    async def run(self) -> None:  # pragma: no cover - lockstep only polls
-        import asyncio
-
-        await asyncio.Event().wait()
 
     def poll(self, now: float) -> TeleopCommand | None:
         mode = getattr(self.controller.mission, "mode", "mobility")
-        if mode != self._mode:
-            self._mode, self._ticks_in_mode, self._engaged = mode, 0, False
-        else:
-            self._ticks_in_mode += 1
+        if self._clock(mode):
+            self._engaged = False
         action = self.expert.act(now)
         last = self.controller.last_tick
         # ``last`` is the previous tick: the policy's own choice from the m-th tick of the mode on.

@@ -174,6 +174,12 @@ def first_step_reaching(history: list[dict[str, Any]], target: float) -> int | N
     return None
 
 
+def steps_to_reach(scratch: list[dict[str, Any]], transfer: list[dict[str, Any]], accuracy: float) -> dict[str, Any]:
+    """The first validated step of each training history at ``accuracy`` or better, and their ratio."""
+    a, b = first_step_reaching(scratch, accuracy), first_step_reaching(transfer, accuracy)
+    return {"target_accuracy": accuracy, "steps_scratch": a, "steps_transfer": b, "fraction": (b / a) if a and b else None}
+
+
 def learned_config(config: Config, policies: dict[str, Path]) -> Config:
     """``config`` with the lstm policy of each mode loaded from ``policies``."""
     return replace(config, policies={mode: PolicySlot("lstm", {"model": str(path.resolve()), "mode": mode})
@@ -251,13 +257,9 @@ def run_pipeline(s: PipelineSettings, say: Callable[[str], None] = print) -> dic
     transfer = st.run("new skill by transfer learning (LSTM layers restored, head re-initialised)", lambda: fit(
         "mobility-transfer", new_train, new_val, train_settings(s, s.steps_mobility, target_accuracy=target), out, table,
         init=base["weights"]))
-
-    def steps_to(acc: float) -> dict[str, Any]:
-        a, b = first_step_reaching(scratch["history"], acc), first_step_reaching(transfer["history"], acc)
-        return {"target_accuracy": acc, "steps_scratch": a, "steps_transfer": b, "fraction": (b / a) if a and b else None}
-
-    res["transfer"] = {**steps_to(target), "best_scratch": best_scratch, "converged_within": s.converged_within,
-                       "strict": steps_to(best_scratch),
+    histories = (scratch["history"], transfer["history"])
+    res["transfer"] = {**steps_to_reach(*histories, target), "best_scratch": best_scratch,
+                       "converged_within": s.converged_within, "strict": steps_to_reach(*histories, best_scratch),
                        "scratch_history": scratch["history"], "transfer_history": transfer["history"]}
     from trackd.experiments.corrections import run_corrections
 

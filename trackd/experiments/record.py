@@ -43,31 +43,40 @@ def _runner(world: Any, controller: Any, config: Config, trace: bool = False) ->
                           tick_hz=config.tick.rate_hz, trace=trace)
 
 
+def _logged_run(course: Course, seed: int, config: Config, path: Path, expert: dict[str, Any], host: Any,
+                make_teleop: Any) -> tuple[RunResult, Any]:
+    """A lockstep run of ``config`` on ``course`` written to ``path``, the teleop source built by
+    ``make_teleop(world, controller)``; its policies are closed afterwards."""
+    from trackd.log.header import make_header
+    from trackd.log.writer import LogWriter
+    from trackd.sim import build_world
+    from trackd.sim.session import build_controller
+
+    world = build_world(course, seed, primitives=host.primitives())
+    header = make_header(config, course=course.to_dict(), seed=seed, recorder="trackd reproduce", expert=expert)
+    with LogWriter(path, header) as writer:
+        controller = build_controller(world, config, emit=writer.write, host=host)
+        teleop = controller.teleop = make_teleop(world, controller)
+        try:
+            result = _runner(world, controller, config).run()
+        finally:
+            _close(controller)
+    return result, teleop
+
+
 def record_demo(kind: str, course: Course, seed: int, config: Config, windows: Mapping[str, int], out: Path, *,
                 mistakes: float, host: Any, stock: bool = False) -> Demo:
     """One demonstration of ``course`` by the demonstrator (``stock``: the simulator's own scripted
     expert, for the ablation that shows why the demonstrator differs), written to
     ``out``/demo-KIND-sSEED.tdlog."""
     from trackd.sim.expert import ExpertOptions, ScriptedExpert
+    from trackd.sim.session import sim_config
 
-    from trackd.log.header import make_header
-    from trackd.log.writer import LogWriter
-    from trackd.sim import build_world
-    from trackd.sim.session import build_controller, sim_config
-
-    run_config = sim_config(config, policy="idle")
-    world = build_world(course, seed, primitives=host.primitives())
     path = out / f"demo-{kind}-s{seed}.tdlog"
     expert_options = ExpertOptions(seed=seed, mistakes=mistakes) if stock else demonstrator_options(seed, mistakes)
-    header = make_header(run_config, course=course.to_dict(), seed=seed, recorder="trackd reproduce",
-                         expert={"seed": seed, "mistakes": mistakes, "demonstrator": "stock" if stock else "braced",
-                                 "windows": dict(windows)})
-    with LogWriter(path, header) as writer:
-        controller = build_controller(world, run_config, emit=writer.write, host=host)
-        expert = (ScriptedExpert if stock else BracedExpert)(world, expert_options)
-        teleop = DemoTeleop(expert, controller.mission, dict(windows))
-        controller.teleop = teleop
-        result = _runner(world, controller, run_config).run()
+    expert = {"seed": seed, "mistakes": mistakes, "demonstrator": "stock" if stock else "braced", "windows": dict(windows)}
+    result, teleop = _logged_run(course, seed, sim_config(config, policy="idle"), path, expert, host, lambda world, c: DemoTeleop(
+        (ScriptedExpert if stock else BracedExpert)(world, expert_options), c.mission, dict(windows)))
     return Demo(kind, seed, path, result, mistakes, list(teleop.mistake_spans))
 
 
@@ -79,25 +88,12 @@ def record_corrections(course: Course, seed: int, config: Config, windows: Mappi
     from dataclasses import replace
 
     from trackd.config import TeleopSection
-    from trackd.log.header import make_header
-    from trackd.log.writer import LogWriter
-    from trackd.sim import build_world
-    from trackd.sim.session import build_controller
 
-    config = replace(config, teleop=TeleopSection(""))
-    world = build_world(course, seed, primitives=host.primitives())
     path = out / f"corrections-s{seed}.tdlog"
-    header = make_header(config, course=course.to_dict(), seed=seed, recorder="trackd reproduce",
-                         expert={"seed": seed, "mistakes": 0.0, "demonstrator": "braced", "corrections": True,
-                                 "windows": dict(windows)})
-    with LogWriter(path, header) as writer:
-        controller = build_controller(world, config, emit=writer.write, host=host)
-        teleop = CorrectingTeleop(BracedExpert(world, demonstrator_options(seed, 0.0)), controller, dict(windows))
-        controller.teleop = teleop
-        try:
-            result = _runner(world, controller, config).run()
-        finally:
-            _close(controller)
+    expert = {"seed": seed, "mistakes": 0.0, "demonstrator": "braced", "corrections": True, "windows": dict(windows)}
+    result, teleop = _logged_run(course, seed, replace(config, teleop=TeleopSection("")), path, expert, host,
+                                 lambda world, c: CorrectingTeleop(BracedExpert(world, demonstrator_options(seed, 0.0)),
+                                                                   c, dict(windows)))
     return Demo("corrections", seed, path, result, 0.0), teleop
 
 

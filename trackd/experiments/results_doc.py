@@ -29,10 +29,17 @@ def _by(value: float | None, target: float, higher: bool = True, unit: str = "pp
     return f" ({'short' if higher else 'over'} by {100 * gap:.1f} pp)"
 
 
+def _transfer_row(label: str, paper: str, frac: float | None, target: float) -> list[str]:
+    return [label, paper, "≤ " + _pct(target, 0),
+            "not reached" if frac is None else _pct(frac, 0) + _by(frac, target, higher=False),
+            "**missed**" if frac is None else _met(frac <= target)]
+
+
 def summary_rows(res: dict[str, Any]) -> list[list[str]]:
     p, t, tr, ev = res["paper"], res["targets"], res["training"], res["evaluation"]
     mob, man = tr["mobility"], tr["manipulation"]
     frac = res["transfer"]["fraction"]
+    paper_tl = f"≤ {_pct(1 - p['transfer_saving'], 0)} (saves ≥ 60%)"
     minutes = res["total_s"] / 60
     rows = [
         ["mobility controller, validation accuracy", _pct(p["mobility_accuracy"], 2) + " (training)",
@@ -43,18 +50,14 @@ def summary_rows(res: dict[str, Any]) -> list[list[str]]:
          "≥ " + _pct(t["manipulation_accuracy"]), _pct(man["val_accuracy"], 2) + _by(man["val_accuracy"], t["manipulation_accuracy"]),
          _met(None if man["val_accuracy"] is None else man["val_accuracy"] >= t["manipulation_accuracy"])],
         ["manipulation controller, training accuracy", _pct(p["manipulation_accuracy"], 2), "", _pct(man["train_accuracy"], 2), ""],
-        [f"transfer learning of a new skill (slip): steps to converge (within {100 * res['transfer'].get('converged_within', 0):g} pp of "
-         "scratch's best validation accuracy), share of scratch's", f"≤ {_pct(1 - p['transfer_saving'], 0)} (saves ≥ 60%)",
-         "≤ " + _pct(t["transfer_step_fraction"], 0), "not reached" if frac is None else _pct(frac, 0) + _by(frac, t["transfer_step_fraction"], higher=False),
-         _met(None if frac is None else frac <= t["transfer_step_fraction"]) if frac is not None else "**missed**"],
+        _transfer_row(f"transfer learning of a new skill (slip): steps to converge (within "
+                      f"{100 * res['transfer'].get('converged_within', 0):g} pp of scratch's best validation accuracy), "
+                      "share of scratch's", paper_tl, frac, t["transfer_step_fraction"]),
     ]
     tc = (res.get("corrections") or {}).get("transfer_vs_scratch")
     if tc:
-        f2 = tc["fraction"]
-        rows.append([f"transfer learning on a new demo of known skills (the operator's first corrections): steps to "
-                     f"converge, share of scratch's", "≤ 40% (saves ≥ 60%)", "≤ " + _pct(t["transfer_step_fraction"], 0),
-                     "not reached" if f2 is None else _pct(f2, 0) + _by(f2, t["transfer_step_fraction"], higher=False),
-                     _met(None if f2 is None else f2 <= t["transfer_step_fraction"]) if f2 is not None else "**missed**"])
+        rows.append(_transfer_row("transfer learning on a new demo of known skills (the operator's first corrections): "
+                                  "steps to converge, share of scratch's", paper_tl, tc["fraction"], t["transfer_step_fraction"]))
     rows += [
         [f"deliveries on {ev['courses']} unseen random courses (difficulty {res['settings']['difficulty']:g})", "not measured (real arena)",
          "≥ " + _pct(t["success_rate"], 0), _pct(ev["success_rate"]) + _by(ev["success_rate"], t["success_rate"]),
