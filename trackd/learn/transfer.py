@@ -3,12 +3,20 @@
 ``compare_transfer`` trains the same data twice with the same seed and settings — once from the
 source policy's LSTM layers, once from scratch — and reports the steps each needed to reach a
 target validation accuracy (the paper: transfer saves at least 60 % of the training time).
+
+Validation accuracy of one training swings by a few points from one evaluation to the next, so the
+step at which one run first reaches a level is mostly luck. :func:`seeded_curves` trains once per
+seed (each for all its steps), :func:`converged_steps` compares the seeds' mean curves: the first
+step at which each mean comes within ``within`` of the best mean scratch reached.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from typing import Any
+
+import numpy as np
 
 from trackd.learn.dataset import WindowSet
 from trackd.learn.train import TrainResult, TrainSettings, train
@@ -27,3 +35,60 @@ def compare_transfer(train_set: WindowSet, val_set: WindowSet, settings: TrainSe
     if steps["transfer"] is not None and steps["scratch"]:
         saving = 1.0 - steps["transfer"] / steps["scratch"]
     return {**results, "steps": steps, "saving": saving, "target_accuracy": target_accuracy}
+
+
+Curve = list[dict[str, Any]]
+
+
+def validation_curve(history: Sequence[dict[str, Any]]) -> Curve:
+    """The validated steps of a training history: [{"step", "val_accuracy"}, …]."""
+    return [{"step": int(h["step"]), "val_accuracy": float(h["val_accuracy"])} for h in history
+            if h.get("val_accuracy") is not None]
+
+
+def mean_curve(curves: Sequence[Curve]) -> Curve:
+    """The mean validation accuracy of ``curves`` at every step they were all validated at."""
+    if not curves:
+        return []
+    common = set.intersection(*({h["step"] for h in c} for c in curves))
+    by_step = [{h["step"]: h["val_accuracy"] for h in c} for c in curves]
+    return [{"step": step, "val_accuracy": float(np.mean([c[step] for c in by_step]))} for step in sorted(common)]
+
+
+def first_step_reaching(curve: Sequence[dict[str, Any]], accuracy: float) -> int | None:
+    for h in curve:
+        if h.get("val_accuracy") is not None and h["val_accuracy"] >= accuracy - 1e-12:
+            return int(h["step"])
+    return None
+
+
+def steps_to_reach(scratch: Sequence[dict[str, Any]], transfer: Sequence[dict[str, Any]], accuracy: float) -> dict[str, Any]:
+    """The first validated step of each curve at ``accuracy`` or better, and their ratio."""
+    a, b = first_step_reaching(scratch, accuracy), first_step_reaching(transfer, accuracy)
+    return {"target_accuracy": accuracy, "steps_scratch": a, "steps_transfer": b, "fraction": (b / a) if a and b else None}
+
+
+def seeded_curves(train_set: WindowSet, val_set: WindowSet, settings: TrainSettings, seeds: Sequence[int],
+                  init_weights: Any = None) -> list[Curve]:
+    """One training per seed, each for all of ``settings.steps`` (no early stopping), from
+    ``init_weights``' LSTM layers if given: their validation curves."""
+    curves = []
+    for seed in seeds:
+        run = dataclasses.replace(settings, seed=seed, patience=settings.steps + 1, target_accuracy=None,
+                                  stop_at_target=False, checkpoint=None)
+        curves.append(validation_curve(train(train_set, val_set, run, init_from=init_weights).history))
+    return curves
+
+
+def converged_steps(scratch: Sequence[Curve], transfer: Sequence[Curve], within: float) -> dict[str, Any]:
+    """Steps until the mean curve of each comes within ``within`` of the best mean scratch reached;
+    also each seed's own ratio (seed i's transfer against seed i's scratch), to show the spread."""
+    a, b = mean_curve(scratch), mean_curve(transfer)
+    best = max((h["val_accuracy"] for h in a), default=0.0)
+    per_seed = []
+    for sc, tl in zip(scratch, transfer):
+        own = max((h["val_accuracy"] for h in sc), default=0.0)
+        per_seed.append(steps_to_reach(sc, tl, own - within)["fraction"])
+    return {**steps_to_reach(a, b, best - within), "best_scratch": best, "converged_within": within,
+            "strict": steps_to_reach(a, b, best), "seeds": len(scratch), "per_seed": per_seed,
+            "scratch_history": a, "transfer_history": b}
