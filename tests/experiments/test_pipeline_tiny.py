@@ -20,6 +20,7 @@ def tiny(tmp_path: Path, **extra) -> PipelineSettings:
     return PipelineSettings(out=tmp_path / "run", hidden=4, manipulation_hidden=4, steps_mobility=6, steps_manipulation=4, val_every=3,
                             eval_courses=2, ablation_courses=1, train_seeds=(1,), demo_tries=1, ship=tmp_path / "ship",
                             door_demos=1, correction_rounds=1, correction_courses=1, steps_correction=4, selection_courses=1,
+                            steps_held_out=6, transfer_seeds=2,
                             docs=tmp_path / "docs", **extra)
 
 
@@ -47,7 +48,22 @@ def test_tiny_pipeline_runs_every_stage_and_writes_the_results_page(tmp_path):
     assert co["rounds"][1]["ticks"] > 0
     assert co["transfer_vs_scratch"]["steps_budget"] == {"scratch": 6, "transfer": 4}
     assert not seeds & (set(co["seeds"]) | set(co["selection_seeds"]))
+    # Each short skill demo was held out of a base controller of its own, then learned by transfer,
+    # against the controller trained from scratch on the same combined windows.
+    # Every comparison averaged two seeds' curves, each trained for its whole budget.
+    assert saved["transfer"]["seeds"] == 2 and len(saved["transfer"]["per_seed"]) == 2
+    assert [h["step"] for h in saved["transfer"]["scratch_history"]][-1] == 6
+    held = saved["transfer_by_skill"]
+    assert set(held["skills"]) == {"topples", "pushes", "one-track"}
+    for skill, result in held["skills"].items():
+        assert [h["step"] for h in result["transfer_history"]] == [3, 6]
+        assert (tmp_path / "run" / "edited" / f"without-{skill}-1.tdlog").exists()
+        merged = next(op for op in result["edits"][f"without-{skill}-1.tdlog"] if op.startswith("merged"))
+        assert f"demo-{skill}-" not in merged and "demo-mobility-" in merged
+        if result["steps_scratch"] and result["steps_transfer"]:
+            assert result["fraction"] == result["steps_transfer"] / result["steps_scratch"]
     page = (tmp_path / "docs" / "results.md").read_text()
+    assert "held out" in page
     for figure in res["figures"].values():
         assert (tmp_path / "docs" / "results" / figure).stat().st_size > 0
         assert f"results/{figure}" in page

@@ -49,6 +49,7 @@ def settings_from(args: argparse.Namespace) -> object:
         s.hidden, s.manipulation_hidden, s.steps_mobility, s.steps_manipulation = 8, 8, 20, 10
         s.val_every, s.eval_courses, s.ablation_courses, s.train_seeds, s.demo_tries = 10, 3, 2, (1,), 1
         s.door_demos, s.correction_rounds, s.correction_courses, s.steps_correction, s.selection_courses = 1, 1, 1, 10, 1
+        s.steps_held_out, s.transfer_seeds = 20, 2
     for name, value in (("hidden", args.hidden), ("steps_mobility", args.steps), ("eval_courses", args.courses),
                         ("ablation_courses", args.ablation_courses), ("eval_seed", args.eval_seed)):
         if value is not None:
@@ -77,7 +78,9 @@ def run(args: argparse.Namespace) -> int:
         return f"{100 * frac:.0f}% of the scratch steps" if frac is not None else "did not reach the target"
 
     known = (res.get("corrections") or {}).get("transfer_vs_scratch") or {}
-    print(f"transfer learning: new skill {steps(res['transfer']['fraction'])}, new demo of known skills "
+    held = res.get("transfer_by_skill") or {}
+    print(f"transfer learning: new skill (slip) {steps(res['transfer']['fraction'])}, each short skill demo held out "
+          f"(worst) {steps(held.get('worst_fraction'))}, new demo of known skills "
           f"{steps(known.get('fraction'))} (target ≤ {100 * TARGETS['transfer_step_fraction']:.0f}%)")
     print(f"deliveries on {ev['courses']} unseen courses: {100 * ev['success_rate']:.1f}% "
           f"(target {100 * TARGETS['success_rate']:.0f}%); failures: {ev['failures'] or 'none'}")

@@ -5,7 +5,10 @@
 2. Two controllers + the state machine vs one controller whose window (``single_window``) is
    long enough for the 5 s delivery, under the ``mobility-only`` mission; its demos are recorded
    under that mission, so they hold no mode switches.
-3. Transfer learning vs from scratch: in the pipeline itself (steps to the same validation accuracy).
+3. Transfer learning vs from scratch, steps to the same validation accuracy: in the pipeline itself
+   for the new skill (slip), and by :func:`held_out_transfer` for each of the paper's three short
+   skill demos, held out of a base controller and then learned by transfer (the paper's setting:
+   a controller trained on the original demos, transferred to an edited demo with a new skill).
 
 Also evaluated on the same courses: the mobility controller before it learned the new skill (slip),
 and one trained on the same demos driven by the simulator's stock scripted expert (which uses
@@ -90,4 +93,37 @@ def run_ablations(s: Any, st: Any, config: Config, main_config: Config, two: Any
     before = learned_config(config, {"mobility": Path(base["policy"]), "manipulation": manipulation})
     out["before_new_skill"] = st.run(f"ablation: mobility controller before the new skill on {n} courses", lambda: evaluation(
         before, n, seed, d, host))
+    return out
+
+
+def held_out_transfer(s: Any, st: Any, two: Any, train_set: Any, val_set: Any, doors: list[Any], table: Any) -> dict[str, Any]:
+    """For each short skill demo: a base controller trained on the combined demos without it, then
+    transfer learning on the combined demos with it (``train_set`` / ``val_set``), against training
+    on them from scratch; both once per comparison seed, for ``steps_held_out`` steps."""
+    from trackd.experiments import demos as demo_stage
+    from trackd.experiments.courses import SKILLS
+    from trackd.experiments.pipeline import comparison_seeds, fit, train_settings, windows_of
+    from trackd.learn.dataset import read_run
+    from trackd.learn.transfer import converged_steps, seeded_curves
+
+    m, seeds = s.windows["mobility"], comparison_seeds(s)
+    compare = train_settings(s, s.steps_held_out)
+    scratch = st.run(f"transfer, skills held out: the combined demo from scratch, {len(seeds)} seeds", lambda: seeded_curves(
+        train_set, val_set, compare, seeds))
+    out: dict[str, Any] = {"skills": {}}
+    for skill in SKILLS:
+        others = tuple(k for k in SKILLS if k != skill)
+        merged = st.run(f"transfer, {skill} held out: trim and merge the combined demo without it", lambda: demo_stage.merge_each(
+            two, lambda g: demo_stage.mobility_order(g, others), table, s.out / "edited", f"without-{skill}"))
+        val_without = [read_run(d.path) for d in two.of(("mobility", *others), "val")]
+        base = st.run(f"transfer, {skill} held out: train the base controller", lambda: fit(
+            f"mobility-without-{skill}", windows_of([e.run for e in merged] + doors, "mobility", m, table),
+            windows_of(val_without, "mobility", m, table), train_settings(s, s.steps_mobility), s.out, table))
+        transfer = st.run(f"transfer, {skill} held out: learn it by transfer learning, {len(seeds)} seeds",
+                          lambda: seeded_curves(train_set, val_set, compare, seeds, base["weights"]))
+        out["skills"][skill] = {**converged_steps(scratch, transfer, s.converged_within),
+                                "base_val_accuracy": base["val_accuracy"],
+                                "edits": {e.path.name: e.operations for e in merged}}
+    fractions = [v["fraction"] for v in out["skills"].values()]
+    out["worst_fraction"] = None if any(f is None for f in fractions) else max(fractions)
     return out

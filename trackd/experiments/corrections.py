@@ -33,7 +33,8 @@ def run_corrections(s: Any, st: Any, config: Config, start: dict[str, Any], mani
                     val_set: Any, table: Any, host: Any) -> dict[str, Any]:
     """Rounds of corrections from the controller ``start`` (a :func:`~trackd.experiments.pipeline.fit`
     result); returns every round's numbers and, under ``"best"``, the fit result that ships."""
-    from trackd.experiments.pipeline import evaluation, fit, learned_config, steps_to_reach, train_settings, windows_of
+    from trackd.experiments.pipeline import comparison_seeds, evaluation, fit, learned_config, train_settings, windows_of
+    from trackd.learn.transfer import converged_steps, seeded_curves
     from trackd.experiments.record import record_corrections
     from trackd.learn.dataset import read_run
     from trackd.sim.generator import random_course
@@ -75,18 +76,20 @@ def run_corrections(s: Any, st: Any, config: Config, start: dict[str, Any], mani
         info = st.run(f"corrections round {r}: the operator corrects the controller on {s.correction_courses} courses",
                       correct)
         train = windows_of(runs, "mobility", m, table)
+        previous = current
         current = st.run(f"corrections round {r}: transfer learning on demos + corrections", lambda: fit(
             f"mobility-c{r}", train, val_set, train_settings(s, s.steps_correction), s.out, table, init=current["weights"]))
         if r == 1:
             # The paper's other use of transfer learning: a new, better demo of skills the controller
             # has. The same windows from scratch, for steps to the same validation accuracy.
-            scratch = st.run("corrections round 1: the same data from scratch (transfer vs scratch)", lambda: fit(
-                "mobility-c1-scratch", train, val_set, train_settings(s, s.steps_mobility), s.out, table))
-            best_scratch = scratch["val_accuracy"] or 0.0
-            comparison = {**steps_to_reach(scratch["history"], current["history"], best_scratch - s.converged_within),
-                          "best_scratch": best_scratch, "converged_within": s.converged_within,
-                          "steps_budget": {"scratch": s.steps_mobility, "transfer": s.steps_correction},
-                          "scratch_history": scratch["history"], "transfer_history": current["history"]}
+            # Both once per comparison seed, each for its whole budget.
+            seeds = comparison_seeds(s)
+            scratch = st.run(f"corrections round 1: the same data from scratch, {len(seeds)} seeds", lambda: seeded_curves(
+                train, val_set, train_settings(s, s.steps_mobility), seeds))
+            transfer = st.run(f"corrections round 1: transfer learning, {len(seeds)} seeds", lambda: seeded_curves(
+                train, val_set, train_settings(s, s.steps_correction), seeds, previous["weights"]))
+            comparison = {**converged_steps(scratch, transfer, s.converged_within),
+                          "steps_budget": {"scratch": s.steps_mobility, "transfer": s.steps_correction}}
         sel = st.run(f"corrections round {r}: score on {s.selection_courses} selection courses", lambda: select(current))
         st.say(f"         round {r}: {info['takeovers']} takeovers, validation accuracy "
                f"{100 * (current['val_accuracy'] or 0):.2f}%, {100 * sel['success_rate']:.0f}% delivered on the selection courses")

@@ -32,7 +32,8 @@ def draw_all(folder: Path, res: dict[str, Any], combined: Any, two: Any, config:
     res["test_course"] = policy_vs_expert(folder / "test-course.png", config, shipped, table, host, test_seed,
                                           difficulty, windows)
     files["test_course"] = "test-course.png"
-    transfer_curves(folder / "transfer.png", res["transfer"])
+    curves = [("slip", res["transfer"])] + list((res.get("transfer_by_skill") or {}).get("skills", {}).items())
+    transfer_curves(folder / "transfer.png", curves)
     files["transfer"] = "transfer.png"
     return files
 
@@ -113,23 +114,26 @@ def _draw_policy_vs_expert(path: Path, t: np.ndarray, obs: np.ndarray, expert: n
     plt.close(fig)
 
 
-def transfer_curves(path: Path, transfer: dict[str, Any]) -> None:
+def transfer_curves(path: Path, comparisons: list[tuple[str, dict[str, Any]]]) -> None:
+    """One panel per comparison: the mean validation curves of scratch and transfer learning."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for label, key in (("from scratch", "scratch_history"), ("transfer learning", "transfer_history")):
-        val = [(h["step"], 100 * h["val_accuracy"]) for h in transfer[key] if h.get("val_accuracy") is not None]
-        if val:
-            ax.plot([v[0] for v in val], [v[1] for v in val], marker=".", label=label)
-    target = transfer.get("target_accuracy")
-    if target:
-        ax.axhline(100 * target, color="grey", ls="--", lw=0.8, label=f"scratch's best {100 * target:.1f}%")
-    ax.set(xlabel="training step", ylabel="validation accuracy [%]", title="new skill: transfer learning vs from scratch")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    fig, axes = plt.subplots(1, len(comparisons), figsize=(3.6 * len(comparisons), 3.6), sharey=True, squeeze=False)
+    for ax, (name, c) in zip(axes[0], comparisons):
+        for label, key in (("from scratch", "scratch_history"), ("transfer learning", "transfer_history")):
+            val = [(h["step"], 100 * h["val_accuracy"]) for h in c[key] if h.get("val_accuracy") is not None]
+            if val:
+                ax.plot([v[0] for v in val], [v[1] for v in val], marker=".", label=label)
+        target = c.get("target_accuracy")
+        if target:
+            ax.axhline(100 * target, color="grey", ls="--", lw=0.8, label="converged")
+        ax.set(xlabel="training step", title=f"{name} ({c.get('seeds', 1)} seeds)")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("mean validation accuracy [%]")
+    axes[0][0].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -50,6 +50,11 @@ class PipelineSettings:
     #: of the best scratch training reached (validation accuracy swings ±3 pp between evaluations,
     #: so the first crossing of scratch's very best is a matter of luck; both are reported).
     converged_within: float = 0.01
+    #: Each transfer-vs-scratch comparison trains both this many times (seeds seed, seed + 1, …) and
+    #: compares the mean curves: one run's first crossing is mostly luck.
+    transfer_seeds: int = 3
+    #: Steps of each training when a short skill demo is held out (scratch levels off by ~1000).
+    steps_held_out: int = 2000
     windows: dict[str, int] = field(default_factory=lambda: {"mobility": 25, "manipulation": 55})
     #: The single controller's window: long enough to hold the whole 5 s delivery.
     single_window: int = 55
@@ -167,17 +172,8 @@ def paper_size_step_s(window: int, steps: int = 3) -> float:
     return statistics.median(times[1:])
 
 
-def first_step_reaching(history: list[dict[str, Any]], target: float) -> int | None:
-    for h in history:
-        if h.get("val_accuracy") is not None and h["val_accuracy"] >= target - 1e-12:
-            return int(h["step"])
-    return None
-
-
-def steps_to_reach(scratch: list[dict[str, Any]], transfer: list[dict[str, Any]], accuracy: float) -> dict[str, Any]:
-    """The first validated step of each training history at ``accuracy`` or better, and their ratio."""
-    a, b = first_step_reaching(scratch, accuracy), first_step_reaching(transfer, accuracy)
-    return {"target_accuracy": accuracy, "steps_scratch": a, "steps_transfer": b, "fraction": (b / a) if a and b else None}
+def comparison_seeds(s: PipelineSettings) -> list[int]:
+    return list(range(s.seed, s.seed + s.transfer_seeds))
 
 
 def learned_config(config: Config, policies: dict[str, Path]) -> Config:
@@ -250,17 +246,18 @@ def run_pipeline(s: PipelineSettings, say: Callable[[str], None] = print) -> dic
     manip = st.run("train the manipulation controller", lambda: fit(
         "manipulation", man_train, man_val, train_settings(s, s.steps_manipulation, s.manipulation_hidden), out, table,
         mode="manipulation"))
-    scratch = st.run("new skill from scratch (combined + slip)", lambda: fit(
-        "mobility-scratch", new_train, new_val, train_settings(s, s.steps_mobility), out, table))
-    best_scratch = scratch["val_accuracy"] or 0.0
-    target = best_scratch - s.converged_within
-    transfer = st.run("new skill by transfer learning (LSTM layers restored, head re-initialised)", lambda: fit(
-        "mobility-transfer", new_train, new_val, train_settings(s, s.steps_mobility, target_accuracy=target), out, table,
-        init=base["weights"]))
-    histories = (scratch["history"], transfer["history"])
-    res["transfer"] = {**steps_to_reach(*histories, target), "best_scratch": best_scratch,
-                       "converged_within": s.converged_within, "strict": steps_to_reach(*histories, best_scratch),
-                       "scratch_history": scratch["history"], "transfer_history": transfer["history"]}
+    from trackd.learn.transfer import converged_steps, seeded_curves
+
+    seeds = comparison_seeds(s)
+    compare = train_settings(s, s.steps_mobility)
+    scratch_curves = st.run(f"new skill from scratch (combined + slip), {len(seeds)} seeds", lambda: seeded_curves(
+        new_train, new_val, compare, seeds))
+    transfer_curves = st.run(f"new skill by transfer learning (LSTM layers restored, head re-initialised), {len(seeds)} seeds",
+                             lambda: seeded_curves(new_train, new_val, compare, seeds, base["weights"]))
+    res["transfer"] = converged_steps(scratch_curves, transfer_curves, s.converged_within)
+    transfer = st.run("new skill by transfer learning: the controller the corrections start from", lambda: fit(
+        "mobility-transfer", new_train, new_val, train_settings(s, s.steps_mobility), out, table, init=base["weights"]))
+    res["transfer_by_skill"] = ablations.held_out_transfer(s, st, two, mob_train, mob_val, doors, table)
     from trackd.experiments.corrections import run_corrections
 
     corr = run_corrections(s, st, config, transfer, Path(manip["policy"]), [e.run for e in with_new] + doors, new_val,
@@ -268,8 +265,8 @@ def run_pipeline(s: PipelineSettings, say: Callable[[str], None] = print) -> dic
     final = corr["best"]
     res["corrections"] = {k: v for k, v in corr.items() if k != "best"}
     res["training"] = {k: {kk: vv for kk, vv in v.items() if kk not in ("history", "weights")}
-                       for k, v in (("mobility-base", base), ("manipulation", manip), ("mobility-scratch", scratch),
-                                    ("mobility-transfer", transfer), ("mobility", final))}
+                       for k, v in (("mobility-base", base), ("manipulation", manip), ("mobility-transfer", transfer),
+                                    ("mobility", final))}
 
     shipped = {"mobility": Path(final["policy"]), "manipulation": Path(manip["policy"])}
     main_config = learned_config(config, shipped)

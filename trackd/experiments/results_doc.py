@@ -51,9 +51,16 @@ def summary_rows(res: dict[str, Any]) -> list[list[str]]:
          _met(None if man["val_accuracy"] is None else man["val_accuracy"] >= t["manipulation_accuracy"])],
         ["manipulation controller, training accuracy", _pct(p["manipulation_accuracy"], 2), "", _pct(man["train_accuracy"], 2), ""],
         _transfer_row(f"transfer learning of a new skill (slip): steps to converge (within "
-                      f"{100 * res['transfer'].get('converged_within', 0):g} pp of scratch's best validation accuracy), "
-                      "share of scratch's", paper_tl, frac, t["transfer_step_fraction"]),
+                      f"{100 * res['transfer'].get('converged_within', 0):g} pp of scratch's best validation accuracy; "
+                      f"mean curves of {res['transfer'].get('seeds', 1)} seeds), share of scratch's", paper_tl, frac,
+                      t["transfer_step_fraction"]),
     ]
+    hb = res.get("transfer_by_skill")
+    if hb:
+        rows.append(_transfer_row("transfer learning of a new skill, each of the paper's three short demos held out of the "
+                                  "base controller in turn: steps to converge, share of scratch's (the worst of "
+                                  + ", ".join(f"{k} {_pct(v['fraction'], 0)}" for k, v in hb["skills"].items()) + ")",
+                                  paper_tl, hb["worst_fraction"], t["transfer_step_fraction"]))
     tc = (res.get("corrections") or {}).get("transfer_vs_scratch")
     if tc:
         rows.append(_transfer_row("transfer learning on a new demo of known skills (the operator's first corrections): "
@@ -171,16 +178,40 @@ def render(res: dict[str, Any]) -> str:
     def _steps(n: Any) -> str:
         return "never" if n is None else f"step {n}"
 
+    n = tl.get("seeds", 1)
+
+    def _spread(c: dict[str, Any]) -> str:
+        return ", ".join("not reached" if f is None else _pct(f, 0) for f in c.get("per_seed", []))
+
     lines += ["## Transfer learning", "",
-              f"New skill: slippery patches (`slip` demo), merged with the combined demo. From scratch, validation accuracy "
-              f"peaked at {_pct(best, 2)}. Transfer learning (LSTM layers restored from the mobility controller, fully "
-              f"connected layer re-initialised, as the paper) against scratch, same data, seed and settings:", ""]
-    lines += _table(["reached", "scratch", "transfer", "transfer / scratch"], [
-        [f"{_pct(tl['target_accuracy'], 2)} (converged: within {100 * tl.get('converged_within', 0):g} pp of the best)",
-         _steps(tl["steps_scratch"]), _steps(tl["steps_transfer"]), _pct(tl["fraction"], 0)],
+              f"Validation accuracy swings by a few points from one evaluation to the next, so one training's first "
+              f"crossing of a level says more about luck than about speed. Each comparison below trains scratch and "
+              f"transfer learning {n} times (seeds {s['seed']}–{s['seed'] + n - 1}; LSTM layers restored from the source "
+              f"controller, fully connected layer re-initialised, as the paper; same data and settings, every step of "
+              f"the budget) and compares the mean curves: converged is within "
+              f"{100 * tl.get('converged_within', 0):g} pp of the best mean scratch reached. The last column is each "
+              "seed's own ratio, to show how much one run alone could mislead.", "",
+              f"New skill: slippery patches (`slip` demo), merged with the combined demo. From scratch, the mean "
+              f"validation accuracy peaked at {_pct(best, 2)}:", ""]
+    lines += _table(["reached", "scratch", "transfer", "transfer / scratch", "one seed alone"], [
+        [f"{_pct(tl['target_accuracy'], 2)} (converged)", _steps(tl["steps_scratch"]), _steps(tl["steps_transfer"]),
+         _pct(tl["fraction"], 0), _spread(tl)],
         [f"{_pct(best, 2)} (scratch's very best)", _steps(strict["steps_scratch"]), _steps(strict["steps_transfer"]),
-         _pct(strict["fraction"], 0)],
+         _pct(strict["fraction"], 0), ""],
     ])
+    hb = res.get("transfer_by_skill")
+    if hb:
+        lines += ["", "The paper's setting: a controller trained on some demos learns a related skill from a new short "
+                  "demo. Each of the three short skill demos in turn is held out of a base controller (trained on the "
+                  "other demos), which then learns it by transfer learning on the whole combined demo, against the "
+                  f"combined demo from scratch ({s.get('steps_held_out')} steps each):", ""]
+        lines += _table(["held out", "base val. accuracy (without it)", "scratch's best (mean)", "scratch", "transfer",
+                         "transfer / scratch", "one seed alone"], [
+            [k, _pct(v["base_val_accuracy"], 2), _pct(v["best_scratch"], 2), _steps(v["steps_scratch"]),
+             _steps(v["steps_transfer"]), _pct(v["fraction"], 0), _spread(v)] for k, v in hb["skills"].items()])
+        lines += ["", "Slip is a new dynamic rather than a related skill: on a slippery patch the heading drifts fast and "
+                  "the operator answers with short arcs about once a second, a timing no other demo holds, so the restored "
+                  "LSTM layers know little of it (the mean curves above meet where slip is learned, late in both).", ""]
     tc = (co or {}).get("transfer_vs_scratch")
     if tc:
         budget = tc["steps_budget"]
@@ -188,13 +219,13 @@ def render(res: dict[str, Any]) -> str:
                   "Here that is the first round of corrections (the operator's takeovers, added to the demos): transfer "
                   f"from the demos-only controller ({budget['transfer']} steps, as the round trains) against the same "
                   f"windows from scratch ({budget['scratch']} steps):", ""]
-        lines += _table(["reached", "scratch", "transfer", "transfer / scratch"], [
+        lines += _table(["reached", "scratch", "transfer", "transfer / scratch", "one seed alone"], [
             [f"{_pct(tc['target_accuracy'], 2)} (converged: within {100 * tc['converged_within']:g} pp of scratch's best, "
-             f"{_pct(tc['best_scratch'], 2)})", _steps(tc["steps_scratch"]), _steps(tc["steps_transfer"]), _pct(tc["fraction"], 0)],
+             f"{_pct(tc['best_scratch'], 2)})", _steps(tc["steps_scratch"]), _steps(tc["steps_transfer"]), _pct(tc["fraction"], 0),
+             _spread(tc)],
         ])
-    lines += ["", "Validation accuracy swings by a few points from one evaluation to the next (the curves below), so "
-              "the first crossing of scratch's single best evaluation says more about luck than about speed; the "
-              "target is judged on convergence.", "", "![transfer learning vs scratch](results/transfer.png)", ""]
+    lines += ["", "The mean curves of the new skill and of each held-out skill:", "",
+              "![transfer learning vs scratch](results/transfer.png)", ""]
 
     lines += ["## Training", ""]
     rows = []
@@ -229,13 +260,19 @@ def render(res: dict[str, Any]) -> str:
     ps = res.get("paper_size_step_s")
     if ps:
         rounds = len(co["rounds"]) - 1 if co else 0
-        est = ps * (6 * res["paper"]["mobility_steps"] + res["paper"]["manipulation_steps"]
-                    + rounds * res["paper"]["transfer_steps"]) / 60
+        n = res["transfer"].get("seeds", 1)
+        held = len((res.get("transfer_by_skill") or {}).get("skills", {}))
+        # base, the transfer that ships, three ablations, the held-out bases; scratch and transfer per
+        # seed for the new skill and the held-out skills; scratch per seed for the first corrections.
+        mobility_sized = 5 + held + 2 * n + (held + 1) * n + (n if co else 0)
+        est = ps * (mobility_sized * res["paper"]["mobility_steps"] + res["paper"]["manipulation_steps"]
+                    + (rounds + (n if co else 0)) * res["paper"]["transfer_steps"]) / 60
         lines += ["", f"`--paper-size` (800 hidden units, the paper's 3,500 / 800 steps): one Adam step measured at "
-                  f"{ps * 1000:.0f} ms in this run, so its trainings (six mobility-sized: base, scratch, transfer and "
-                  f"the three ablations; one manipulation; {rounds} correction rounds at the paper's 1,500 transfer "
-                  f"steps) cost "
-                  f"about {est:.0f} min of training alone on this machine, before early stopping."]
+                  f"{ps * 1000:.0f} ms in this run, so its trainings ({mobility_sized} mobility-sized: the base, the "
+                  f"transfer that ships, the three ablations, the held-out skills' bases, and scratch and transfer per "
+                  f"seed for each comparison; one manipulation; {rounds} correction rounds and the first round's "
+                  f"{n} seeded transfers at the paper's 1,500 transfer steps) cost about {est:.0f} min of training alone "
+                  "on this machine, before early stopping."]
     lines += ["", "## How this differs from the paper", "",
               "- **Demonstrator.** The simulated sonar sees only the door, so nothing the policy observes announces a "
               "large obstacle or a stair; the stock scripted expert raises the arm from ground truth just before them, "
