@@ -19,7 +19,7 @@ from trackd.plugins import get_host
 def tiny(tmp_path: Path, **extra) -> PipelineSettings:
     return PipelineSettings(out=tmp_path / "run", hidden=4, manipulation_hidden=4, steps_mobility=6, steps_manipulation=4, val_every=3,
                             eval_courses=2, ablation_courses=1, train_seeds=(1,), demo_tries=1, ship=tmp_path / "ship",
-                            door_demos=1, correction_rounds=1, correction_courses=1, steps_correction=4, selection_courses=1,
+                            door_demos=1, correction_rounds=2, correction_courses=1, steps_correction=4, selection_courses=1,
                             steps_held_out=6, transfer_seeds=2,
                             docs=tmp_path / "docs", **extra)
 
@@ -44,8 +44,9 @@ def test_tiny_pipeline_runs_every_stage_and_writes_the_results_page(tmp_path):
     assert not seeds & set(ev["demo_seeds"])
     # Corrections ran on courses of their own, and so did the selection of the shipped round.
     co = saved["corrections"]
-    assert [r["round"] for r in co["rounds"]] == [0, 1] and co["best_round"] in (0, 1)
-    assert co["rounds"][1]["ticks"] > 0
+    assert [r["round"] for r in co["rounds"]] == [0, 1, 2] and co["best_round"] in (0, 1, 2)
+    assert co["rounds"][1]["ticks"] > 0 and co["rounds"][2]["ticks"] > 0
+    assert len(set(co["seeds"])) == len(co["seeds"]) == 2  # one fresh course per round
     assert co["transfer_vs_scratch"]["steps_budget"] == {"scratch": 6, "transfer": 4}
     assert not seeds & (set(co["seeds"]) | set(co["selection_seeds"]))
     # Each short skill demo was held out of a base controller of its own, then learned by transfer,

@@ -55,7 +55,7 @@ def run_corrections(s: Any, st: Any, config: Config, start: dict[str, Any], mani
                "selection_failures": sel["failures"]}]
     kept = [start]
     runs = list(train_runs)
-    seeds = iter(correction_seeds(s))
+    courses = iter(correction_seeds(s))
     comparison: dict[str, Any] | None = None
     for r in range(1, s.correction_rounds + 1):
         cfg = learned_config(config, {"mobility": Path(current["policy"]), "manipulation": manipulation})
@@ -63,7 +63,7 @@ def run_corrections(s: Any, st: Any, config: Config, start: dict[str, Any], mani
         def correct(cfg: Config = cfg) -> dict[str, Any]:
             info: dict[str, Any] = {"takeovers": 0, "ticks": 0, "corrected_ticks": 0, "outcomes": {}}
             for _ in range(s.correction_courses):
-                seed = next(seeds)
+                seed = next(courses)
                 demo, teleop = record_corrections(random_course(seed, s.difficulty), seed, cfg, s.windows, folder,
                                                   host=host)
                 runs.append(read_run(demo.path))
@@ -83,11 +83,11 @@ def run_corrections(s: Any, st: Any, config: Config, start: dict[str, Any], mani
             # The paper's other use of transfer learning: a new, better demo of skills the controller
             # has. The same windows from scratch, for steps to the same validation accuracy.
             # Both once per comparison seed, each for its whole budget.
-            seeds = comparison_seeds(s)
-            scratch = st.run(f"corrections round 1: the same data from scratch, {len(seeds)} seeds", lambda: seeded_curves(
-                train, val_set, train_settings(s, s.steps_mobility), seeds))
-            transfer = st.run(f"corrections round 1: transfer learning, {len(seeds)} seeds", lambda: seeded_curves(
-                train, val_set, train_settings(s, s.steps_correction), seeds, previous["weights"]))
+            runs_of = comparison_seeds(s)
+            scratch = st.run(f"corrections round 1: the same data from scratch, {len(runs_of)} seeds", lambda: seeded_curves(
+                train, val_set, train_settings(s, s.steps_mobility), runs_of))
+            transfer = st.run(f"corrections round 1: transfer learning, {len(runs_of)} seeds", lambda: seeded_curves(
+                train, val_set, train_settings(s, s.steps_correction), runs_of, previous["weights"]))
             comparison = {**converged_steps(scratch, transfer, s.converged_within),
                           "steps_budget": {"scratch": s.steps_mobility, "transfer": s.steps_correction}}
         sel = st.run(f"corrections round {r}: score on {s.selection_courses} selection courses", lambda: select(current))
