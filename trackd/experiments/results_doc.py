@@ -209,9 +209,14 @@ def render(res: dict[str, Any]) -> str:
                          "transfer / scratch", "one seed alone"], [
             [k, _pct(v["base_val_accuracy"], 2), _pct(v["best_scratch"], 2), _steps(v["steps_scratch"]),
              _steps(v["steps_transfer"]), _pct(v["fraction"], 0), _spread(v)] for k, v in hb["skills"].items()])
+        first = next(iter(hb["skills"].values()))
+        sc, every = first["steps_scratch"], s.get("val_every")
+        if sc and every:
+            lines += ["", f"Scratch converges at step {sc} here: validated every {every} steps, transfer learning can at best "
+                      f"converge at its first validation, {_pct(every / sc, 0)} of scratch's steps."]
         lines += ["", "Slip is a new dynamic rather than a related skill: on a slippery patch the heading drifts fast and "
                   "the operator answers with short arcs about once a second, a timing no other demo holds, so the restored "
-                  "LSTM layers know little of it (the mean curves above meet where slip is learned, late in both).", ""]
+                  "LSTM layers know little of it (the mean curves above meet where slip is learned, late in both)."]
     tc = (co or {}).get("transfer_vs_scratch")
     if tc:
         budget = tc["steps_budget"]
