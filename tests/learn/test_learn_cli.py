@@ -63,6 +63,32 @@ def test_transfer_compare(logs, tmp_path, capsys):
     assert main(["learn", "plot", str(tmp_path / "t.json"), "-o", str(tmp_path / "t.png")]) == 0
 
 
+def test_transfer_compare_over_seeds_reports_the_mean_and_each_seed(logs, tmp_path, capsys):
+    src = tmp_path / "src.npz"
+    assert main(["learn", "train", *logs, *TINY, "--steps", "60", "-o", str(src)]) == 0
+    capsys.readouterr()
+    report = tmp_path / "t.json"
+    code = main(["learn", "train", *logs, *TINY, "--steps", "40", "--val-every", "5", "--init-from", str(src),
+                 "--target-accuracy", "0.5", "--compare-scratch", "--compare-seeds", "2", "--report", str(report),
+                 "-o", str(tmp_path / "out.npz")])
+    assert code == 0
+    out = capsys.readouterr().out
+    assert "steps to 50.0% (mean of 2 seeds): transfer" in out
+    each = next(line for line in out.splitlines() if line.startswith("each seed alone: "))
+    assert each.count("transfer") == 2
+    saved = json.loads(report.read_text())["report"]
+    assert len(saved["comparison"]["per_seed"]) == 2
+    assert [h["step"] for h in saved["histories"]["scratch"]] == list(range(5, 45, 5))  # every step of the budget
+    assert load_policy_file(tmp_path / "out.npz").window == 4
+    assert main(["learn", "plot", str(report), "-o", str(tmp_path / "t.png")]) == 0
+
+
+def test_compare_seeds_without_a_comparison_is_refused(logs, capsys):
+    assert main(["learn", "train", *logs, *TINY, "--compare-seeds", "3"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--compare-seeds" in err[0] and "--compare-scratch" in err[0]
+
+
 def test_edit_cut_merge_and_refusal(logs, tmp_path, capsys):
     out = tmp_path / "e.tlog"
     assert main(["learn", "edit", logs[0], "--cut", "0:0.2", "-o", str(out)]) == 0

@@ -5,6 +5,7 @@
     trackd learn edit a.tlog b.tlog -o merged.tlog               # merge at idle states
     trackd learn train RUN.tlog... --mode mobility -o mobility.npz --report report.json
     trackd learn train NEW.tlog... --init-from mobility.npz --target-accuracy 0.9 --compare-scratch
+    trackd learn train NEW.tlog... --init-from mobility.npz --target-accuracy 0.9 --compare-scratch --compare-seeds 3
     trackd learn export checkpoint.pt --mode mobility -o mobility.npz
     trackd learn plot report.json -o curves.png                  # or --run RUN.tlog for sensor curves
     torchrun --nproc-per-node 2 -m trackd.learn.distributed RUN.tlog... -o mobility.npz
@@ -60,6 +61,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--init-from", metavar="POLICY", help="transfer learning: restore LSTM layers from a policy or checkpoint")
     p.add_argument("--target-accuracy", type=float, help="report the steps to reach this validation accuracy")
     p.add_argument("--compare-scratch", action="store_true", help="with --init-from: also train from scratch, compare steps")
+    p.add_argument("--compare-seeds", type=int, default=1, metavar="N",
+                   help="with --compare-scratch: train both N times (seeds SEED…SEED+N-1, every step) and compare "
+                        "their mean validation curves; one run's first crossing is mostly luck (default 1)")
     p.add_argument("--bf16", action="store_true", help="bf16 autocast for training (about 2.4x faster at paper size on AMX CPUs)")
     p.add_argument("--no-class-weights", action="store_true", help="plain cross-entropy instead of the paper's class weighting")
     p.add_argument("--class-weight-power", type=float, default=1.0, metavar="P",
@@ -187,6 +191,21 @@ def _settings(args: argparse.Namespace) -> Any:
                          schedule=args.schedule, bf16=args.bf16)
 
 
+def _seeded_comparison(tr: Any, va: Any, settings: Any, init: Any, target: float, n: int) -> dict[str, Any]:
+    """Scratch and transfer ``n`` times each; steps for their mean curves to reach ``target``."""
+    from trackd.learn.transfer import first_step_reaching, mean_curve, seeded_curves, steps_to_reach
+
+    seeds = list(range(settings.seed, settings.seed + n))
+    runs = {"transfer": seeded_curves(tr, va, settings, seeds, init), "scratch": seeded_curves(tr, va, settings, seeds)}
+    curves = {k: mean_curve(v) for k, v in runs.items()}
+    reached = steps_to_reach(curves["scratch"], curves["transfer"], target)
+    steps = {"transfer": reached["steps_transfer"], "scratch": reached["steps_scratch"]}
+    saving = 1.0 - reached["fraction"] if reached["fraction"] is not None else None
+    per_seed = [(first_step_reaching(t, target), first_step_reaching(c, target))
+                for t, c in zip(runs["transfer"], runs["scratch"])]
+    return {"steps": steps, "saving": saving, "per_seed": per_seed, "curves": curves}
+
+
 def _train(args: argparse.Namespace) -> int:
     from trackd.errors import UsageError
     from trackd.learn.dataset import split_runs
@@ -200,6 +219,8 @@ def _train(args: argparse.Namespace) -> int:
         raise UsageError("--resume needs --checkpoint")
     if args.compare_scratch and not (args.init_from and args.target_accuracy):
         raise UsageError("--compare-scratch needs --init-from and --target-accuracy")
+    if args.compare_seeds < 1 or (args.compare_seeds > 1 and not args.compare_scratch):
+        raise UsageError(f"--compare-seeds must be 1 or more and needs --compare-scratch, got {args.compare_seeds}")
     init_from_environment(args.device)
     ws, table = _windows(args)
     train_idx, val_idx = split_runs(ws.runs, val_fraction=args.val_fraction, seed=args.seed, val_names=args.val)
@@ -212,9 +233,14 @@ def _train(args: argparse.Namespace) -> int:
     if args.compare_scratch:
         if va is None:
             raise UsageError("--compare-scratch needs validation runs (give several runs or --val)")
-        comparison = compare_transfer(tr, va, settings, init, args.target_accuracy, progress=progress)
-        result = comparison["transfer"]
-        result.report["comparison"] = {"steps_to_target": comparison["steps"], "saving": comparison["saving"]}
+        if args.compare_seeds > 1:
+            comparison = _seeded_comparison(tr, va, settings, init, args.target_accuracy, args.compare_seeds)
+            result = train(tr, va, settings, init_from=init, progress=progress)
+        else:
+            comparison = compare_transfer(tr, va, settings, init, args.target_accuracy, progress=progress)
+            result = comparison["transfer"]
+        result.report["comparison"] = {"steps_to_target": comparison["steps"], "saving": comparison["saving"],
+                                       **({"per_seed": comparison["per_seed"]} if "per_seed" in comparison else {})}
     else:
         result = train(tr, va, settings, init_from=init, resume=args.resume, progress=progress)
     if bar:
@@ -225,10 +251,16 @@ def _train(args: argparse.Namespace) -> int:
     if args.compare_scratch:
         s = comparison["steps"]
         saving = comparison["saving"]
-        print(f"steps to {100 * args.target_accuracy:.1f}%: transfer {s['transfer']}, scratch {s['scratch']}"
+        mean = f" (mean of {args.compare_seeds} seeds)" if args.compare_seeds > 1 else ""
+        print(f"steps to {100 * args.target_accuracy:.1f}%{mean}: transfer {s['transfer']}, scratch {s['scratch']}"
               + (f" ({100 * saving:.0f}% fewer)" if saving is not None else ""))
+        if "per_seed" in comparison:
+            print("each seed alone: " + ", ".join(f"transfer {t}, scratch {c}" for t, c in comparison["per_seed"]))
     if args.report:
-        histories = {"transfer": comparison["transfer"].history, "scratch": comparison["scratch"].history} if args.compare_scratch else None
+        histories = None
+        if args.compare_scratch:
+            histories = comparison["curves"] if "curves" in comparison else {
+                "transfer": comparison["transfer"].history, "scratch": comparison["scratch"].history}
         save_history(args.report, result.history, {**result.report, "histories": histories} if histories else result.report)
     if args.out:
         provenance = {

@@ -122,20 +122,25 @@ def plot_curves(histories: dict[str, Sequence[dict[str, Any]]], out: str | Path)
 
     fig, (ax_loss, ax_acc) = plt.subplots(1, 2, figsize=(10, 4))
     for label, history in histories.items():
-        steps = [h["step"] for h in history]
-        # Per-batch figures are noisy: draw their running mean over ~2 % of the steps.
-        span = max(1, len(history) // 50)
-        ax_loss.plot(steps, _running_mean([h["loss"] for h in history], span), label=f"{label} train")
-        ax_acc.plot(steps, _running_mean([100 * h["accuracy"] for h in history], span), label=f"{label} train")
-        val = [(h["step"], h["val_loss"], h["val_accuracy"]) for h in history if h.get("val_accuracy") is not None]
+        # A mean validation curve over seeds (trackd.learn.transfer) has no per-batch entries.
+        batches = [h for h in history if "loss" in h]
+        if batches:
+            steps = [h["step"] for h in batches]
+            # Per-batch figures are noisy: draw their running mean over ~2 % of the steps.
+            span = max(1, len(batches) // 50)
+            ax_loss.plot(steps, _running_mean([h["loss"] for h in batches], span), label=f"{label} train")
+            ax_acc.plot(steps, _running_mean([100 * h["accuracy"] for h in batches], span), label=f"{label} train")
+        val = [(h["step"], h.get("val_loss"), h["val_accuracy"]) for h in history if h.get("val_accuracy") is not None]
         if val:
-            ax_loss.plot([v[0] for v in val], [v[1] for v in val], "--", label=f"{label} val")
+            if all(v[1] is not None for v in val):
+                ax_loss.plot([v[0] for v in val], [v[1] for v in val], "--", label=f"{label} val")
             ax_acc.plot([v[0] for v in val], [100 * v[2] for v in val], "--", label=f"{label} val")
     ax_loss.set(xlabel="step", ylabel="class-weighted cross-entropy", title="loss")
     ax_acc.set(xlabel="step", ylabel="accuracy [%]", title="accuracy")
     for ax in (ax_loss, ax_acc):
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out, dpi=100)
     plt.close(fig)
