@@ -8,6 +8,9 @@ direction, diagonals included, because auto-repeat repeats only the last key hel
     a   d     turn left in place        turn right in place
     z s c     back-left      back      back-right
 
+These are key positions: ``layout = "azerty"`` puts them on a z e / q d / w s x and ``"qwertz"``
+on q w e / a d / y s c; the arrow keys drive on every layout.
+
 Enter engages teleop (the dead-man) and Enter or Escape releases it; engaged with no motion key,
 the robot stands still. 0–9 pick an arm primitive by its index (0 middle, 1 back, ...). Space
 latches the e-stop. End of input (the terminal closed) releases teleop.
@@ -31,12 +34,24 @@ from trackd.actions import IDLE_ID, action_id
 from trackd.interfaces import PluginContext, TeleopCommand
 from trackd.settings import setting
 
-#: key → (move, steer)
-MOTION_KEYS: dict[str, tuple[int, int]] = {
-    "w": (1, 0), "s": (-1, 0), "a": (0, -1), "d": (0, 1),
-    "q": (1, -1), "e": (1, 1), "z": (-1, -1), "c": (-1, 1),
-    "up": (1, 0), "down": (-1, 0), "left": (0, -1), "right": (0, 1),
-}
+#: (move, steer) of each key position: forward-left, forward, forward-right, turn left, turn right,
+#: back-left, back, back-right.
+POSITIONS = ((1, -1), (1, 0), (1, 1), (0, -1), (0, 1), (-1, -1), (-1, 0), (-1, 1))
+#: The keys at those positions on each layout.
+LAYOUTS = {"qwerty": "qweadzsc", "azerty": "azeqdwsx", "qwertz": "qweadysc"}
+ARROW_KEYS: dict[str, tuple[int, int]] = {"up": (1, 0), "down": (-1, 0), "left": (0, -1), "right": (0, 1)}
+
+
+def motion_keys(layout: str) -> dict[str, tuple[int, int]]:
+    """key → (move, steer) on ``layout`` (one of :data:`LAYOUTS`), arrow keys included."""
+    return {**dict(zip(LAYOUTS[layout], POSITIONS)), **ARROW_KEYS}
+
+
+def key_help(layout: str) -> str:
+    keys = LAYOUTS[layout]
+    return f"{keys[:3]}/{keys[3]}{keys[6]}{keys[4]}/{keys[5]}{keys[6]}{keys[7]}"
+
+
 ARROWS = {b"\x1b[A": "up", b"\x1b[B": "down", b"\x1b[C": "right", b"\x1b[D": "left",
           b"\x1bOA": "up", b"\x1bOB": "down", b"\x1bOC": "right", b"\x1bOD": "left"}
 ESTOP_REPORT_S = 0.5
@@ -48,6 +63,8 @@ class KeyboardOptions:
     hold_s: float = setting(0.6, gt=0, le=5)
     #: A terminal device to read instead of standard input ("" = stdin).
     tty: str = ""
+    #: Where the driving keys are: the same positions on a qwerty, azerty or qwertz keyboard.
+    layout: str = setting("qwerty", choices=tuple(LAYOUTS))
 
 
 @dataclass
@@ -56,6 +73,7 @@ class KeyState:
 
     hold_s: float = 0.6
     arm_count: int = 5
+    layout: str = "qwerty"
     engaged: bool = False
     closed: bool = False
     move: int = 0
@@ -64,6 +82,10 @@ class KeyState:
     arm: int = 0
     estop_until: float = float("-inf")
     _partial: bytes = field(default=b"", repr=False)
+    _keys: dict[str, tuple[int, int]] = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        self._keys = motion_keys(self.layout)
 
     def feed(self, now: float, data: bytes) -> None:
         data = self._partial + data
@@ -86,8 +108,8 @@ class KeyState:
             i += 1
 
     def _key(self, now: float, key: str) -> None:
-        if key in MOTION_KEYS:
-            self.move, self.steer = MOTION_KEYS[key]
+        if key in self._keys:
+            self.move, self.steer = self._keys[key]
             self.motion_until = now + self.hold_s
         elif key in ("\r", "\n"):
             self.engaged = not self.engaged
@@ -114,7 +136,7 @@ class KeyState:
 class KeyboardTeleop:
     def __init__(self, options: KeyboardOptions, arm_count: int, clock: Callable[[], float] = time.monotonic) -> None:
         self.options = options
-        self.state = KeyState(hold_s=options.hold_s, arm_count=min(arm_count, 10))
+        self.state = KeyState(hold_s=options.hold_s, arm_count=min(arm_count, 10), layout=options.layout)
         self.clock = clock
         self.started = False
 
@@ -158,7 +180,8 @@ class KeyboardTeleop:
             tty.setcbreak(fd)  # keys arrive one by one, unechoed; Ctrl-C still signals
             self.started = True
             loop.add_reader(fd, readable)
-            log.info("keyboard teleop: Enter engages, qwe/asd/zsc drive, 0-9 arm, Space e-stop")
+            log.info(f"keyboard teleop: Enter engages, {key_help(self.options.layout)} or arrows drive, 0-9 arm, "
+                     "Space e-stop")
             await done
         finally:
             loop.remove_reader(fd)
@@ -174,4 +197,4 @@ def make_keyboard(options: KeyboardOptions | None, context: PluginContext) -> Ke
 
 @hookimpl
 def trackd_register_teleops(register: Callable[..., None]) -> None:
-    register("keyboard", make_keyboard, options=KeyboardOptions, description="drive from the terminal: Enter engages, qwe/asd/zsc")
+    register("keyboard", make_keyboard, options=KeyboardOptions, description="drive from the terminal: Enter engages, qwe/asd/zsc (layout: qwerty, azerty, qwertz)")

@@ -92,3 +92,41 @@ def test_not_a_terminal_leaves_teleop_released(tmp_path) -> None:
     source = make_keyboard(KeyboardOptions(tty=str(plain)), PluginContext(Config(), PrimitiveTable.default()))
     asyncio.run(source.run())
     assert source.poll(0.0) is None
+
+
+def test_azerty_and_qwertz_put_the_driving_keys_in_the_same_places() -> None:
+    azerty = KeyState(layout="azerty")
+    azerty.feed(0.0, b"\r")
+    for key, (move, steer) in ((b"z", (1, 0)), (b"a", (1, -1)), (b"q", (0, -1)), (b"w", (-1, -1)), (b"x", (-1, 1))):
+        azerty.feed(0.1, key)
+        assert azerty.command(0.1).action == action_id(0, steer, move), key
+    qwerty = KeyState()
+    qwerty.feed(0.0, b"\rz")
+    assert qwerty.command(0.0).action == action_id(0, -1, -1)  # z is back-left on qwerty, forward on azerty
+    qwertz = KeyState(layout="qwertz")
+    qwertz.feed(0.0, b"\ry")
+    assert qwertz.command(0.0).action == action_id(0, -1, -1)
+    qwertz.feed(0.1, b"z")  # not a driving key on qwertz: the last one still holds
+    assert qwertz.command(0.1).action == action_id(0, -1, -1)
+    qwertz.feed(0.2, b"\x1b[A")  # arrows drive on every layout
+    assert qwertz.command(0.2).action == action_id(0, 0, 1)
+
+
+def test_an_unknown_layout_is_one_config_error_naming_the_key(tmp_path) -> None:
+    from trackd.config import check_plugins, load_config
+    from trackd.errors import ConfigErrors
+    from trackd.plugins import get_host
+
+    path = tmp_path / "t.toml"
+    text = open("etc/trackd-sim.toml").read().replace('source = "expert"', 'source = "keyboard"\n[teleop.options]\nlayout = "dvorak"')
+    path.write_text(text)
+    host = get_host()
+    try:
+        check_plugins(load_config(path, host), host)
+    except ConfigErrors as exc:
+        errors = exc.errors
+    else:
+        raise AssertionError("a dvorak layout was accepted")
+    assert [e.key for e in errors] == ["teleop.options.layout"]
+    assert "'qwerty', 'azerty', 'qwertz'" in str(errors[0]) and "dvorak" in str(errors[0])
+    assert len(str(errors[0]).splitlines()) == 1
