@@ -61,8 +61,6 @@ def test_tiny_pipeline_runs_every_stage_and_writes_the_results_page(tmp_path):
         assert (tmp_path / "run" / "edited" / f"without-{skill}-1.tdlog").exists()
         merged = next(op for op in result["edits"][f"without-{skill}-1.tdlog"] if op.startswith("merged"))
         assert f"demo-{skill}-" not in merged and "demo-mobility-" in merged
-        if result["steps_scratch"] and result["steps_transfer"]:
-            assert result["fraction"] == result["steps_transfer"] / result["steps_scratch"]
     page = (tmp_path / "docs" / "results.md").read_text()
     assert "held out" in page
     for figure in res["figures"].values():

@@ -79,7 +79,8 @@ def test_transfer_compare_over_seeds_reports_the_mean_and_each_seed(logs, tmp_pa
     saved = json.loads(report.read_text())["report"]
     assert len(saved["comparison"]["per_seed"]) == 2
     assert [h["step"] for h in saved["histories"]["scratch"]] == list(range(5, 45, 5))  # every step of the budget
-    assert load_policy_file(tmp_path / "out.npz").window == 4
+    kept = load_policy_file(tmp_path / "out.npz")
+    assert kept.window == 4 and kept.meta["provenance"]["steps"] == 40  # the first seed's transfer run, whole budget
     assert main(["learn", "plot", str(report), "-o", str(tmp_path / "t.png")]) == 0
 
 

@@ -63,7 +63,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--compare-scratch", action="store_true", help="with --init-from: also train from scratch, compare steps")
     p.add_argument("--compare-seeds", type=int, default=1, metavar="N",
                    help="with --compare-scratch: train both N times (seeds SEED…SEED+N-1, every step) and compare "
-                        "their mean validation curves; one run's first crossing is mostly luck (default 1)")
+                        "their mean validation curves; one run's first crossing is mostly luck; -o keeps seed SEED's "
+                        "transfer run (default 1)")
     p.add_argument("--bf16", action="store_true", help="bf16 autocast for training (about 2.4x faster at paper size on AMX CPUs)")
     p.add_argument("--no-class-weights", action="store_true", help="plain cross-entropy instead of the paper's class weighting")
     p.add_argument("--class-weight-power", type=float, default=1.0, metavar="P",
@@ -191,21 +192,6 @@ def _settings(args: argparse.Namespace) -> Any:
                          schedule=args.schedule, bf16=args.bf16)
 
 
-def _seeded_comparison(tr: Any, va: Any, settings: Any, init: Any, target: float, n: int) -> dict[str, Any]:
-    """Scratch and transfer ``n`` times each; steps for their mean curves to reach ``target``."""
-    from trackd.learn.transfer import first_step_reaching, mean_curve, seeded_curves, steps_to_reach
-
-    seeds = list(range(settings.seed, settings.seed + n))
-    runs = {"transfer": seeded_curves(tr, va, settings, seeds, init), "scratch": seeded_curves(tr, va, settings, seeds)}
-    curves = {k: mean_curve(v) for k, v in runs.items()}
-    reached = steps_to_reach(curves["scratch"], curves["transfer"], target)
-    steps = {"transfer": reached["steps_transfer"], "scratch": reached["steps_scratch"]}
-    saving = 1.0 - reached["fraction"] if reached["fraction"] is not None else None
-    per_seed = [(first_step_reaching(t, target), first_step_reaching(c, target))
-                for t, c in zip(runs["transfer"], runs["scratch"])]
-    return {"steps": steps, "saving": saving, "per_seed": per_seed, "curves": curves}
-
-
 def _train(args: argparse.Namespace) -> int:
     from trackd.errors import UsageError
     from trackd.learn.dataset import split_runs
@@ -213,7 +199,7 @@ def _train(args: argparse.Namespace) -> int:
     from trackd.learn.export import export_policy, load_init_weights
     from trackd.learn.report import ProgressBar, format_report, save_history
     from trackd.learn.train import train
-    from trackd.learn.transfer import compare_transfer
+    from trackd.learn.transfer import compare_transfer, seeded_comparison
 
     if args.resume and not args.checkpoint:
         raise UsageError("--resume needs --checkpoint")
@@ -234,11 +220,10 @@ def _train(args: argparse.Namespace) -> int:
         if va is None:
             raise UsageError("--compare-scratch needs validation runs (give several runs or --val)")
         if args.compare_seeds > 1:
-            comparison = _seeded_comparison(tr, va, settings, init, args.target_accuracy, args.compare_seeds)
-            result = train(tr, va, settings, init_from=init, progress=progress)
+            comparison = seeded_comparison(tr, va, settings, init, args.target_accuracy, args.compare_seeds)
         else:
             comparison = compare_transfer(tr, va, settings, init, args.target_accuracy, progress=progress)
-            result = comparison["transfer"]
+        result = comparison["transfer"]
         result.report["comparison"] = {"steps_to_target": comparison["steps"], "saving": comparison["saving"],
                                        **({"per_seed": comparison["per_seed"]} if "per_seed" in comparison else {})}
     else:

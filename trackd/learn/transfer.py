@@ -68,16 +68,37 @@ def steps_to_reach(scratch: Sequence[dict[str, Any]], transfer: Sequence[dict[st
     return {"target_accuracy": accuracy, "steps_scratch": a, "steps_transfer": b, "fraction": (b / a) if a and b else None}
 
 
+def seeded_runs(train_set: WindowSet, val_set: WindowSet, settings: TrainSettings, seeds: Sequence[int],
+                init_weights: Any = None) -> list[TrainResult]:
+    """One training per seed, each for all of ``settings.steps`` (no early stopping; the best
+    validation weights are kept), from ``init_weights``' LSTM layers if given."""
+    return [train(train_set, val_set, dataclasses.replace(settings, seed=seed, patience=settings.steps + 1,
+                                                          target_accuracy=None, stop_at_target=False, checkpoint=None),
+                  init_from=init_weights) for seed in seeds]
+
+
 def seeded_curves(train_set: WindowSet, val_set: WindowSet, settings: TrainSettings, seeds: Sequence[int],
                   init_weights: Any = None) -> list[Curve]:
-    """One training per seed, each for all of ``settings.steps`` (no early stopping), from
-    ``init_weights``' LSTM layers if given: their validation curves."""
-    curves = []
-    for seed in seeds:
-        run = dataclasses.replace(settings, seed=seed, patience=settings.steps + 1, target_accuracy=None,
-                                  stop_at_target=False, checkpoint=None)
-        curves.append(validation_curve(train(train_set, val_set, run, init_from=init_weights).history))
-    return curves
+    """The validation curves of :func:`seeded_runs`."""
+    return [validation_curve(r.history) for r in seeded_runs(train_set, val_set, settings, seeds, init_weights)]
+
+
+def seeded_comparison(train_set: WindowSet, val_set: WindowSet, settings: TrainSettings, init_weights: Any,
+                      target_accuracy: float, n: int) -> dict[str, Any]:
+    """:func:`compare_transfer` over seeds ``settings.seed`` … ``+ n − 1``: steps for the mean curves
+    to reach ``target_accuracy``, each seed's (transfer, scratch) steps, and under ``"transfer"``
+    the first seed's transfer training (its policy is the one to keep)."""
+    seeds = list(range(settings.seed, settings.seed + n))
+    transfer = seeded_runs(train_set, val_set, settings, seeds, init_weights)
+    runs = {"transfer": [validation_curve(r.history) for r in transfer],
+            "scratch": seeded_curves(train_set, val_set, settings, seeds)}
+    curves = {k: mean_curve(v) for k, v in runs.items()}
+    reached = steps_to_reach(curves["scratch"], curves["transfer"], target_accuracy)
+    per_seed = [(first_step_reaching(t, target_accuracy), first_step_reaching(c, target_accuracy))
+                for t, c in zip(runs["transfer"], runs["scratch"])]
+    return {"transfer": transfer[0], "steps": {"transfer": reached["steps_transfer"], "scratch": reached["steps_scratch"]},
+            "saving": None if reached["fraction"] is None else 1.0 - reached["fraction"], "per_seed": per_seed,
+            "curves": curves, "target_accuracy": target_accuracy}
 
 
 def converged_steps(scratch: Sequence[Curve], transfer: Sequence[Curve], within: float) -> dict[str, Any]:
