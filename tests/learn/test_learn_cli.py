@@ -43,6 +43,21 @@ def test_train_export_info_and_plot(logs, tmp_path, capsys):
     assert (tmp_path / "run.png").stat().st_size > 1000
 
 
+def test_gradient_clipping_flag(logs, tmp_path, capsys):
+    def settings(*flags):
+        report = tmp_path / "r.json"
+        assert main(["learn", "train", *logs, *TINY, "--steps", "5", "--report", str(report), *flags]) == 0
+        return json.loads(report.read_text())["report"]["settings"]
+
+    assert settings()["clip_grad_norm"] == 5.0
+    assert settings("--clip-grad-norm", "2.5")["clip_grad_norm"] == 2.5
+    assert settings("--clip-grad-norm", "0")["clip_grad_norm"] is None
+    capsys.readouterr()
+    assert main(["learn", "train", *logs, *TINY, "--steps", "5", "--clip-grad-norm", "-1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["trackd: error: gradient clipping norm must be > 0, got -1 (0 on the command line: no clipping)"]
+
+
 def test_checkpoint_resume_and_export(logs, tmp_path, capsys):
     ckpt = tmp_path / "c.pt"
     assert main(["learn", "train", *logs, *TINY, "--steps", "10", "--checkpoint", str(ckpt)]) == 0

@@ -157,3 +157,36 @@ def test_bad_schedule_or_power_is_a_clear_error():
         train(tr, va, TrainSettings(steps=2, schedule="linear", **SMALL))
     with pytest.raises(InputError, match="class weight power must be in 0..1"):
         train(tr, va, TrainSettings(steps=2, class_weight_power=2.0, **SMALL))
+
+
+def test_gradient_norms_are_recorded_and_only_larger_ones_are_clipped(monkeypatch):
+    tr, va = sets()
+    free = train(tr, va, TrainSettings(steps=30, clip_grad_norm=None, **SMALL))
+    norms = [h["grad_norm"] for h in free.history]
+    assert len(norms) == 30 and all(n > 0 for n in norms)
+    above = train(tr, va, TrainSettings(steps=30, clip_grad_norm=max(norms) * 1.01, **SMALL))
+    assert torch.equal(params(free.net), params(above.net))  # no step was over the limit: nothing changes
+
+    limit = float(np.median(norms))
+    applied = []
+    step = torch.optim.Adam.step
+
+    def recording_step(self, *args, **kwargs):
+        grads = [p.grad for group in self.param_groups for p in group["params"] if p.grad is not None]
+        applied.append(float(torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads]))))
+        return step(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.Adam, "step", recording_step)
+    clipped = train(tr, va, TrainSettings(steps=30, clip_grad_norm=limit, **SMALL))
+    assert max(applied) <= limit * (1 + 1e-4)
+    recorded = [h["grad_norm"] for h in clipped.history]
+    assert any(n > limit for n in recorded)  # the history keeps the norm before clipping
+    assert [min(n, limit) for n in recorded] == pytest.approx(applied, rel=1e-4)
+    assert not torch.equal(params(free.net), params(clipped.net))
+
+
+def test_bad_clipping_norm_is_a_clear_error():
+    tr, va = sets()
+    for bad in (0.0, -1.0):
+        with pytest.raises(InputError, match="gradient clipping norm must be > 0"):
+            train(tr, va, TrainSettings(steps=2, clip_grad_norm=bad, **SMALL))

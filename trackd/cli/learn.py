@@ -71,6 +71,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="class weights = inverse frequency ** P (default 1: balanced; 0.5 tempered; 0 none)")
     p.add_argument("--schedule", choices=("constant", "cosine"), default="constant",
                    help="learning rate over the run: constant (the paper's) or cosine down to zero")
+    p.add_argument("--clip-grad-norm", type=float, default=5.0, metavar="N",
+                   help="scale a step's gradient down to total norm N when it is larger (default 5; 0: never)")
     p.add_argument("--threads", type=int, default=None,
                    help="torch threads (default: torch's own, all cores; when other work shares the cores, 1 is often several times faster)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (under torchrun: one GPU per rank)")
@@ -189,7 +191,7 @@ def _settings(args: argparse.Namespace) -> Any:
                          val_every=args.val_every, patience=args.patience, target_accuracy=args.target_accuracy,
                          checkpoint=args.checkpoint, threads=args.threads, device=args.device,
                          class_weighted=not args.no_class_weights, class_weight_power=args.class_weight_power,
-                         schedule=args.schedule, bf16=args.bf16)
+                         schedule=args.schedule, bf16=args.bf16, clip_grad_norm=args.clip_grad_norm or None)
 
 
 def _train(args: argparse.Namespace) -> int:

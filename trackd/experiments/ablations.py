@@ -51,7 +51,7 @@ def run_ablations(s: Any, st: Any, config: Config, main_config: Config, two: Any
     implicit = st.run("ablation: train the implicit-memory LSTM (one observation per tick)", lambda: train_implicit(
         sequences([e.run for e in with_new], "mobility"), sequences(val_new, "mobility"), classes=table.num_classes,
         hidden=s.hidden, layers=s.layers, steps=s.steps_mobility, batch=max(8, s.batch // 4), lr=s.lr, seed=s.seed,
-        val_every=s.val_every, skip=m - 1))
+        val_every=s.val_every, skip=m - 1, clip_grad_norm=s.clip_grad_norm))
     weights = implicit["weights"]
     out["implicit"] = st.run(f"ablation: implicit-memory LSTM on {n} courses", lambda: evaluation(
         main_config, n, seed, d, host, overrides=lambda: {"mobility": StatefulLstmPolicy(weights)}))

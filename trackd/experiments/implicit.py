@@ -58,7 +58,8 @@ def _chunks(data: Sequences, length: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def train_implicit(train: Sequences, val: Sequences, *, classes: int, hidden: int, layers: int, steps: int,
-                   batch: int, lr: float, seed: int, chunk: int = 50, val_every: int = 50, skip: int = 0) -> dict[str, Any]:
+                   batch: int, lr: float, seed: int, chunk: int = 50, val_every: int = 50, skip: int = 0,
+                   clip_grad_norm: float | None = None) -> dict[str, Any]:
     """Train; returns {"weights", "history", "val_accuracy", "train_accuracy", "steps"} (best validation kept)."""
     import torch
     from torch import nn
@@ -84,6 +85,8 @@ def train_implicit(train: Sequences, val: Sequences, *, classes: int, hidden: in
         loss = loss_fn(logits.reshape(-1, classes), yt[idx].reshape(-1))
         optim.zero_grad(set_to_none=True)
         loss.backward()
+        if clip_grad_norm is not None:
+            nn.utils.clip_grad_norm_(net.parameters(), clip_grad_norm)
         optim.step()
         entry: dict[str, Any] = {"step": step, "loss": float(loss.detach())}
         if step % val_every == 0 or step == steps:

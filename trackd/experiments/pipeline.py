@@ -42,6 +42,8 @@ class PipelineSettings:
     #: rare actions' recall with the common ones' accuracy; 0.5 keeps most of both (measured on the
     #: same data: validation accuracy 89.6% at 1, 94.8% at 0.5, 95.4% at 0).
     class_weight_power: float = 0.5
+    #: trackd.learn.train.TrainSettings.clip_grad_norm, for every training here.
+    clip_grad_norm: float | None = 5.0
     seed: int = 0
     val_every: int = 100
     #: Validation accuracy is noisy from one evaluation to the next: stop only after a long plateau.
@@ -116,7 +118,7 @@ def train_settings(s: PipelineSettings, steps: int, hidden: int | None = None, *
 
     return TrainSettings(steps=steps, batch=s.batch, lr=s.lr, seed=s.seed, hidden=hidden or s.hidden, layers=s.layers,
                          val_every=s.val_every, patience=s.patience, threads=s.threads, schedule=s.schedule,
-                         class_weight_power=s.class_weight_power, **extra)
+                         class_weight_power=s.class_weight_power, clip_grad_norm=s.clip_grad_norm, **extra)
 
 
 def windows_of(runs: list[Any], mode: str, window: int, table: Any) -> Any:
@@ -167,6 +169,7 @@ def paper_size_step_s(window: int, steps: int = 3) -> float:
         t = time.perf_counter()
         optim.zero_grad(set_to_none=True)
         torch.nn.functional.cross_entropy(net(x), y).backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)
         optim.step()
         times.append(time.perf_counter() - t)
     return statistics.median(times[1:])
