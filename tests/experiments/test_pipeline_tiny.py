@@ -48,6 +48,14 @@ def test_tiny_pipeline_runs_every_stage_and_writes_the_results_page(tmp_path):
     assert co["rounds"][1]["ticks"] > 0 and co["rounds"][2]["ticks"] > 0
     assert len(set(co["seeds"])) == len(co["seeds"]) == 2  # one fresh course per round
     assert co["transfer_vs_scratch"]["steps_budget"] == {"scratch": 6, "transfer": 4}
+    # The controller the corrections start from, and round 1's, are the first seed's transfer runs
+    # of their comparisons (each over its whole budget), not trainings of their own.
+    assert saved["training"]["mobility-transfer"]["steps"] == 6 and saved["training"]["mobility-transfer"]["stopped"] == "steps"
+    for name in ("mobility-transfer", "mobility-c1"):
+        provenance = load_policy_file(tmp_path / "run" / "policies" / f"{name}.npz").meta["provenance"]
+        assert provenance["transfer"] is True and provenance["seed"] == 0
+    assert load_policy_file(tmp_path / "run" / "policies" / "mobility-c1.npz").meta["provenance"]["steps"] == 4
+    assert not any("the controller the corrections start from" in line for line in lines)
     assert not seeds & (set(co["seeds"]) | set(co["selection_seeds"]))
     # Each short skill demo was held out of a base controller of its own, then learned by transfer,
     # against the controller trained from scratch on the same combined windows.

@@ -33,8 +33,9 @@ def run_corrections(s: Any, st: Any, config: Config, start: dict[str, Any], mani
                     val_set: Any, table: Any, host: Any) -> dict[str, Any]:
     """Rounds of corrections from the controller ``start`` (a :func:`~trackd.experiments.pipeline.fit`
     result); returns every round's numbers and, under ``"best"``, the fit result that ships."""
-    from trackd.experiments.pipeline import comparison_seeds, evaluation, fit, learned_config, train_settings, windows_of
-    from trackd.learn.transfer import converged_steps, seeded_curves
+    from trackd.experiments.pipeline import (comparison_seeds, evaluation, exported, fit, learned_config, train_settings,
+                                             windows_of)
+    from trackd.learn.transfer import converged_steps, seeded_curves, seeded_runs, validation_curve
     from trackd.experiments.record import record_corrections
     from trackd.learn.dataset import read_run
     from trackd.sim.generator import random_course
@@ -76,20 +77,25 @@ def run_corrections(s: Any, st: Any, config: Config, start: dict[str, Any], mani
         info = st.run(f"corrections round {r}: the operator corrects the controller on {s.correction_courses} courses",
                       correct)
         train = windows_of(runs, "mobility", m, table)
-        previous = current
-        current = st.run(f"corrections round {r}: transfer learning on demos + corrections", lambda: fit(
-            f"mobility-c{r}", train, val_set, train_settings(s, s.steps_correction), s.out, table, init=current["weights"]))
         if r == 1:
             # The paper's other use of transfer learning: a new, better demo of skills the controller
-            # has. The same windows from scratch, for steps to the same validation accuracy.
-            # Both once per comparison seed, each for its whole budget.
+            # has. Transfer learning against the same windows from scratch, for steps to the same
+            # validation accuracy; both once per comparison seed, each for its whole budget. Seed
+            # ``seed``'s transfer run is this round's controller.
             runs_of = comparison_seeds(s)
+            transfer = st.run(f"corrections round 1: transfer learning on demos + corrections, {len(runs_of)} seeds",
+                              lambda: seeded_runs(train, val_set, train_settings(s, s.steps_correction), runs_of,
+                                                  current["weights"]))
             scratch = st.run(f"corrections round 1: the same data from scratch, {len(runs_of)} seeds", lambda: seeded_curves(
                 train, val_set, train_settings(s, s.steps_mobility), runs_of))
-            transfer = st.run(f"corrections round 1: transfer learning, {len(runs_of)} seeds", lambda: seeded_curves(
-                train, val_set, train_settings(s, s.steps_correction), runs_of, previous["weights"]))
-            comparison = {**converged_steps(scratch, transfer, s.converged_within),
+            comparison = {**converged_steps(scratch, [validation_curve(t.history) for t in transfer], s.converged_within),
                           "steps_budget": {"scratch": s.steps_mobility, "transfer": s.steps_correction}}
+            current = exported("mobility-c1", transfer[0], train, val_set, s.out, table, transfer=True)
+            del transfer
+        else:
+            current = st.run(f"corrections round {r}: transfer learning on demos + corrections", lambda: fit(
+                f"mobility-c{r}", train, val_set, train_settings(s, s.steps_correction), s.out, table,
+                init=current["weights"]))
         sel = st.run(f"corrections round {r}: score on {s.selection_courses} selection courses", lambda: select(current))
         st.say(f"         round {r}: {info['takeovers']} takeovers, validation accuracy "
                f"{100 * (current['val_accuracy'] or 0):.2f}%, {100 * sel['success_rate']:.0f}% delivered on the selection courses")

@@ -130,17 +130,25 @@ def windows_of(runs: list[Any], mode: str, window: int, table: Any) -> Any:
 def fit(name: str, train_set: Any, val_set: Any, settings: Any, out: Path, table: Any, *, init: Any = None,
         mode: str = "mobility") -> dict[str, Any]:
     """Train, export the policy file and return a summary (the report's numbers, without the net)."""
-    from trackd.learn.export import export_policy
-    from trackd.learn.report import save_history
     from trackd.learn.train import train
 
-    result = train(train_set, val_set, settings, init_from=init)
+    return exported(name, train(train_set, val_set, settings, init_from=init), train_set, val_set, out, table,
+                    transfer=init is not None, mode=mode)
+
+
+def exported(name: str, result: Any, train_set: Any, val_set: Any, out: Path, table: Any, *, transfer: bool,
+             mode: str = "mobility") -> dict[str, Any]:
+    """:func:`fit`'s export and summary of a training already run (a ``TrainResult``)."""
+    from trackd.learn.export import export_policy
+    from trackd.learn.report import save_history
+
+    settings = result.settings
     path = out / "policies" / f"{name}.npz"
     path.parent.mkdir(parents=True, exist_ok=True)
     report = result.report
     export_policy(result.net, path, mode=mode, primitives=table, provenance={
         "experiment": name, "runs": train_set.runs, "steps": report["steps"], "hidden": settings.hidden,
-        "seed": settings.seed, "transfer": init is not None,
+        "seed": settings.seed, "transfer": transfer,
         "train_accuracy": report["train"]["accuracy"], "val_accuracy": (report.get("val") or {}).get("accuracy"),
     })
     (out / "reports").mkdir(parents=True, exist_ok=True)
@@ -249,17 +257,20 @@ def run_pipeline(s: PipelineSettings, say: Callable[[str], None] = print) -> dic
     manip = st.run("train the manipulation controller", lambda: fit(
         "manipulation", man_train, man_val, train_settings(s, s.steps_manipulation, s.manipulation_hidden), out, table,
         mode="manipulation"))
-    from trackd.learn.transfer import converged_steps, seeded_curves
+    from trackd.learn.transfer import converged_steps, seeded_curves, seeded_runs, validation_curve
 
     seeds = comparison_seeds(s)
     compare = train_settings(s, s.steps_mobility)
     scratch_curves = st.run(f"new skill from scratch (combined + slip), {len(seeds)} seeds", lambda: seeded_curves(
         new_train, new_val, compare, seeds))
-    transfer_curves = st.run(f"new skill by transfer learning (LSTM layers restored, head re-initialised), {len(seeds)} seeds",
-                             lambda: seeded_curves(new_train, new_val, compare, seeds, base["weights"]))
-    res["transfer"] = converged_steps(scratch_curves, transfer_curves, s.converged_within)
-    transfer = st.run("new skill by transfer learning: the controller the corrections start from", lambda: fit(
-        "mobility-transfer", new_train, new_val, train_settings(s, s.steps_mobility), out, table, init=base["weights"]))
+    transfer_runs = st.run(f"new skill by transfer learning (LSTM layers restored, head re-initialised), {len(seeds)} seeds",
+                           lambda: seeded_runs(new_train, new_val, compare, seeds, base["weights"]))
+    res["transfer"] = converged_steps(scratch_curves, [validation_curve(r.history) for r in transfer_runs],
+                                      s.converged_within)
+    # Seed ``seed``'s transfer run (its whole budget, best validation weights) is the controller the
+    # corrections start from.
+    transfer = exported("mobility-transfer", transfer_runs[0], new_train, new_val, out, table, transfer=True)
+    del transfer_runs
     res["transfer_by_skill"] = ablations.held_out_transfer(s, st, two, mob_train, mob_val, doors, table)
     from trackd.experiments.corrections import run_corrections
 

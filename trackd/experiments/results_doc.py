@@ -267,16 +267,19 @@ def render(res: dict[str, Any]) -> str:
         rounds = len(co["rounds"]) - 1 if co else 0
         n = res["transfer"].get("seeds", 1)
         held = len((res.get("transfer_by_skill") or {}).get("skills", {}))
-        # base, the transfer that ships, three ablations, the held-out bases; scratch and transfer per
-        # seed for the new skill and the held-out skills; scratch per seed for the first corrections.
-        mobility_sized = 5 + held + 2 * n + (held + 1) * n + (n if co else 0)
+        # base, three ablations, the held-out bases; scratch and transfer per seed for the new skill
+        # (the first seed's transfer ships) and the held-out skills; scratch per seed for the first
+        # corrections round, whose transfers are one per seed (the first is the round's controller).
+        mobility_sized = 4 + held + 2 * n + (held + 1) * n + (n if co else 0)
+        transfers = (rounds - 1 + n) if co and rounds else 0
         est = ps * (mobility_sized * res["paper"]["mobility_steps"] + res["paper"]["manipulation_steps"]
-                    + (rounds + (n if co else 0)) * res["paper"]["transfer_steps"]) / 60
+                    + transfers * res["paper"]["transfer_steps"]) / 60
         lines += ["", f"`--paper-size` (800 hidden units, the paper's 3,500 / 800 steps): one Adam step measured at "
                   f"{ps * 1000:.0f} ms in this run, so its trainings ({mobility_sized} mobility-sized: the base, the "
-                  f"transfer that ships, the three ablations, the held-out skills' bases, and scratch and transfer per "
-                  f"seed for each comparison; one manipulation; {rounds} correction rounds and the first round's "
-                  f"{n} seeded transfers at the paper's 1,500 transfer steps) cost about {est:.0f} min of training alone "
+                  f"three ablations, the held-out skills' bases, and scratch and transfer per seed for each comparison, "
+                  f"the first seed's transfer being the controller the corrections start from; one manipulation; "
+                  f"{transfers} correction trainings at the paper's 1,500 transfer steps, {n} of them the first "
+                  f"round's seeded transfers) cost about {est:.0f} min of training alone "
                   "on this machine, before early stopping."]
     lines += ["", "## How this differs from the paper", "",
               "- **Demonstrator.** The simulated sonar sees only the door, so nothing the policy observes announces a "
@@ -308,7 +311,10 @@ def render(res: dict[str, Any]) -> str:
               "- **Validation.** Accuracy is measured on held-out demos; the paper reported training accuracy.",
               f"- **Training.** Class weights are the inverse frequency raised to {s.get('class_weight_power', 1.0):g} "
               "(the paper's eq. 7 leaves the weights' form open; fully balanced ones give up accuracy on the common "
-              f"actions), and the learning rate follows a {s.get('schedule', 'constant')} schedule from {s['lr']:g}.",
+              f"actions), and the learning rate follows a {s.get('schedule', 'constant')} schedule from {s['lr']:g}."
+              + (f" Each step's gradient is scaled down to norm {s['clip_grad_norm']:g} when larger: the LSTM's gradient "
+                 "norms are heavy-tailed, and an unclipped spike knocks validation accuracy down by several points."
+                 if s.get("clip_grad_norm") else ""),
               ""]
     return "\n".join(lines)
 
