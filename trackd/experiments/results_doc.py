@@ -214,6 +214,10 @@ def render(res: dict[str, Any]) -> str:
         if sc and every:
             lines += ["", f"Scratch converges at step {sc} here: validated every {every} steps, transfer learning can at best "
                       f"converge at its first validation, {_pct(every / sc, 0)} of scratch's steps."]
+        lines += ["", f"At {s['hidden']} units every curve is near its plateau within a few hundred steps, so there is little "
+                  "training time to save, and which curve first comes within the margin is decided by validation noise (the same "
+                  "windows in another batch order give very different ratios). `make bench-transfer` runs this same "
+                  "comparison at larger sizes, where scratch takes longer to converge."]
         lines += ["", "Slip is a new dynamic rather than a related skill: on a slippery patch the heading drifts fast and "
                   "the operator answers with short arcs about once a second, a timing no other demo holds, so the restored "
                   "LSTM layers know little of it (the mean curves above meet where slip is learned, late in both)."]
