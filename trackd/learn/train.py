@@ -1,9 +1,10 @@
 """Training: class-weighted cross-entropy, Adam, seeded and deterministic, resumable, early stopping.
 
 One step draws a batch of windows (with replacement, from a seeded generator whose state is in
-the checkpoint, so a resumed run continues exactly as an uninterrupted one). Each step's gradient norm is recorded, and clipped to ``clip_grad_norm``. Validation runs every
-``val_every`` steps; training stops when validation accuracy has not improved for ``patience``
-evaluations, and the best weights are kept. With one run there is no validation set (the paper's
+the checkpoint, so a resumed run continues exactly as an uninterrupted one); its gradient norm is
+recorded, and the gradient clipped to ``clip_grad_norm``. Validation runs every ``val_every``
+steps; training stops when validation accuracy has not improved for ``patience`` evaluations, and
+the best weights are kept. With one run there is no validation set (the paper's
 case): every window trains and training runs its ``steps``.
 
 Under ``torchrun`` (``torch.distributed`` initialised) the model is wrapped in
