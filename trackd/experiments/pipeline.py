@@ -9,6 +9,7 @@ settings below are the whole of the experiment.
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
@@ -49,13 +50,14 @@ class PipelineSettings:
     #: Validation accuracy is noisy from one evaluation to the next: stop only after a long plateau.
     patience: int = 15
     #: Transfer vs scratch: a training has converged once its validation accuracy comes within this
-    #: of the best scratch training reached (validation accuracy swings ±3 pp between evaluations,
-    #: so the first crossing of scratch's very best is a matter of luck; both are reported).
+    #: of the best scratch training reached (validation accuracy swings by a point or more between
+    #: evaluations, so the first crossing of scratch's very best is a matter of luck; both are reported).
     converged_within: float = 0.01
     #: Each transfer-vs-scratch comparison trains both this many times (seeds seed, seed + 1, …) and
     #: compares the mean curves: one run's first crossing is mostly luck.
     transfer_seeds: int = 3
-    #: Steps of each training when a short skill demo is held out (scratch levels off by ~1000).
+    #: Steps of each training when a short skill demo is held out (scratch levels off well within
+    #: it: by step ~300 at 64 units, ~1400 at 256).
     steps_held_out: int = 2000
     windows: dict[str, int] = field(default_factory=lambda: {"mobility": 25, "manipulation": 55})
     #: The single controller's window: long enough to hold the whole 5 s delivery.
@@ -177,7 +179,7 @@ def paper_size_step_s(window: int, steps: int = 3) -> float:
         t = time.perf_counter()
         optim.zero_grad(set_to_none=True)
         torch.nn.functional.cross_entropy(net(x), y).backward()
-        torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)
+        torch.nn.utils.clip_grad_norm_(net.parameters(), PipelineSettings.clip_grad_norm or math.inf)
         optim.step()
         times.append(time.perf_counter() - t)
     return statistics.median(times[1:])
