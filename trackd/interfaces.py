@@ -39,6 +39,9 @@ class PluginContext:
     primitives: PrimitiveTable
     spawn: Callable[[str, Coroutine[Any, Any, Any]], asyncio.Task[Any]] | None = None
     emit: Callable[[Event], None] | None = None
+    #: Latch the daemon's e-stop now, from any task on the loop (a teleop source's e-stop
+    #: button calls it as the press arrives, not at the next tick). Never refuses, never raises.
+    estop: Callable[[str], None] | None = None
     #: Shared objects between plugins of one process, e.g. the simulated world ("sim.world").
     shared: dict[str, Any] = field(default_factory=dict)
 
@@ -66,7 +69,19 @@ class Link(Protocol):
     def send_motors(self, v_left: float, v_right: float) -> None: ...
     def send_arm(self, primitive_index: int) -> None: ...
     async def safe_stop(self, timeout_s: float) -> bool:
-        """Motors 0, arm hold; True once the MCU acknowledged within the timeout."""
+        """Motors 0, arm hold; True once the MCU acknowledged within the timeout (shutdown)."""
+        ...
+    def stop_now(self) -> None:
+        """Motors 0 and the MCU's SafeStop, written before this returns, then *held*: SafeStop
+        is re-sent at a bounded rate for as long as the hold lasts (acknowledged or not), and
+        motor and arm commands are dropped, so the MCU stays SAFE_STOPPED. Idempotent."""
+        ...
+    def release_stop(self) -> None:
+        """End the hold: the next motor or arm command resumes the MCU. Idempotent."""
+        ...
+    def health(self) -> list[str]:
+        """Why the link is degraded, one short reason each (the MCU reports DEADMAN_STOPPED or
+        an active fault, a held SafeStop is unacknowledged); empty when it is fine."""
         ...
     async def close(self) -> None: ...
 
