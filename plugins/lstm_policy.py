@@ -9,7 +9,10 @@ switches mode) — there is no complete window yet, and the policy answers the i
 
 The file is checked against the running config: observation features, number of classes and the
 primitive table fingerprint, and optionally the window and mode the config names. A mismatch or a
-damaged file is refused with a one-line error. No torch is imported: the daemon stays small.
+damaged file is refused with a one-line error, and so is one whose values no trained policy has
+(see :func:`trackd.learn.policyfile.load_policy_file`: bounded weights, finite probe logits). A
+tick whose logits are not finite all the same raises (the watchdog's policy error, a safe stop)
+rather than acting on them. No torch is imported: the daemon stays small.
 
 Latency: ``step`` does only the arithmetic the action depends on (``SlidingWindowLSTM.act``) and
 hands the rest of the tick (``advance``: the recurrent products of every in-flight window) to one
@@ -109,8 +112,16 @@ class LstmPolicy:
         else:
             self._runner.advance()
         self.last_logits = logits
-        if logits is None or not self._np.all(self._np.isfinite(logits)):
+        if logits is None:
             return IDLE_ID
+        if not self._np.isfinite(logits).all():
+            # argmax of NaN is an arbitrary action: raising makes the watchdog latch a
+            # policy error and safe-stop instead.
+            bad = int((~self._np.isfinite(logits)).sum())
+            raise FloatingPointError(
+                f"{self.path}: {bad} of {logits.shape[0]} logits are not finite at this tick; "
+                "the policy is unfit: re-export it with `trackd learn export` or retrain"
+            )
         return int(self._np.argmax(logits))
 
     def close(self) -> None:

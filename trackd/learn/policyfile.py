@@ -13,6 +13,13 @@ runtime multiplies by; ``lstm.{l}.b_ih``, ``lstm.{l}.b_hh``, ``fc.w``, ``fc.b``,
 - ``provenance``: training runs, their hashes, steps, seed, accuracies, ... (free-form);
 - ``sha256``: hash of everything else (meta without this key, then each array by sorted name,
   with its dtype and shape), so a damaged or edited file is refused.
+
+A hash proves only that the file is the one exported, not that it is fit to drive. So loading
+also refuses, each with one line naming the file and the array or key: an array missing, extra,
+misshapen or disagreeing with ``spec``; a value that is not finite or beyond what a trained LSTM
+has (:data:`~trackd.learn.sliding.WEIGHT_LIMIT`, :data:`~trackd.learn.sliding.NORM_LIMIT`); and a
+probe (:func:`probe`: full windows of zeros, typical values, the training mean, no readings, and
+each feature at both ends of its range, in the runtime's float32) whose logits are not finite.
 """
 
 from __future__ import annotations
@@ -152,15 +159,77 @@ def load_policy_file(path: str | Path) -> PolicyFile:
     try:
         weights = LstmWeights.from_arrays(arrays)
         spec = meta["spec"]
-        if int(spec["classes"]) != weights.classes or int(spec["hidden"]) != weights.hidden or len(spec["features"]) != weights.features:
-            raise ValueError("spec disagrees with the weights")
-        if int(spec["window"]) < 1:
-            raise ValueError("window must be >= 1")
+        declared = {"classes": weights.classes, "hidden": weights.hidden, "layers": weights.layers}
+        for key, actual in declared.items():
+            if int(spec[key]) != actual:
+                raise ValueError(f"spec {key} = {spec[key]!r}, the weights have {actual}")
+        if len(spec["features"]) != weights.features:
+            raise ValueError(f"spec lists {len(spec['features'])} features, the weights take {weights.features}")
+        if not 1 <= int(spec["window"]) <= MAX_WINDOW:
+            raise ValueError(f"spec window = {spec['window']!r}, expected 1..{MAX_WINDOW}")
+        extra = sorted(set(arrays) - set(weights.to_arrays()))
+        if extra:
+            raise ValueError(f"unexpected array {extra[0]!r} (this format has none of that name)")
     except KeyError as exc:
         raise InputError(f"{path}: malformed policy file: no array or key {exc.args[0]!r}; re-export it") from None
     except (ValueError, TypeError) as exc:
-        raise InputError(f"{path}: malformed policy file: {exc}; re-export it") from None
+        raise InputError(f"{path}: malformed policy file: {exc}; re-export it with `trackd learn export` or retrain") from None
+    problem = probe(weights, int(spec["window"]), tuple(spec["features"]))
+    if problem:
+        raise InputError(f"{path}: unfit policy file: {problem}; re-export it with `trackd learn export` or retrain")
     return PolicyFile(str(path), meta, weights, file_digest.hexdigest(), arrays)
+
+
+#: The longest window a file may declare: the runtime keeps m windows in flight (m x hidden
+#: floats per layer), and the config's own `window` option stops at the same bound.
+MAX_WINDOW = 10_000
+
+#: Each observation feature's physical range: the probe drives the policy at both ends of it.
+FEATURE_RANGES: dict[str, tuple[float, float]] = {
+    "yaw_rel_deg": (-180.0, 180.0),
+    "pitch_deg": (-90.0, 90.0),
+    "roll_deg": (-180.0, 180.0),
+    "distance_cm": (0.0, 1000.0),  # the sonar's max_cm is at most 1000
+}
+#: Level, on course, a metre from an obstacle: what the shipped course mostly observes.
+TYPICAL = {"yaw_rel_deg": 0.0, "pitch_deg": 0.0, "roll_deg": 0.0, "distance_cm": 100.0}
+
+
+def probe_observations(weights: LstmWeights, features: tuple[str, ...]) -> list[tuple[str, np.ndarray]]:
+    """(label, observation) pairs the load-time probe runs: zeros, typical, each range's ends, no echo."""
+    mean = weights.mean.astype(np.float64)
+    probes = [
+        ("zeros", np.zeros(len(features))),
+        ("typical", np.array([TYPICAL.get(f, 0.0) for f in features])),
+        ("the training mean", mean),
+        ("no readings (NaN)", np.full(len(features), np.nan)),
+    ]
+    for i, name in enumerate(features):
+        for end, value in zip(("min", "max"), FEATURE_RANGES.get(name, (-1000.0, 1000.0))):
+            obs = mean.copy()
+            obs[i] = value
+            probes.append((f"{name} at its {end} {value:g}", obs))
+    probes.append(("every feature at its min", np.array([FEATURE_RANGES.get(f, (-1000.0, 0))[0] for f in features])))
+    probes.append(("every feature at its max", np.array([FEATURE_RANGES.get(f, (0, 1000.0))[1] for f in features])))
+    return probes
+
+
+def probe(weights: LstmWeights, window: int, features: tuple[str, ...]) -> str:
+    """Run full windows of constant probe observations in float32; "" or what was not finite."""
+    from trackd.learn.sliding import window_logits
+
+    probes = probe_observations(weights, features)
+    windows = np.stack([np.broadcast_to(obs, (window, len(obs))) for _, obs in probes])
+    with np.errstate(all="ignore"):  # overflow is the finding, reported below, not a warning
+        logits = window_logits(weights, windows, dtype=np.float32)
+    bad = ~np.isfinite(logits).all(axis=1)
+    if not bad.any():
+        return ""
+    first = int(np.argmax(bad))
+    return (
+        f"its logits are not finite for the probe observation {probes[first][0]} "
+        f"({int(bad.sum())} of {len(probes)} probes)"
+    )
 
 
 def check_schema(

@@ -107,20 +107,35 @@ class LstmWeights:
         _shape(self.fc_b, (self.classes,), "fc.b")
         for name, arr in (("norm.mean", self.mean), ("norm.std", self.std), ("norm.fill", self.fill)):
             _shape(arr, (f,), name)
-        if not np.all(self.std > 0):
-            raise ValueError("norm.std must be positive")
         for name, arr in self._named():
             if arr.dtype.kind != "f":
                 raise ValueError(f"{name} has dtype {arr.dtype}, expected floating point")
             if not np.isfinite(arr).all():
-                raise ValueError(f"{name} holds non-finite values")
+                raise ValueError(f"array {name!r} holds non-finite values")
+            low, high = _LIMITS.get(name, (-WEIGHT_LIMIT, WEIGHT_LIMIT))
+            if arr.size and not (arr.min() >= low and arr.max() <= high):
+                worst = float(arr.max()) if arr.max() > high else float(arr.min())
+                raise ValueError(f"array {name!r} holds {worst:.4g}, outside [{low:g}, {high:g}] (no trained policy has such values)")
 
     def _named(self) -> list[tuple[str, np.ndarray]]:
         named = [("fc.w", self.fc_w), ("fc.b", self.fc_b), ("norm.mean", self.mean), ("norm.std", self.std), ("norm.fill", self.fill)]
-        for k in range(self.layers):
-            named += [(f"lstm.{k}.w_ih", self.w_ih[k]), (f"lstm.{k}.w_hh", self.w_hh[k]),
+        for k in range(self.layers):  # the matrices by the names a policy file stores them under
+            named += [(f"lstm.{k}.w_ih_t", self.w_ih[k]), (f"lstm.{k}.w_hh_t", self.w_hh[k]),
                       (f"lstm.{k}.b_ih", self.b_ih[k]), (f"lstm.{k}.b_hh", self.b_hh[k])]
         return named
+
+
+#: Largest |w| accepted in an LSTM or output matrix or bias. Inputs are normalised and hidden
+#: states lie in [-1, 1], so a pre-activation beyond ~20 already saturates its gate and its
+#: gradient vanishes: training cannot push a weight far past that (the shipped policies' largest
+#: is 1.55). 1e3 is ~650x that, and keeps every product in float32 far from overflow
+#: (|logit| <= 1e3 * (hidden + 1)). Beyond it a file is damaged or hand-made, not trained.
+WEIGHT_LIMIT = 1e3
+#: The normalisation is in feature units: degrees and centimetres, |x| <= 1000 for every sensor
+#: (sonar max_cm <= 1000). 1e5 is 100x that. The dataset floors std at 1e-6 (a constant feature).
+NORM_LIMIT = 1e5
+STD_MIN = 1e-6
+_LIMITS = {"norm.mean": (-NORM_LIMIT, NORM_LIMIT), "norm.fill": (-NORM_LIMIT, NORM_LIMIT), "norm.std": (STD_MIN, NORM_LIMIT)}
 
 
 def _shape(arr: np.ndarray, expected: tuple[int, ...], name: str) -> None:
@@ -269,23 +284,31 @@ def _cell(gates: np.ndarray, c: np.ndarray, h_out: np.ndarray, tmp: np.ndarray, 
     np.multiply(o, tmp, out=h_out)
 
 
-def window_logits(weights: LstmWeights, windows: np.ndarray) -> np.ndarray:
-    """Plain numpy full-window recomputation, float64: (N, m, F) → (N, classes). For checks and tools."""
+def window_logits(weights: LstmWeights, windows: np.ndarray, dtype: type = np.float64) -> np.ndarray:
+    """Plain numpy full-window recomputation: (N, m, F) → (N, classes). For checks and tools.
+
+    ``dtype`` float64 (default) is the reference; float32 is the runtime's arithmetic, what a
+    load-time probe must see finite.
+    """
     n, m, _ = windows.shape
     h = weights.hidden
+    dt = np.dtype(dtype)
     windows = np.asarray(windows, dtype=np.float64)
     x = np.where(np.isfinite(windows), windows, weights.fill.astype(np.float64))
-    x = (x - weights.mean.astype(np.float64)) / weights.std.astype(np.float64)
-    hs = [np.zeros((n, h)) for _ in range(weights.layers)]
-    cs = [np.zeros((n, h)) for _ in range(weights.layers)]
+    x = ((x - weights.mean.astype(np.float64)) / weights.std.astype(np.float64)).astype(dt)
+    w_ih = [np.ascontiguousarray(w.T, dtype=dt) for w in weights.w_ih]
+    w_hh = [np.ascontiguousarray(w.T, dtype=dt) for w in weights.w_hh]
+    bias = [(weights.b_ih[k].astype(np.float64) + weights.b_hh[k]).astype(dt) for k in range(weights.layers)]
+    hs = [np.zeros((n, h), dtype=dt) for _ in range(weights.layers)]
+    cs = [np.zeros((n, h), dtype=dt) for _ in range(weights.layers)]
     for step in range(m):
         inp = x[:, step]
         for k in range(weights.layers):
-            z = inp @ weights.w_ih[k].T.astype(np.float64) + hs[k] @ weights.w_hh[k].T.astype(np.float64)
-            z += weights.b_ih[k].astype(np.float64) + weights.b_hh[k]
+            z = inp @ w_ih[k] + hs[k] @ w_hh[k]
+            z += bias[k]
             i, f, g, o = np.split(z, 4, axis=1)
             i, f, o = (1 / (1 + np.exp(-v)) for v in (i, f, o))
             cs[k] = f * cs[k] + i * np.tanh(g)
             hs[k] = o * np.tanh(cs[k])
             inp = hs[k]
-    return hs[-1] @ weights.fc_w.T.astype(np.float64) + weights.fc_b
+    return hs[-1] @ np.ascontiguousarray(weights.fc_w.T, dtype=dt) + weights.fc_b.astype(dt)
