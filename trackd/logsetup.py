@@ -9,6 +9,7 @@ from typing import TextIO
 import structlog
 
 _configured = False
+_announcer: structlog.typing.FilteringBoundLogger | None = None
 
 
 class _CurrentStderr:
@@ -35,6 +36,12 @@ def configure_logging(level: str = "info", stream: TextIO | None = None, *, json
         processors += [structlog.processors.format_exc_info, structlog.processors.JSONRenderer()]
     else:
         processors += [structlog.dev.ConsoleRenderer(colors=False)]
+    global _announcer
+    _announcer = structlog.wrap_logger(
+        structlog.PrintLogger(file=stream or _CurrentStderr()),
+        processors=processors,
+        wrapper_class=structlog.make_filtering_bound_logger(logging.NOTSET),
+    )
     structlog.configure(
         processors=processors,
         wrapper_class=structlog.make_filtering_bound_logger(numeric),
@@ -48,3 +55,12 @@ def get_logger(name: str) -> structlog.typing.FilteringBoundLogger:
     if not _configured:
         configure_logging("warning")
     return structlog.get_logger(name)
+
+
+def announce(event: str, **fields: object) -> None:
+    """An info record that every log level shows: the few lines that say what the daemon is
+    doing (ready, stopped), so a run at ``log_level = "warning"`` is not silent about itself."""
+    if _announcer is None:
+        configure_logging("warning")
+    assert _announcer is not None
+    _announcer.info(event, **fields)

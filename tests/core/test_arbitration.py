@@ -78,16 +78,58 @@ def test_override_outside_the_table_is_refused():
         rig.controller.override(45, until=10.0)
 
 
-def test_arm_is_commanded_on_change_only_and_held_in_a_stop():
+def test_arm_is_commanded_every_tick_and_nothing_while_stopped():
+    # docs/protocol.md: ArmPrimitiveCommand every policy tick (the MCU does not restart the
+    # primitive it is running); in a stop nothing is commanded, the link holds SafeStop.
     rig = make_rig()
     c = rig.controller
-    first = c.actuation(rig.run_until(1.0)[-1])
-    assert first.arm == 0
-    assert c.actuation(rig.run_until(1.1)[-1]).arm is None
+    for t in (1.0, 1.1, 1.2):
+        act = c.actuation(rig.run_until(t)[-1])
+        assert (act.arm, act.stop) == (0, False)
     c.estop("x")
-    assert c.actuation(rig.run_until(1.2)[-1]).arm is None
+    stopped = c.actuation(rig.run_until(1.3)[-1])
+    assert (stopped.v_left, stopped.v_right, stopped.arm, stopped.stop) == (0, 0, None, True)
     c.resume()
-    assert c.actuation(rig.run_until(1.3)[-1]).arm == 0
+    assert c.actuation(rig.run_until(1.4)[-1]).arm == 0
+
+
+def test_resume_cancels_the_override_and_revives_nothing():
+    rig = make_rig()
+    c = rig.controller
+    rig.run_until(0.5)
+    c.override(3, 60.0)  # middle/none/back for a minute
+    assert rig.run_until(0.7)[-1].applied == 3
+    c.estop("operator")
+    assert rig.run_until(0.9)[-1].source == "estop"
+    c.resume()
+    after = rig.run_until(1.1)[-1]
+    assert (after.source, after.applied) == ("policy", 5)
+    assert c.arbiter.override is None
+    assert rig.events("resume")[-1].data["override_cancelled"] == 3
+
+
+def test_resume_with_nothing_latched_is_refused_and_changes_nothing():
+    rig = make_rig()
+    c = rig.controller
+    rig.run_until(0.5)
+    c.override(3, 60.0)
+    with pytest.raises(ValueError, match="no e-stop is latched"):
+        c.resume()
+    assert c.arbiter.override is not None
+    assert not rig.events("resume")
+    assert rig.run_until(0.7)[-1].applied == 3
+
+
+def test_resume_clears_a_latched_fault_without_an_estop():
+    rig = make_rig()
+    c = rig.controller
+    rig.run_until(0.5)
+    rig.policies["mobility"].action = "left"  # a policy-invalid fault: latched until resume
+    assert rig.run_until(0.7)[-1].source == "safe-stop"
+    rig.policies["mobility"].action = 5
+    assert rig.run_until(2.0)[-1].source == "safe-stop"
+    c.resume()
+    assert rig.run_until(2.2)[-1].source == "policy"
 
 
 def test_forced_mode_and_marks():

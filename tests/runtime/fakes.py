@@ -20,6 +20,10 @@ class FakeLink:
         self.motors: list[tuple[float, float]] = []
         self.arm: list[int] = []
         self.safe_stops = 0
+        #: (what, time.monotonic()) of each stop_now/release_stop, in order
+        self.stops: list[tuple[str, float]] = []
+        self.held = False
+        self.health_reasons: list[str] = []
         self.closed = False
         self.sending = True
         self.sink: SampleSink | None = None
@@ -58,12 +62,27 @@ class FakeLink:
             n += 1
 
     def send_motors(self, v_left: float, v_right: float) -> None:
-        if self._state == LinkState.UP:
+        if self._state == LinkState.UP and not self.held:
             self.motors.append((v_left, v_right))
 
     def send_arm(self, primitive_index: int) -> None:
-        if self._state == LinkState.UP:
+        if self._state == LinkState.UP and not self.held:
             self.arm.append(primitive_index)
+
+    def stop_now(self) -> None:
+        if not self.held:
+            self.stops.append(("stop", time.monotonic()))
+            if self._state == LinkState.UP:
+                self.motors.append((0.0, 0.0))
+        self.held = True
+
+    def release_stop(self) -> None:
+        if self.held:
+            self.stops.append(("release", time.monotonic()))
+        self.held = False
+
+    def health(self) -> list[str]:
+        return list(self.health_reasons)
 
     async def safe_stop(self, timeout_s: float) -> bool:
         self.safe_stops += 1

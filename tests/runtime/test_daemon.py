@@ -117,7 +117,7 @@ async def test_policy_fault_stops_the_mcu_within_one_tick(tmp_path, host, fake):
         assert not fake.link.moving
         stopped = [t for t in ticks(daemon) if t.tick > first and "policy-invalid" in t.health]
         assert stopped and stopped[0].tick <= first + 1
-        assert fake.link.safe_stops >= 1
+        assert fake.link.held  # the MCU is held in SAFE_STOPPED, not just sent motors 0
     finally:
         daemon.request_stop("test")
         await asyncio.wait_for(task, 10)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import functools
+from typing import Any
 
 COMMAND = "run"
 HELP = "run the daemon: drive the robot (or the simulator) from the configured policies"
@@ -42,9 +44,41 @@ def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, host)
     configure_logging(args.log_level or config.daemon.log_level)
     duration = args.duration if args.duration is not None else (DEMO_LIMIT_S if args.demo else None)
-    daemon = Daemon(config, host, duration_s=duration, stop_when_done=args.demo)
+    on_ready = None if args.demo else functools.partial(_announce_ready, args.config)
+    daemon = Daemon(config, host, duration_s=duration, stop_when_done=args.demo, on_ready=on_ready)
     result = asyncio.run(daemon.run())
     if args.demo:
         print("\n".join(summary_lines(result)))
         return 0 if result.outcome == "delivered" else 1
+    _announce_stopped(result)
     return 0 if not result.crashes else 1
+
+
+def _announce_ready(config_path: str, daemon: Any) -> None:
+    from trackd.logsetup import announce
+
+    status = daemon.status()
+    announce(
+        "trackd ready",
+        config=config_path,
+        socket=daemon.config.control.socket or "none (no [control] socket)",
+        log=(status.get("log") or {}).get("file") or "none (no frame sink)",
+        after_s=round(daemon.result.ready_after_s or 0.0, 2),
+    )
+
+
+def _announce_stopped(result: Any) -> None:
+    from trackd.logsetup import announce
+
+    acked = {True: "acknowledged", False: "NOT acknowledged", None: "not sent"}[result.safe_stop_acked]
+    announce(
+        "trackd stopped",
+        reason=result.reason or "start-up failed",
+        duration_s=round(result.duration_s, 1),
+        ticks=result.ticks,
+        safe_stops_after_ready=dict(result.faults_after_ready),
+        crashed_tasks=[name for name, _ in result.crashes],
+        failed_stages=[stage.name for stage in result.stages if not stage.ok],
+        final_stop=acked,
+        log=", ".join(result.log_paths) or "none",
+    )

@@ -23,6 +23,7 @@ from trackd.config import Config
 from trackd.core.arbiter import OPERATOR_AUTO, OPERATOR_MODES, Arbiter, Decision
 from trackd.core.filters import SonarFilter
 from trackd.core.observation import Observation, ObservationBuilder
+from trackd.core.plugin_errors import PluginErrors
 from trackd.core.watchdog import (
     PLUGIN_ERROR,
     PLUGIN_HUNG,
@@ -32,7 +33,19 @@ from trackd.core.watchdog import (
     WatchdogReport,
 )
 from trackd.interfaces import LinkState, MissionController, Policy, TeleopCommand, TeleopSource
-from trackd.records import MODE_MOBILITY, MODES, Event, ImuSample, Record, SonarSample, Tick
+from trackd.records import (
+    MODE_MOBILITY,
+    MODES,
+    SOURCE_ESTOP,
+    SOURCE_SAFE_STOP,
+    Event,
+    ImuSample,
+    Record,
+    SonarSample,
+    Tick,
+)
+
+STOP_SOURCES = (SOURCE_ESTOP, SOURCE_SAFE_STOP)
 
 @dataclass(frozen=True, slots=True)
 class PolicyRequest:
@@ -71,17 +84,26 @@ class Controller:
         *,
         latency_clock: Callable[[], float] | None = None,
         event_clock: Callable[[], float] | None = None,
+        names: Mapping[str, str] | None = None,
+        plugin_errors: PluginErrors | None = None,
     ) -> None:
         """``latency_clock`` (e.g. ``time.perf_counter``) times the inline policy call of
         :meth:`tick`; left None, inline ticks report 0 ms so lockstep runs stay deterministic.
         ``event_clock`` (the clock ``now`` comes from) stamps events that happen between ticks
-        (link state, operator commands); left None, they carry the latest time seen."""
+        (link state, operator commands); left None, they carry the latest time seen.
+        ``names`` maps ``mission``, ``teleop`` and each mode to its plugin's name, for the log
+        line of a plugin's first exception (:class:`PluginErrors`)."""
         self.config = config
         self.primitives = primitives
         self.mission = mission
         self.policies = dict(policies)
         self.teleop = teleop
         self._emit = emit
+        self.names = dict(names or {})
+        self.plugin_errors = plugin_errors or PluginErrors()
+        #: What the link says is wrong with it (:meth:`trackd.interfaces.Link.health`), as of the
+        #: last tick: shown in health, never a reason to drive.
+        self.link_health: list[str] = []
         self._latency_clock = latency_clock
         self._event_clock = event_clock
         self.observations = ObservationBuilder(
@@ -108,7 +130,6 @@ class Controller:
         self.last_tick: Tick | None = None
         self.last_report: WatchdogReport | None = None
         self._pending_faults: dict[str, str] = {}
-        self._sent_arm: int | None = None
         self.last_teleop: TeleopCommand | None = None
         self._now = 0.0
         self.mode = getattr(mission, "mode", MODE_MOBILITY)
@@ -145,11 +166,21 @@ class Controller:
             self.emit(Event(self._stamp(), "estop", reason))
 
     def resume(self) -> None:
-        """Release the e-stop and latched faults; o_t's yaw is measured from here on."""
+        """Release the e-stop and latched faults, and cancel any override: a resume revives
+        nothing that was active before the stop. o_t's yaw is measured from here on.
+
+        Raises ValueError (and changes nothing) when neither an e-stop nor a fault is latched."""
+        if not self.arbiter.estopped and not self.watchdog.latched():
+            raise ValueError("no e-stop is latched (and no fault is latched): nothing to resume")
         was_estopped = self.arbiter.resume()
         dropped = self.watchdog.clear()
+        cancelled = self.arbiter.override
+        self.arbiter.clear_override()
         self.observations.rebase()
-        self.emit(Event(self._stamp(), "resume", "operator resume", {"estop": was_estopped, "cleared": dropped}))
+        self.emit(Event(self._stamp(), "resume", "operator resume", {
+            "estop": was_estopped, "cleared": dropped,
+            "override_cancelled": None if cancelled is None else cancelled.action,
+        }))
 
     def override(self, action_id: int, until: float) -> None:
         self.primitives.decode(action_id)  # ValueError for an ID outside the table
@@ -189,7 +220,7 @@ class Controller:
             try:
                 proposed = request.policy.step(request.array())
             except Exception as exc:  # a crashing policy is a fault, never a crash of the daemon
-                error = f"{type(exc).__name__}: {exc}"
+                error = self.policy_raised(request.mode, exc)
             if self._latency_clock:
                 latency_ms = (self._latency_clock() - start) * 1000.0
         return self.finish_tick(now, request, proposed, latency_ms, error=error)
@@ -204,6 +235,7 @@ class Controller:
             mode = step.mode
             reason = step.reason
         except Exception as exc:
+            self.plugin_errors.record("mission", self.names.get("mission", "?"), exc)
             self._pending_faults[PLUGIN_ERROR] = f"mission controller raised {type(exc).__name__}: {exc}"
             mode, reason = self.mode, ""
         if self.forced_mode is not None:
@@ -222,8 +254,20 @@ class Controller:
             try:
                 policy.reset()
             except Exception as exc:
+                self.plugin_errors.record("policy", self._policy_name(policy), exc)
                 self._pending_faults[POLICY_ERROR] = f"policy reset raised {type(exc).__name__}: {exc}"
         self.emit(Event(now, "mode", reason or f"{previous} -> {mode}", {"from": previous, "to": mode}))
+
+    def policy_raised(self, mode: str, exc: BaseException) -> str:
+        """A policy's step raised: counted (logged the first time); returns the fault text."""
+        self.plugin_errors.record("policy", self.names.get(mode, mode), exc)
+        return f"{type(exc).__name__}: {exc}"
+
+    def _policy_name(self, policy: Policy) -> str:
+        for mode, candidate in self.policies.items():
+            if candidate is policy:
+                return self.names.get(mode, mode)
+        return "?"
 
     def finish_tick(
         self,
@@ -264,6 +308,7 @@ class Controller:
         health = list(report.faults)
         if self.arbiter.operator_mode != OPERATOR_AUTO:
             health.insert(0, f"operator-{self.arbiter.operator_mode}")
+        health.extend(f"link: {why}" for why in self.link_health)
         if self.arbiter.estopped:
             health.insert(0, "estop")
         tick = Tick(
@@ -302,6 +347,7 @@ class Controller:
         try:
             command = self.teleop.poll(now)
         except Exception as exc:
+            self.plugin_errors.record("teleop", self.names.get("teleop", "?"), exc)
             self._pending_faults[PLUGIN_ERROR] = f"teleop source raised {type(exc).__name__}: {exc}"
             return None
         self.last_teleop = command
@@ -327,21 +373,23 @@ class Controller:
     # -- outputs -----------------------------------------------------------------------------
 
     def actuation(self, tick: Tick) -> Actuation:
-        """Motor speeds and the arm command for a tick; the arm is commanded only on change, and
-        held (not commanded) while stopped."""
-        if tick.source in ("estop", "safe-stop"):
-            self._sent_arm = None  # after a stop, re-send whatever the arm is asked next
+        """Motor speeds and the arm command for a tick. The arm primitive is commanded every
+        tick, as docs/protocol.md says (the MCU does not restart the one it is running); while
+        stopped nothing is commanded: the link holds the MCU's safe stop."""
+        if tick.source in STOP_SOURCES:
             return Actuation(0, 0, None, True)
         action = self.primitives.decode(tick.applied)
         v_left, v_right = action.motors()
-        arm: int | None = None
-        if action.arm != self._sent_arm:
-            arm = self._sent_arm = action.arm
-        return Actuation(v_left, v_right, arm, False)
+        return Actuation(v_left, v_right, action.arm, False)
 
     @property
     def healthy(self) -> bool:
-        return self.last_report is not None and self.last_report.healthy and not self.arbiter.estopped
+        return (
+            self.last_report is not None
+            and self.last_report.healthy
+            and not self.arbiter.estopped
+            and not self.link_health
+        )
 
     def status(self) -> dict[str, Any]:
         tick = self.last_tick

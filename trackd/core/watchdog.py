@@ -112,6 +112,10 @@ class Watchdog:
             self._healthy_for.pop(name, None)
         return dropped
 
+    def latched(self) -> list[str]:
+        """The active faults only an explicit resume clears."""
+        return [n for n in self._active if n in LATCHED]
+
     @property
     def active(self) -> dict[str, str]:
         return dict(self._active)

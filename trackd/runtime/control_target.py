@@ -1,7 +1,8 @@
 """The daemon's side of the control socket (:class:`trackd.ctl.protocol.ControlTarget`).
 
-Every method runs on the event loop and only records the operator's wish; the next policy tick
-acts on it. A request the daemon declines raises ``Refused`` with the reason.
+Every method runs on the event loop and only records the operator's wish, which the next policy
+tick acts on — except ``estop``, which also stops the motors on the wire before it returns. A
+request the daemon declines raises ``Refused`` with the reason.
 """
 
 from __future__ import annotations
@@ -36,13 +37,14 @@ class DaemonControl:
         return self.controller
 
     def estop(self: Daemon, reason: str) -> None:
-        if self.controller is None:
-            self.request_stop(f"e-stop during start-up: {reason}")
-            return
-        self.controller.estop(reason or "trackctl estop")
+        """Latched, and the motors stopped on the wire, before this returns."""
+        self.estop_now(reason or "trackctl estop")
 
     def resume(self: Daemon) -> None:
-        self._controller_or_refuse().resume()
+        try:
+            self._controller_or_refuse().resume()
+        except ValueError as exc:
+            raise _refused(str(exc)) from None
 
     def override(self: Daemon, action_id: int, seconds: float) -> None:
         controller = self._controller_or_refuse()
@@ -97,7 +99,7 @@ class DaemonControl:
             {
                 "mode": c.arbiter.operator_mode,
                 "mission_mode": c.mode,
-                "health": {"ok": c.healthy, "reasons": reasons},
+                "health": {"ok": c.healthy, "reasons": reasons + [f"link: {why}" for why in self._link_health()]},
                 "estop": {"latched": c.arbiter.estopped, "reason": c.arbiter.estop_reason},
                 "link": {"state": c.link_state.value, "reason": c.link_reason, "counters": counters},
                 "action": {"applied": cs["applied"], "source": cs["source"], "proposed": cs["proposed"]},
@@ -119,6 +121,7 @@ class DaemonControl:
                 "log": {"file": first.get("path"), **{k: v for k, v in first.items() if k in ("written", "dropped_queue_full")}},
                 "sinks": sinks,
                 "sink_errors": self._sink_errors,
+                "plugin_errors": dict(self.plugin_errors.counts),
                 "control": dict(getattr(self._control_server, "counters", {}) or {}),
                 "obs": cs["obs"],
                 "fault_trips": cs["fault_trips"],

@@ -22,6 +22,7 @@ from typing import Any
 
 from trackd.config import Config
 from trackd.core.controller import Controller
+from trackd.core.plugin_errors import PluginErrors
 from trackd.core.ratekeeper import RateKeeper
 from trackd.errors import TrackdError
 from trackd.interfaces import LinkState, PluginContext
@@ -30,6 +31,7 @@ from trackd.plugins import PluginHost
 from trackd.records import Event, ImuSample, Record, SonarSample, Tick
 from trackd.runtime.assembly import Parts, build_parts
 from trackd.runtime.control_target import DaemonControl
+from trackd.runtime.lock import RuntimeLock
 from trackd.runtime.notify import Notifier
 from trackd.runtime.policy_worker import PolicyWorker
 from trackd.runtime.shutdown import StagedShutdown
@@ -53,7 +55,9 @@ class Daemon(DaemonControl, StagedShutdown):
         clock: Callable[[], float] = time.monotonic,
         control: bool = True,
         install_signals: bool = True,
+        on_ready: Callable[[Daemon], None] | None = None,
     ) -> None:
+        """``on_ready`` is called once, when the link is up and the first tick has acted."""
         from trackd.plugins import get_host
 
         self.config = config
@@ -64,6 +68,9 @@ class Daemon(DaemonControl, StagedShutdown):
         self.clock = clock
         self.control_enabled = control and bool(config.control.socket)
         self.install_signals = install_signals
+        self.on_ready = on_ready
+        self.lock = RuntimeLock(config.daemon.runtime_dir)
+        self.plugin_errors = PluginErrors()
         self.tasks = TaskSupervisor(on_crash=self._on_task_crash)
         self.result = RunResult()
         self.controller: Controller | None = None
@@ -78,6 +85,7 @@ class Daemon(DaemonControl, StagedShutdown):
         self._sonar_inbox: deque[SonarSample] = deque(maxlen=256)
         self._in_stop = False
         self._sink_errors = 0
+        self._closed_sinks: set[int] = set()
         self._latency = deque(maxlen=600)
         self._status_line = ""
         self._last_ping = -float("inf")
@@ -124,13 +132,25 @@ class Daemon(DaemonControl, StagedShutdown):
 
     async def _start(self) -> None:
         config = self.config
-        self.context = PluginContext(config, self.host.primitives(), spawn=self.tasks.spawn, emit=self._emit)
+        # Before any device is opened: a second daemon on this config must not touch the port.
+        self.lock.acquire()
+        self.context = PluginContext(
+            config, self.host.primitives(), spawn=self.tasks.spawn, emit=self._emit, estop=self.estop_now
+        )
         self.notifier.status("starting")
-        self.parts = await build_parts(config, self.host, self.context)
+        try:
+            self.parts = await build_parts(config, self.host, self.context)
+        except BaseException:
+            # What the parts built so far spawned (the sim MCU's server) goes with them, before
+            # it runs against a link that is already closed: the error is the one line raised here.
+            self.tasks.closing = True
+            await self.tasks.cancel(None, config.daemon.shutdown_stage_s)
+            raise
         self._open_sinks()
+        names = {"mission": config.mission.controller, "teleop": config.teleop.source, **self.parts.policy_names}
         self.controller = Controller(
             config, self.context.primitives, self.parts.mission, self.parts.policies, self.parts.teleop,
-            emit=self._emit, event_clock=self.clock,
+            emit=self._emit, event_clock=self.clock, names=names, plugin_errors=self.plugin_errors,
         )
         import numpy  # noqa: F401  (o_t becomes an array each tick: import it now, not in the first tick)
 
@@ -222,7 +242,7 @@ class Daemon(DaemonControl, StagedShutdown):
 
     async def _policy_tick(self, now: float) -> None:
         controller, worker = self.controller, self.worker
-        assert controller is not None and worker is not None
+        assert controller is not None and worker is not None and self.parts is not None
         budget_s = self.config.watchdog.tick_budget / self.config.tick.rate_hz
         request = controller.begin_tick(now)
         proposed, error, hung, latency_ms = None, None, False, 0.0
@@ -241,13 +261,49 @@ class Daemon(DaemonControl, StagedShutdown):
                 try:
                     proposed = future.result()
                 except Exception as exc:
-                    error = f"{type(exc).__name__}: {exc}"
+                    error = controller.policy_raised(request.mode, exc)
             else:
                 hung = True  # still running past the budget: an overrun (hung once it lasts)
             latency_ms = (time.perf_counter() - start) * 1000.0
             self._latency.append(latency_ms)
+        controller.link_health = self._link_health()
         tick = controller.finish_tick(now, request, proposed, latency_ms, error=error, hung=hung)
         self._apply(tick)
+
+    def _link_health(self) -> list[str]:
+        assert self.parts is not None
+        try:
+            return [str(why) for why in self.parts.link.health()]
+        except Exception as exc:
+            self.plugin_errors.record("transport", self.config.link.transport, exc)
+            return [f"health() raised {type(exc).__name__}"]
+
+    # -- stopping: the one path every stop takes -----------------------------------------------
+
+    def estop_now(self, reason: str) -> None:
+        """Latch the e-stop and stop the motors before returning (trackctl, a pad's button).
+        Never raises: whatever else fails, the e-stop is latched and the stop is attempted."""
+        try:
+            if self.controller is not None:
+                self.controller.estop(reason or "e-stop")
+            else:
+                self.request_stop(f"e-stop during start-up: {reason}")
+        finally:
+            self.hold_stop()
+
+    def hold_stop(self) -> None:
+        """Motors 0 and the MCU's SafeStop now, held until a tick decides to drive again."""
+        self._in_stop = True
+        if self.parts is None:
+            return
+        try:
+            self.parts.link.stop_now()
+        except Exception as exc:
+            self.plugin_errors.record("transport", self.config.link.transport, exc)
+            try:
+                self.parts.link.send_motors(0.0, 0.0)
+            except Exception:
+                pass  # counted above; the MCU's dead-man stops the tracks within 300 ms
 
     def _apply(self, tick: Tick) -> None:
         assert self.controller is not None and self.parts is not None
@@ -255,13 +311,16 @@ class Daemon(DaemonControl, StagedShutdown):
             return  # shutting down: the safe stop is the last command the MCU gets
         act = self.controller.actuation(tick)
         link = self.parts.link
-        link.send_motors(float(act.v_left), float(act.v_right))
-        if act.arm is not None:
-            link.send_arm(act.arm)
-        if act.stop and not self._in_stop:
-            # Entering a stop: also the MCU's own safe-stop command (motors 0, arm hold, acked).
-            self.tasks.spawn("safe-stop", link.safe_stop(self.config.daemon.safe_stop_timeout_s))
-        self._in_stop = act.stop
+        if act.stop:
+            if not self._in_stop:
+                self.hold_stop()
+        else:
+            if self._in_stop:
+                link.release_stop()
+                self._in_stop = False
+            link.send_motors(float(act.v_left), float(act.v_right))
+            if act.arm is not None:
+                link.send_arm(act.arm)
         self.result.sources[tick.source] = self.result.sources.get(tick.source, 0) + 1
         if not self.ready.is_set() and self.controller.link_state == LinkState.UP:
             self.result.ready_after_s = self.clock() - self.result.started
@@ -269,6 +328,8 @@ class Daemon(DaemonControl, StagedShutdown):
             self.ready.set()
             self.notifier.ready(self._status_text())
             log.info("ready", after_s=round(self.result.ready_after_s, 3))
+            if self.on_ready is not None:
+                self.on_ready(self)
 
     def _watchdog(self, now: float) -> None:
         """Heartbeats of the loops themselves: the tick task stalled means no safe stop could
@@ -279,8 +340,8 @@ class Daemon(DaemonControl, StagedShutdown):
             for name in ("imu", "sonar", "tick")
             if now - max(self.keepers[name].last_wake, self.keepers[name].start) > 3 * self.keepers[name].period
         ]
-        if "tick" in stalled:
-            self.parts.link.send_motors(0.0, 0.0)
+        if "tick" in stalled and not self._in_stop:
+            self.hold_stop()
         worker_hung = self.worker is not None and self.worker.busy_since is not None and (
             time.perf_counter() - self.worker.busy_since > self.config.watchdog.hang_timeout_s
         )
@@ -312,7 +373,7 @@ class Daemon(DaemonControl, StagedShutdown):
         c = self.controller
         if c is None:
             return "starting"
-        faults = ",".join(c.watchdog.active) or "healthy"
+        faults = ",".join([*c.watchdog.active, *(["link-degraded"] if c.link_health else [])]) or "healthy"
         estop = " E-STOP" if c.arbiter.estopped else ""
         return f"{c.mode} link={c.link_state.value} {faults}{estop}"
 
@@ -323,17 +384,17 @@ class Daemon(DaemonControl, StagedShutdown):
             self.events.append(record)
         if self.parts is None:
             return
-        for _name, sink in self.parts.sinks:
+        for name, sink in self.parts.sinks:
+            if id(sink) in self._closed_sinks:
+                continue
             try:
                 sink.write(record)
-            except Exception:  # a sink must never break the tick; counted and shown in status
+            except Exception as exc:  # a sink must never break the tick; logged once, counted
                 self._sink_errors += 1
+                self.plugin_errors.record("sink", name, exc)
 
     def _on_task_crash(self, name: str, exc: BaseException) -> None:
-        if self.parts is not None:
-            self.parts.link.send_motors(0.0, 0.0)
-        if name == "safe-stop":
-            return  # the stop itself failed: logged; the motors were zeroed above
+        self.hold_stop()
         self._emit(Event(self.clock(), "task-crash", f"{name}: {type(exc).__name__}: {exc}", {"task": name}))
         self.request_stop(f"task {name} crashed: {type(exc).__name__}: {exc}")
 

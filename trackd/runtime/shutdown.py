@@ -55,7 +55,7 @@ class StagedShutdown:
         await self._stage("halt loops", self.tasks.cancel(set(LOOP_TASKS), stage_s), stage_s + 0.5)
         if self.parts is not None:
             link = self.parts.link
-            link.send_motors(0.0, 0.0)
+            self.hold_stop()
             timeout = self.config.daemon.safe_stop_timeout_s
             acked = await self._stage("safe stop", link.safe_stop(timeout), max(stage_s, timeout + 0.5))
             self.result.safe_stop_acked = bool(acked)
@@ -67,8 +67,10 @@ class StagedShutdown:
         self._finish_result()
         # 3. Flush and close the logs, then the link.
         if self.parts is not None:
+            # Once, before any sink closes: every sink gets it, and none gets a write after close.
+            self._emit(Event(self.clock(), "shutdown", self.result.reason, {"ticks": self.result.ticks}))
             for name, sink in self.parts.sinks:
-                self._emit(Event(self.clock(), "shutdown", self.result.reason, {"ticks": self.result.ticks}))
+                self._closed_sinks.add(id(sink))
                 await self._stage(f"sink {name}", sink.close(), stage_s)
                 path = _sink_path(sink)
                 self.result.log_paths.extend(p for p in path if p not in self.result.log_paths)
@@ -85,6 +87,7 @@ class StagedShutdown:
                 seen.add(id(policy))
                 await self._stage(f"close policy {mode}", asyncio.to_thread(close), stage_s)
         self.notifier.close()
+        self.lock.release()
         gc.unfreeze()
 
     def _finish_result(self: Daemon) -> None:
