@@ -131,7 +131,8 @@ class LstmPolicy:
             self._worker = None
 
 
-def make_lstm(options: LstmOptions, context: PluginContext) -> LstmPolicy:
+def load_checked(options: LstmOptions, context: PluginContext) -> Any:
+    """The policy file the options name, verified and checked against the running config."""
     from trackd.learn.policyfile import check_schema, load_policy_file
     from trackd.records import OBSERVATION_FEATURES
 
@@ -143,9 +144,26 @@ def make_lstm(options: LstmOptions, context: PluginContext) -> LstmPolicy:
         window=options.window or None,
         mode=options.mode or None,
     )
+    return policy_file
+
+
+def check_lstm(options: LstmOptions, context: PluginContext) -> None:
+    """What ``trackd config check`` runs: the factory's own loading, nothing started."""
+    from trackd.errors import InputError
+    from trackd.registry import OptionError
+
+    try:
+        load_checked(options, context)
+    except InputError as exc:
+        raise OptionError("model", str(exc)) from None
+
+
+def make_lstm(options: LstmOptions, context: PluginContext) -> LstmPolicy:
+    policy_file = load_checked(options, context)
     return LstmPolicy(policy_file, threads=options.threads, precision=options.precision, defer_advance=options.defer_advance)
 
 
 @hookimpl
 def trackd_register_policies(register: Callable[..., None]) -> None:
-    register("lstm", make_lstm, options=LstmOptions, description="exported LSTM policy file, exact sliding-window inference (numpy)")
+    register("lstm", make_lstm, options=LstmOptions, check=check_lstm,
+             description="exported LSTM policy file, exact sliding-window inference (numpy)")

@@ -7,11 +7,13 @@ the file, the key path and what was expected (:class:`~trackd.errors.ConfigError
 
 from __future__ import annotations
 
+import dataclasses
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from trackd.errors import ConfigError, ConfigErrors, InputError, UnknownNameError
+from trackd.errors import ConfigError, ConfigErrors, InputError, TrackdError, UnknownNameError
 from trackd.records import MODES
 from trackd.settings import Parser, decode_toml, parse_options, setting, to_plain
 
@@ -19,6 +21,8 @@ if TYPE_CHECKING:
     from trackd.plugins import PluginHost
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
+#: The longest path an AF_UNIX socket can be bound at: sun_path is 108 bytes with its NUL.
+SUN_PATH_MAX = 107
 
 
 @dataclass
@@ -155,11 +159,22 @@ class Config:
     source: str = ""
 
     def check(self) -> list[tuple[str, str]]:
-        return [
+        problems = [
             (f"policies.{mode}", f"unknown mode; expected one of: {', '.join(MODES)}")
             for mode in self.policies
             if mode not in MODES
         ]
+        # Every socket the daemon binds, so that a socket setting added later is checked too.
+        for f in dataclasses.fields(self.control):
+            value = getattr(self.control, f.name)
+            if (f.name == "socket" or f.name.endswith("_socket")) and isinstance(value, str):
+                size = len(os.fsencode(value))
+                if size > SUN_PATH_MAX:
+                    problems.append((f"control.{f.name}", (
+                        f"{size} bytes, longer than the {SUN_PATH_MAX} a Unix socket path may have (sun_path); "
+                        "use a shorter path"
+                    )))
+        return problems
 
     def resolve_path(self, value: str) -> Path:
         """A path named in this config: relative ones are relative to the config file's folder."""
@@ -199,7 +214,12 @@ def load_config(path: str | Path, host: PluginHost | None = None) -> Config:
         raise InputError(f"{path}: no such config file; copy etc/trackd-sim.toml or etc/trackd.toml") from None
     except OSError as exc:
         raise InputError(f"{path}: cannot read config: {exc.strerror}") from None
-    return parse_config(decode_toml(raw, str(path)), str(path), host)
+    data = decode_toml(raw, str(path))
+    if not data:  # else the daemon would run on the robot's defaults, creating /var/lib/trackd
+        raise ConfigErrors([ConfigError(str(path), "", (
+            "the config is empty; start from etc/trackd-sim.toml (the simulator) or etc/trackd.toml (the robot)"
+        ))])
+    return parse_config(data, str(path), host)
 
 
 def _slots(config: Config) -> list[tuple[str, str, str, dict[str, Any]]]:
@@ -239,3 +259,59 @@ def check_plugins(config: Config, host: PluginHost) -> dict[str, Any]:
     if errors:
         raise ConfigErrors(errors)
     return parsed
+
+
+def check_ready(config: Config, host: PluginHost) -> list[str]:
+    """What ``trackd run`` needs beyond a valid file; returns notes, raises :class:`ConfigErrors`.
+
+    Each chosen plugin's ``check`` runs (the ``lstm`` policy loads its model file with the
+    loader ``run`` uses), and the daemon's directories must be, or be able to become, directories.
+    Permissions are only noted: the check may run as another user than the daemon.
+    """
+    from trackd.interfaces import PluginContext
+    from trackd.registry import OptionError
+
+    file = config.source or "<config>"
+    errors: list[ConfigError] = []
+    notes: list[str] = []
+    parsed = check_plugins(config, host)
+    context = PluginContext(config=config, primitives=host.primitives())
+    for registry_name, name, key, _ in _slots(config):
+        entry = getattr(host, registry_name)().get(name)
+        if entry.check is None:
+            continue
+        where = key.rsplit(".", 1)[0] + ".options" if not key.startswith("log.") else f"log.options.{name}"
+        try:
+            entry.check(parsed[key], context)
+        except OptionError as exc:
+            errors.append(ConfigError(file, f"{where}.{exc.option}", str(exc)))
+        except TrackdError as exc:
+            errors.append(ConfigError(file, key, str(exc)))
+    for key in ("state_dir", "runtime_dir"):
+        problem, note = _directory(getattr(config.daemon, key))
+        if problem:
+            errors.append(ConfigError(file, f"daemon.{key}", problem))
+        elif note:
+            notes.append(f"daemon.{key}: {note}")
+    if errors:
+        raise ConfigErrors(errors)
+    return notes
+
+
+def _directory(value: str) -> tuple[str, str]:
+    """(problem, note) for a directory the daemon creates if missing (relative: to its cwd)."""
+    path = Path(value)
+    if path.exists():
+        if not path.is_dir():
+            return f"{value} exists and is not a directory; remove it or choose another path", ""
+        if not os.access(path, os.W_OK | os.X_OK):
+            return "", f"{value} is not writable by this user; the daemon's user must be able to write it"
+        return "", ""
+    parent = path.absolute().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        return f"{value} cannot be created: {parent} is not a directory; choose another path", ""
+    if not os.access(parent, os.W_OK | os.X_OK):
+        return "", f"{value} does not exist; run creates it, which needs write access to {parent} (systemd: StateDirectory=/RuntimeDirectory=)"
+    return "", f"{value} does not exist yet; run creates it"

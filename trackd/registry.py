@@ -10,7 +10,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
-from trackd.errors import TrackdError, UnknownNameError
+from trackd.errors import InputError, TrackdError, UnknownNameError
 
 T = TypeVar("T")
 
@@ -20,6 +20,9 @@ class Entry(Generic[T]):
     """One registered implementation.
 
     ``options`` is the dataclass its config table is validated against (None: takes none).
+    ``check(options, context)``, when given, checks what the factory will need (a model file
+    loads, a device exists) without starting anything: ``trackd config check`` calls it. It
+    raises a :class:`~trackd.errors.TrackdError` (an :class:`OptionError` to name the option).
     """
 
     name: str
@@ -27,6 +30,15 @@ class Entry(Generic[T]):
     options: type | None
     description: str
     plugin: str
+    check: Callable[[Any, Any], None] | None = None
+
+
+class OptionError(InputError):
+    """A problem with one of a plugin's options; ``trackd config check`` names it as the key."""
+
+    def __init__(self, option: str, message: str) -> None:
+        self.option = option
+        super().__init__(message)
 
 
 class Registry(Generic[T]):
@@ -35,14 +47,22 @@ class Registry(Generic[T]):
         self._entries: dict[str, Entry[T]] = {}
         self._current_plugin = "?"
 
-    def register(self, name: str, factory: T, *, options: type | None = None, description: str = "") -> None:
+    def register(
+        self,
+        name: str,
+        factory: T,
+        *,
+        options: type | None = None,
+        description: str = "",
+        check: Callable[[Any, Any], None] | None = None,
+    ) -> None:
         if name in self._entries:
             other = self._entries[name].plugin
             raise TrackdError(
                 f"{self.kind} {name!r} registered twice (by plugin {other!r} and {self._current_plugin!r}); "
                 "disable one with [plugins] deny or TRACKD_PLUGINS_DENY"
             )
-        self._entries[name] = Entry(name, factory, options, description, self._current_plugin)
+        self._entries[name] = Entry(name, factory, options, description, self._current_plugin, check)
 
     __call__ = register
 

@@ -95,3 +95,21 @@ def test_the_shipped_and_freshly_exported_files_pass(exported):
     for path in (SHIPPED / "mobility.npz", SHIPPED / "manipulation.npz", exported[0]):
         assert load_policy_file(path).classes == 45
 
+
+
+def test_config_check_refuses_the_file_naming_the_config_key(tmp_path):
+    model = resign(SHIPPED / "mobility.npz", tmp_path / "huge.npz", huge_weight)
+    config = tmp_path / "trackd.toml"
+    config.write_text(
+        '[daemon]\nruntime_dir = "run"\nstate_dir = "state"\n[link]\ntransport = "sim"\n'
+        '[control]\nsocket = "run/ctl.sock"\ngroup = ""\n'
+        '[policies.mobility]\nplugin = "lstm"\n[policies.mobility.options]\nmodel = "huge.npz"\n'
+    )
+    trackd = str(Path(sys.executable).parent / "trackd")
+    out = subprocess.run([trackd, "config", "check", str(config)], capture_output=True, text=True, cwd=tmp_path)
+    assert out.returncode == 2
+    assert out.stderr.splitlines() == [
+        f"trackd: error: {config}: policies.mobility.options.model: {model}: unfit policy file: "
+        "array 'lstm.0.w_ih_t' holds 1e+30, outside [-1000, 1000] (no trained policy has such values); "
+        "re-export it with `trackd learn export` or retrain"
+    ]

@@ -11,13 +11,17 @@ HELP = "check a config file and print the effective settings"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="config_command", metavar="ACTION", required=True)
-    check = sub.add_parser("check", help="validate FILE (syntax, types, ranges, plugin names and options)")
+    check = sub.add_parser(
+        "check",
+        help="validate FILE as `trackd run` would: syntax, types, ranges, plugin names and options, "
+        "model files, the daemon's directories and socket paths",
+    )
     check.add_argument("file")
     check.add_argument("--json", action="store_true", help="print the effective config as JSON")
 
 
 def run(args: argparse.Namespace) -> int:
-    from trackd.config import load_config
+    from trackd.config import check_ready, load_config
     from trackd.errors import ConfigErrors
     from trackd.plugins import get_host
 
@@ -27,11 +31,14 @@ def run(args: argparse.Namespace) -> int:
     except ConfigErrors:
         host = get_host()
     config = load_config(args.file, host)
+    notes = check_ready(config, host)
     data = config.to_dict()
     if args.json:
         print(json.dumps(data, indent=2, sort_keys=True))
     else:
         print(f"# {args.file}: ok")
+        for note in notes:
+            print(f"# note: {note}")
         print(to_toml(data).rstrip())
     return 0
 

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from trackd.errors import InputError
-from trackd.learn.sliding import LstmWeights
+from trackd.learn.sliding import LstmWeights, UnfitWeights
 
 FORMAT = "trackd-policy"
 FORMAT_VERSION = 1
@@ -172,6 +172,8 @@ def load_policy_file(path: str | Path) -> PolicyFile:
             raise ValueError(f"unexpected array {extra[0]!r} (this format has none of that name)")
     except KeyError as exc:
         raise InputError(f"{path}: malformed policy file: no array or key {exc.args[0]!r}; re-export it") from None
+    except UnfitWeights as exc:
+        raise InputError(f"{path}: unfit policy file: {exc}; re-export it with `trackd learn export` or retrain") from None
     except (ValueError, TypeError) as exc:
         raise InputError(f"{path}: malformed policy file: {exc}; re-export it with `trackd learn export` or retrain") from None
     problem = probe(weights, int(spec["window"]), tuple(spec["features"]))

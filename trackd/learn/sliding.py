@@ -111,11 +111,11 @@ class LstmWeights:
             if arr.dtype.kind != "f":
                 raise ValueError(f"{name} has dtype {arr.dtype}, expected floating point")
             if not np.isfinite(arr).all():
-                raise ValueError(f"array {name!r} holds non-finite values")
+                raise UnfitWeights(f"array {name!r} holds non-finite values")
             low, high = _LIMITS.get(name, (-WEIGHT_LIMIT, WEIGHT_LIMIT))
             if arr.size and not (arr.min() >= low and arr.max() <= high):
                 worst = float(arr.max()) if arr.max() > high else float(arr.min())
-                raise ValueError(f"array {name!r} holds {worst:.4g}, outside [{low:g}, {high:g}] (no trained policy has such values)")
+                raise UnfitWeights(f"array {name!r} holds {worst:.4g}, outside [{low:g}, {high:g}] (no trained policy has such values)")
 
     def _named(self) -> list[tuple[str, np.ndarray]]:
         named = [("fc.w", self.fc_w), ("fc.b", self.fc_b), ("norm.mean", self.mean), ("norm.std", self.std), ("norm.fill", self.fill)]
@@ -136,6 +136,10 @@ WEIGHT_LIMIT = 1e3
 NORM_LIMIT = 1e5
 STD_MIN = 1e-6
 _LIMITS = {"norm.mean": (-NORM_LIMIT, NORM_LIMIT), "norm.fill": (-NORM_LIMIT, NORM_LIMIT), "norm.std": (STD_MIN, NORM_LIMIT)}
+
+
+class UnfitWeights(ValueError):
+    """Well-formed weights whose values no trained policy has (non-finite or out of bounds)."""
 
 
 def _shape(arr: np.ndarray, expected: tuple[int, ...], name: str) -> None:
