@@ -13,7 +13,7 @@ $(BIN)/python:
 # torch first, pinned: the CPU build on this machine's disk, so no multi-GB CUDA build is pulled.
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[test]'
+	$(BIN)/pip install --quiet -e '.[learn,test]'
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -20,6 +20,11 @@ from trackd.config import LOG_LEVELS
 from trackd.errors import TrackdError
 
 
+#: Modules of the optional extras -> the extra that installs them. The robot's install has none of
+#: them; a command that needs one says which extra to install instead of a traceback.
+OPTIONAL_MODULES = {"torch": "learn", "matplotlib": "plot", "evdev": "ps4", "scipy": "test"}
+
+
 def builtin_command_modules() -> list[ModuleType]:
     modules = []
     for info in sorted(pkgutil.iter_modules(__path__), key=lambda i: i.name):
@@ -65,6 +70,16 @@ def run_cli(prog: str, make_parser: Callable[[], argparse.ArgumentParser], argv:
         for line in str(exc).splitlines() or [type(exc).__name__]:
             print(f"{prog}: error: {line}", file=sys.stderr)
         return exc.exit_code
+    except ModuleNotFoundError as exc:
+        extra = OPTIONAL_MODULES.get((exc.name or "").split(".")[0])
+        if extra is None:
+            raise
+        print(
+            f"{prog}: error: this command needs {exc.name}, which this install lacks: "
+            f"pip install 'trackd[{extra}]'",
+            file=sys.stderr,
+        )
+        return 2
     except KeyboardInterrupt:
         return 130
     except BrokenPipeError:
