@@ -1,11 +1,16 @@
 """MCU protocol benchmark: decoder throughput, and command → answer round trips over a pty.
 
-    .venv/bin/python bench/bench_protocol.py [--frames 200000] [--trips 300]
+    .venv/bin/python bench/bench_protocol.py [--frames 200000] [--trips 300] [--gaps 10]
 
 Throughput is compared, in the same run, with the plain delimiter split that every framing
 scheme needs (the floor) and with the link's own budget (115200 baud ≈ 11.5 kB/s). Round trips
 run the real serial transport (pyserial-asyncio) against the simulated MCU, beside a raw pty
 echo on the same event loop as the baseline. Report medians and p99; the machine is noisy.
+
+Gaps: the MCU goes quiet for 150–250 ms (it reads and sends nothing) while a 10 Hz "daemon"
+drives; that daemon stops on a stale IMU sample (3 periods) and drives again at its first fresh
+tick, so the figure is the link's share of the recovery: from the end of the gap to the MCU's
+motors turning again.
 """
 
 from __future__ import annotations
@@ -162,14 +167,92 @@ async def bench_round_trips(trips: int) -> None:
     print(f"  MotorCommand → next ImuReport  : {percentiles(to_sample)}   (bounded by the 33 ms IMU period)")
 
 
+class GapSink(ArrivalSink):
+    def __init__(self) -> None:
+        super().__init__()
+        self.last_imu = 0.0
+
+    def on_imu(self, sample) -> None:
+        self.last_imu = time.monotonic()
+
+
+async def gap_recoveries(gaps: int, seed: int = 1) -> tuple[list[float], dict[str, int]]:
+    import random
+
+    rng = random.Random(seed)
+    directory = tempfile.mkdtemp(prefix="trackd-bench-")
+    world = StationaryWorld()
+    driving_at: list[float] = []
+    set_motors = world.set_motors
+
+    def record(v_left: float, v_right: float) -> None:
+        if v_left and not world.motors[0]:
+            driving_at.append(time.monotonic())
+        set_motors(v_left, v_right)
+
+    world.set_motors = record  # type: ignore[method-assign]
+    mcu = SimulatedMcu(world, link_path=os.path.join(directory, "mcu"), step_s=0.002)
+    link = SerialLink(SerialOptions(device=mcu.open()))
+    sink = GapSink()
+    held = hasattr(link, "stop_now")
+
+    async def daemon() -> None:
+        stopped = False
+        while True:
+            await asyncio.sleep(0.1)
+            fresh = link.state is LinkState.UP and time.monotonic() - sink.last_imu <= 0.1
+            if not fresh and not stopped and held:
+                link.stop_now()
+            elif fresh and stopped and held:
+                link.release_stop()
+            stopped = not fresh
+            link.send_motors(0.0 if stopped else 0.5, 0.0 if stopped else 0.5)
+
+    tasks = [asyncio.create_task(mcu.serve()), asyncio.create_task(link.run(sink)), asyncio.create_task(daemon())]
+    recoveries = []
+    try:
+        while not driving_at:
+            await asyncio.sleep(0.01)
+        for _ in range(gaps):
+            await asyncio.sleep(1.5)
+            length = rng.uniform(0.15, 0.25)
+            mcu.stall(length)
+            end = time.monotonic() + length
+            driving_at.clear()
+            while not driving_at and time.monotonic() < end + 10:
+                await asyncio.sleep(0.005)
+            if driving_at:
+                recoveries.append(max(0.0, driving_at[0] - end))
+        counters = dict(link.counters())
+    finally:
+        await link.close()
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+    return recoveries, counters
+
+
+def bench_gaps(gaps: int) -> None:
+    recoveries, counters = asyncio.run(gap_recoveries(gaps))
+    print(f"gaps of 150–250 ms over a pty, {gaps} of them, a 10 Hz driver that stops on a stale IMU:")
+    print(f"  end of gap → motors turning    : {percentiles(recoveries)}   max {max(recoveries) * 1000:.0f} ms")
+    print(f"  reconnects {counters.get('reconnects', 0)}, handshakes {counters.get('handshakes', 0)}, "
+          f"silences {counters.get('silences', 0)}")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=200_000)
     parser.add_argument("--trips", type=int, default=300)
+    parser.add_argument("--gaps", type=int, default=10, help="gaps to recover from (0: skip)")
     args = parser.parse_args()
-    print(f"command: {sys.executable} bench/bench_protocol.py --frames {args.frames} --trips {args.trips}")
-    bench_decoder(args.frames)
-    asyncio.run(bench_round_trips(args.trips))
+    print(f"command: {sys.executable} bench/bench_protocol.py --frames {args.frames} --trips {args.trips} --gaps {args.gaps}")
+    if args.frames:
+        bench_decoder(args.frames)
+    if args.trips:
+        asyncio.run(bench_round_trips(args.trips))
+    if args.gaps:
+        bench_gaps(args.gaps)
     return 0
 
 

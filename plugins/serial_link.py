@@ -31,8 +31,11 @@ BAUD_RATES = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600)
 class SerialOptions:
     device: str = setting("/dev/rfcomm0", doc="serial device of the MCU")
     baud: int = setting(115200, choices=BAUD_RATES)
-    #: The link is down after this many IMU periods without a valid frame.
-    silence_periods: float = setting(3.0, gt=0, le=1000)
+    #: After this many IMU periods without a valid frame the link reports itself DOWN ("silent")
+    #: and drops commands, but keeps the port and the MCU's session: the next valid frame makes
+    #: it UP again. The port is reopened only after 1.25 s of silence (the MCU's session is gone
+    #: by then). At the default 33 ms IMU period, 30 periods reach that limit.
+    silence_periods: float = setting(3.0, gt=0, le=30)
     handshake_timeout_s: float = setting(2.0, gt=0, le=60)
     reconnect_initial_s: float = setting(0.1, gt=0, le=60)
     reconnect_max_s: float = setting(2.0, gt=0, le=600)
@@ -102,6 +105,17 @@ class SerialLink:
 
     def send_arm(self, primitive_index: int) -> None:
         self._write(self.session.arm(primitive_index))
+
+    def stop_now(self) -> None:
+        """Motors 0 and SafeStop on the wire before this returns, then held (see LinkSession)."""
+        self._write(self.session.stop_now(self._clock()))
+        self._report()
+
+    def release_stop(self) -> None:
+        self.session.release_stop()
+
+    def health(self) -> list[str]:
+        return self.session.health(self._clock())
 
     async def safe_stop(self, timeout_s: float) -> bool:
         """Motors 0, arm hold; True once the MCU acknowledged within ``timeout_s``."""
@@ -175,7 +189,7 @@ class SerialLink:
         self._write(self.session.connected(self._clock()))
         self._report()
         try:
-            while self.session.state in (LinkState.HANDSHAKING, LinkState.UP):
+            while self.session.port_open:
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self._lost.wait(), self.options.poll_s)
                 if self._lost.is_set():
@@ -187,7 +201,10 @@ class SerialLink:
         return self.session.counters["handshakes"] > handshakes
 
     def _on_data(self, data: bytes) -> None:
-        samples = self.session.receive(data, self._clock())
+        now = self._clock()
+        samples = self.session.receive(data, now)
+        # What the frames made due at once (a held stop re-asserted after a new handshake).
+        self._write(self.session.poll(now))
         sink = self._sink
         if sink is not None:
             for sample in samples:
@@ -224,6 +241,7 @@ class SerialLink:
     def _report(self) -> None:
         transitions, self.session.transitions = self.session.transitions, []
         faults, self.session.faults = self.session.faults, []
+        events, self.session.events = self.session.events, []
         for state, reason in transitions:
             _log().info("link state", state=state.value, reason=reason)
             if self._sink is not None:
@@ -238,6 +256,12 @@ class SerialLink:
                 from trackd.records import Event
 
                 self._emit(Event(fault.t, "mcu-fault", fault.name, {"code": fault.code, "detail": fault.detail}))
+        for t, kind, message, data in events:
+            _log().warning(kind, message=message)
+            if self._emit is not None:
+                from trackd.records import Event
+
+                self._emit(Event(t, kind, message, dict(data)))
 
 
 @functools.cache

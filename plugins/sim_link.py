@@ -33,7 +33,8 @@ class SimLinkOptions:
     seed: int = 0
     imu_period_ms: int = setting(33, ge=1, le=1000)
     sonar_period_ms: int = setting(50, ge=1, le=1000)
-    silence_periods: float = setting(3.0, gt=0, le=1000)
+    #: As the serial link's option: silent (DOWN, port and session kept) after this many IMU periods.
+    silence_periods: float = setting(3.0, gt=0, le=30)
     #: Where the pty's symlink goes ("": a fresh temporary directory).
     link_path: str = ""
     faults: FaultSettings = field(default_factory=FaultSettings)

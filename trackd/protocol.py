@@ -398,7 +398,10 @@ class FrameEncoder:
         return data
 
 
-STREAM_COUNTERS = ("malformed", "unknown_messages", "bad_version", "seq_gaps")
+STREAM_COUNTERS = ("malformed", "unknown_messages", "bad_version", "wrong_direction", "seq_gaps")
+#: The counters of frames a receiver threw away, whatever the reason (Heartbeat.rx_errors).
+DISCARD_COUNTERS = ("crc_errors", "cobs_errors", "length_errors", "oversize",
+                    "malformed", "unknown_messages", "bad_version", "wrong_direction")
 
 
 @dataclass
@@ -407,10 +410,13 @@ class MessageStream:
 
     A Hello or HelloAck is accepted under any header version (their layout is frozen, so a peer
     of another version can still say why it refuses); other messages must carry ours.
+    ``to_mcu`` says which end this is: True at the MCU, False at the host (a message meant for
+    the other direction is discarded and counted as ``wrong_direction``), None accepts both.
     ``seq_gaps`` counts frames missing between the sequence numbers received.
     """
 
     decoder: FrameDecoder = field(default_factory=FrameDecoder)
+    to_mcu: bool | None = None
     counters: dict[str, int] = field(default_factory=lambda: dict.fromkeys(STREAM_COUNTERS, 0))
     _last_seq: int | None = None
 
@@ -429,8 +435,16 @@ class MessageStream:
                 key = "unknown_messages" if frame.msg_id not in MESSAGE_TYPES else "malformed"
                 self.counters[key] += 1
                 continue
+            if self.to_mcu is not None and message.TO_MCU != self.to_mcu:
+                self.counters["wrong_direction"] += 1
+                continue
             out.append((frame, message))
         return out
+
+    def discarded(self) -> int:
+        """Every frame thrown away so far, for whatever reason (the MCU's ``rx_errors``)."""
+        counters = self.all_counters()
+        return sum(counters[k] for k in DISCARD_COUNTERS)
 
     def restart(self) -> None:
         """Forget the previous session's sequence number (after a reconnect)."""

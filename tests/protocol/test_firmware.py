@@ -22,8 +22,9 @@ def decoded(chunks: list[bytes]) -> list[p.Message]:
 
 def linked(world: StationaryWorld | None = None, **kwargs) -> FirmwareModel:
     fw = FirmwareModel(world or StationaryWorld(), **kwargs)
-    [ack] = decoded(fw.receive(frames(p.Hello(p.PROTOCOL_VERSION, p.SCHEMA_HASH)), 0.0))
+    ack, beat = decoded(fw.receive(frames(p.Hello(p.PROTOCOL_VERSION, p.SCHEMA_HASH)), 0.0))
     assert isinstance(ack, p.HelloAck) and ack.result == p.HELLO_ACCEPTED
+    assert beat == p.Heartbeat(0, p.MCU_RUNNING, 0, 0)  # the state changed: said at once
     return fw
 
 
@@ -73,7 +74,7 @@ def test_reports_come_at_their_rates_with_mcu_timestamps():
     imu = [m for m in out if isinstance(m, p.ImuReport)]
     sonar = [m for m in out if isinstance(m, p.SonarReport)]
     beats = [m for m in out if isinstance(m, p.Heartbeat)]
-    assert len(imu) in (29, 30, 31) and len(sonar) in (19, 20) and len(beats) >= 5
+    assert len(imu) in (29, 30, 31) and len(sonar) in (19, 20) and len(beats) in (4, 5)
     assert imu[0].yaw == -17000 and imu[0].pitch == -325 and imu[0].roll == 150  # yaw wrapped
     assert all(s.distance_mm == p.NO_ECHO for s in sonar)
     assert [m.t_ms for m in imu] == sorted(m.t_ms for m in imu)

@@ -104,13 +104,34 @@ def test_pulled_link_is_reported_down_then_reconnects_with_a_fresh_handshake(tmp
     run_link_against_mcu(tmp_path, scenario)
 
 
-def test_a_stalled_mcu_is_detected_as_silence_and_the_link_recovers(tmp_path):
+def test_a_short_stall_is_a_silence_not_a_reconnect(tmp_path):
     async def scenario(mcu, link, sink, world):
         await until(lambda: link.state is LinkState.UP)
-        mcu.stall(0.5)
+        link.send_motors(0.3, 0.3)
+        await until(lambda: world.motors == (0.3, 0.3))
+        mcu.stall(0.2)
         await until(lambda: link.counters()["silences"] >= 1)
-        assert any(r.startswith("silence") for s, r in sink.states if s is LinkState.DOWN)
+        assert any(r.startswith("silent") and "session kept" in r for s, r in sink.states if s is LinkState.DOWN)
+        link.send_motors(1.0, 1.0)  # dropped while silent, never queued
+        await until(lambda: link.state is LinkState.UP)
+        assert sink.states[-1][1].startswith("frames again")
+        # Same port, same session: no Hello stopped the motors, and the next command drives.
+        assert link.counters()["reconnects"] == 0 and mcu.firmware.sessions == 1
+        assert world.motors == (0.3, 0.3)
+        link.send_motors(0.4, 0.4)
+        await until(lambda: world.motors == (0.4, 0.4))
+
+    run_link_against_mcu(tmp_path, scenario)
+
+
+def test_a_stall_past_the_mcus_session_timeout_reopens_and_handshakes(tmp_path):
+    async def scenario(mcu, link, sink, world):
+        await until(lambda: link.state is LinkState.UP)
+        mcu.stall(1.6)
+        await until(lambda: link.counters()["session_timeouts"] >= 1)
+        assert any("session has timed out" in r for s, r in sink.states if s is LinkState.DOWN)
         await until(lambda: link.state is LinkState.UP and link.counters()["reconnects"] >= 1)
+        assert mcu.firmware.sessions == 2
 
     run_link_against_mcu(tmp_path, scenario)
 

@@ -10,7 +10,7 @@ from trackd import protocol as p
 from trackd.interfaces import LinkState
 from trackd.mcu.faults import FaultInjector, FaultSettings
 from trackd.mcu.firmware import FirmwareModel
-from trackd.mcu.session import LinkSession
+from trackd.mcu.session import REOPEN_AFTER_S, LinkSession
 from trackd.mcu.world import StationaryWorld
 from trackd.records import ImuSample, SonarSample
 
@@ -71,7 +71,7 @@ def test_motor_command_reaches_the_world():
     assert bench.world.motors == (0.5, -0.25)
 
 
-def test_pulled_link_goes_down_within_three_sample_periods_and_comes_back():
+def test_pulled_link_is_silent_within_three_sample_periods_and_reopens_only_after_the_mcus_timeout():
     bench = Bench()
     tick = lambda h: h.motors(0.2, 0.2)  # noqa: E731
     bench.run(0.5, every_tick=tick)
@@ -81,9 +81,14 @@ def test_pulled_link_goes_down_within_three_sample_periods_and_comes_back():
     while bench.host.state is LinkState.UP:
         bench.run(0.001, every_tick=tick)
     assert bench.t - pulled_at <= 3 * bench.host.imu_period_s + 0.001
-    assert bench.host.reason.startswith("silence")
+    assert bench.host.reason.startswith("silent") and bench.host.port_open
     bench.run(0.5)
     assert bench.world.motors == (0.0, 0.0)  # meanwhile the MCU's dead-man stopped the tracks
+    assert bench.host.port_open  # 1 s: the MCU may still hold our session
+    while bench.host.port_open:
+        bench.run(0.001)
+    assert REOPEN_AFTER_S - bench.host.imu_period_s <= bench.t - pulled_at <= REOPEN_AFTER_S + 0.001
+    assert "session has timed out" in bench.host.reason
     # The transport reopens the port and shakes hands again.
     bench.cut = False
     bench.to_mcu = bench.host.connected(bench.t)
@@ -91,6 +96,39 @@ def test_pulled_link_goes_down_within_three_sample_periods_and_comes_back():
     assert bench.host.state is LinkState.UP
     assert bench.host.counters["handshakes"] == 2 and bench.host.counters["reconnects"] == 1
     assert bench.fw.sessions == 2
+
+
+@pytest.mark.parametrize("gap_s", [0.15, 0.2, 0.25])
+def test_after_a_short_gap_driving_resumes_within_one_tick_of_the_samples(gap_s):
+    bench = Bench()
+    last_sample = [0.0]
+
+    def daemon(host: LinkSession) -> bytes:
+        # The daemon's rule, idealised: stale IMU (3 periods) → held stop; fresh → drive.
+        imu = [s for s in bench.samples if isinstance(s, ImuSample)]
+        fresh = bool(imu) and bench.t - imu[-1].t <= 0.1 and host.state is LinkState.UP
+        last_sample[0] = imu[-1].t if imu else 0.0
+        if not fresh:
+            return host.stop_now(bench.t)
+        host.release_stop()
+        return host.motors(0.5, 0.5)
+
+    bench.run(1.0, every_tick=daemon)
+    assert bench.world.motors == (0.5, 0.5)
+    bench.cut = True
+    bench.run(gap_s, every_tick=daemon)
+    bench.cut = False
+    ended = bench.t
+    assert bench.host.state is LinkState.DOWN and bench.host.port_open
+    bench.run(1.0, every_tick=daemon)
+    first_sample = min(s.t for s in bench.samples if isinstance(s, ImuSample) and s.t > ended)
+    assert bench.world.motors == (0.5, 0.5)
+    # The MCU heard the held stop once the gap ended, then drove again at the first fresh tick.
+    changes = [(t, left) for t, left, _ in bench.world.motor_log if t > ended - gap_s]
+    assert [left for _, left in changes] == [0.0, 0.5]
+    assert changes[-1][0] - first_sample <= 0.1 + 0.002
+    assert bench.host.counters["reconnects"] == 0 and bench.fw.sessions == 1
+    assert bench.host.counters["silences"] == 1
 
 
 def test_handshake_times_out_against_a_silent_mcu():

@@ -19,7 +19,16 @@ if TYPE_CHECKING:
 DEADMAN_S = 0.300
 SESSION_TIMEOUT_S = 1.000
 HEARTBEAT_S = 0.200
+#: Periods in a row without a reading before FaultReport code 4 (IMU) or 5 (sonar).
 IMU_SILENT_PERIODS = 10
+SONAR_SILENT_PERIODS = 10
+
+
+def pwm_duty(value: int) -> int:
+    """An 8-bit PWM duty from a MotorCommand value (−1000..1000), as C computes it with a 32-bit
+    intermediate: ``(int32_t)value * 255 / 1000`` truncates toward zero; the sign is direction."""
+    product = value * 255
+    return abs(product) // 1000 * (1 if product >= 0 else -1)
 
 
 class FirmwareModel:
@@ -44,16 +53,24 @@ class FirmwareModel:
         self.schema_hash = schema_hash
         self.state = p.MCU_AWAITING_HELLO
         self.faults = 0
-        self.stream = p.MessageStream()
+        self.stream = p.MessageStream(to_mcu=True)
         self.encoder = p.FrameEncoder()
         self.motors = (0, 0)
         self.arm = -1
         self.sessions = 0
+        #: Bytes lost on receive (the UART overran while the MCU was hung): fault code 3.
+        self.rx_overflows = 0
         self._world_now = now
         self._last_command = now
         self._last_rx = now
+        self._safe_stopped_at = now
         self._next_imu = self._next_sonar = self._next_heartbeat = now
         self._imu_misses = 0
+        self._sonar_misses = 0
+        self._oversize_seen = 0
+        self._overflows_seen = 0
+        #: What the last Heartbeat said: a change of either is reported at once.
+        self._beat = (p.MCU_AWAITING_HELLO, 0)
         self._pending: list[bytes] = []
 
     # -- inputs ----------------------------------------------------------------------------------
@@ -61,28 +78,35 @@ class FirmwareModel:
     def receive(self, data: bytes, now: float) -> list[bytes]:
         """Bytes from the host; returns the frames to send in answer."""
         self._advance_world(now)
+        # Only well-formed messages for the MCU come out of the stream (docs/protocol.md §2);
+        # everything else is discarded, counted in rx_errors, and keeps no session open.
         for _, message in self.stream.feed(data):
             self._last_rx = now
+            if self.faults & _bit(p.FAULT_RX_OVERFLOW):
+                self._clear_fault(p.FAULT_RX_OVERFLOW)
             if isinstance(message, p.Hello):
                 self._on_hello(message, now)
-            elif self.state != p.MCU_AWAITING_HELLO and message.TO_MCU:
+            elif self.state != p.MCU_AWAITING_HELLO:
                 self._on_command(message, now)
-        return self._take()
+        self._check_overflow(now)
+        return self._take(now)
 
     def step(self, now: float) -> list[bytes]:
         """Time passed: the dead-man and session rules, then whatever reports are due."""
         self._advance_world(now)
+        self._check_overflow(now)
         if self.state != p.MCU_AWAITING_HELLO and now - self._last_rx >= SESSION_TIMEOUT_S:
             self._stop_motors()
             self.state = p.MCU_AWAITING_HELLO
-            return self._take()
+            return self._take(now)
         if self.state == p.MCU_RUNNING and now - self._last_command >= DEADMAN_S:
             self._stop_motors()
             self.state = p.MCU_DEADMAN_STOPPED
             self._raise_fault(p.FAULT_DEADMAN, int((now - self._last_command) * 1000), now)
         if self.state != p.MCU_AWAITING_HELLO:
+            self._arm_check(now)
             self._reports(now)
-        return self._take()
+        return self._take(now)
 
     # -- handshake and commands ------------------------------------------------------------------
 
@@ -93,16 +117,24 @@ class FirmwareModel:
             result = p.HELLO_BAD_SCHEMA
         else:
             result = p.HELLO_ACCEPTED
-        # A Hello always starts over from standstill, whatever the previous session left running.
+        # A Hello always starts over from standstill, whatever the previous session left running;
+        # a refused one ends the session (its Heartbeat of state 0 tells the old host at once).
+        in_session = self.state != p.MCU_AWAITING_HELLO
+        tripped = self.state == p.MCU_DEADMAN_STOPPED
         self._stop_motors()
         self.state = p.MCU_AWAITING_HELLO
         self._send(p.HelloAck(self.protocol_version, self.schema_hash, result,
                               round(self.imu_period_s * 1000), round(self.sonar_period_s * 1000), self.firmware_id))
         if result == p.HELLO_ACCEPTED:
-            self.state = p.MCU_RUNNING
             self.sessions += 1
-            self.faults = 0
-            self._last_command = now
+            self._clear_fault(p.FAULT_BAD_COMMAND)
+            if not in_session:
+                # A Hello never feeds the dead-man: the timer starts with the session, and a
+                # Hello within a session leaves it (and a tripped dead-man) as it was.
+                self._last_command = now
+                self._clear_fault(p.FAULT_DEADMAN)
+                tripped = False
+            self.state = p.MCU_DEADMAN_STOPPED if tripped else p.MCU_RUNNING
             self._next_imu = now + self.imu_period_s
             self._next_sonar = now + self.sonar_period_s
             self._next_heartbeat = now
@@ -116,12 +148,14 @@ class FirmwareModel:
         self._last_command = now
         self._clear_fault(p.FAULT_DEADMAN)
         self._clear_fault(p.FAULT_BAD_COMMAND)
-        before = self.state
+        was_safe_stopped = self.state == p.MCU_SAFE_STOPPED
         self.state = p.MCU_RUNNING
         if isinstance(message, p.MotorCommand):
             self.motors = (message.left, message.right)
             self.world.set_motors(message.left / 1000, message.right / 1000)
         elif isinstance(message, p.ArmPrimitiveCommand):
+            # The primitive running or last completed is not restarted (the host repeats it
+            # every tick); one interrupted by a stop, or moved away from by joints, is.
             if message.primitive != self.arm:
                 self.arm = message.primitive
                 self.world.set_arm(message.primitive)
@@ -134,9 +168,10 @@ class FirmwareModel:
         elif isinstance(message, p.SafeStop):
             self._stop_motors()
             self.state = p.MCU_SAFE_STOPPED
-            self._send(p.SafeStopAck(message.token, _ms(now)))
-        if self.state != before:
-            self._heartbeat(now)
+            if not was_safe_stopped:
+                self._safe_stopped_at = now
+            # Every SafeStop is answered; t_ms says when the motors stopped, not when it was repeated.
+            self._send(p.SafeStopAck(message.token, _ms(self._safe_stopped_at)))
 
     def _valid(self, message: p.Message) -> bool:
         if isinstance(message, p.MotorCommand):
@@ -158,32 +193,54 @@ class FirmwareModel:
                 if self._imu_misses == IMU_SILENT_PERIODS:
                     self._raise_fault(p.FAULT_IMU, 0, now)
             else:
-                if self._imu_misses >= IMU_SILENT_PERIODS:
-                    self._clear_fault(p.FAULT_IMU)
-                    self._heartbeat(now)
+                self._clear_fault(p.FAULT_IMU)
                 self._imu_misses = 0
                 yaw, pitch, roll = reading
                 self._send(p.ImuReport(_ms(now), _wrapped_cdeg(yaw), _clamped_cdeg(pitch, 9000), _wrapped_cdeg(roll)))
             self._next_imu = _next_deadline(self._next_imu, self.imu_period_s, now)
         if now >= self._next_sonar:
-            self._send(p.SonarReport(_ms(now), _distance_mm(self.world.read_sonar())))
+            distance = self.world.read_sonar()
+            if distance is None:  # the sensor never answered (not the same as "no echo")
+                self._sonar_misses += 1
+                if self._sonar_misses == SONAR_SILENT_PERIODS:
+                    self._raise_fault(p.FAULT_SONAR, 0, now)
+            else:
+                self._clear_fault(p.FAULT_SONAR)
+                self._sonar_misses = 0
+                self._send(p.SonarReport(_ms(now), _distance_mm(distance)))
             self._next_sonar = _next_deadline(self._next_sonar, self.sonar_period_s, now)
         if now >= self._next_heartbeat:
             self._heartbeat(now)
 
     def _heartbeat(self, now: float) -> None:
-        errors = sum(self.stream.decoder.counters[k] for k in ("crc_errors", "cobs_errors", "length_errors", "oversize"))
-        errors += self.stream.counters["malformed"] + self.stream.counters["unknown_messages"]
+        errors = self.stream.discarded()
         self._send(p.Heartbeat(_ms(now), self.state, self.faults, min(errors, 0xFFFF)))
+        self._beat = (self.state, self.faults)
         self._next_heartbeat = now + HEARTBEAT_S
 
     def _raise_fault(self, code: int, detail: int, now: float) -> None:
-        self.faults |= 1 << (code - 1)
+        """FaultReport for code 2 on every rejected command; for the others when the bit sets."""
+        if code != p.FAULT_BAD_COMMAND and self.faults & _bit(code):
+            return
+        self.faults |= _bit(code)
         self._send(p.FaultReport(_ms(now), code, min(max(detail, 0), 0xFFFF)))
-        self._heartbeat(now)
 
     def _clear_fault(self, code: int) -> None:
-        self.faults &= ~(1 << (code - 1))
+        self.faults &= ~_bit(code)
+
+    def _check_overflow(self, now: float) -> None:
+        oversize = self.stream.decoder.counters["oversize"]
+        if oversize != self._oversize_seen or self.rx_overflows != self._overflows_seen:
+            self._oversize_seen, self._overflows_seen = oversize, self.rx_overflows
+            if self.state != p.MCU_AWAITING_HELLO:
+                self._raise_fault(p.FAULT_RX_OVERFLOW, 0, now)
+
+    def _arm_check(self, now: float) -> None:
+        # The arm's servo driver stopped answering (the world says so; a real MCU sees a NACK).
+        if getattr(self.world, "arm_fault", False):
+            self._raise_fault(p.FAULT_ARM, 0, now)
+        else:
+            self._clear_fault(p.FAULT_ARM)
 
     def _stop_motors(self) -> None:
         # "Arm hold": the arm stays where it is (the world has no finer notion of it), and the
@@ -200,9 +257,19 @@ class FirmwareModel:
     def _send(self, message: p.Message) -> None:
         self._pending.append(self.encoder.encode(message))
 
-    def _take(self) -> list[bytes]:
+    def _take(self, now: float) -> list[bytes]:
+        # A change of state or faults is reported at once — including the end of a session (the
+        # one Heartbeat of state 0), but nothing while no session is open.
+        if (self.state, self.faults) != self._beat and not (
+            self.state == p.MCU_AWAITING_HELLO and self._beat[0] == p.MCU_AWAITING_HELLO
+        ):
+            self._heartbeat(now)
         out, self._pending = self._pending, []
         return out
+
+
+def _bit(code: int) -> int:
+    return 1 << (code - 1)
 
 
 def _ms(now: float) -> int:

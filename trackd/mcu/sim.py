@@ -144,7 +144,8 @@ class SimulatedMcu:
         self.counters["rx_bytes"] += len(data)
         now = self.now
         if now < self._stalled_until:
-            return  # a hung MCU's UART overflows: these bytes are lost
+            self.firmware.rx_overflows += 1  # a hung MCU's UART overflows: these bytes are lost
+            return
         self._write(self.firmware.receive(self.faults.incoming(data), now))
 
     def _write(self, frames: list[bytes]) -> None:

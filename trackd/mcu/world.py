@@ -19,6 +19,10 @@ class StationaryWorld:
     distance_cm: float = 120.0
     #: Every IMU read returns None (a dead IMU), for fault tests.
     imu_silent: bool = False
+    #: Every sonar read returns None (the sensor does not answer at all: fault code 5).
+    sonar_silent: bool = False
+    #: The arm's servo driver does not answer (fault code 6).
+    arm_fault: bool = False
     time_s: float = 0.0
     motors: tuple[float, float] = (0.0, 0.0)
     arm: int = 0
@@ -42,7 +46,9 @@ class StationaryWorld:
             return None
         return (self.yaw_deg, self.pitch_deg, self.roll_deg)
 
-    def read_sonar(self) -> float:
+    def read_sonar(self) -> float | None:
+        if self.sonar_silent:
+            return None
         return self.distance_cm if not math.isnan(self.distance_cm) else math.nan
 
 
