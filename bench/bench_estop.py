@@ -7,11 +7,13 @@ wrapped to timestamp every MotorCommand and SafeStop as it arrives (CLOCK_MONOTO
 all processes), so latency is measured where it matters: at the MCU.
 
 1. Latency: ``cycles`` times: override forward, wait until the MCU sees the motors driving,
-   then e-stop the way ``trackctl estop`` does; time from just before the client's request to
+   wait a random fraction of a tick, then e-stop the way ``trackctl estop`` does; time from just before the client's request to
    the first MotorCommand(0,0) and the first SafeStop at the MCU; resume. Quiet, then while
    ``flooders`` clients send ``status`` back to back.
 2. Latched out of ``cycles``: resume, then e-stop; an e-stop counts when the daemon confirmed
-   it (what makes ``trackctl estop`` exit 0) within ``--timeout``. Quiet; while ``connectors``
+   it (what makes ``trackctl estop`` exit 0) within ``--timeout``. "SafeStop at MCU" counts, of
+   the e-stops that followed a successful resume, those that put a new SafeStop on the wire
+   within 0.5 s (an e-stop right after a resume must reach the motors too). Quiet; while ``connectors``
    processes loop connect() on the control socket (the listen backlog stays full); while one
    process holds ``idle`` connections open (past the daemon's 1024-fd soft limit); while
    ``flooders`` clients flood ``status``.
@@ -25,6 +27,7 @@ from __future__ import annotations
 import argparse
 import bisect
 import os
+import random
 import resource
 import shutil
 import signal
@@ -244,6 +247,7 @@ def latency_run(path: str, wire: Wire, cycles: int, timeout_s: float) -> tuple[l
     from trackd.actions import action_id
 
     forward = action_id(0, 0, 1)
+    rng = random.Random(0)
     motors: list[float] = []
     safestops: list[float] = []
     missed = 0
@@ -254,7 +258,7 @@ def latency_run(path: str, wire: Wire, cycles: int, timeout_s: float) -> tuple[l
                 wire.first(t_drive, is_driving, 2.0) is None:
             missed += 1
             continue
-        time.sleep(0.01)
+        time.sleep(rng.uniform(0.0, 0.1))  # at a random phase of the 10 Hz tick
         t0 = time.monotonic()
         ok, _ = estop(path, timeout_s)
         t_motor = wire.first(t0, is_motor_zero, 1.0)
