@@ -194,8 +194,8 @@ def test_a_plugin_that_fails_to_import_is_named(tmp_path):
     out = subprocess.run(trackd_cmd("plugins"), capture_output=True, text=True, env=env)
     assert out.returncode == 1
     assert out.stderr.strip() == (
-        "trackd: error: plugin 'broken' (trackd_broken_plugin) failed to load: RuntimeError: oops; "
-        "disable it with TRACKD_PLUGINS_DENY=broken"
+        "trackd: error: plugin 'broken' (distribution broken 1.0, trackd_broken_plugin) failed to import: "
+        'RuntimeError: oops; fix it, or disable it with [plugins] deny = ["broken"] or TRACKD_PLUGINS_DENY=broken'
     )
     env["TRACKD_PLUGINS_DENY"] = "broken"
     assert subprocess.run(trackd_cmd("plugins"), capture_output=True, env=env).returncode == 0

@@ -1,17 +1,22 @@
 """The plugin manager: loads entry points of group ``trackd`` and offers a typed facade.
 
 Nothing outside this module calls ``pm.hook.*``: callers ask the :class:`PluginHost` for a
-registry. Which plugins load is decided before any plugin module is imported: an allow-list and a
-deny-list, from config (``[plugins] allow/deny``) and the environment (``TRACKD_PLUGINS``,
-``TRACKD_PLUGINS_DENY``, comma-separated entry-point names). Where both set an allow-list, a
-plugin must be on both.
+registry. Which plugins load is decided by entry-point name before any plugin module is imported:
+an allow-list and a deny-list, from config (``[plugins] allow/deny``) and the environment
+(``TRACKD_PLUGINS``, ``TRACKD_PLUGINS_DENY``, comma-separated entry-point names). Where both set an
+allow-list, a plugin must be on both. Two distributions declaring one name are an error naming both.
+
+A plugin that fails to import, or whose hook raises, is one line naming the plugin, its
+distribution and the exception (the traceback goes to the debug log). An import failure is held
+until the host is used for anything but the CLI's command list: a host built before the config is
+read (the CLI's parser) must not fail a command whose config denies that plugin.
 """
 
 from __future__ import annotations
 
 import importlib.metadata
 import os
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -81,26 +86,56 @@ class PluginHost:
         self.filter = plugin_filter or PluginFilter.from_sources()
         self._dists: dict[str, tuple[str, str]] = {}
         self._cache: dict[str, Any] = {}
+        #: Plugins that could not be loaded: raised by the first use of the host (see above).
+        self.failures: dict[str, TrackdError] = {}
         if entrypoints:
             self.load_entrypoints()
 
     # -- loading -------------------------------------------------------------------------------
 
     def load_entrypoints(self) -> None:
+        by_name: dict[str, list[importlib.metadata.EntryPoint]] = {}
         for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
-            if not self.filter.admits(ep.name) or self.pm.has_plugin(ep.name):
+            if self.filter.admits(ep.name):  # by name only: a denied plugin is never imported
+                by_name.setdefault(ep.name, []).append(ep)
+        for name, eps in sorted(by_name.items()):
+            unique = {(_dist_label(ep), ep.value): ep for ep in eps}
+            if len(unique) > 1:
+                declared = " and ".join(f"{dist} ({value})" for dist, value in sorted(unique))
+                self.failures[name] = TrackdError(
+                    f"plugin name {name!r} is declared by two distributions: {declared}; uninstall one "
+                    f"(denying {name!r} with [plugins] deny or {ENV_DENY} keeps both out)"
+                )
+                continue
+            (ep,) = unique.values()
+            if self.pm.has_plugin(name):
                 continue
             try:
                 plugin = ep.load()
             except Exception as exc:  # a broken third-party plugin must say who it is
-                raise TrackdError(
-                    f"plugin {ep.name!r} ({ep.value}) failed to load: {type(exc).__name__}: {exc}; "
-                    f"disable it with {ENV_DENY}={ep.name}"
-                ) from exc
-            self.register(plugin, ep.name)
+                self.failures[name] = _plugin_error(
+                    exc, f"plugin {name!r} ({_dist_label(ep)}, {ep.value}) failed to import", name
+                )
+                continue
+            try:
+                self.register(plugin, name)
+            except pluggy.PluginValidationError as exc:
+                raise _plugin_error(exc, f"plugin {name!r} ({_dist_label(ep)}, {ep.value}) is invalid", name) from exc
             if ep.dist is not None:
-                self._dists[ep.name] = (ep.dist.name, ep.dist.version)
+                self._dists[name] = (ep.dist.name, ep.dist.version)
         self.pm.check_pending()
+
+    def raise_failures(self) -> None:
+        """Raise the first plugin that failed to load, its traceback logged at debug level."""
+        for name, error in sorted(self.failures.items()):
+            cause = error.__cause__
+            if cause is not None:
+                from trackd.logsetup import get_logger
+
+                get_logger("trackd.plugins").debug(
+                    "plugin failed to load", plugin=name, exc_info=(type(cause), cause, cause.__traceback__)
+                )
+            raise error
 
     def register(self, plugin: object, name: str) -> None:
         self.pm.register(plugin, name=name)
@@ -114,6 +149,7 @@ class PluginHost:
     # -- introspection -------------------------------------------------------------------------
 
     def describe(self) -> list[PluginInfo]:
+        self.raise_failures()
         infos = []
         for name, plugin in sorted(self.pm.list_name_plugin(), key=lambda np: str(np[0])):
             hooks = tuple(sorted(h.name for h in self.pm.get_hookcallers(plugin) or ()))
@@ -127,13 +163,30 @@ class PluginHost:
         impls = getattr(self.pm.hook, hook_name).get_hookimpls()
         return sorted(impls, key=lambda i: (i.plugin_name != BUILTIN_PRIMITIVES_PLUGIN, i.plugin_name))
 
+    def _call(self, impl: pluggy.HookImpl, hook_name: str, register: Callable[..., Any]) -> None:
+        """One plugin's registration hook; what it raises is one line naming it."""
+        try:
+            impl.function(register=register)
+        except TrackdError:
+            raise
+        except Exception as exc:
+            name = impl.plugin_name
+            dist = self._dists.get(name)
+            where = f"{dist[0]} {dist[1]}" if dist else "registered in code"
+            error = _plugin_error(exc, f"plugin {name!r} ({where}) raised in {hook_name}", name)
+            from trackd.logsetup import get_logger
+
+            get_logger("trackd.plugins").debug("plugin hook raised", plugin=name, hook=hook_name, exc_info=True)
+            raise error from exc
+
     def _registry(self, kind: str) -> Registry[Any]:
         if kind not in self._cache:
+            self.raise_failures()
             hook_name, noun = REGISTRY_HOOKS[kind]
             registry: Registry[Any] = Registry(noun)
             for impl in self._impls(hook_name):
                 registry._current_plugin = impl.plugin_name
-                impl.function(register=registry.register)
+                self._call(impl, hook_name, registry.register)
             self._cache[kind] = registry
         return self._cache[kind]
 
@@ -154,6 +207,7 @@ class PluginHost:
 
     def primitives(self) -> PrimitiveTable:
         if "primitives" not in self._cache:
+            self.raise_failures()
             table = PrimitiveTable()
             for impl in self._impls("trackd_register_primitives"):
 
@@ -162,17 +216,32 @@ class PluginHost:
                         raise TrackdError(f"plugin {_plugin!r} registered {primitive!r}, not an ArmPrimitive")
                     table.add(primitive)
 
-                impl.function(register=register)
+                self._call(impl, "trackd_register_primitives", register)
             self._cache["primitives"] = table
         return self._cache["primitives"]
 
     def commands(self, program: str) -> list[Any]:
+        """The plugins' subcommands; the one use that does not raise :attr:`failures`."""
         if "commands" not in self._cache:
             registry = CommandRegistry()
             for impl in self._impls("trackd_register_commands"):
-                impl.function(register=registry.register)
+                self._call(impl, "trackd_register_commands", registry.register)
             self._cache["commands"] = registry
         return self._cache["commands"].for_program(program)
+
+
+def _dist_label(ep: importlib.metadata.EntryPoint) -> str:
+    return f"distribution {ep.dist.name} {ep.dist.version}" if ep.dist is not None else "no distribution"
+
+
+def _plugin_error(exc: BaseException, what: str, name: str) -> TrackdError:
+    text = str(exc).strip().splitlines()
+    error = TrackdError(
+        f"{what}: {type(exc).__name__}: {text[0] if text else ''}; fix it, or disable it with "
+        f'[plugins] deny = ["{name}"] or {ENV_DENY}={name}'
+    )
+    error.__cause__ = exc
+    return error
 
 
 _default_host: PluginHost | None = None
@@ -185,3 +254,47 @@ def get_host(allow: Iterable[str] | None = None, deny: Iterable[str] = ()) -> Pl
     if _default_host is None or _default_host.filter != wanted:
         _default_host = PluginHost(plugin_filter=wanted)
     return _default_host
+
+
+def config_path_in(argv: Sequence[str]) -> str | None:
+    """The config file a command line names: ``--config FILE``, ``--config=FILE``, ``config check FILE``."""
+    args = list(argv)
+    for i, arg in enumerate(args):
+        if arg == "--config" and i + 1 < len(args):
+            return args[i + 1]
+        if arg.startswith("--config="):
+            return arg.split("=", 1)[1]
+    positional = [a for a in args if not a.startswith("-")]
+    if positional[:2] == ["config", "check"] and len(positional) > 2:
+        return positional[2]
+    return None
+
+
+def get_host_for_argv(argv: Sequence[str] | None = None) -> PluginHost:
+    """The host a command line's config asks for, built before the command is parsed.
+
+    A CLI needs its plugins' subcommands to parse its arguments, so it must load plugins before
+    it reads the config properly; reading ``[plugins]`` first keeps a plugin the config denies
+    from ever being imported. Any problem with the file leaves the filter to the environment:
+    the command itself reports it.
+    """
+    import sys
+
+    from trackd.settings import decode_toml
+
+    path = config_path_in(sys.argv[1:] if argv is None else argv)
+    allow: list[str] = []
+    deny: list[str] = []
+    if path:
+        try:
+            with open(path, "rb") as f:
+                section = decode_toml(f.read(), path).get("plugins", {})
+        except (OSError, TrackdError):
+            section = {}
+        if isinstance(section, dict):
+            allow, deny = _names(section.get("allow")), _names(section.get("deny"))
+    return get_host(allow, deny)
+
+
+def _names(value: object) -> list[str]:
+    return [v for v in value if isinstance(v, str)] if isinstance(value, list) else []
