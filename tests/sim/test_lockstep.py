@@ -87,7 +87,7 @@ class _StandIn:
         return Tick(now, len(self.events), "mobility", [], [], None, 4, "policy")
 
     def actuation(self, tick):
-        return SimpleNamespace(v_left=0, v_right=0, arm=None)
+        return SimpleNamespace(v_left=0, v_right=0, arm=None, stop=False)
 
     def emit(self, record):
         self.events.append(("emit", record.kind))

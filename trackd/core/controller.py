@@ -24,6 +24,7 @@ from trackd.core.arbiter import OPERATOR_AUTO, OPERATOR_MODES, Arbiter, Decision
 from trackd.core.filters import SonarFilter
 from trackd.core.observation import Observation, ObservationBuilder
 from trackd.core.plugin_errors import PluginErrors
+from trackd.core.tick import PolicyCall, call_policy
 from trackd.core.watchdog import (
     PLUGIN_ERROR,
     PLUGIN_HUNG,
@@ -36,8 +37,6 @@ from trackd.interfaces import LinkState, MissionController, Policy, TeleopComman
 from trackd.records import (
     MODE_MOBILITY,
     MODES,
-    SOURCE_ESTOP,
-    SOURCE_SAFE_STOP,
     Event,
     ImuSample,
     Record,
@@ -45,7 +44,6 @@ from trackd.records import (
     Tick,
 )
 
-STOP_SOURCES = (SOURCE_ESTOP, SOURCE_SAFE_STOP)
 
 @dataclass(frozen=True, slots=True)
 class PolicyRequest:
@@ -212,18 +210,20 @@ class Controller:
     def tick(self, now: float) -> Tick:
         """One whole tick with the policy called inline (lockstep simulation, tests)."""
         request = self.begin_tick(now)
-        proposed: int | None = None
-        error: str | None = None
-        latency_ms = 0.0
-        if request.policy is not None:
-            start = self._latency_clock() if self._latency_clock else 0.0
-            try:
-                proposed = request.policy.step(request.array())
-            except Exception as exc:  # a crashing policy is a fault, never a crash of the daemon
-                error = self.policy_raised(request.mode, exc)
-            if self._latency_clock:
-                latency_ms = (self._latency_clock() - start) * 1000.0
-        return self.finish_tick(now, request, proposed, latency_ms, error=error)
+        call = None if request.policy is None else call_policy(request.policy, request.array(), self._latency_clock)
+        return self.complete_tick(now, request, call)
+
+    def complete_tick(
+        self, now: float, request: PolicyRequest, call: PolicyCall | None, *, hung_ms: float | None = None
+    ) -> Tick:
+        """Finish a tick from what its policy call gave (None: no call this tick), or from a
+        call still running after ``hung_ms``."""
+        if hung_ms is not None:
+            return self.finish_tick(now, request, None, hung_ms, hung=True)
+        if call is None:
+            return self.finish_tick(now, request, None, 0.0)
+        error = None if call.error is None else self.policy_raised(request.mode, call.error)
+        return self.finish_tick(now, request, call.proposed, call.latency_ms, error=error)
 
     def begin_tick(self, now: float) -> PolicyRequest:
         self._now = now
@@ -376,7 +376,7 @@ class Controller:
         """Motor speeds and the arm command for a tick. The arm primitive is commanded every
         tick, as docs/protocol.md says (the MCU does not restart the one it is running); while
         stopped nothing is commanded: the link holds the MCU's safe stop."""
-        if tick.source in STOP_SOURCES:
+        if Decision(tick.applied, tick.source).stopped:
             return Actuation(0, 0, None, True)
         action = self.primitives.decode(tick.applied)
         v_left, v_right = action.motors()

@@ -24,6 +24,7 @@ from trackd.config import Config
 from trackd.core.controller import Controller
 from trackd.core.plugin_errors import PluginErrors
 from trackd.core.ratekeeper import RateKeeper
+from trackd.core.tick import CommandGate, PolicyCall, call_policy
 from trackd.errors import TrackdError
 from trackd.interfaces import LinkState, PluginContext
 from trackd.logsetup import get_logger
@@ -83,7 +84,7 @@ class Daemon(DaemonControl, StagedShutdown):
         self._stopping = False
         self._imu_inbox: deque[ImuSample] = deque(maxlen=256)
         self._sonar_inbox: deque[SonarSample] = deque(maxlen=256)
-        self._in_stop = False
+        self.gate: CommandGate | None = None
         self._sink_errors = 0
         self._closed_sinks: set[int] = set()
         self._latency = deque(maxlen=600)
@@ -146,6 +147,7 @@ class Daemon(DaemonControl, StagedShutdown):
             self.tasks.closing = True
             await self.tasks.cancel(None, config.daemon.shutdown_stage_s)
             raise
+        self.gate = CommandGate(self.parts.link)
         self._open_sinks()
         names = {"mission": config.mission.controller, "teleop": config.teleop.source, **self.parts.policy_names}
         self.controller = Controller(
@@ -245,29 +247,27 @@ class Daemon(DaemonControl, StagedShutdown):
         assert controller is not None and worker is not None and self.parts is not None
         budget_s = self.config.watchdog.tick_budget / self.config.tick.rate_hz
         request = controller.begin_tick(now)
-        proposed, error, hung, latency_ms = None, None, False, 0.0
+        call: PolicyCall | None = None
+        hung_ms: float | None = None
         if worker.busy_since is not None:
             # The previous call never returned: no new call (policies are not re-entrant).
-            latency_ms = (time.perf_counter() - worker.busy_since) * 1000.0
-            hung = True
+            hung_ms = (time.perf_counter() - worker.busy_since) * 1000.0
         elif request.policy is not None:
             start = time.perf_counter()
-            future = worker.submit(request.policy.step, request.array())
+            future = worker.submit(call_policy, request.policy, request.array(), time.perf_counter)
             future.add_done_callback(_consume)
             # asyncio.wait, not wait_for: it never cancels the call, and never swallows our own
             # cancellation when the call completes at the same moment (Python 3.11's wait_for can).
             await asyncio.wait({future}, timeout=budget_s)
             if future.done():
-                try:
-                    proposed = future.result()
-                except Exception as exc:
-                    error = controller.policy_raised(request.mode, exc)
+                call = future.result()
+                self._latency.append(call.latency_ms)
             else:
-                hung = True  # still running past the budget: an overrun (hung once it lasts)
-            latency_ms = (time.perf_counter() - start) * 1000.0
-            self._latency.append(latency_ms)
+                # still running past the budget: an overrun (hung once it lasts)
+                hung_ms = (time.perf_counter() - start) * 1000.0
+                self._latency.append(hung_ms)
         controller.link_health = self._link_health()
-        tick = controller.finish_tick(now, request, proposed, latency_ms, error=error, hung=hung)
+        tick = controller.complete_tick(now, request, call, hung_ms=hung_ms)
         self._apply(tick)
 
     def _link_health(self) -> list[str]:
@@ -293,11 +293,10 @@ class Daemon(DaemonControl, StagedShutdown):
 
     def hold_stop(self) -> None:
         """Motors 0 and the MCU's SafeStop now, held until a tick decides to drive again."""
-        self._in_stop = True
-        if self.parts is None:
+        if self.gate is None:
             return
         try:
-            self.parts.link.stop_now()
+            self.gate.hold()
         except Exception as exc:
             self.plugin_errors.record("transport", self.config.link.transport, exc)
             try:
@@ -306,21 +305,10 @@ class Daemon(DaemonControl, StagedShutdown):
                 pass  # counted above; the MCU's dead-man stops the tracks within 300 ms
 
     def _apply(self, tick: Tick) -> None:
-        assert self.controller is not None and self.parts is not None
+        assert self.controller is not None and self.gate is not None
         if self._stopping:
             return  # shutting down: the safe stop is the last command the MCU gets
-        act = self.controller.actuation(tick)
-        link = self.parts.link
-        if act.stop:
-            if not self._in_stop:
-                self.hold_stop()
-        else:
-            if self._in_stop:
-                link.release_stop()
-                self._in_stop = False
-            link.send_motors(float(act.v_left), float(act.v_right))
-            if act.arm is not None:
-                link.send_arm(act.arm)
+        self.gate.apply(self.controller.actuation(tick))
         self.result.sources[tick.source] = self.result.sources.get(tick.source, 0) + 1
         if not self.ready.is_set() and self.controller.link_state == LinkState.UP:
             self.result.ready_after_s = self.clock() - self.result.started
@@ -340,7 +328,7 @@ class Daemon(DaemonControl, StagedShutdown):
             for name in ("imu", "sonar", "tick")
             if now - max(self.keepers[name].last_wake, self.keepers[name].start) > 3 * self.keepers[name].period
         ]
-        if "tick" in stalled and not self._in_stop:
+        if "tick" in stalled and self.gate is not None and not self.gate.holding:
             self.hold_stop()
         worker_hung = self.worker is not None and self.worker.busy_since is not None and (
             time.perf_counter() - self.worker.busy_since > self.config.watchdog.hang_timeout_s

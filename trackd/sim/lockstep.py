@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+from trackd.core.tick import CommandGate
 from trackd.interfaces import LinkState
 from trackd.records import Event, ImuSample, SonarSample, Tick
 from trackd.sim.world import SimWorld
@@ -67,6 +68,26 @@ class RunResult:
         }
 
 
+class WorldActuators:
+    """The world's tracks and arm as the tick's actuators. A held stop is motors 0 with the arm
+    holding its pose, as the MCU's SafeStop does."""
+
+    def __init__(self, world: SimWorld) -> None:
+        self.world = world
+
+    def send_motors(self, v_left: float, v_right: float) -> None:
+        self.world.set_motors(v_left, v_right)
+
+    def send_arm(self, primitive_index: int) -> None:
+        self.world.set_arm(primitive_index)
+
+    def stop_now(self) -> None:
+        self.world.set_motors(0.0, 0.0)
+
+    def release_stop(self) -> None:
+        pass  # the next tick's commands drive again
+
+
 class LockstepRunner:
     def __init__(self, world: SimWorld, controller: LockstepController, *, imu_hz: float = 30.0,
                  sonar_hz: float = 20.0, tick_hz: float = 10.0, trace: bool = False) -> None:
@@ -84,6 +105,7 @@ class LockstepRunner:
         sources: dict[str, int] = {}
         trace: list[TracePoint] = []
         ticks = 0
+        gate = CommandGate(WorldActuators(world))
         ctl.on_link_state(LinkState.UP, "lockstep simulation")
         while world.outcome is None:
             t_imu, t_sonar, t_tick = counts[0] / imu_hz, counts[1] / sonar_hz, counts[2] / tick_hz
@@ -109,10 +131,7 @@ class LockstepRunner:
                 tick = ctl.tick(now)
                 ticks += 1
                 sources[tick.source] = sources.get(tick.source, 0) + 1
-                act = ctl.actuation(tick)
-                world.set_motors(act.v_left, act.v_right)
-                if act.arm is not None:
-                    world.set_arm(act.arm)
+                gate.apply(ctl.actuation(tick))
                 if self.keep_trace:
                     r = world.robot
                     trace.append(TracePoint(now, r.x, r.y, r.z, r.yaw_deg, r.pitch_deg, r.roll_deg,
