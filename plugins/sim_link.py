@@ -64,6 +64,18 @@ class SimLink(SerialLink):
             with contextlib.suppress(asyncio.CancelledError):
                 await serving
 
+    def _on_lost(self, exc: Exception | None) -> None:
+        if self.mcu.shut_down:
+            # Our own MCU was stopped (shutdown cancels its task, often before ours): a close, not a loss.
+            self._closed = True
+            self._drop_transport()
+            if self._lost is not None:
+                self._lost.set()
+            self.session.closed()
+            self._report()
+            return
+        super()._on_lost(exc)
+
     def status(self) -> dict[str, Any]:
         status = super().status()
         status["sim"] = {"pty": self.mcu.path, **self.mcu.counters, **self.mcu.faults.counters}

@@ -89,3 +89,32 @@ def test_sim_transport_serves_its_own_mcu_without_a_runtime():
             await asyncio.gather(task, return_exceptions=True)
 
     asyncio.run(main())
+
+
+def test_stopping_the_simulated_mcu_at_shutdown_is_a_close_not_a_device_loss():
+    async def main():
+        entry = get_host().transports().get("sim")
+        options = parse_options(entry.options, {"course": "stationary"}, "link.options")
+        spawned: list[asyncio.Task] = []
+        events = []
+        context = PluginContext(config=Config(), primitives=PrimitiveTable.default(), emit=events.append,
+                                spawn=lambda name, coro: spawned.append(asyncio.create_task(coro, name=name)) or spawned[-1])
+        link = entry.factory(options, context)
+        sink = RecordingSink()
+        task = asyncio.create_task(link.run(sink))
+        try:
+            await until(lambda: link.state is LinkState.UP, 20)
+            for t in spawned:  # the runtime cancels the MCU's task first, as shutdown does
+                t.cancel()
+            await asyncio.gather(*spawned, return_exceptions=True)
+            await until(lambda: link.state is LinkState.DOWN)
+            await asyncio.sleep(0.2)
+        finally:
+            await link.close()
+            task.cancel()
+            await asyncio.gather(task, return_exceptions=True)
+        downs = [reason for state, reason in sink.states if state is LinkState.DOWN]
+        assert downs and all("lost" not in r and "cannot open" not in r for r in downs), downs
+        assert link.counters()["device_losses"] == 0 and link.counters()["open_failures"] == 0
+
+    asyncio.run(main())

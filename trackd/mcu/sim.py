@@ -48,6 +48,8 @@ class SimulatedMcu:
         self._stalled_until = 0.0
         self._down_until = 0.0
         self._loop: asyncio.AbstractEventLoop | None = None
+        #: Served and then stopped on purpose (shutdown), as opposed to a simulated disconnect.
+        self.shut_down = False
         self.counters = {"rx_bytes": 0, "tx_bytes": 0, "tx_overflow": 0, "connects": 0}
 
     @property
@@ -107,10 +109,12 @@ class SimulatedMcu:
                 await asyncio.sleep(self.step_s)
                 self._tick(self.now)
         finally:
+            self.shut_down = True
             self._close_pty()
             self._loop = None
 
     def close(self) -> None:
+        self.shut_down = True
         self._close_pty()
 
     # -- internals -------------------------------------------------------------------------------
