@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 from trackd import hookimpl
 from trackd.mcu.faults import FaultSettings
+from trackd.mcu.radio import RadioSettings
 from trackd.settings import setting
 from trackd_plugins.serial_link import SerialLink, SerialOptions
 
@@ -38,6 +39,8 @@ class SimLinkOptions:
     #: Where the pty's symlink goes ("": a fresh temporary directory).
     link_path: str = ""
     faults: FaultSettings = field(default_factory=FaultSettings)
+    #: ``kind = "spp"``: a Bluetooth SPP link between host and MCU (latency, jitter, gaps).
+    radio: RadioSettings = field(default_factory=RadioSettings)
 
 
 class SimLink(SerialLink):
@@ -78,7 +81,8 @@ class SimLink(SerialLink):
 
     def status(self) -> dict[str, Any]:
         status = super().status()
-        status["sim"] = {"pty": self.mcu.path, **self.mcu.counters, **self.mcu.faults.counters}
+        status["sim"] = {"pty": self.mcu.path, "radio": self.mcu.radio.settings.kind, **self.mcu.counters,
+                         **self.mcu.faults.counters, **{f"radio_{k}": v for k, v in self.mcu.radio.counters.items()}}
         return status
 
     async def close(self) -> None:
@@ -104,6 +108,7 @@ def make_sim_link(options: SimLinkOptions | None, context: PluginContext) -> Sim
         world,  # type: ignore[arg-type]
         link_path=link_path,
         faults=options.faults,
+        radio=options.radio,
         imu_period_ms=options.imu_period_ms,
         sonar_period_ms=options.sonar_period_ms,
         primitive_count=len(context.primitives),

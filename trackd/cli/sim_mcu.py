@@ -31,6 +31,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     faults.add_argument("--stall-for", type=float, default=0.5, metavar="S")
     faults.add_argument("--disconnect-every", type=float, default=0.0, metavar="S", help="vanish every S seconds")
     faults.add_argument("--disconnect-for", type=float, default=1.0, metavar="S")
+    radio = parser.add_argument_group("radio (the link between host and MCU)")
+    radio.add_argument("--radio", choices=("direct", "spp"), default="direct",
+                       help="direct: a wire; spp: a Bluetooth SPP link with latency, jitter and gaps (never reorders)")
+    radio.add_argument("--radio-latency-ms", type=float, nargs=2, default=(10.0, 60.0), metavar=("MIN", "MAX"),
+                       help="spp: each chunk's latency, uniform in MIN..MAX ms (default 10 60)")
+    radio.add_argument("--radio-gap-every", type=float, default=30.0, metavar="S",
+                       help="spp: mean seconds between gaps (0: none; default 30)")
+    radio.add_argument("--radio-gap-ms", type=float, nargs=2, default=(150.0, 250.0), metavar=("MIN", "MAX"),
+                       help="spp: each gap's length, uniform in MIN..MAX ms (default 150 250)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -40,6 +49,7 @@ def run(args: argparse.Namespace) -> int:
 
     from trackd.errors import UsageError
     from trackd.mcu.faults import FaultSettings
+    from trackd.mcu.radio import RadioSettings
     from trackd.mcu.sim import SimulatedMcu
     from trackd.mcu.world import make_world
     from trackd.settings import parse_options
@@ -48,11 +58,15 @@ def run(args: argparse.Namespace) -> int:
              "stall_every_s": args.stall_every, "stall_s": args.stall_for,
              "disconnect_every_s": args.disconnect_every, "disconnect_s": args.disconnect_for, "seed": args.seed}
     faults = parse_options(FaultSettings, table, "faults", file="command line")
+    radio_table = {"kind": args.radio, "latency_min_ms": args.radio_latency_ms[0], "latency_max_ms": args.radio_latency_ms[1],
+                   "gap_every_s": args.radio_gap_every, "gap_min_ms": args.radio_gap_ms[0],
+                   "gap_max_ms": args.radio_gap_ms[1], "seed": args.seed}
+    radio = parse_options(RadioSettings, radio_table, "radio", file="command line")
     if not 1 <= args.imu_period_ms <= 1000 or not 1 <= args.sonar_period_ms <= 1000:
         raise UsageError("--imu-period-ms and --sonar-period-ms must lie in 1..1000")
     world = make_world(args.course, args.seed)
     link = args.link or default_link_path()
-    mcu = SimulatedMcu(world, link_path=link, faults=faults,  # type: ignore[arg-type]
+    mcu = SimulatedMcu(world, link_path=link, faults=faults, radio=radio,  # type: ignore[arg-type]
                        imu_period_ms=args.imu_period_ms, sonar_period_ms=args.sonar_period_ms)
 
     async def serve() -> None:

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 from trackd.errors import InputError
 from trackd.mcu.faults import FaultInjector, FaultSettings
 from trackd.mcu.firmware import FirmwareModel
+from trackd.mcu.radio import Radio, RadioSettings
 
 if TYPE_CHECKING:
     from trackd.interfaces import WorldPort
@@ -31,6 +32,7 @@ class SimulatedMcu:
         *,
         link_path: str | None = None,
         faults: FaultSettings | None = None,
+        radio: RadioSettings | None = None,
         step_s: float = 0.005,
         clock: Callable[[], float] = time.monotonic,
         **firmware: Any,
@@ -42,6 +44,8 @@ class SimulatedMcu:
         self._boot = clock()
         self.firmware = FirmwareModel(world, now=0.0, **firmware)
         self.faults = FaultInjector(faults, now=0.0)
+        #: Between the pty and the firmware: a wire, or an SPP link's latency and gaps.
+        self.radio = Radio(radio, now=0.0)
         self._master: int | None = None
         self._slave: int | None = None
         self._slave_name = ""
@@ -91,6 +95,7 @@ class SimulatedMcu:
     def disconnect(self, down_s: float) -> None:
         """The device vanishes now and comes back (a new pty) after ``down_s``."""
         self._close_pty()
+        self.radio.clear()
         self._down_until = self.now + down_s
 
     def stall(self, seconds: float) -> None:
@@ -129,12 +134,17 @@ class SimulatedMcu:
             return
         if self.faults.stall_due(now):
             self.stall(self.faults.settings.stall_s)
-        if now < self._stalled_until:
-            return
-        self._write(self.firmware.step(now))
-        garbage = self.faults.garbage(now)
-        if garbage:
-            self._write_bytes(garbage)
+        if not self.radio.direct:
+            arrived = self.radio.due("to_mcu", now)
+            if arrived:
+                self._deliver(arrived, now)
+        if now >= self._stalled_until:
+            self._write(self.firmware.step(now))
+            garbage = self.faults.garbage(now)
+            if garbage:
+                self._write_bytes(garbage)
+        if not self.radio.direct:
+            self._pty_write(self.radio.due("to_host", now))
 
     def _on_readable(self) -> None:
         if self._master is None:
@@ -147,6 +157,13 @@ class SimulatedMcu:
             return
         self.counters["rx_bytes"] += len(data)
         now = self.now
+        if self.radio.direct:
+            self._deliver(data, now)
+        else:
+            self.radio.send("to_mcu", data, now)
+
+    def _deliver(self, data: bytes, now: float) -> None:
+        """Bytes reach the MCU's UART."""
         if now < self._stalled_until:
             self.firmware.rx_overflows += 1  # a hung MCU's UART overflows: these bytes are lost
             return
@@ -157,6 +174,12 @@ class SimulatedMcu:
             self._write_bytes(self.faults.outgoing(frame))
 
     def _write_bytes(self, data: bytes) -> None:
+        if data and not self.radio.direct:
+            self.radio.send("to_host", data, self.now)
+        else:
+            self._pty_write(data)
+
+    def _pty_write(self, data: bytes) -> None:
         if not data or self._master is None:
             return
         try:
