@@ -45,21 +45,26 @@ def test_an_empty_config_makes_run_stop_before_it_creates_any_directory(tmp_path
     assert sorted(p.name for p in tmp_path.iterdir()) == ["empty.toml"]
 
 
+def socket_errors(socket):
+    try:
+        parse_config({"control": {"socket": socket}}, "t.toml")
+    except ConfigErrors as exc:  # other sockets derived from this one may be reported beside it
+        return [str(e) for e in exc.errors if e.key == "control.socket"]
+    return []
+
+
 def test_a_socket_path_longer_than_sun_path_is_refused_in_validation():
     long = "/tmp/" + "s" * (SUN_PATH_MAX - len("/tmp/") - len("/ctl.sock") + 1) + "/ctl.sock"
     assert len(long) == SUN_PATH_MAX + 1
-    with pytest.raises(ConfigErrors) as exc:
-        parse_config({"control": {"socket": long}}, "t.toml")
-    assert str(exc.value) == (
+    assert socket_errors(long) == [
         "t.toml: control.socket: 108 bytes, longer than the 107 a Unix socket path may have (sun_path); use a shorter path"
-    )
-    assert parse_config({"control": {"socket": long[:-1].replace("/ctl.soc", "/ctl.so")}}).control.socket
+    ]
+    assert socket_errors(long.replace("/ctl.sock", "/ctl.so")) == []
 
 
 def test_the_socket_length_counts_bytes_not_characters():
     path = "/run/" + "é" * 52  # 109 bytes in UTF-8, 57 characters
-    with pytest.raises(ConfigErrors, match="control.socket: 109 bytes"):
-        parse_config({"control": {"socket": path}})
+    assert [e.split(": ")[2] for e in socket_errors(path)] == ["109 bytes, longer than the 107 a Unix socket path may have (sun_path); use a shorter path"]
 
 
 def test_a_state_dir_that_is_a_file_is_an_error_and_a_missing_one_a_note(tmp_path, installed_host, monkeypatch):

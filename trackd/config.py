@@ -164,10 +164,13 @@ class Config:
             for mode in self.policies
             if mode not in MODES
         ]
-        # Every socket the daemon binds, so that a socket setting added later is checked too.
+        # Every socket the daemon binds, so that a socket setting added later is checked too,
+        # except those the section's own check already reports (one line per problem).
+        own = getattr(self.control, "check", None)
+        reported = {key for key, _ in own()} if own else set()
         for f in dataclasses.fields(self.control):
             value = getattr(self.control, f.name)
-            if (f.name == "socket" or f.name.endswith("_socket")) and isinstance(value, str):
+            if (f.name == "socket" or f.name.endswith("_socket")) and isinstance(value, str) and f.name not in reported:
                 size = len(os.fsencode(value))
                 if size > SUN_PATH_MAX:
                     problems.append((f"control.{f.name}", (
