@@ -133,6 +133,28 @@ class ControlSection:
     idle_timeout_s: float = setting(60.0, gt=0, le=3600)
     #: Connections served at once; beyond this a connection may only send an e-stop.
     max_clients: int = setting(16, ge=1, le=1024)
+    #: Connections held at once; beyond this a new one is closed at once, so connections never
+    #: use up the daemon's file descriptors (the e-stop socket needs none).
+    max_connections: int = setting(256, ge=1, le=65536)
+    #: The e-stop datagram socket ("": estop.sock beside ``socket``); same mode and group.
+    estop_socket: str = ""
+
+    def estop_path(self) -> str:
+        from trackd.ctl.protocol import estop_path_for
+
+        return self.estop_socket or estop_path_for(self.socket)
+
+    def check(self) -> list[tuple[str, str]]:
+        problems = []
+        if self.max_connections < self.max_clients:
+            problems.append(("max_connections", f"must be at least max_clients ({self.max_clients}); got {self.max_connections}"))
+        if self.socket:
+            estop = self.estop_path()
+            if estop == self.socket:
+                problems.append(("estop_socket", f"must differ from socket ({self.socket!r})"))
+            elif len(estop.encode()) > 107:
+                problems.append(("estop_socket", f"a Unix socket path is at most 107 bytes; {estop!r} is {len(estop.encode())}"))
+        return problems
 
 
 @dataclass

@@ -292,9 +292,11 @@ def test_line_framer_splits_lines_and_bounds_them() -> None:
 def test_closing_leaves_a_successors_socket_alone(socket_dir: Path) -> None:
     first = ServedDaemon(socket_dir).__enter__()
     os.unlink(first.path)  # e.g. removed by hand, and a new daemon started
+    os.unlink(first.server.estop_path)
     with ServedDaemon(socket_dir) as second:
         first.__exit__(None, None, None)
         assert os.path.exists(second.path) and still_serves(second.path)
+        assert os.path.exists(second.server.estop_path)
 
 
 def test_an_idle_connection_is_closed_with_a_timeout(socket_dir: Path) -> None:

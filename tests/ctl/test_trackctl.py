@@ -101,7 +101,7 @@ def test_unknown_arm_lists_the_known_ones(served: ServedDaemon, capsys: pytest.C
 
 def test_unreachable_daemon_exits_3_with_one_line_naming_the_socket(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     missing = str(tmp_path / "nope.sock")
-    for argv in (["status"], ["estop"], ["resume"], ["mode", "hold"], ["mark", "x"], ["override", "--for", "1"]):
+    for argv in (["status"], ["estop", "--timeout", "0.3"], ["resume"], ["mode", "hold"], ["mark", "x"], ["override", "--for", "1"]):
         assert main(["--socket", missing, *argv]) == 3
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and missing in err

@@ -97,8 +97,13 @@ def cmd_override(args: argparse.Namespace) -> int:
 
 
 def cmd_estop(args: argparse.Namespace) -> int:
-    reason = " ".join(args.reason).strip() or "trackctl estop"
-    _request(args, "estop", {"reason": reason})
+    from trackd.ctl.client import resolve_estop_socket, resolve_socket, send_estop
+    from trackd.ctl.protocol import clean_reason
+
+    # Never refused for its reason: a long or odd one is shortened and cleaned up here.
+    reason = clean_reason(" ".join(args.reason))
+    path = resolve_socket(args.socket, args.config)
+    send_estop(path, reason, timeout_s=args.timeout, estop_socket=resolve_estop_socket(path, args.config))
     print(f"e-stop latched ({reason}); clear it with: trackctl resume")
     return 0
 
@@ -155,7 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steer", choices=list(STEERS), default="none", help="u_s (default none)")
     p.add_argument("--arm", metavar="NAME", default=None, help="arm primitive by name (default: the first, middle)")
     p.add_argument("--for", dest="seconds", type=_positive_seconds, required=True, metavar="SECONDS", help="how long it lasts")
-    p = add("estop", cmd_estop, "stop the motors now and latch until trackctl resume")
+    p = add("estop", cmd_estop, "stop the motors now and latch until trackctl resume (retried until --timeout)")
     p.add_argument("reason", nargs="*", help="why (goes in the log)")
     add("resume", cmd_resume, "clear a latched e-stop")
     p = add("mode", cmd_mode, "auto: the policy drives; teleop: only the operator; hold: stand still")

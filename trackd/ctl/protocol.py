@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
@@ -30,6 +32,10 @@ OPERATOR_MODES = ("auto", "teleop", "hold")
 
 MAX_TEXT_CHARS = 200
 MAX_OVERRIDE_S = 600.0
+#: The e-stop datagram socket's file name when ``[control] estop_socket`` is not set: it lies
+#: beside the control socket.
+ESTOP_SOCKET_NAME = "estop.sock"
+DEFAULT_ESTOP_REASON = "trackctl estop"
 
 # Error codes. A client maps "refused" and "forbidden" to exit status 1.
 E_MALFORMED = "malformed"  # not one JSON object on one line
@@ -110,11 +116,39 @@ def _no_args(args: Mapping[str, Any]) -> dict[str, Any]:
     return {}
 
 
+def clean_reason(reason: object, default: str = DEFAULT_ESTOP_REASON) -> str:
+    """Any value → a reason fit for the log: printable, at most :data:`MAX_TEXT_CHARS`."""
+    text = "".join(ch for ch in str(reason if reason is not None else "") if ch.isprintable())
+    return text.strip()[:MAX_TEXT_CHARS].strip() or default
+
+
 def _estop_args(args: Mapping[str, Any]) -> dict[str, Any]:
     # Stopping is always the safe answer: a bad reason is cleaned up, never a refusal.
-    reason = args.get("reason")
-    text = "".join(ch for ch in str(reason if reason is not None else "") if ch.isprintable())[:MAX_TEXT_CHARS]
-    return {"reason": text.strip() or "trackctl estop"}
+    return {"reason": clean_reason(args.get("reason"))}
+
+
+def estop_path_for(socket_path: str) -> str:
+    """Where the e-stop datagram socket is when nothing names it: beside the control socket."""
+    return os.path.join(os.path.dirname(socket_path), ESTOP_SOCKET_NAME)
+
+
+# A request that cannot be parsed (too long, bad JSON, cut off) but says it is an e-stop is
+# carried out anyway. A false match latches an e-stop: the safe side.
+_ESTOP_MARK = re.compile(rb'"cmd"\s*:\s*"estop"')
+_REASON = re.compile(rb'"reason"\s*:\s*"((?:[^"\\]|\\.){0,%d})' % MAX_TEXT_CHARS)
+#: Bytes of one chunk's tail kept when scanning a long line for :data:`_ESTOP_MARK`.
+ESTOP_MARK_WINDOW = 64
+
+
+def looks_like_estop(data: bytes) -> bool:
+    return _ESTOP_MARK.search(data) is not None
+
+
+def salvaged_reason(data: bytes, why: str) -> str:
+    """The reason of an e-stop request that could not be parsed, as far as it can be read."""
+    match = _REASON.search(data)
+    text = match.group(1).decode("utf-8", "replace") if match else ""
+    return clean_reason(text, default=f"e-stop request ({why})")
 
 
 def _override_args(args: Mapping[str, Any]) -> dict[str, Any]:
@@ -303,6 +337,8 @@ def respond(
     try:
         request = decode_request(line)
     except ProtocolError as exc:
+        if looks_like_estop(line):
+            return estop_anyway(target, line, exc, on_crash)
         return Reply(encode_error(exc.code, exc.message), exc.code not in FATAL_CODES, False)
     try:
         result = execute(target, request)
@@ -318,3 +354,18 @@ def respond(
         return Reply(encode_ok(result, request.id), True, True)
     except (TypeError, ValueError) as exc:
         return Reply(encode_error(E_INTERNAL, f"status could not be encoded: {exc}", request.id), True, False)
+
+
+def estop_anyway(
+    target: ControlTarget, data: bytes, error: ProtocolError, on_crash: Callable[[Request, BaseException], None] | None = None
+) -> Reply:
+    """An e-stop request the protocol cannot parse (``error``) is carried out all the same;
+    the reply confirms it and the connection closes, as after any fatal error."""
+    request = Request("estop", {"reason": salvaged_reason(data, error.code)})
+    try:
+        target.estop(request.args["reason"])
+    except Exception as exc:
+        if on_crash is not None:
+            on_crash(request, exc)
+        return Reply(encode_error(E_INTERNAL, f"estop failed: {type(exc).__name__}"), False, False)
+    return Reply(encode_ok({"latched": True, "note": f"request not understood ({error.code}: {error.message})"}), False, True)

@@ -1,4 +1,5 @@
-"""The control socket: a filesystem Unix socket that serves :mod:`trackd.ctl.protocol`.
+"""The control socket: a filesystem Unix socket that serves :mod:`trackd.ctl.protocol`, and the
+e-stop datagram socket beside it (:mod:`trackd.ctl.estop_socket`).
 
 Who may connect is decided twice: the socket file's mode and group (``[control] mode``, ``group``)
 let the kernel refuse outsiders at connect(), and every accepted connection's peer credentials
@@ -7,24 +8,33 @@ the daemon's own user and members of the configured group (supplementary groups 
 
 Each connection is its own task and every target method is a quick, synchronous call on the loop,
 so an e-stop never waits behind another client's request; past ``max_clients`` connections a new
-one may still send an e-stop and nothing else.
+one may still send an e-stop and nothing else, and past ``max_connections`` it is closed at once,
+so that connections alone never exhaust the daemon's file descriptors. The stream socket can
+still be crowded out (a connect() loop keeps its backlog full); the datagram socket cannot.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import grp
+import errno
 import os
-import pwd
+import resource
 import socket
-import stat
-import struct
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from trackd.ctl.access import (  # noqa: F401  (re-exported: the server's public names)
+    SO_PEERGROUPS,
+    AccessPolicy,
+    PeerCredentials,
+    account_groups,
+    read_peer_credentials,
+    resolve_group,
+)
+from trackd.ctl.estop_socket import EstopDatagramServer
 from trackd.ctl.protocol import (
+    ESTOP_MARK_WINDOW,
     E_BUSY,
     E_FORBIDDEN,
     E_TIMEOUT,
@@ -34,9 +44,11 @@ from trackd.ctl.protocol import (
     Request,
     decode_request,
     encode_error,
+    estop_anyway,
+    looks_like_estop,
     respond,
 )
-from trackd.errors import TrackdError
+from trackd.ctl.socket_file import bind_socket_file, unlink_own
 from trackd.logsetup import get_logger
 
 if TYPE_CHECKING:
@@ -44,74 +56,27 @@ if TYPE_CHECKING:
 
 log = get_logger("trackd.control")
 
-# Linux's SO_PEERGROUPS (since 4.13); the socket module does not name it.
-SO_PEERGROUPS = getattr(socket, "SO_PEERGROUPS", 59)
-# CPython caps getsockopt's buffer at 1024 bytes: 256 groups; more falls back to the passwd database.
-_MAX_PEER_GROUPS = 256
+#: The most an over-long request is read to find out whether it is an e-stop.
+OVERLONG_SCAN_BYTES = 1 << 16
+#: accept() failing for want of descriptors: stop accepting for this long, then try again.
+ACCEPT_PAUSE_S = 0.1
+#: Descriptors kept free for everything else the daemon opens (logs, devices, plugins).
+FD_RESERVE = 128
+_OUT_OF_FDS = (errno.EMFILE, errno.ENFILE, errno.ENOBUFS, errno.ENOMEM)
 
 
-@dataclass(frozen=True, slots=True)
-class PeerCredentials:
-    pid: int
-    uid: int
-    gid: int
-    #: Supplementary groups of the connecting process; None where the kernel could not say.
-    groups: tuple[int, ...] | None = None
-
-
-@dataclass(frozen=True, slots=True)
-class AccessPolicy:
-    """Root, the daemon's user, and members of one group (primary or supplementary)."""
-
-    daemon_uid: int
-    gid: int
-    group_name: str
-
-    def refusal(self, peer: PeerCredentials, account_groups: tuple[int, ...] = ()) -> str | None:
-        """None when the peer may use the socket, else why not (one line, for the peer)."""
-        if peer.uid == 0 or peer.uid == self.daemon_uid:
-            return None
-        groups = peer.groups if peer.groups is not None else account_groups
-        if peer.gid == self.gid or self.gid in groups:
-            return None
-        return f"uid {peer.uid} is not root, the daemon's user or a member of group {self.group_name!r}"
-
-
-def read_peer_credentials(sock: socket.socket) -> PeerCredentials:
-    pid, uid, gid = struct.unpack("3i", sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, struct.calcsize("3i")))
-    groups: tuple[int, ...] | None
-    try:
-        raw = sock.getsockopt(socket.SOL_SOCKET, SO_PEERGROUPS, 4 * _MAX_PEER_GROUPS)
-        groups = struct.unpack(f"{len(raw) // 4}I", raw[: len(raw) // 4 * 4])
-    except OSError:
-        groups = None
-    return PeerCredentials(pid, uid, gid, groups)
-
-
-def account_groups(uid: int) -> tuple[int, ...]:
-    """The groups the passwd/group databases give a user (fallback when the kernel cannot say)."""
-    try:
-        entry = pwd.getpwuid(uid)
-        return tuple(os.getgrouplist(entry.pw_name, entry.pw_gid))
-    except (KeyError, OSError):
-        return ()
-
-
-def resolve_group(name: str) -> tuple[int, str]:
-    """``[control] group`` → (gid, name); "" is the daemon's own group."""
-    if not name:
-        gid = os.getegid()
+def raise_fd_limit(cap: int = 1 << 20) -> int:
+    """Raise the soft RLIMIT_NOFILE to the hard limit (at most ``cap``); returns the soft limit.
+    The daemon uses epoll, never select(), so it has no use for systemd's 1024 default."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    target = cap if hard == resource.RLIM_INFINITY else min(hard, cap)
+    if soft != resource.RLIM_INFINITY and soft < target:
         try:
-            return gid, grp.getgrgid(gid).gr_name
-        except KeyError:
-            return gid, str(gid)
-    try:
-        return grp.getgrnam(name).gr_gid, name
-    except KeyError:
-        raise TrackdError(
-            f"[control] group {name!r} does not exist; create it (systemd-sysusers, groupadd) "
-            "or set group = \"\" for the daemon's own group"
-        ) from None
+            resource.setrlimit(resource.RLIMIT_NOFILE, (target, hard))
+            soft = target
+        except (ValueError, OSError):
+            pass
+    return soft
 
 
 class LineFramer:
@@ -129,6 +94,10 @@ class LineFramer:
         """Part of a request has arrived (its newline has not)."""
         return bool(self._buffer)
 
+    def partial(self) -> bytes:
+        """What has arrived of the current request."""
+        return bytes(self._buffer)
+
     def next_line(self) -> bytes | None:
         end = self._buffer.find(b"\n", 0, self.max_bytes)
         if end < 0:
@@ -141,21 +110,30 @@ class LineFramer:
 
 
 class ControlServer:
-    """Serves one :class:`~trackd.ctl.protocol.ControlTarget` on ``config.socket``."""
+    """Serves one :class:`~trackd.ctl.protocol.ControlTarget` on ``config.socket`` and its e-stop
+    datagram socket (``config.estop_path()``)."""
 
     def __init__(self, target: ControlTarget, config: ControlSection) -> None:
         self.target = target
         self.config = config
         self.path = Path(config.socket).absolute()
+        self.estop_path = Path(config.estop_path()).absolute()
         self.request_timeout_s = float(getattr(config, "request_timeout_s", 2.0))
         self.idle_timeout_s = float(getattr(config, "idle_timeout_s", 60.0))
         self.max_clients = int(getattr(config, "max_clients", 16))
-        self._server: asyncio.AbstractServer | None = None
+        self.max_connections = max(self.max_clients, int(getattr(config, "max_connections", 256)))
+        self._listener: socket.socket | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
         self._clients: set[asyncio.Task[Any]] = set()
         self._inode: tuple[int, int] | None = None
+        self._datagrams: EstopDatagramServer | None = None
+        self._resume_accepting: asyncio.TimerHandle | None = None
+        self._warned: set[str] = set()
         self.access: AccessPolicy | None = None
-        #: Connections refused, requests answered with an error: shown in the daemon's status.
-        self.counters = {"connections": 0, "refused_peers": 0, "errors": 0, "requests": 0}
+        #: Shown in the daemon's status: connections, refused peers, requests, errors, connections
+        #: closed at once over ``max_connections``, accept() failures, and the datagram socket's.
+        self.counters = {"connections": 0, "refused_peers": 0, "errors": 0, "requests": 0,
+                         "over_limit": 0, "accept_errors": 0}
         self._view = _WithServerCounters(target, self)
 
     # -- lifecycle -----------------------------------------------------------------------------
@@ -163,100 +141,115 @@ class ControlServer:
     async def start(self) -> None:
         gid, group_name = resolve_group(self.config.group)
         self.access = AccessPolicy(os.geteuid(), gid, group_name)
-        sock = self._bind(gid)
-        self._server = await asyncio.start_unix_server(self._serve_connection, sock=sock)
-        log.info("control socket listening", path=str(self.path), mode=oct(self.config.mode), group=group_name)
-
-    def _bind(self, gid: int) -> socket.socket:
-        path = self.path
+        soft = raise_fd_limit()
+        self.max_connections = max(1, min(self.max_connections, soft - FD_RESERVE))
+        self._loop = asyncio.get_running_loop()
+        self._listener, self._inode = bind_socket_file(self.path, socket.SOCK_STREAM, self.config.mode, gid, group_name, "control socket")
+        self._listener.listen(min(socket.SOMAXCONN, 4096))
+        datagrams = EstopDatagramServer(self.estop_path, self.target.estop, self.access, self.counters, self._on_crash)
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise TrackdError(f"cannot create {path.parent} for the control socket: {exc.strerror}") from None
-        self._remove_stale(path)
-        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        try:
-            sock.bind(str(path))
-            # The file exists with the umask's mode for an instant; the peer check covers it.
-            os.chmod(path, self.config.mode)
-            try:
-                os.chown(path, -1, gid)
-            except PermissionError:
-                path.unlink(missing_ok=True)
-                sock.close()
-                raise TrackdError(
-                    f"cannot give the control socket {path} to group {self.config.group!r}: the daemon's user "
-                    "must be a member of it (or run as root); or set [control] group = \"\""
-                ) from None
-            st = path.stat()
-            self._inode = (st.st_dev, st.st_ino)
-        except OSError as exc:
-            sock.close()
-            hint = "use a shorter [control] socket path (at most 107 bytes)" if len(str(path)) > 107 else "check its directory"
-            raise TrackdError(f"cannot serve the control socket {path}: {exc.strerror or exc}; {hint}") from None
-        sock.setblocking(False)
-        return sock
-
-    @staticmethod
-    def _remove_stale(path: Path) -> None:
-        try:
-            st = path.lstat()
-        except FileNotFoundError:
-            return
-        if not stat.S_ISSOCK(st.st_mode):
-            raise TrackdError(f"{path} exists and is not a socket; remove it or change [control] socket")
-        probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        probe.settimeout(0.5)
-        try:
-            probe.connect(str(path))
-        except OSError:
-            path.unlink(missing_ok=True)  # nobody listens: left behind by a crash
-            return
-        finally:
-            probe.close()
-        raise TrackdError(f"another process already serves {path}; stop it first (is trackd running twice?)")
+            datagrams.start(self.config.mode, gid, group_name)
+        except BaseException:
+            self._close_listener()
+            raise
+        self._datagrams = datagrams
+        self._loop.add_reader(self._listener.fileno(), self._accept)
+        log.info("control socket listening", path=str(self.path), estop=str(self.estop_path), mode=oct(self.config.mode),
+                 group=group_name, max_connections=self.max_connections, fd_limit=soft)
 
     async def close(self) -> None:
-        if self._server is not None:
-            self._server.close()
+        self._close_listener()
+        if self._datagrams is not None:
+            self._datagrams.close()
+            self._datagrams = None
         for task in list(self._clients):
             task.cancel()
         if self._clients:
             await asyncio.gather(*self._clients, return_exceptions=True)
-        if self._server is not None:
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(self._server.wait_closed(), 1.0)
-            self._server = None
-        self._unlink_own_socket()
 
-    def _unlink_own_socket(self) -> None:
-        try:
-            st = self.path.lstat()
-        except OSError:
-            return
-        if (st.st_dev, st.st_ino) == self._inode:  # never remove a successor's socket
-            self.path.unlink(missing_ok=True)
+    def _close_listener(self) -> None:
+        if self._resume_accepting is not None:
+            self._resume_accepting.cancel()
+            self._resume_accepting = None
+        if self._listener is not None:
+            if self._loop is not None:
+                self._loop.remove_reader(self._listener.fileno())
+            self._listener.close()
+            self._listener = None
+        unlink_own(self.path, self._inode)
         self._inode = None
+
+    # -- accepting -----------------------------------------------------------------------------
+
+    def _accept(self) -> None:
+        listener, loop = self._listener, self._loop
+        assert loop is not None
+        for _ in range(64):  # a bounded batch: a connect() loop must not hold the event loop
+            if listener is None:
+                return
+            try:
+                conn, _ = listener.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:
+                self.counters["accept_errors"] += 1
+                if exc.errno in _OUT_OF_FDS:
+                    self._warn_once("accept", "control socket: accept() failed, out of file descriptors; pausing "
+                                    "accepts briefly (the e-stop socket still serves; further ones are only counted)",
+                                    error=exc.strerror)
+                    loop.remove_reader(listener.fileno())
+                    self._resume_accepting = loop.call_later(ACCEPT_PAUSE_S, self._accept_again)
+                else:
+                    self._warn_once(f"accept:{exc.errno}", "control socket: accept() failed (further ones are only counted)",
+                                    error=exc.strerror or str(exc))
+                return
+            if len(self._clients) >= self.max_connections:
+                self.counters["over_limit"] += 1
+                with contextlib.suppress(OSError):
+                    conn.send(encode_error(E_BUSY, f"{self.max_connections} connections open; use the e-stop socket"),
+                              socket.MSG_DONTWAIT)
+                conn.close()
+                continue
+            conn.setblocking(False)
+            task = loop.create_task(self._serve_socket(conn))
+            self._clients.add(task)
+            task.add_done_callback(self._clients.discard)
+
+    def _accept_again(self) -> None:
+        self._resume_accepting = None
+        if self._listener is not None and self._loop is not None:
+            self._loop.add_reader(self._listener.fileno(), self._accept)
+
+    def _warn_once(self, key: str, message: str, **fields: Any) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            log.warning(message, **fields)
 
     # -- one connection ------------------------------------------------------------------------
 
-    async def _serve_connection(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        task = asyncio.current_task()
-        assert task is not None
-        self._clients.add(task)
+    async def _serve_socket(self, conn: socket.socket) -> None:
         self.counters["connections"] += 1
+        estop_only = len(self._clients) > self.max_clients
         try:
-            await self._converse(reader, writer, estop_only=len(self._clients) > self.max_clients)
-        except (ConnectionError, asyncio.TimeoutError, asyncio.IncompleteReadError):
-            pass  # the peer went away or stopped reading: nothing to answer
+            reader, writer = await asyncio.open_unix_connection(sock=conn)
+        except (OSError, asyncio.CancelledError):
+            conn.close()
+            return
+        try:
+            await self._converse(reader, writer, conn, estop_only=estop_only)
+        except (ConnectionError, asyncio.TimeoutError, asyncio.IncompleteReadError, asyncio.CancelledError):
+            pass  # the peer went away or stopped reading, or the daemon is stopping: nothing to answer
+        except Exception as exc:  # a bug here must cost one connection, never the socket
+            self.counters["errors"] += 1
+            log.error("control connection failed", error=f"{type(exc).__name__}: {exc}", exc_info=exc)
         finally:
-            self._clients.discard(task)
             writer.close()
-            with contextlib.suppress(Exception):
+            with contextlib.suppress(Exception, asyncio.CancelledError):
                 await asyncio.wait_for(writer.wait_closed(), 0.5)
 
-    async def _converse(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, *, estop_only: bool) -> None:
-        peer = read_peer_credentials(writer.get_extra_info("socket"))
+    async def _converse(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, conn: socket.socket, *,
+                        estop_only: bool) -> None:
+        peer = read_peer_credentials(conn)
         assert self.access is not None
         refusal = self.access.refusal(peer, account_groups(peer.uid) if peer.groups is None else ())
         if refusal is not None:
@@ -265,12 +258,14 @@ class ControlServer:
             await self._send(writer, encode_error(E_FORBIDDEN, refusal))
             return
         framer = LineFramer(self.config.max_request_bytes)
+        # Past max_clients a connection gets only as long as one request may take.
+        idle_s = self.request_timeout_s if estop_only else self.idle_timeout_s
         while True:
             try:
-                line = await self._next_line(reader, framer)
+                line = await self._next_line(reader, framer, idle_s)
             except ProtocolError as exc:
                 self.counters["errors"] += 1
-                await self._send(writer, encode_error(exc.code, exc.message))
+                await self._send(writer, await self._failed_request(reader, framer, exc))
                 return
             if line is None:
                 return
@@ -286,8 +281,40 @@ class ControlServer:
             if not reply.keep_open:
                 return
 
-    async def _next_line(self, reader: asyncio.StreamReader, framer: LineFramer) -> bytes | None:
-        """The next request line; None at a clean end of the connection or after an idle spell."""
+    async def _failed_request(self, reader: asyncio.StreamReader, framer: LineFramer, exc: ProtocolError) -> bytes:
+        """The answer to a request that could not be framed: an e-stop all the same if it is one."""
+        partial = framer.partial()
+        if exc.code == E_TOO_LARGE and not looks_like_estop(partial):
+            partial = await self._scan_overlong(reader, partial)
+        if looks_like_estop(partial):
+            return estop_anyway(self._view, partial, exc, self._on_crash).data
+        return encode_error(exc.code, exc.message)
+
+    async def _scan_overlong(self, reader: asyncio.StreamReader, head: bytes) -> bytes:
+        """Read on (to the newline, at most :data:`OVERLONG_SCAN_BYTES`, within the request's
+        time) only to learn whether an over-long request is an e-stop; returns the head plus the
+        window in which the e-stop's mark was found, or the head alone."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + self.request_timeout_s
+        window, scanned = head[-ESTOP_MARK_WINDOW:], 0
+        while scanned < OVERLONG_SCAN_BYTES:
+            try:
+                chunk = await asyncio.wait_for(reader.read(4096), max(deadline - loop.time(), 0.0))
+            except asyncio.TimeoutError:
+                return head
+            if not chunk:
+                return head
+            end = chunk.find(b"\n")
+            window = window[-ESTOP_MARK_WINDOW:] + (chunk if end < 0 else chunk[:end])
+            if looks_like_estop(window):
+                return head + b" " + window
+            if end >= 0:
+                return head
+            scanned += len(chunk)
+        return head
+
+    async def _next_line(self, reader: asyncio.StreamReader, framer: LineFramer, idle_s: float) -> bytes | None:
+        """The next request line; None at a clean end of the connection."""
         loop = asyncio.get_running_loop()
         deadline: float | None = None
         while True:
@@ -296,14 +323,16 @@ class ControlServer:
                 return line
             if framer.pending and deadline is None:
                 deadline = loop.time() + self.request_timeout_s
-            timeout = self.idle_timeout_s if deadline is None else deadline - loop.time()
+            timeout = idle_s if deadline is None else deadline - loop.time()
             try:
                 data = await asyncio.wait_for(reader.read(4096), max(timeout, 0.0))
             except asyncio.TimeoutError:
                 if deadline is None:
-                    raise ProtocolError(E_TIMEOUT, f"no request for {self.idle_timeout_s:g} s; closing") from None
+                    raise ProtocolError(E_TIMEOUT, f"no request for {idle_s:g} s; closing") from None
                 raise ProtocolError(E_TIMEOUT, f"request not complete within {self.request_timeout_s:g} s") from None
             if not data:
+                if framer.pending and looks_like_estop(framer.partial()):
+                    raise ProtocolError(E_TIMEOUT, "the connection ended inside the request")
                 return None  # EOF; a partial line without its newline is dropped
             framer.feed(data)
 
@@ -336,4 +365,4 @@ def _is_estop(line: bytes) -> bool:
     try:
         return decode_request(line).cmd == "estop"
     except ProtocolError:
-        return False
+        return looks_like_estop(line)
