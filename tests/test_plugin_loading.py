@@ -126,3 +126,14 @@ def test_a_hook_raising_in_a_code_registered_plugin_names_it(plugin_host, regist
     register_plugin(Bad(), "bad")
     with pytest.raises(TrackdError, match=r"^plugin 'bad' \(registered in code\) raised in trackd_register_sinks: ValueError: no disk;"):
         plugin_host.sinks()
+
+
+def test_a_hookimpl_for_no_hook_in_an_installed_plugin_is_one_line(tmp_path):
+    site = tmp_path / "site"
+    source = "from trackd import hookimpl\n\n@hookimpl\ndef trackd_register_policy(register):\n    pass\n"
+    dist(site, "typo", "typo", "typo_mod", source)
+    out = run(["plugins"], site, tmp_path)
+    assert out.returncode == 1
+    (line,) = out.stderr.splitlines()
+    assert line.startswith("trackd: error: plugin 'typo' (distribution typo 1.0, typo_mod) is invalid: PluginValidationError: ")
+    assert "trackd_register_policy" in line and line.endswith("TRACKD_PLUGINS_DENY=typo")

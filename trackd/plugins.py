@@ -119,8 +119,11 @@ class PluginHost:
                 continue
             try:
                 self.register(plugin, name)
-            except pluggy.PluginValidationError as exc:
-                raise _plugin_error(exc, f"plugin {name!r} ({_dist_label(ep)}, {ep.value}) is invalid", name) from exc
+            except pluggy.PluginValidationError as exc:  # held like an import failure
+                if self.pm.has_plugin(name):
+                    self.pm.unregister(name=name)
+                self.failures[name] = _plugin_error(exc, f"plugin {name!r} ({_dist_label(ep)}, {ep.value}) is invalid", name)
+                continue
             if ep.dist is not None:
                 self._dists[name] = (ep.dist.name, ep.dist.version)
         self.pm.check_pending()
