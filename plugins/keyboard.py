@@ -13,7 +13,8 @@ on q w e / a d / y s c; the arrow keys drive on every layout.
 
 Enter engages teleop (the dead-man) and Enter or Escape releases it; engaged with no motion key,
 the robot stands still. 0–9 pick an arm primitive by its index (0 middle, 1 back, ...). Space
-latches the e-stop. End of input (the terminal closed) releases teleop.
+latches the e-stop the moment it is read (``context.estop``), and is reported for 0.5 s as well.
+End of input (the terminal closed) releases teleop.
 
 :class:`KeyState` is sans-IO: bytes and times in, :class:`TeleopCommand` out.
 """
@@ -81,6 +82,8 @@ class KeyState:
     motion_until: float = float("-inf")
     arm: int = 0
     estop_until: float = float("-inf")
+    #: Called the moment Space is read (the daemon's e-stop, not waiting for a tick).
+    on_estop: Callable[[], None] | None = field(default=None, repr=False)
     _partial: bytes = field(default=b"", repr=False)
     _keys: dict[str, tuple[int, int]] = field(default_factory=dict, repr=False)
 
@@ -117,6 +120,8 @@ class KeyState:
         elif key == " ":
             self.estop_until = now + ESTOP_REPORT_S
             self.engaged = False
+            if self.on_estop is not None:
+                self.on_estop()
         elif key.isdigit() and int(key) < self.arm_count:
             self.arm = int(key)
 
@@ -134,17 +139,36 @@ class KeyState:
 
 
 class KeyboardTeleop:
-    def __init__(self, options: KeyboardOptions, arm_count: int, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(self, options: KeyboardOptions, arm_count: int, clock: Callable[[], float] = time.monotonic,
+                 estop: Callable[[str], None] | None = None) -> None:
         self.options = options
         self.state = KeyState(hold_s=options.hold_s, arm_count=min(arm_count, 10), layout=options.layout)
         self.clock = clock
         self.started = False
+        self._daemon_estop = estop
+        self.estop_errors = 0
+        if estop is not None:
+            self.state.on_estop = self._estop_now
+
+    def _estop_now(self) -> None:
+        assert self._daemon_estop is not None
+        try:
+            self._daemon_estop("keyboard e-stop (Space)")
+        except Exception as exc:  # the key is still reported as an e-stop at the next tick
+            self.estop_errors += 1
+            if self.estop_errors == 1:
+                from trackd.logsetup import get_logger
+
+                get_logger("trackd.teleop.keyboard").error(
+                    "keyboard teleop: the daemon's e-stop raised; the next tick latches it (further ones are counted)",
+                    error=f"{type(exc).__name__}: {exc}", exc_info=exc)
 
     def poll(self, now: float) -> TeleopCommand | None:
         return self.state.command(now) if self.started else None
 
     def status(self) -> dict[str, Any]:
-        return {"source": "keyboard", "connected": self.started and not self.state.closed, "deadman": self.state.engaged}
+        return {"source": "keyboard", "connected": self.started and not self.state.closed, "deadman": self.state.engaged,
+                "estop_errors": self.estop_errors}
 
     async def run(self) -> None:
         import termios
@@ -192,7 +216,7 @@ class KeyboardTeleop:
 
 
 def make_keyboard(options: KeyboardOptions | None, context: PluginContext) -> KeyboardTeleop:
-    return KeyboardTeleop(options or KeyboardOptions(), len(context.primitives))
+    return KeyboardTeleop(options or KeyboardOptions(), len(context.primitives), estop=context.estop)
 
 
 @hookimpl

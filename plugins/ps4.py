@@ -156,6 +156,9 @@ class PadState:
     #: An e-stop press is reported until this time, so a tap shorter than a tick still counts
     #: and an extra poll (a status query) cannot swallow it.
     _estop_until: float = float("-inf")
+    #: Called the moment an e-stop button's press is read, before its frame ends (even in a
+    #: frame the kernel reports damaged): the daemon's e-stop, not waiting for a tick.
+    on_estop: Callable[[], None] | None = field(default=None, repr=False)
 
     # -- inputs ----------------------------------------------------------------------------
 
@@ -194,10 +197,16 @@ class PadState:
             self._pending.clear()
         elif type_ in (EV_KEY, EV_ABS):
             self._pending.append((type_, code, value))
+            if type_ == EV_KEY and value == 1 and code in self.mapping.estop and self.on_estop is not None:
+                self.on_estop()
 
     def sync(self, now: float, keys: Iterable[int], axes: Mapping[int, int]) -> None:
         """The device's whole state, read after connecting or a SYN_DROPPED."""
         self.alive(now)
+        held_before = self.keys & self.mapping.estop
+        keys = set(keys)
+        if keys & (self.mapping.estop - held_before) and self.on_estop is not None:
+            self.on_estop()  # pressed while the events were lost
         self.keys = set()
         self.axes = {}
         for code in keys:
@@ -296,12 +305,30 @@ def find_devices(options: Ps4Options) -> tuple[Any, Any | None]:
 class Ps4Teleop:
     """The ``ps4`` teleop source: ``run`` keeps the pad open (reopening it after an unplug)."""
 
-    def __init__(self, options: Ps4Options, mapping: PadMapping, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(self, options: Ps4Options, mapping: PadMapping, clock: Callable[[], float] = time.monotonic,
+                 estop: Callable[[str], None] | None = None) -> None:
         self.options = options
         self.state = PadState(mapping)
         self.clock = clock  # must be the clock the daemon's ``now`` comes from
         self.device_path = ""
         self.reconnects = 0
+        self.estop_errors = 0
+        self._daemon_estop = estop
+        if estop is not None:
+            self.state.on_estop = self._estop_now
+
+    def _estop_now(self) -> None:
+        assert self._daemon_estop is not None
+        try:
+            self._daemon_estop("ps4 e-stop button")
+        except Exception as exc:  # the press is still reported as an e-stop at the next tick
+            self.estop_errors += 1
+            if self.estop_errors == 1:
+                from trackd.logsetup import get_logger
+
+                get_logger("trackd.teleop.ps4").error(
+                    "ps4 teleop: the daemon's e-stop raised; the next tick latches it (further ones are counted)",
+                    error=f"{type(exc).__name__}: {exc}", exc_info=exc)
 
     def poll(self, now: float) -> TeleopCommand | None:
         return self.state.command(now)
@@ -313,6 +340,7 @@ class Ps4Teleop:
             "connected": self.state.connected,
             "deadman": self.state.mapping.deadman in self.state.keys,
             "reconnects": self.reconnects,
+            "estop_errors": self.estop_errors,
         }
 
     async def run(self) -> None:
@@ -381,7 +409,7 @@ def make_ps4(options: Ps4Options | None, context: PluginContext) -> Ps4Teleop:
         import evdev  # noqa: F401
     except ImportError:
         raise TrackdError("the ps4 teleop needs python-evdev: pip install 'trackd[ps4]'") from None
-    return Ps4Teleop(options, mapping)
+    return Ps4Teleop(options, mapping, estop=context.estop)
 
 
 @hookimpl

@@ -130,3 +130,25 @@ def test_an_unknown_layout_is_one_config_error_naming_the_key(tmp_path) -> None:
     assert [e.key for e in errors] == ["teleop.options.layout"]
     assert "'qwerty', 'azerty', 'qwertz'" in str(errors[0]) and "dvorak" in str(errors[0])
     assert len(str(errors[0]).splitlines()) == 1
+
+
+def test_space_calls_the_daemons_estop_the_moment_it_is_read() -> None:
+    reasons: list[str] = []
+    source = make_keyboard(KeyboardOptions(), PluginContext(Config(), PrimitiveTable.default(), estop=reasons.append))
+    source.state.feed(0.0, b"\rw")
+    assert reasons == []
+    source.state.feed(0.05, b" ")
+    assert reasons == ["keyboard e-stop (Space)"]  # at once, not at the next tick
+    source.started = True
+    assert source.poll(0.1).estop  # and reported to the tick as well
+
+
+def test_a_raising_estop_callback_is_counted_and_the_key_still_reported() -> None:
+    def broken(reason: str) -> None:
+        raise RuntimeError("daemon bug")
+
+    source = make_keyboard(KeyboardOptions(), PluginContext(Config(), PrimitiveTable.default(), estop=broken))
+    source.started = True
+    source.state.feed(0.0, b"  ")
+    assert source.status()["estop_errors"] == 2
+    assert source.poll(0.1).estop

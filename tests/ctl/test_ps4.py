@@ -340,3 +340,84 @@ def test_the_factory_needs_evdev_and_says_how_to_get_it(monkeypatch: pytest.Monk
     monkeypatch.setitem(sys.modules, "evdev", None)
     with pytest.raises(TrackdError, match=r"trackd\[ps4\]"):
         ps4.make_ps4(None, context)
+
+
+# -- the e-stop as it arrives ------------------------------------------------------------------
+
+
+def test_the_estop_press_calls_the_daemon_at_once_before_its_frame_ends() -> None:
+    calls: list[float] = []
+    replay = Replay(load("unplug_replug.evtest"))
+    replay.state.on_estop = lambda: calls.append(replay.next.t if replay.next else -1.0)
+    replay.at(0.305)
+    assert calls == []  # driving: nothing yet
+    replay.at(0.31)  # the BTN_MODE press is read; its SYN_REPORT is the next step
+    assert len(calls) == 1
+    replay.at(3.0)  # the release, the unplug, the replug: no second e-stop
+    assert len(calls) == 1
+
+
+def test_an_estop_held_while_events_were_dropped_is_caught_at_the_read_back() -> None:
+    calls: list[str] = []
+    state = PadState(default_mapping(), on_estop=lambda: calls.append("estop"))
+    state.connect(0.0)
+    state.feed(0.1, EV_SYN, SYN_DROPPED, 0)
+    state.sync(0.2, [ps4.CODES["BTN_MODE"]], {})
+    assert calls == ["estop"]
+    state.sync(0.3, [ps4.CODES["BTN_MODE"]], {})  # still held: not a new press
+    assert calls == ["estop"]
+
+
+def test_the_reader_calls_the_contexts_estop_as_the_event_is_read(monkeypatch: pytest.MonkeyPatch) -> None:
+    press = [(EV_KEY, ps4.CODES["BTN_MODE"], 1), (EV_SYN, SYN_REPORT, 0)]
+    monkeypatch.setattr(ps4, "find_devices", lambda options: (FakePad(press, then_unplug=False), None))
+    reasons: list[str] = []
+    teleop = Ps4Teleop(Ps4Options(), default_mapping(), clock=lambda: 0.0, estop=reasons.append)
+
+    async def scenario() -> tuple[list[str], object]:
+        task = asyncio.ensure_future(teleop.run())
+        for _ in range(100):
+            await asyncio.sleep(0)
+            if reasons:
+                break
+        at_press = list(reasons), teleop.poll(0.0)  # the frame's SYN_REPORT has not been read yet
+        for _ in range(100):
+            await asyncio.sleep(0)
+        command = teleop.poll(0.1)
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+        return at_press, command
+
+    (at_press, before_syn), command = asyncio.run(scenario())
+    assert at_press == ["ps4 e-stop button"] and not (before_syn and before_syn.estop)
+    assert command is not None and command.estop  # and reported to the tick too, as a backstop
+    assert reasons == ["ps4 e-stop button"]
+
+
+def test_an_estop_callback_that_raises_is_logged_once_and_the_press_still_reported(caplog: pytest.LogCaptureFixture) -> None:
+    def broken(reason: str) -> None:
+        raise RuntimeError("daemon bug")
+
+    teleop = Ps4Teleop(Ps4Options(), default_mapping(), clock=lambda: 0.0, estop=broken)
+    teleop.state.connect(0.0)
+    for t in (0.1, 0.3):
+        teleop.state.feed(t, EV_KEY, ps4.CODES["BTN_MODE"], 1)
+        teleop.state.feed(t, EV_SYN, SYN_REPORT, 0)
+        teleop.state.feed(t, EV_KEY, ps4.CODES["BTN_MODE"], 0)
+        teleop.state.feed(t, EV_SYN, SYN_REPORT, 0)
+    assert teleop.status()["estop_errors"] == 2
+    assert teleop.poll(0.35).estop
+
+
+def test_the_factory_passes_the_contexts_estop(monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+    import types
+
+    from trackd.config import Config
+    from trackd.interfaces import PluginContext
+
+    monkeypatch.setitem(sys.modules, "evdev", types.ModuleType("evdev"))
+    reasons: list[str] = []
+    teleop = ps4.make_ps4(None, PluginContext(Config(), PrimitiveTable.default(), estop=reasons.append))
+    teleop.state.feed(0.0, EV_KEY, ps4.CODES["BTN_MODE"], 1)
+    assert reasons == ["ps4 e-stop button"]
