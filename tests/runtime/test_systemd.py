@@ -44,6 +44,16 @@ def test_unit_has_the_promised_settings():
     assert d["ExecStart"][0].split()[1:3] == ["run", "--config"]
 
 
+def test_unit_gives_the_daemon_room_for_descriptors() -> None:
+    # At systemd's default soft limit of 1024, 1,100 idle connections ran the daemon out of
+    # descriptors (accept() failing with EMFILE); the limit must stay far above max_connections.
+    from trackd.config import ControlSection
+
+    (value,) = directives()["LimitNOFILE"]
+    soft, _, hard = value.partition(":")
+    assert int(soft) >= 8 * ControlSection().max_connections and int(hard or soft) >= int(soft)
+
+
 def test_sysusers_and_tmpfiles_declare_the_user_and_directories():
     sysusers = (ROOT / "systemd" / "trackd.sysusers").read_text()
     rows = [line.split() for line in sysusers.splitlines() if line.strip() and not line.startswith("#")]

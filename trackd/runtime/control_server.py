@@ -142,7 +142,8 @@ class ControlServer:
         gid, group_name = resolve_group(self.config.group)
         self.access = AccessPolicy(os.geteuid(), gid, group_name)
         soft = raise_fd_limit()
-        self.max_connections = max(1, min(self.max_connections, soft - FD_RESERVE))
+        room = soft - FD_RESERVE if soft > 2 * FD_RESERVE else soft // 2
+        self.max_connections = max(1, min(self.max_connections, room))
         self._loop = asyncio.get_running_loop()
         self._listener, self._inode = bind_socket_file(self.path, socket.SOCK_STREAM, self.config.mode, gid, group_name, "control socket")
         self._listener.listen(min(socket.SOMAXCONN, 4096))
