@@ -10,7 +10,8 @@ from __future__ import annotations
 def cobs_encode(data: bytes) -> bytes:
     out = bytearray([0])
     code_at, code = 0, 1
-    for byte in data:
+    last = len(data) - 1
+    for i, byte in enumerate(data):
         if byte == 0:
             out[code_at] = code
             code_at, code = len(out), 1
@@ -20,6 +21,10 @@ def cobs_encode(data: bytes) -> bytes:
             code += 1
             if code == 0xFF:
                 out[code_at] = code
+                if i == last:
+                    # The canonical form (Cheshire & Baker): data ending with a full 254-byte
+                    # block gets no empty block after it. Decoders accept both.
+                    return bytes(out)
                 code_at, code = len(out), 1
                 out.append(0)
     out[code_at] = code

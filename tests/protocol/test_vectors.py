@@ -36,6 +36,8 @@ VECTORS: list[tuple[str, int, p.Message]] = [
     ("Heartbeat", 4, p.Heartbeat(t_ms=1200, state=p.MCU_RUNNING, faults=0, rx_errors=3)),
     ("FaultReport", 5, p.FaultReport(t_ms=1500, code=p.FAULT_DEADMAN, detail=300)),
     ("SafeStopAck", 6, p.SafeStopAck(token=7, t_ms=1520)),
+    ("SafeStopAck-repeat", 7, p.SafeStopAck(token=8, t_ms=1520)),
+    ("Heartbeat-session-over", 8, p.Heartbeat(t_ms=2600, state=p.MCU_AWAITING_HELLO, faults=0, rx_errors=3)),
 ]
 
 
@@ -88,6 +90,27 @@ def test_spec_states_the_frame_limits():
     text = SPEC.read_text(encoding="utf-8")
     assert f"{p.MAX_PAYLOAD} bytes" in text and f"{p.MAX_WIRE_FRAME} bytes" in text
     assert p.MAX_WIRE_FRAME <= 64  # the ATmega328's Arduino RX buffer
+
+
+#: COBS around the 254-byte piece (section 2), as section 5 writes them: data → encoding.
+RUN = bytes(range(1, 255))  # 01 02 … FE: 254 non-zero bytes
+COBS_VECTORS = [
+    ("253", RUN[:253], b"\xfe" + RUN[:253]),
+    ("254", RUN, b"\xff" + RUN),
+    ("254+00", RUN + b"\x00", b"\xff" + RUN + b"\x01\x01"),
+    ("255", RUN + b"\xff", b"\xff" + RUN + b"\x02\xff"),
+]
+
+
+@pytest.mark.parametrize(("name", "data", "encoded"), COBS_VECTORS, ids=[v[0] for v in COBS_VECTORS])
+def test_cobs_at_the_254_byte_piece(name, data, encoded):
+    assert cobs_encode(data) == encoded
+    assert cobs_decode(encoded) == data
+    assert f"| {name} |" in SPEC.read_text(encoding="utf-8")
+
+
+def test_cobs_decoders_accept_a_trailing_empty_piece_after_0xff():
+    assert cobs_decode(b"\xff" + RUN + b"\x01") == RUN
 
 
 def test_cobs_examples_from_the_spec():
