@@ -120,9 +120,16 @@ def _window(args: argparse.Namespace) -> int:
     return window
 
 
+def _say_skipped(verb: str, runs: Any) -> None:
+    """One stderr line per run whose log had bytes or records that could not be used."""
+    for run in runs:
+        if run.skip_summary:
+            print(f"trackd learn {verb}: {run.name}: {run.skip_summary}", file=sys.stderr)
+
+
 def _windows(args: argparse.Namespace) -> Any:
     from trackd.errors import InputError
-    from trackd.learn.dataset import WindowSet, build_windows, read_runs
+    from trackd.learn.dataset import WindowSet, build_windows, read_runs, require_windows
 
     table = _primitives()
     if len(args.runs) == 1 and args.runs[0].endswith(".npz"):
@@ -130,8 +137,13 @@ def _windows(args: argparse.Namespace) -> Any:
         if ws.mode != args.mode or (args.window and ws.window != args.window) or ws.classes != table.num_classes:
             raise InputError(f"{args.runs[0]}: dataset is mode {ws.mode}, m = {ws.window}, {ws.classes} classes; "
                              f"asked for {args.mode}, m = {args.window or ws.window}, {table.num_classes} classes")
+        if not len(ws):
+            raise InputError(f"{args.runs[0]}: the dataset holds no windows; rebuild it from runs with teleop ticks")
         return ws, table
-    return build_windows(read_runs(args.runs), mode=args.mode, window=_window(args), classes=table.num_classes), table
+    runs = read_runs(args.runs)
+    _say_skipped(args.learn_command, runs)
+    ws = build_windows(runs, mode=args.mode, window=_window(args), classes=table.num_classes)
+    return require_windows(ws, runs), table
 
 
 def _dataset(args: argparse.Namespace) -> int:
@@ -151,6 +163,7 @@ def _edit(args: argparse.Namespace) -> int:
 
     table = _primitives()
     runs = read_runs(args.runs)
+    _say_skipped("edit", runs)
     names = [Path(p).name for p in args.runs]
 
     def specs_for(options: list[str], name: str) -> list[str]:
@@ -293,7 +306,9 @@ def _plot(args: argparse.Namespace) -> int:
         from trackd.learn.dataset import read_run
         from trackd.learn.plot_run import plot_run
 
-        plot_run(read_run(args.run), _primitives(), args.out)
+        run = read_run(args.run)
+        _say_skipped("plot", [run])
+        plot_run(run, _primitives(), args.out)
     elif args.reports:
         histories: dict[str, Any] = {}
         for path in args.reports:

@@ -32,6 +32,8 @@ class Run:
     records: list[Record]
     #: What the reader could not recover (one line each), for reports.
     skipped: list[str] = field(default_factory=list)
+    #: What the reader skipped, in one line ("" when nothing): see trackd.log.summary.skip_summary.
+    skip_summary: str = ""
 
     @property
     def ticks(self) -> list[Tick]:
@@ -54,12 +56,20 @@ class Run:
 
 
 def read_run(path: str | Path) -> Run:
-    """Read a run's log with :class:`trackd.log.reader.LogReader` (damaged records are skipped)."""
+    """Read a run's log with :class:`trackd.log.reader.LogReader`: damaged frames are skipped
+    (and said in ``skip_summary``); a bad record — an intact frame holding impossible fields — is
+    refused with one line, since training on what such a writer logged would teach nonsense."""
     from trackd.log.reader import LogReader
+    from trackd.log.summary import skip_summary
 
     reader = LogReader(path)
     records = list(reader)
-    return Run(Path(path).name, dict(reader.header), records, [str(s) for s in reader.skipped])
+    if reader.bad_records:
+        first = reader.bad_records[0]
+        more = f" (and {len(reader.bad_records) - 1} more)" if len(reader.bad_records) > 1 else ""
+        raise InputError(f"{path}: {first}{more}; the run's writer logged impossible values: "
+                         "fix the writer, or cut the run with a tool that rewrites it")
+    return Run(Path(path).name, dict(reader.header), records, [str(s) for s in reader.skipped], skip_summary(reader))
 
 
 def read_runs(paths: Iterable[str | Path]) -> list[Run]:
@@ -155,6 +165,24 @@ def build_windows(runs: Sequence[Run], *, mode: str, window: int, classes: int,
     x = np.stack(xs) if xs else np.zeros((0, window, width), dtype=np.float32)
     return WindowSet(x, np.asarray(ys, dtype=np.int64), np.asarray(owners, dtype=np.int32), [r.name for r in runs],
                      mode, window, classes, features, [r.digest() for r in runs])
+
+
+def require_windows(ws: WindowSet, runs: Sequence[Run]) -> WindowSet:
+    """``ws`` when it holds a window; otherwise InputError saying, per run, why none was cut."""
+    if len(ws):
+        return ws
+    reasons = []
+    for run in runs:
+        ticks = [t for t in run.ticks if t.mode == ws.mode]
+        if not ticks:
+            reasons.append(f"{run.name} has no {ws.mode} ticks")
+            continue
+        longest = max((len(seg) for seg in segments(run.ticks) if seg[0].mode == ws.mode), default=0)
+        teleop = sum(1 for t in ticks if t.source == SOURCE_TELEOP)
+        reasons.append(f"{run.name} has {len(ticks)} {ws.mode} ticks ({teleop} from teleop), "
+                       f"at most {longest} consecutive")
+    raise InputError(f"no windows: the window is {ws.window} consecutive {ws.mode} ticks ending in a teleop one; "
+                     + "; ".join(reasons) + "; give longer teleop runs or a smaller --window")
 
 
 def split_runs(runs: Sequence[str], *, val_fraction: float = 0.25, seed: int = 0,

@@ -7,8 +7,15 @@ import json
 import sys
 from pathlib import Path
 
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
 from trackd.errors import UsageError
+from trackd.log.summary import skip_summary
 from trackd.records import RECORD_TYPES
+
+if TYPE_CHECKING:
+    from trackd.log.reader import LogReader
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -65,6 +72,15 @@ def _types(requested: list[str]) -> set[str] | None:
     return names or None
 
 
+def _report_skips(verb: str) -> Callable[[LogReader], None]:
+    """A one-line account on stderr of what a file's reader skipped, for tools that go on without it."""
+    def report(reader: LogReader) -> None:
+        line = skip_summary(reader)
+        if line:
+            print(f"trackd log {verb}: {reader.path}: {line}", file=sys.stderr)
+    return report
+
+
 def run_cat(args: argparse.Namespace) -> int:
     from trackd.log.format import json_safe
     from trackd.log.reader import LogReader
@@ -104,11 +120,15 @@ def run_verify(args: argparse.Namespace) -> int:
     for path in args.files:
         reader = LogReader(path)
         records = sum(1 for _ in reader)
-        if reader.skipped:
+        if reader.skipped or reader.header_problems:
             damaged += 1
-            print(f"{path}: DAMAGED: {records} records read, {reader.skipped_bytes} bytes skipped in {len(reader.skipped)} ranges")
+            bad = f", {len(reader.bad_records)} of them bad records" if reader.bad_records else ""
+            print(f"{path}: DAMAGED: {records} records read, {reader.skipped_bytes} bytes skipped in "
+                  f"{len(reader.skipped)} ranges{bad}")
             for skip in reader.skipped:
                 print(f"  {skip}")
+            for problem in reader.header_problems:
+                print(f"  {problem}")
         else:
             print(f"{path}: ok: {records} records, {reader.size} bytes")
     return 1 if damaged else 0
@@ -118,7 +138,7 @@ def run_export(args: argparse.Namespace) -> int:
     from trackd.log.export import export_npz
 
     out = Path(args.output)
-    arrays = export_npz(args.files, out)
+    arrays = export_npz(args.files, out, report=_report_skips("export"))
     counts = {k.removesuffix("_t"): len(v) for k, v in arrays.items() if k.endswith("_t") and k.count("_") == 1}
     print(f"{out}: {len(arrays)} arrays; " + ", ".join(f"{k} {n}" for k, n in counts.items()))
     return 0
@@ -127,7 +147,7 @@ def run_export(args: argparse.Namespace) -> int:
 def run_plot(args: argparse.Namespace) -> int:
     from trackd.log.plot import plot_run
 
-    drawn = plot_run(args.files, args.output, title=args.title)
+    drawn = plot_run(args.files, args.output, title=args.title, report=_report_skips("plot"))
     print(f"{args.output}: {drawn['ticks']} ticks, {drawn['imu']} IMU and {drawn['sonar']} sonar samples, "
           f"{drawn['differ']} ticks where applied differs from proposed")
     return 0

@@ -9,7 +9,7 @@ string lists are joined with ","; anything else (event data) is one JSON string 
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import fields
 from pathlib import Path
 from typing import Any
@@ -21,8 +21,10 @@ from trackd.records import RECORD_TYPES, Record
 MISSING_INT = -1
 
 
-def read_records(paths: Sequence[str | Path]) -> tuple[dict[str, Any], list[Record]]:
-    """Records of one run's files, in the order given; the header is the first file's."""
+def read_records(paths: Sequence[str | Path], report: Callable[[LogReader], None] | None = None,
+                 ) -> tuple[dict[str, Any], list[Record]]:
+    """Records of one run's files, in the order given; the header is the first file's. ``report``
+    is called with each file's reader once it has been read (to say what it skipped)."""
     header: dict[str, Any] = {}
     records: list[Record] = []
     for i, path in enumerate(paths):
@@ -30,6 +32,8 @@ def read_records(paths: Sequence[str | Path]) -> tuple[dict[str, Any], list[Reco
         if i == 0:
             header = reader.header
         records.extend(reader)
+        if report is not None:
+            report(reader)
     return header, records
 
 
@@ -73,11 +77,12 @@ def _column(np: Any, values: list[Any]) -> Any:
     return np.array([json.dumps(json_safe(v), sort_keys=True) for v in values], dtype=str)
 
 
-def export_npz(paths: Sequence[str | Path], out: str | Path) -> dict[str, Any]:
+def export_npz(paths: Sequence[str | Path], out: str | Path,
+               report: Callable[[LogReader], None] | None = None) -> dict[str, Any]:
     """Write the arrays to ``out`` (compressed .npz); returns them."""
     import numpy as np
 
-    header, records = read_records(paths)
+    header, records = read_records(paths, report)
     arrays = columns(records)
     arrays["header"] = np.array(json.dumps(json_safe(header), sort_keys=True))
     np.savez_compressed(out, **arrays)

@@ -24,6 +24,7 @@ from typing import Any
 
 import msgpack
 
+from trackd.log.validate import CHECKS, positional_builder
 from trackd.records import RECORD_TYPES, Record
 
 MAGIC = b"TRKDLOG\x00"
@@ -123,7 +124,8 @@ def unpack_payload(payload: bytes | memoryview) -> Any:
 
 
 class RecordDecoder:
-    """Payload values → records, following the schema a log's header declares.
+    """Payload values → records, following the schema a log's header declares, each record's
+    fields checked (:mod:`trackd.log.validate`: a bad one raises ``FieldError``).
 
     A type whose logged fields match today's dataclass field for field is built positionally
     (fast); otherwise by name, so an older log with fewer fields still reads (missing fields take
@@ -134,6 +136,8 @@ class RecordDecoder:
         #: type code -> function building the record from the payload's values (code first)
         self.builders: dict[int, Callable[[list[Any]], Record]] = {}
         self.names: dict[int, str] = {}
+        #: Per type code, the length of its payload array (the code and the logged fields).
+        self.lengths: dict[int, int] = {}
         declared = log_schema if isinstance(log_schema, dict) and log_schema else schema()
         for name, spec in declared.items():
             cls = RECORD_TYPES.get(name)
@@ -146,6 +150,7 @@ class RecordDecoder:
             current = [f.name for f in fields(cls)]  # type: ignore[arg-type]
             self.builders[code] = _builder(cls, logged, current)
             self.names[code] = name
+            self.lengths[code] = len(logged) + 1
 
     def decode(self, values: list[Any]) -> Record | None:
         """None for a type code the schema does not name (a newer writer's record type)."""
@@ -156,17 +161,14 @@ class RecordDecoder:
 def _builder(cls: type, logged: list[str], current: list[str]) -> Callable[[list[Any]], Record]:
     n = len(logged)
     if logged == current:
-        def build(values: list[Any]) -> Record:
-            if len(values) != n + 1:
-                raise ValueError(f"{cls.TYPE} record has {len(values) - 1} fields, schema says {n}")  # type: ignore[attr-defined]
-            return cls(*values[1:])
-        return build
+        return positional_builder(cls, n)
+    check = CHECKS[cls.TYPE]  # type: ignore[attr-defined]
     keep = set(current)
 
     def build_by_name(values: list[Any]) -> Record:
         if len(values) != n + 1:
             raise ValueError(f"{cls.TYPE} record has {len(values) - 1} fields, schema says {n}")  # type: ignore[attr-defined]
-        return cls(**{k: v for k, v in zip(logged, values[1:]) if k in keep})
+        return check(cls(**{k: v for k, v in zip(logged, values[1:]) if k in keep}))  # type: ignore[no-any-return]
     return build_by_name
 
 
@@ -174,10 +176,12 @@ def json_safe(value: Any) -> Any:
     """NaN and infinities become None so that every line of ``log cat`` is strict JSON."""
     if isinstance(value, float):
         return value if math.isfinite(value) else None
-    if isinstance(value, list):
+    if isinstance(value, (list, tuple)):
         return [json_safe(v) for v in value]
     if isinstance(value, dict):
         return {str(k): json_safe(v) for k, v in value.items()}
     if isinstance(value, bytes):
         return value.hex()
-    return value
+    if value is None or isinstance(value, (str, int)):
+        return value
+    return str(value)  # what msgpack decodes beyond JSON's types: ext types, timestamps

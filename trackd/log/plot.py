@@ -10,12 +10,13 @@ the ticks' observations.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from trackd.actions import ArmPrimitive, PrimitiveTable
 from trackd.log.export import read_records
+from trackd.log.reader import LogReader
 from trackd.records import Event, ImuSample, SonarSample, Tick
 
 MODE_COLOURS = {"mobility": "#4c72b0", "manipulation": "#dd8452"}
@@ -55,14 +56,15 @@ def runs(times: list[float], values: list[Any], end: float) -> list[tuple[float,
     return out
 
 
-def plot_run(paths: Sequence[str | Path], out: str | Path, *, title: str | None = None) -> dict[str, Any]:
+def plot_run(paths: Sequence[str | Path], out: str | Path, *, title: str | None = None,
+             report: Callable[[LogReader], None] | None = None) -> dict[str, Any]:
     """Draw the figure into ``out`` (PNG, SVG or PDF by its suffix); returns what was drawn."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    header, records = read_records(paths)
+    header, records = read_records(paths, report)
     imu = [r for r in records if isinstance(r, ImuSample)]
     sonar = [r for r in records if isinstance(r, SonarSample)]
     ticks = [r for r in records if isinstance(r, Tick)]

@@ -32,6 +32,7 @@ from trackd.log.format import (
     SUPPORTED_VERSIONS,
     RecordDecoder,
 )
+from trackd.log.validate import FieldError, describe
 from trackd.records import Record
 
 _CRC_LENGTH = struct.Struct("<II")
@@ -44,6 +45,71 @@ NO_MARKER = "no frame marker"
 UNDECODABLE = "payload does not match its schema"
 TORN_PREAMBLE = "file shorter than its preamble"
 HEADER_LOST = "header frame missing or damaged"
+
+
+#: Payloads up to this size get a CRC to tell "crc mismatch" from "does not match its schema".
+_REASON_CRC_BYTES = 4096
+_UNDECODED = object()
+_COPY_BYTES = 4096
+
+
+def _plausible(data: bytes, body: int, n: int, lengths: dict[int, int]) -> bool:
+    """Whether a payload's first bytes can start a record: a msgpack array of the length its
+    type code's schema gives, led by that code (a code the schema does not name: any length)."""
+    if n < 2:
+        return False
+    head = data[body]
+    if 0x91 <= head <= 0x9F:
+        count, code = head & 0x0F, data[body + 1]
+    elif head == 0xDC and n >= 4:
+        count, code = int.from_bytes(data[body + 1 : body + 3], "big"), data[body + 3]
+    elif head == 0xDD and n >= 6:
+        count, code = int.from_bytes(data[body + 1 : body + 5], "big"), data[body + 5]
+    else:
+        return False
+    if code > 0x7F:  # type codes are small non-negative integers: a positive fixint
+        return False
+    expected = lengths.get(code)
+    return expected is None or count == expected
+
+
+#: The header keys tools read, and the types they may hold (docs/log-format.md, "The header").
+_HEADER_TYPES: dict[str, tuple[type, ...]] = {
+    "format_version": (int,), "schema_version": (int,), "segment": (int,), "crc": (str,), "run_id": (str,),
+    "salt": (str,), "previous": (str, type(None)), "schema": (dict,), "config": (dict, type(None)),
+    "plugins": (dict,), "models": (dict,), "provenance": (dict,), "primitives": (list,), "course": (str, dict),
+    "seed": (int,), "edit": (dict,),
+}
+
+
+def _checked_header(header: dict[Any, Any]) -> tuple[dict[str, Any], list[str]]:
+    """The header without the known keys whose values have the wrong type, and what was dropped."""
+    problems = []
+    kept: dict[str, Any] = {}
+    for key, value in header.items():
+        allowed = _HEADER_TYPES.get(key) if isinstance(key, str) else None
+        if allowed is not None and (type(value) is bool or not isinstance(value, allowed)):
+            names = " or ".join("nil" if t is type(None) else t.__name__ for t in allowed)
+            problems.append(f"header key {key!r}: expected {names}, got {describe(value)}; ignored")
+            continue
+        kept[str(key)] = value
+    return kept, problems
+
+
+@dataclass(frozen=True, slots=True)
+class BadRecord:
+    """A frame whose CRC holds but whose fields do not (see :mod:`trackd.log.validate`)."""
+
+    start: int
+    end: int
+    error: FieldError
+
+    @property
+    def field(self) -> str:
+        return self.error.field
+
+    def __str__(self) -> str:
+        return f"byte {self.start}: {self.error}"
 
 
 @dataclass(frozen=True, slots=True)
@@ -85,8 +151,12 @@ class LogReader:
         self.header: dict[str, Any] = {}
         self.format_version = FORMAT_VERSION
         self.skipped: list[SkippedRange] = []
+        #: Header keys dropped for holding the wrong type (one line each).
+        self.header_problems: list[str] = []
         #: Intact frames of a record type this version does not know (a newer writer's).
         self.unknown_records = 0
+        #: Intact frames whose fields break the rules of trackd.log.validate (also in ``skipped``).
+        self.bad_records: list[BadRecord] = []
         self._start = self._read_preamble_and_header()
         self._header_skips = list(self.skipped)
         self.decoder = RecordDecoder(self.header.get("schema"))
@@ -118,7 +188,7 @@ class LogReader:
             except Exception:
                 values = None
             if isinstance(values, list) and len(values) == 2 and values[0] == HEADER_CODE and isinstance(values[1], dict):
-                self.header = values[1]
+                self.header, self.header_problems = _checked_header(values[1])
                 return frame_end
         end = data.find(MARKER, PREAMBLE_SIZE + 1)
         end = len(data) if end < 0 else end
@@ -148,14 +218,23 @@ class LogReader:
         return self._scan(True)  # type: ignore[return-value]
 
     def _scan(self, with_offsets: bool) -> Iterator[Record | tuple[int, Record]]:
-        # One loop for both forms: this is the hot path of every offline tool.
+        # One loop for both forms: this is the hot path of every offline tool. A candidate frame
+        # is tried cheapest test first — its array header and type code (two bytes), then the
+        # msgpack decode (which stops at the first byte that cannot start a value: the 0xC1 of a
+        # following marker is one), then the CRC — so that a run of markers each claiming a long
+        # length costs about the distance to the next marker each, not its claimed length: the
+        # scan stays linear in the file size (bench/bench_log.py, "resync").
         data = self._data
+        view = memoryview(data)
         end = len(data)
         unpack_crc_length = _CRC_LENGTH.unpack_from
         crc32 = zlib.crc32
         unpackb = msgpack.unpackb
         builders = self.decoder.builders
+        lengths = self.decoder.lengths
+        copy_bytes, undecoded, field_error = _COPY_BYTES, _UNDECODED, FieldError
         self.skipped = list(self._header_skips)
+        self.bad_records = []
         self.unknown_records = 0
         skip_start = -1
         skip_reason = ""
@@ -167,30 +246,53 @@ class LogReader:
                     reason = TORN_TAIL
                 else:
                     crc, n = unpack_crc_length(data, pos + 4)
-                    stop = pos + FRAME_HEADER_SIZE + n
+                    body = pos + FRAME_HEADER_SIZE
+                    stop = body + n
                     if n > MAX_PAYLOAD or stop > end:
                         reason = BAD_LENGTH
-                    elif crc32(data[pos + 8 : stop]) != crc:
-                        reason = BAD_CRC
                     else:
-                        try:
-                            values = unpackb(data[pos + FRAME_HEADER_SIZE : stop], raw=False, strict_map_key=False)
-                            build = builders.get(values[0])
-                            record = build(values) if build is not None else None
-                        except Exception:
+                        values: Any = None
+                        short = n < copy_bytes  # a short payload is copied (cheaper than a view); a long one is not
+                        # The usual case inline (a fixarray of the right length); the rest in _plausible.
+                        if (n > 1 and 0x91 <= data[body] <= 0x9F and lengths.get(data[body + 1]) == data[body] & 0x0F) or (
+                                _plausible(data, body, n, lengths)):
+                            try:
+                                values = unpackb(data[body:stop] if short else view[body:stop], raw=False, strict_map_key=False)
+                            except Exception:
+                                values = None
+                        if values is None or crc32(data[pos + 8 : stop] if short else view[pos + 8 : stop]) != crc:
+                            # The reason is reported for the first frame of a range only; a CRC
+                            # for it is affordable when the frame is short (as records are).
                             reason = UNDECODABLE
+                            if values is not None or (skip_start < 0 and n <= _REASON_CRC_BYTES
+                                                      and crc32(view[pos + 8 : stop]) != crc):
+                                reason = BAD_CRC
                         else:
-                            if skip_start >= 0:
-                                self.skipped.append(SkippedRange(skip_start, pos, skip_reason))
-                                skip_start = -1
-                            if record is None:
-                                self.unknown_records += 1
-                            elif with_offsets:
-                                yield pos, record
-                            else:
-                                yield record
-                            pos = stop
-                            continue
+                            try:
+                                build = builders.get(values[0])
+                                record = build(values) if build is not None else None
+                            except field_error as exc:
+                                record = exc
+                            except Exception:
+                                record = undecoded
+                            if record is not undecoded:
+                                if skip_start >= 0:
+                                    self.skipped.append(SkippedRange(skip_start, pos, skip_reason))
+                                    skip_start = -1
+                                if record is None:
+                                    self.unknown_records += 1
+                                elif type(record) is field_error:
+                                    # A whole frame, checked by its CRC: skip exactly it, and say why.
+                                    bad = BadRecord(pos, stop, record)
+                                    self.bad_records.append(bad)
+                                    self.skipped.append(SkippedRange(pos, stop, f"bad record: {record}"))
+                                elif with_offsets:
+                                    yield pos, record
+                                else:
+                                    yield record
+                                pos = stop
+                                continue
+                            reason = UNDECODABLE
             elif end - pos < len(MARKER) and MARKER.startswith(data[pos:end]):
                 reason = TORN_TAIL
             if skip_start < 0:

@@ -43,6 +43,7 @@ class LogSummary:
     skipped: list[SkippedRange]
     unknown_records: int
     sources: dict[str, int] = field(default_factory=dict)
+    header_problems: list[str] = field(default_factory=list)
 
     @property
     def duration_s(self) -> float:
@@ -70,7 +71,24 @@ class LogSummary:
             "skipped_bytes": self.skipped_bytes,
             "skipped": [{"start": s.start, "end": s.end, "reason": s.reason} for s in self.skipped],
             "unknown_records": self.unknown_records,
+            "header_problems": self.header_problems,
         }
+
+
+def skip_summary(reader: LogReader) -> str:
+    """What the last full read of ``reader`` skipped, in one line ("" when nothing)."""
+    parts = []
+    if reader.skipped:
+        parts.append(f"skipped {reader.skipped_bytes} bytes in {len(reader.skipped)} ranges")
+        if reader.bad_records:
+            parts.append(f"{len(reader.bad_records)} bad records (first at {reader.bad_records[0]})")
+        else:
+            parts.append(f"first: {reader.skipped[0]}")
+    if reader.unknown_records:
+        parts.append(f"{reader.unknown_records} records of types this version does not know")
+    if reader.header_problems:
+        parts.append(f"{len(reader.header_problems)} header keys ignored ({reader.header_problems[0]})")
+    return "; ".join(parts)
 
 
 def summarise(path: str | Path) -> LogSummary:
@@ -110,7 +128,7 @@ def summarise(path: str | Path) -> LogSummary:
         counts={name: counts.get(name, 0) for name in ("imu", "sonar", "tick", "event")},
         first_t=first, last_t=last, median_interval_s=medians, gaps=sorted(gaps, key=lambda g: g.start),
         missing_ticks=missing, events=dict(events), skipped=list(reader.skipped),
-        unknown_records=reader.unknown_records, sources=dict(sources),
+        unknown_records=reader.unknown_records, sources=dict(sources), header_problems=list(reader.header_problems),
     )
 
 
@@ -140,6 +158,8 @@ def format_summary(s: LogSummary, max_gaps: int = 10) -> str:
     lines.append(f"  skipped   {s.skipped_bytes} bytes in {len(s.skipped)} ranges")
     for skip in s.skipped:
         lines.append(f"    {skip}")
+    for problem in s.header_problems:
+        lines.append(f"  header    {problem}")
     if s.unknown_records:
         lines.append(f"  unknown   {s.unknown_records} records of types this version does not know")
     return "\n".join(lines)
