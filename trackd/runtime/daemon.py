@@ -38,6 +38,7 @@ from trackd.runtime.policy_worker import PolicyWorker
 from trackd.runtime.shutdown import StagedShutdown
 from trackd.runtime.summary import RunResult
 from trackd.runtime.tasks import TaskSupervisor
+from trackd.runtime.timer import run_every
 
 log = get_logger("trackd.daemon")
 
@@ -220,15 +221,7 @@ class Daemon(DaemonControl, StagedShutdown):
     # -- fixed-rate tasks ----------------------------------------------------------------------
 
     async def _every(self, keeper: RateKeeper, work: Callable[[float], Any]) -> None:
-        clock = self.clock
-        while not self._stopping:
-            await asyncio.sleep(keeper.delay(clock()))
-            now = clock()
-            keeper.wake(now)
-            result = work(now)
-            if asyncio.iscoroutine(result):
-                await result
-            keeper.done(clock())
+        await run_every(keeper, work, clock=self.clock, running=lambda: not self._stopping)
 
     def _drain_imu(self, now: float) -> None:
         assert self.controller is not None
