@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from trackd import protocol as p
 from trackd.interfaces import LinkState
 from trackd_plugins.serial_link import SerialLink, SerialOptions
 
@@ -49,10 +50,23 @@ def test_host_link_interoperates_with_the_spec_only_c_peer(peer_binary):
                     await asyncio.sleep(0.05)
                 assert await link.safe_stop(5.0)
                 await until(lambda: link.session.mcu.get("state") == "safe-stopped")
+                # A held stop: the stop commands a daemon sends each tick do not resume the peer.
+                link.stop_now()
+                for _ in range(10):
+                    link.send_motors(0.0, 0.0)
+                    await asyncio.sleep(0.1)
+                assert link.session.mcu.get("state") == "safe-stopped" and link.health() == []
+                link.release_stop()
                 link.send_motors(0.2, 0.2)
-                # No more commands: the peer's dead-man stops it and says so.
+                await until(lambda: link.session.mcu.get("state") == "running")
+                # No more commands: the peer's dead-man stops it, says so at once, and health shows it.
                 await until(lambda: link.session.mcu.get("state") == "dead-man-stopped")
+                assert any("dead-man" in r for r in link.health())
                 assert link.counters()["mcu_faults"] >= 1
+                # A frame meant for the host, sent to the peer: discarded and counted.
+                errors = link.session.mcu["rx_errors"]
+                link._write(p.FrameEncoder().encode(p.ImuReport(1, 2, 3, 4)))
+                await until(lambda: link.session.mcu["rx_errors"] == errors + 1)
                 assert link.counters()["crc_errors"] == 0 and link.counters()["malformed"] == 0
             finally:
                 task.cancel()
