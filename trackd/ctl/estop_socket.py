@@ -111,6 +111,10 @@ class EstopDatagramServer:
 
     # -- a wake-up -------------------------------------------------------------------------------
 
+    def poll(self) -> None:
+        """Serve whatever datagrams are queued now (one non-blocking receive when none are)."""
+        self._readable()
+
     def _readable(self) -> None:
         sock = self._sock
         if sock is None:

@@ -275,6 +275,8 @@ class ControlServer:
                 self.counters["errors"] += 1
                 await self._send(writer, encode_error(E_BUSY, f"{self.max_clients} clients connected; only estop is served"))
                 return
+            if self._datagrams is not None:
+                self._datagrams.poll()  # a waiting e-stop datagram goes before this request, never after it
             reply = respond(self._view, line, self._on_crash)
             if not reply.ok:
                 self.counters["errors"] += 1
