@@ -146,6 +146,7 @@ def test_a_schema_mismatch_is_reported_with_both_hashes():
     bench.run(0.1)
     assert bench.host.state is LinkState.DOWN
     assert "schema mismatch: MCU 0x11111111" in bench.host.reason
+    assert not bench.host.port_open  # the transport closes it and retries after a backoff
     assert bench.world.motors == (0.0, 0.0)
 
 

@@ -319,6 +319,7 @@ class LinkSession:
         firmware = ack.firmware_id.decode("ascii", "replace")
         if ack.result != p.HELLO_ACCEPTED:
             self.counters["handshake_refusals"] += 1
+            self.port_open = False  # reopened after a backoff: the MCU may be re-flashed meanwhile
             why = {p.HELLO_BAD_VERSION: f"protocol version mismatch: MCU {ack.protocol_version}, host {self.protocol_version}",
                    p.HELLO_BAD_SCHEMA: f"schema mismatch: MCU 0x{ack.schema_hash:08X}, host 0x{self.schema_hash:08X}"}
             self._set(LinkState.DOWN, f"MCU {firmware!r} refused the handshake: {why.get(ack.result, f'result {ack.result}')}")
