@@ -29,9 +29,10 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
-# The paper end to end on the simulator (reduced model size; REPRODUCE_FLAGS=--paper-size for the full one).
+# The paper end to end on the simulator (reduced model size; REPRODUCE_FLAGS=--paper-size for the full one),
+# shipping the controllers to trackd/data/policies and the page to docs/results.md of this checkout.
 reproduce: $(STAMP)
-	$(BIN)/trackd reproduce --out runs/reproduce $(REPRODUCE_FLAGS)
+	$(BIN)/trackd reproduce --out runs/reproduce --ship trackd/data/policies --docs docs $(REPRODUCE_FLAGS)
 
 bench: $(STAMP)
 	@for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b; done

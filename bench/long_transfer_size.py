@@ -7,7 +7,7 @@ several LSTM sizes, the first size being the baseline.
 For each size and each of the paper's three short skill demos: a base controller trained on the
 combined demos without it, then transfer learning on the whole combined demo against the same demo
 from scratch, once per seed, compared on the mean validation curves
-(trackd.experiments.ablations.held_out_transfer, exactly as `make reproduce` runs it; at the
+(trackd_reproduction.ablations.held_out_transfer, exactly as `make reproduce` runs it; at the
 pipeline's own size the numbers equal its results.json). The demos are recorded afresh into
 --out with the pipeline's settings (deterministic, a few seconds).
 
@@ -39,11 +39,11 @@ def main() -> int:
     sizes = [int(x) for x in args.sizes.split(",") if x.strip()]
 
     from trackd.config import load_config
-    from trackd.experiments import ablations, demos as demo_stage
-    from trackd.experiments.courses import SKILLS
-    from trackd.experiments.pipeline import PipelineSettings, Stages, windows_of
     from trackd.learn.dataset import read_run
     from trackd.plugins import get_host
+    from trackd_reproduction import ablations, demos as demo_stage
+    from trackd_reproduction.courses import SKILLS
+    from trackd_reproduction.pipeline import PipelineSettings, Stages, windows_of
 
     import torch
 

@@ -10,11 +10,11 @@ import pytest
 import trackd
 
 from trackd.config import load_config
-from trackd.experiments.pipeline import PipelineSettings
-from trackd.experiments.record import run_policies
 from trackd.learn.policyfile import load_policy_file
 from trackd.plugins import get_host
 from trackd.sim.course import load_course
+from trackd_reproduction.pipeline import PipelineSettings
+from trackd_reproduction.record import run_policies
 
 CONFIG = Path("etc/trackd-sim-learned.toml")
 SHIPPED = Path(trackd.__file__).parent / "data" / "policies"
@@ -44,7 +44,7 @@ def test_the_demo_course_was_never_a_demonstration():
     demo_seeds = set(s.train_seeds) | set(s.val_seeds)
     assert int(course.split(":")[1]) not in demo_seeds
     assert int(course.split(":")[1]) not in range(s.eval_seed, s.eval_seed + s.eval_courses)
-    from trackd.experiments.corrections import correction_seeds, selection_seeds
+    from trackd_reproduction.corrections import correction_seeds, selection_seeds
 
     assert int(course.split(":")[1]) not in set(correction_seeds(s)) | set(selection_seeds(s))
 

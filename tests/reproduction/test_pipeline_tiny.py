@@ -11,9 +11,9 @@ import pytest
 from trackd.cli import main as trackd_main
 from trackd.config import load_config
 from trackd.errors import UsageError
-from trackd.experiments.pipeline import PipelineSettings, run_pipeline
 from trackd.learn.policyfile import load_policy_file
 from trackd.plugins import get_host
+from trackd_reproduction.pipeline import PipelineSettings, run_pipeline
 
 
 def tiny(tmp_path: Path, **extra) -> PipelineSettings:
@@ -25,9 +25,13 @@ def tiny(tmp_path: Path, **extra) -> PipelineSettings:
 
 
 @pytest.mark.timeout(120)
-def test_tiny_pipeline_runs_every_stage_and_writes_the_results_page(tmp_path):
+def test_tiny_pipeline_runs_every_stage_and_writes_the_results_page(tmp_path, monkeypatch):
+    # From a directory that is not a checkout: nothing may be read relative to it, and nothing is
+    # written but where the settings say.
+    monkeypatch.chdir(tmp_path)
     lines: list[str] = []
     res = run_pipeline(tiny(tmp_path), say=lines.append)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["docs", "run", "ship"]
     saved = json.loads((tmp_path / "run" / "results.json").read_text())
     assert saved["evaluation"]["courses"] == 2
     assert set(saved["ablations"]) >= {"windowed", "implicit", "single", "before_new_skill", "stock_expert"}

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 from trackd.actions import IDLE_ID
 from trackd.config import load_config
-from trackd.experiments.courses import KINDS, demo_course
-from trackd.experiments.record import record_demo
 from trackd.learn.dataset import read_run
 from trackd.learn.edit import remove_spans
 from trackd.plugins import get_host
 from trackd.sim.course import parse_course
 from trackd.sim.generator import random_course
+from trackd_reproduction.courses import KINDS, demo_course
+from trackd_reproduction.record import record_demo
 
 WINDOWS = {"mobility": 25, "manipulation": 55}
 

@@ -23,11 +23,16 @@ PAPER = {"mobility_accuracy": 0.9358, "manipulation_accuracy": 0.9537, "transfer
 TARGETS = {"mobility_accuracy": 0.936, "manipulation_accuracy": 0.954, "success_rate": 0.95,
            "transfer_step_fraction": 0.40, "pipeline_minutes": 30.0}
 
+#: The daemon config evaluated: etc/trackd-sim-learned.toml, shipped inside this package (a link in
+#: the checkout, a copy in the wheel) so that ``trackd reproduce`` needs no checkout. Its model paths
+#: (../trackd/data/policies/) resolve to trackd's shipped controllers from either place.
+DEFAULT_CONFIG = Path(__file__).resolve().parent / "trackd-sim-learned.toml"
+
 
 @dataclass
 class PipelineSettings:
     out: Path = Path("runs/reproduce")
-    config: Path = Path("etc/trackd-sim-learned.toml")
+    config: Path = DEFAULT_CONFIG
     hidden: int = 64
     #: The manipulation controller's task is simple (deliver at the door): a smaller network keeps
     #: the shipped files small (64 units: 221 KB per file, 32: ~60 KB).
@@ -65,7 +70,7 @@ class PipelineSettings:
     mistakes: float = 0.15
     #: Door demos (approach, deliver, back away) per training seed, for the mobility controller.
     door_demos: int = 4
-    #: Rounds of corrections (trackd.experiments.corrections), courses per round, their seeds.
+    #: Rounds of corrections (trackd_reproduction.corrections), courses per round, their seeds.
     correction_rounds: int = 5
     correction_courses: int = 15
     correction_seed: int = 50_000
@@ -197,7 +202,7 @@ def learned_config(config: Config, policies: dict[str, Path]) -> Config:
 
 def evaluation(config: Config, n: int, seed: int, difficulty: float, host: Any, overrides: Any = None) -> dict[str, Any]:
     """Lockstep runs on random courses ``random:seed … seed+n−1`` → success rate, failures by kind."""
-    from trackd.experiments.record import run_policies
+    from trackd_reproduction.record import run_policies
     from trackd.sim.evaluate import EvalReport, eval_courses
 
     report = EvalReport()
@@ -211,8 +216,8 @@ def evaluation(config: Config, n: int, seed: int, difficulty: float, host: Any, 
 
 def run_pipeline(s: PipelineSettings, say: Callable[[str], None] = print) -> dict[str, Any]:
     from trackd.config import load_config
-    from trackd.experiments import ablations, demos as demo_stage
-    from trackd.experiments.courses import SKILLS
+    from trackd_reproduction import ablations, demos as demo_stage
+    from trackd_reproduction.courses import SKILLS
     from trackd.plugins import get_host
 
     if s.threads:
@@ -274,7 +279,7 @@ def run_pipeline(s: PipelineSettings, say: Callable[[str], None] = print) -> dic
     transfer = exported("mobility-transfer", transfer_runs[0], new_train, new_val, out, table, transfer=True)
     del transfer_runs
     res["transfer_by_skill"] = ablations.held_out_transfer(s, st, two, mob_train, mob_val, doors, table)
-    from trackd.experiments.corrections import run_corrections
+    from trackd_reproduction.corrections import run_corrections
 
     corr = run_corrections(s, st, config, transfer, Path(manip["policy"]), [e.run for e in with_new] + doors, new_val,
                            table, host)
@@ -315,7 +320,7 @@ def run_pipeline(s: PipelineSettings, say: Callable[[str], None] = print) -> dic
     res["total_s"] = st.total
     (out / "results.json").write_text(json.dumps(res, indent=1, default=str))
     if s.docs is not None:
-        from trackd.experiments.results_doc import write_results
+        from trackd_reproduction.results_doc import write_results
 
         write_results(res, s.docs)
     say(f"done in {res['total_s']:.0f} s; results in {out / 'results.json'}")
@@ -324,7 +329,7 @@ def run_pipeline(s: PipelineSettings, say: Callable[[str], None] = print) -> dic
 
 def _figures(s: PipelineSettings, res: dict[str, Any], combined: Any, two: Any, config: Config,
              shipped: dict[str, Path], table: Any, host: Any) -> dict[str, str]:
-    from trackd.experiments import figures
+    from trackd_reproduction import figures
 
     folder = (s.docs / "results") if s.docs is not None else (s.out / "figures")
     test_seed = s.eval_seed + s.eval_courses  # outside the evaluation range and every demo's seeds
@@ -338,7 +343,7 @@ DEMO_FIRST_SEED = 90_001
 def demo_course_for(config: Config, demo_seeds: list[int], s: PipelineSettings, host: Any) -> dict[str, Any]:
     """The first course from ``random:90001`` on (never a demonstration's, outside the evaluation's
     range) on which ``config`` delivers in lockstep: what etc/trackd-sim-learned.toml should drive."""
-    from trackd.experiments.record import run_policies
+    from trackd_reproduction.record import run_policies
     from trackd.sim.generator import random_course
 
     tried = []

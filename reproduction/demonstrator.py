@@ -16,7 +16,7 @@ o_t = [yaw − yaw_ref, pitch, roll, distance] and the simulated sonar sees only
   robot's lateral position, which no sensor gives. This one steers back to the original heading,
   as the paper's operators did, and corrects small errors on the move with one track stopped
   (forward + turn, eq. 2 of the paper): a turn in place moves 4.2° per 0.1 s tick, too coarse to
-  hold a 0.9 m corridor for 12 m; the arc's half rate is not (tests/experiments checks that the
+  hold a 0.9 m corridor for 12 m; the arc's half rate is not (tests/reproduction checks that the
   demonstrator delivers on random courses).
 - **A steady hand.** Its reaction time is always 0.3 s (:data:`REACTION_S`), and it steers on the
   heading the robot reports (the IMU's yaw, gyro drift included), not on the true one, so each

@@ -1,6 +1,6 @@
 """docs/results.md from a pipeline's results (``results.json``): every number here comes from a run.
 
-``python -m trackd.experiments.results_doc runs/reproduce/results.json docs`` rewrites the page
+``python -m trackd_reproduction.results_doc runs/reproduce/results.json docs`` rewrites the page
 from a saved run without re-running it.
 """
 
@@ -114,7 +114,7 @@ def render(res: dict[str, Any]) -> str:
               f"mobility and manipulation controllers, no teleop) in lockstep on courses "
               f"`random:{s['eval_seed']}` … `random:{s['eval_seed'] + ev['courses'] - 1}` at difficulty "
               f"{s['difficulty']:g}. Demonstration seeds: {', '.join(map(str, ev['demo_seeds']))} (demo courses "
-              "are built by trackd.experiments.courses, not by the random generator)"
+              "are built by trackd_reproduction.courses, not by the random generator)"
               + (f"; correction courses `random:{co['seeds'][0]}` … `random:{co['seeds'][-1]}`, selection courses "
                  f"`random:{co['selection_seeds'][0]}` … `random:{co['selection_seeds'][-1]}`" if co and co["seeds"] else "")
               + ".", ""]
@@ -138,7 +138,7 @@ def render(res: dict[str, Any]) -> str:
         lines += ["## Corrections", "",
                   f"{len(co['rounds']) - 1} rounds: the current mobility controller drives {s.get('correction_courses')} "
                   "random courses while the demonstrator watches and takes the sticks where it goes wrong "
-                  "(trackd.experiments.demonstrator.CorrectingTeleop; its ticks are labels, the controller's own ticks "
+                  "(trackd_reproduction.demonstrator.CorrectingTeleop; its ticks are labels, the controller's own ticks "
                   "before them are the windows' history), then transfer learning on the demos plus every correction so "
                   f"far ({s.get('steps_correction')} steps). Each round's controller is scored on "
                   f"{s.get('selection_courses')} selection courses; round {co['best_round']} ships.", ""]
@@ -288,7 +288,7 @@ def render(res: dict[str, Any]) -> str:
     lines += ["", "## How this differs from the paper", "",
               "- **Demonstrator.** The simulated sonar sees only the door, so nothing the policy observes announces a "
               "large obstacle or a stair; the stock scripted expert raises the arm from ground truth just before them, "
-              "which no policy can copy. The demonstrator here (trackd.experiments.demonstrator) drives with the arm "
+              "which no policy can copy. The demonstrator here (trackd_reproduction.demonstrator) drives with the arm "
               "braced at `back` (action 14), brings it to the middle only to steer, recover or deliver, braces again "
               "standing still (13), and releases the sticks (idle, 4) between manoeuvres — the paper's ten actions, and "
               "cuts at idle states become possible around each correction.",
@@ -333,7 +333,7 @@ def write_results(res: dict[str, Any], docs: Path) -> Path:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if len(argv) != 2:
-        print("usage: python -m trackd.experiments.results_doc RESULTS.json DOCS_DIR", file=sys.stderr)
+        print("usage: python -m trackd_reproduction.results_doc RESULTS.json DOCS_DIR", file=sys.stderr)
         return 2
     res = json.loads(Path(argv[0]).read_text())
     print(write_results(res, Path(argv[1])))

@@ -44,7 +44,7 @@ def policy_vs_expert(path: Path, config: Any, shipped: dict[str, Path], table: A
     mobility controller's action on each of its windows, and the shipped configuration's own run."""
     import tempfile
 
-    from trackd.experiments.record import record_demo, run_policies
+    from trackd_reproduction.record import record_demo, run_policies
     from trackd.learn.dataset import read_run
     from trackd.learn.policyfile import load_policy_file
     from trackd.learn.sliding import window_logits

@@ -7,13 +7,13 @@ from types import SimpleNamespace
 
 from trackd.actions import IDLE_ID
 from trackd.config import load_config
-from trackd.experiments.courses import demo_course
-from trackd.experiments.demonstrator import CorrectingTeleop
-from trackd.experiments.record import record_corrections
 from trackd.learn.dataset import build_windows, read_run
 from trackd.plugins import get_host
 from trackd.records import SOURCE_TELEOP
 from trackd.sim.session import sim_config
+from trackd_reproduction.courses import demo_course
+from trackd_reproduction.demonstrator import CorrectingTeleop
+from trackd_reproduction.record import record_corrections
 
 FORWARD, ARC, BACK = 14, 11, 3
 WINDOWS = {"mobility": 25, "manipulation": 55}

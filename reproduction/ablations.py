@@ -1,7 +1,7 @@
 """The paper's three claims as ablations, each against the configuration the daemon ships.
 
 1. Explicit window of m observations (the shipped mobility controller) vs an LSTM fed one
-   observation per tick with its state carried (:mod:`trackd.experiments.implicit`).
+   observation per tick with its state carried (:mod:`trackd_reproduction.implicit`).
 2. Two controllers + the state machine vs one controller whose window (``single_window``) is
    long enough for the 5 s delivery, under the ``mobility-only`` mission; its demos are recorded
    under that mission, so they hold no mode switches.
@@ -26,10 +26,10 @@ from trackd.config import Config
 def run_ablations(s: Any, st: Any, config: Config, main_config: Config, two: Any, combined: Any, with_new: Any,
                   val_new: list[Any], base: dict[str, Any], table: Any, host: Any,
                   transfer: dict[str, Any] | None = None) -> dict[str, Any]:
-    from trackd.experiments import demos as demo_stage
-    from trackd.experiments.courses import SKILLS
-    from trackd.experiments.implicit import StatefulLstmPolicy, sequences, train_implicit
-    from trackd.experiments.pipeline import evaluation, fit, learned_config, train_settings, windows_of
+    from trackd_reproduction import demos as demo_stage
+    from trackd_reproduction.courses import SKILLS
+    from trackd_reproduction.implicit import StatefulLstmPolicy, sequences, train_implicit
+    from trackd_reproduction.pipeline import evaluation, fit, learned_config, train_settings, windows_of
     from trackd.learn.dataset import read_run
 
     n, seed, d = s.ablation_courses, s.eval_seed, s.difficulty
@@ -100,9 +100,9 @@ def held_out_transfer(s: Any, st: Any, two: Any, train_set: Any, val_set: Any, d
     """For each short skill demo: a base controller trained on the combined demos without it, then
     transfer learning on the combined demos with it (``train_set`` / ``val_set``), against training
     on them from scratch; both once per comparison seed, for ``steps_held_out`` steps."""
-    from trackd.experiments import demos as demo_stage
-    from trackd.experiments.courses import SKILLS
-    from trackd.experiments.pipeline import comparison_seeds, fit, train_settings, windows_of
+    from trackd_reproduction import demos as demo_stage
+    from trackd_reproduction.courses import SKILLS
+    from trackd_reproduction.pipeline import comparison_seeds, fit, train_settings, windows_of
     from trackd.learn.dataset import read_run
     from trackd.learn.transfer import converged_steps, seeded_curves
 

@@ -1,24 +1,39 @@
-"""``trackd reproduce``: the paper end to end on the simulator, with its ablations and docs/results.md.
+"""``trackd reproduce``: the paper end to end on the simulator, with its ablations and its results page.
 
-    trackd reproduce --out runs/reproduce                    # reduced model size (64 units); rewrites
-                                                             # docs/results.md and trackd/data/policies/
-    trackd reproduce --out runs/reproduce --paper-size       # 800 units, as the paper
+Registered through ``trackd_register_commands`` (entry point ``reproduction``), like a third
+party's command. Nothing here is read from the current directory or a checkout: the evaluated
+config ships in this package; what is written goes where the arguments say.
+
+    trackd reproduce                                         # reduced model size (64 units) into
+                                                             # runs/reproduce/, results.md included
+    trackd reproduce --ship trackd/data/policies --docs docs # what `make reproduce` runs in a checkout
+    trackd reproduce --paper-size                            # 800 units, as the paper
     trackd reproduce --out /tmp/r --tiny                     # wiring check: tiny model, few steps, 3 courses
+
+This module is imported whenever the ``trackd`` command is (to build its parser), on installs
+without torch too: it imports nothing heavy; :func:`run` does.
 """
 
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from pathlib import Path
 
+from trackd import hookimpl
+from trackd.registry import Command
+
 COMMAND = "reproduce"
-HELP = "record demos, trim and merge, train, transfer, evaluate, ablate; write docs/results.md"
+HELP = "record demos, trim and merge, train, transfer, evaluate, ablate; write results.md"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", default="runs/reproduce", help="folder for demos, policies, reports, results.json")
-    parser.add_argument("--config", default="etc/trackd-sim-learned.toml",
-                        help="the daemon config evaluated (rates, filters, mission); default etc/trackd-sim-learned.toml")
+    parser.add_argument("--out", default="runs/reproduce",
+                        help="folder for demos, policies, reports, results.json (default runs/reproduce, "
+                             "in the current directory)")
+    parser.add_argument("--config", default=None,
+                        help="the daemon config evaluated (rates, filters, mission); default: the copy of "
+                             "etc/trackd-sim-learned.toml shipped in this package")
     parser.add_argument("--paper-size", action="store_true", help="800 hidden units and the paper's step counts")
     parser.add_argument("--tiny", action="store_true", help="a wiring check: 8 units, 20 steps, 3 courses")
     parser.add_argument("--hidden", type=int, default=None, help="hidden units per LSTM layer (default 64)")
@@ -27,18 +42,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ablation-courses", type=int, default=None, help="courses per ablation (default 30)")
     parser.add_argument("--eval-seed", type=int, default=None, help="first evaluation course random:SEED (default 10000)")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default 1)")
-    parser.add_argument("--ship", metavar="DIR", default=None,
-                        help="copy the trained controllers here (default trackd/data/policies, the shipped ones; "
-                             "'' for nowhere; --tiny: nowhere)")
+    parser.add_argument("--ship", metavar="DIR", default="",
+                        help="also copy the trained controllers here as mobility.npz and manipulation.npz "
+                             "(default: nowhere, they stay in OUT/policies/; `make reproduce`: trackd/data/policies)")
     parser.add_argument("--docs", metavar="DIR", default=None,
-                        help="write results.md and its results/ figures here (default docs; '' for nowhere; --tiny: nowhere)")
+                        help="write results.md and its results/ figures here (default: OUT; '' for nowhere, "
+                             "the figures then go to OUT/figures/; `make reproduce`: docs)")
 
 
 def settings_from(args: argparse.Namespace) -> object:
     from trackd.errors import UsageError
-    from trackd.experiments.pipeline import PipelineSettings
+    from trackd_reproduction.pipeline import DEFAULT_CONFIG, PipelineSettings
 
-    s = PipelineSettings(out=Path(args.out), config=Path(args.config))
+    s = PipelineSettings(out=Path(args.out), config=Path(args.config) if args.config else DEFAULT_CONFIG)
     if args.threads is not None:
         s.threads = args.threads
     if args.paper_size and args.tiny:
@@ -56,16 +72,18 @@ def settings_from(args: argparse.Namespace) -> object:
             if value < (0 if name == "eval_seed" else 1):
                 raise UsageError(f"--{name.replace('_', '-')} must be positive, got {value}")
             setattr(s, name, value)
-    # A wiring check must not overwrite the shipped controllers or the results page.
-    ship = args.ship if args.ship is not None else ("" if args.tiny else "trackd/data/policies")
-    docs = args.docs if args.docs is not None else ("" if args.tiny else "docs")
-    s.ship = Path(ship) if ship else None
+    docs = args.docs if args.docs is not None else args.out
+    s.ship = Path(args.ship) if args.ship else None
     s.docs = Path(docs) if docs else None
     return s
 
 
 def run(args: argparse.Namespace) -> int:
-    from trackd.experiments.pipeline import TARGETS, run_pipeline
+    # The extras first: a missing one is the CLI's one line now, not after minutes of recording.
+    import torch  # noqa: F401  (learn: every training)
+    import matplotlib  # noqa: F401  (plot: the figures)
+
+    from trackd_reproduction.pipeline import TARGETS, run_pipeline
 
     s = settings_from(args)
     res = run_pipeline(s, say=lambda line: print(line, flush=True))  # type: ignore[arg-type]
@@ -74,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"mobility val accuracy {100 * (tr['mobility']['val_accuracy'] or 0):.2f}% "
           f"(target {100 * TARGETS['mobility_accuracy']:.1f}%), manipulation "
           f"{100 * (tr['manipulation']['val_accuracy'] or 0):.2f}% (target {100 * TARGETS['manipulation_accuracy']:.1f}%)")
+
     def steps(frac: float | None) -> str:
         return f"{100 * frac:.0f}% of the scratch steps" if frac is not None else "did not reach the target"
 
@@ -85,3 +104,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"deliveries on {ev['courses']} unseen courses: {100 * ev['success_rate']:.1f}% "
           f"(target {100 * TARGETS['success_rate']:.0f}%); failures: {ev['failures'] or 'none'}")
     return 0
+
+
+@hookimpl
+def trackd_register_commands(register: Callable[[Command], None]) -> None:
+    register(Command(COMMAND, HELP, add_arguments, run))

@@ -14,8 +14,8 @@ from pathlib import Path
 from typing import Any
 
 from trackd.config import Config, MissionSection
-from trackd.experiments.courses import SKILLS, demo_course
-from trackd.experiments.record import Demo, last_idle_time, record_demo, relative_spans
+from trackd_reproduction.courses import SKILLS, demo_course
+from trackd_reproduction.record import Demo, last_idle_time, record_demo, relative_spans
 
 
 @dataclass

@@ -1,7 +1,7 @@
 """Recording demonstrations and running policies in lockstep, assembled as the daemon assembles them.
 
 A demonstration is a lockstep run of the daemon's controller (``trackd.sim.session``) with the
-demonstrator of :mod:`trackd.experiments.demonstrator` as its teleop source, written through the
+demonstrator of :mod:`trackd_reproduction.demonstrator` as its teleop source, written through the
 frame log's :class:`~trackd.log.writer.LogWriter`: exactly what ``trackd sim record`` writes, plus
 the spans of the demonstrator's over-steers, which :func:`trim` cuts with ``trackd learn edit``'s
 functions.
@@ -15,9 +15,9 @@ from pathlib import Path
 from typing import Any
 
 from trackd.config import Config
-from trackd.experiments.demonstrator import BracedExpert, CorrectingTeleop, DemoTeleop, demonstrator_options
 from trackd.sim.course import Course
 from trackd.sim.lockstep import LockstepRunner, RunResult
+from trackd_reproduction.demonstrator import BracedExpert, CorrectingTeleop, DemoTeleop, demonstrator_options
 
 
 @dataclass

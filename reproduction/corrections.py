@@ -4,7 +4,7 @@ A controller cloned from demos drifts into states the demos never show (a headin
 the target, a back-away begun late, a pause that never ends), and there it has no right action
 to copy. In each round the current controller drives ``correction_courses`` random courses
 (seeds ``correction_seed`` on, never the evaluation's) while the demonstrator watches and takes
-over where it goes wrong (:class:`~trackd.experiments.demonstrator.CorrectingTeleop`); the runs
+over where it goes wrong (:class:`~trackd_reproduction.demonstrator.CorrectingTeleop`); the runs
 are logged as any run is, the operator's ticks being labels, and the controller is retrained on
 everything so far by the paper's transfer learning (LSTM layers restored, final layer fresh).
 
@@ -31,12 +31,12 @@ def selection_seeds(s: Any) -> list[int]:
 
 def run_corrections(s: Any, st: Any, config: Config, start: dict[str, Any], manipulation: Path, train_runs: list[Any],
                     val_set: Any, table: Any, host: Any) -> dict[str, Any]:
-    """Rounds of corrections from the controller ``start`` (a :func:`~trackd.experiments.pipeline.fit`
+    """Rounds of corrections from the controller ``start`` (a :func:`~trackd_reproduction.pipeline.fit`
     result); returns every round's numbers and, under ``"best"``, the fit result that ships."""
-    from trackd.experiments.pipeline import (comparison_seeds, evaluation, exported, fit, learned_config, train_settings,
+    from trackd_reproduction.pipeline import (comparison_seeds, evaluation, exported, fit, learned_config, train_settings,
                                              windows_of)
     from trackd.learn.transfer import converged_steps, seeded_curves, seeded_runs, validation_curve
-    from trackd.experiments.record import record_corrections
+    from trackd_reproduction.record import record_corrections
     from trackd.learn.dataset import read_run
     from trackd.sim.generator import random_course
 
