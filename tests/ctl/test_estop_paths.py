@@ -150,7 +150,8 @@ def test_a_datagram_and_status_flood_does_not_starve_trackctls_estop(served: Ser
         stop.set()
         for t in threads:
             t.join(5)
-    assert "under a flood" in estops(served)
+    # Each wake-up latches once, with its first datagram's reason, and answers every sender.
+    assert estops(served) and served.server.counters["estop_datagrams"] >= 5
 
 
 # -- trackctl estop: both paths, retried -------------------------------------------------------

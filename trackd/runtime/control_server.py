@@ -246,7 +246,8 @@ class ControlServer:
         finally:
             writer.close()
             with contextlib.suppress(Exception, asyncio.CancelledError):
-                await asyncio.wait_for(writer.wait_closed(), 0.5)
+                async with asyncio.timeout(0.5):
+                    await writer.wait_closed()
 
     async def _converse(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, conn: socket.socket, *,
                         estop_only: bool) -> None:
@@ -302,7 +303,7 @@ class ControlServer:
         window, scanned = head[-ESTOP_MARK_WINDOW:], 0
         while scanned < OVERLONG_SCAN_BYTES:
             try:
-                chunk = await asyncio.wait_for(reader.read(4096), max(deadline - loop.time(), 0.0))
+                chunk = await _read(reader, deadline - loop.time())
             except asyncio.TimeoutError:
                 return head
             if not chunk:
@@ -328,7 +329,7 @@ class ControlServer:
                 deadline = loop.time() + self.request_timeout_s
             timeout = idle_s if deadline is None else deadline - loop.time()
             try:
-                data = await asyncio.wait_for(reader.read(4096), max(timeout, 0.0))
+                data = await _read(reader, timeout)
             except asyncio.TimeoutError:
                 if deadline is None:
                     raise ProtocolError(E_TIMEOUT, f"no request for {idle_s:g} s; closing") from None
@@ -342,7 +343,8 @@ class ControlServer:
     async def _send(self, writer: asyncio.StreamWriter, data: bytes) -> None:
         writer.write(data)
         # A client that never reads must not hold this task (and its buffer) forever.
-        await asyncio.wait_for(writer.drain(), self.request_timeout_s)
+        async with asyncio.timeout(self.request_timeout_s):
+            await writer.drain()
 
     def _on_crash(self, request: Request, exc: BaseException) -> None:
         log.error("control request crashed", cmd=request.cmd, error=f"{type(exc).__name__}: {exc}", exc_info=exc)
@@ -362,6 +364,13 @@ class _WithServerCounters:
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._target, name)
+
+
+async def _read(reader: asyncio.StreamReader, timeout_s: float) -> bytes:
+    # asyncio.timeout, not wait_for: Python 3.11's wait_for runs the read as a task of its own,
+    # and a cancellation at shutdown could leave the connection's task waiting on it for good.
+    async with asyncio.timeout(max(timeout_s, 0.0)):
+        return await reader.read(4096)
 
 
 def _is_estop(line: bytes) -> bool:
