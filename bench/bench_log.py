@@ -4,7 +4,8 @@
     .venv/bin/python bench/bench_log.py --records 1000000 --ticks 10000
 
 Goals (issue 7): >= 300k records/s written with framing and CRC, <= 20 us per tick on the loop,
->= 500k records/s read. The machine is small and shared: compare the ratios to raw msgpack, which
+>= 500k records/s read. Issue 15: reading a file of frame markers (one every 16 bytes, each
+claiming a long payload) in linear time, <= 1 s per 16 MB (``--resync-only``). The machine is small and shared: compare the ratios to raw msgpack, which
 run in the same process on the same records, and take the best of --repeat runs.
 """
 
@@ -13,6 +14,7 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import struct
 import sys
 import tempfile
 import time
@@ -192,14 +194,75 @@ def sink_tick_on(sink: MsgpackLogSink, batch: list) -> None:
         write(r)
 
 
+def marker_flood(size: int, plausible: bool = False) -> bytes:
+    """A log whose bytes after the preamble are a frame marker every 16 bytes, each claiming a
+    payload that runs to near the end of the file (so every length check passes) and none valid.
+    ``plausible``: each claimed payload also starts like a sonar record (array of 4, code 2)."""
+    from trackd.log.format import MARKER, preamble
+
+    body = bytearray()
+    while len(body) < size:
+        length = max(0, size - len(body) - 12)
+        head = b"\x94\x02\xcb\x00" if plausible else bytes(4)
+        body += MARKER + struct.pack("<II", 0, length) + head
+    return preamble() + bytes(body[:size])
+
+
+def naive_scan(data: bytes) -> int:
+    """The resynchronisation as it was: every candidate's CRC over its claimed length, first."""
+    import zlib
+
+    from trackd.log.format import MARKER, PREAMBLE_SIZE
+
+    pos, end, frames = PREAMBLE_SIZE, len(data), 0
+    while pos < end:
+        if data.startswith(MARKER, pos) and pos + 12 <= end:
+            crc, n = struct.unpack_from("<II", data, pos + 4)
+            stop = pos + 12 + n
+            if stop <= end and zlib.crc32(data[pos + 8 : stop]) == crc:
+                frames += 1
+                pos = stop
+                continue
+        nxt = data.find(MARKER, pos + 1)
+        pos = end if nxt < 0 else nxt
+    return frames
+
+
+def bench_resync(naive_up_to: int) -> None:
+    """Seconds per MB of `log verify`'s reading on marker floods of growing size: linear when the
+    ratio of the largest to the smallest stays near 1."""
+    sizes = [64 << 10, 256 << 10, 1 << 20, 16 << 20]
+    print("\nresync: a marker every 16 bytes, each claiming a long payload (LogReader, best of 3)")
+    for plausible in (False, True):
+        label = "payloads start like a sonar record" if plausible else "payloads of zeros"
+        per_mb = {}
+        for size in sizes:
+            data = marker_flood(size, plausible)
+            seconds = best(3, lambda: timed(lambda: LogReader("flood.tdlog", data=data).read_all()))
+            per_mb[size] = seconds / (size / 2**20)
+            naive = ""
+            if size <= naive_up_to:
+                before = best(1, lambda: timed(lambda: naive_scan(data)))
+                naive = f"   CRC first (as before): {before / (size / 2**20):8.3f} s/MB ({before:.2f} s)"
+            print(f"  {label:<36} {size >> 10:6d} KB  {per_mb[size]:8.4f} s/MB ({seconds * 1e3:8.1f} ms){naive}")
+        print(f"  {label:<36} ratio 16 MB / 64 KB: {per_mb[sizes[-1]] / per_mb[sizes[0]]:.2f}; "
+              f"16 MB in {per_mb[sizes[-1]] * 16:.2f} s (goal <= 1 s)")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--records", type=int, default=300_000)
     parser.add_argument("--ticks", type=int, default=3000)
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--resync-only", action="store_true", help="only the resynchronisation case")
+    parser.add_argument("--naive-up-to", type=int, default=1 << 20, metavar="BYTES",
+                        help="time the former CRC-first resync on floods up to this size (quadratic: 1 MB takes ~10 s)")
     args = parser.parse_args()
     print(f"# {' '.join([Path(sys.executable).name, *sys.argv])}  (python {sys.version.split()[0]}, "
           f"msgpack {'.'.join(map(str, msgpack.version))}, {os.cpu_count()} CPUs)")
+    bench_resync(args.naive_up_to)
+    if args.resync_only:
+        return 0
     records = make_records(args.records)
     with tempfile.TemporaryDirectory() as tmp:
         directory = Path(tmp)

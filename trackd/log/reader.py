@@ -51,6 +51,7 @@ HEADER_LOST = "header frame missing or damaged"
 _REASON_CRC_BYTES = 4096
 _UNDECODED = object()
 _COPY_BYTES = 4096
+_FIRST_BYTES = 256
 
 
 def _plausible(data: bytes, body: int, n: int, lengths: dict[int, int]) -> bool:
@@ -94,6 +95,35 @@ def _checked_header(header: dict[Any, Any]) -> tuple[dict[str, Any], list[str]]:
             continue
         kept[str(key)] = value
     return kept, problems
+
+
+def _decode_long(view: memoryview, body: int, stop: int) -> Any:
+    """The one msgpack value filling ``view[body:stop]``, fed in growing chunks: a candidate that
+    stops being msgpack (or ends) early costs what was read, not its claimed length — ``unpackb``
+    would copy the rest of the payload into its ExtraData error."""
+    try:  # most candidates are settled by their first bytes
+        msgpack.unpackb(view[body : body + _FIRST_BYTES], raw=False, strict_map_key=False)
+    except (msgpack.ExtraData, msgpack.FormatError, msgpack.StackError):
+        raise
+    except ValueError:  # incomplete: the value runs on past the first bytes, as it should
+        pass
+    else:  # complete within the first bytes, so shorter than the payload
+        raise ValueError("payload holds more than one value")
+    unpacker = msgpack.Unpacker(raw=False, strict_map_key=False, max_buffer_size=MAX_PAYLOAD)
+    fed, chunk = body, 4 * _FIRST_BYTES
+    while True:
+        upto = min(stop, fed + chunk)
+        unpacker.feed(view[fed:upto])
+        fed, chunk = upto, chunk * 2
+        try:
+            value = unpacker.unpack()
+        except msgpack.OutOfData:
+            if fed >= stop:
+                raise ValueError("payload ends inside its value") from None
+            continue
+        if unpacker.tell() != stop - body:
+            raise ValueError("payload holds more than one value")
+        return value
 
 
 @dataclass(frozen=True, slots=True)
@@ -253,11 +283,14 @@ class LogReader:
                     else:
                         values: Any = None
                         short = n < copy_bytes  # a short payload is copied (cheaper than a view); a long one is not
-                        # The usual case inline (a fixarray of the right length); the rest in _plausible.
-                        if (n > 1 and 0x91 <= data[body] <= 0x9F and lengths.get(data[body + 1]) == data[body] & 0x0F) or (
-                                _plausible(data, body, n, lengths)):
+                        head = data[body] if n > 1 else 0
+                        # The usual case inline (a fixarray of the right length); array 16/32 in _plausible.
+                        if (0x91 <= head <= 0x9F and data[body + 1] <= 0x7F
+                                and lengths.get(data[body + 1], head & 0x0F) == head & 0x0F) or (
+                                (head == 0xDC or head == 0xDD) and _plausible(data, body, n, lengths)):
                             try:
-                                values = unpackb(data[body:stop] if short else view[body:stop], raw=False, strict_map_key=False)
+                                values = (unpackb(data[body:stop], raw=False, strict_map_key=False) if short
+                                          else _decode_long(view, body, stop))
                             except Exception:
                                 values = None
                         if values is None or crc32(data[pos + 8 : stop] if short else view[pos + 8 : stop]) != crc:
