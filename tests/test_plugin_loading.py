@@ -45,6 +45,7 @@ def test_config_deny_lets_check_and_run_succeed_past_a_broken_plugin(broken_site
     out = run(["config", "check", str(config)], site, tmp_path)
     assert out.returncode == 0, out.stderr
     assert out.stderr == ""
+    assert not broken_site[1].exists()  # the CLI's parser took the config's deny: never imported
     config.write_text(CONFIG)
     out = run(["config", "check", str(config)], site, tmp_path)
     assert out.returncode == 1

@@ -36,8 +36,9 @@ def builtin_command_modules() -> list[ModuleType]:
     return modules
 
 
-def build_parser(prog: str = "trackd") -> argparse.ArgumentParser:
-    from trackd.plugins import get_host
+def build_parser(argv: Sequence[str] | None = None, prog: str = "trackd") -> argparse.ArgumentParser:
+    """``argv`` is read for ``--config`` first, so a plugin the config denies is never imported."""
+    from trackd.plugins import get_host_for_argv
 
     parser = argparse.ArgumentParser(
         prog=prog,
@@ -50,17 +51,19 @@ def build_parser(prog: str = "trackd") -> argparse.ArgumentParser:
         p = sub.add_parser(module.COMMAND, help=module.HELP, description=module.HELP)
         module.add_arguments(p)
         p.set_defaults(_run=module.run)
-    for command in get_host().commands("trackd"):
+    for command in get_host_for_argv(argv).commands("trackd"):
         p = sub.add_parser(command.name, help=command.help, description=command.help)
         command.add_arguments(p)
         p.set_defaults(_run=command.run)
     return parser
 
 
-def run_cli(prog: str, make_parser: Callable[[], argparse.ArgumentParser], argv: Sequence[str] | None) -> int:
+def run_cli(
+    prog: str, make_parser: Callable[[Sequence[str] | None], argparse.ArgumentParser], argv: Sequence[str] | None
+) -> int:
     """Parse and run; a :class:`TrackdError` becomes its one-line message and its exit status."""
     try:
-        parser = make_parser()
+        parser = make_parser(argv)
         args = parser.parse_args(argv)
         from trackd.logsetup import configure_logging
 

@@ -27,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import asyncio
 
-    from trackd.config import load_config
+    from trackd.config import check_ready, load_config
     from trackd.errors import ConfigErrors, UsageError
     from trackd.logsetup import configure_logging
     from trackd.plugins import get_host
@@ -42,6 +42,9 @@ def run(args: argparse.Namespace) -> int:
     except ConfigErrors:
         host = get_host()
     config = load_config(args.config, host)
+    # What `config check` checks, with its lines: a bad model or directory is refused before
+    # the daemon opens anything.
+    check_ready(config, host)
     configure_logging(args.log_level or config.daemon.log_level)
     duration = args.duration if args.duration is not None else (DEMO_LIMIT_S if args.demo else None)
     on_ready = None if args.demo else functools.partial(_announce_ready, args.config)

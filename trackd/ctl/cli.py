@@ -131,8 +131,9 @@ def cmd_mark(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from trackd.plugins import get_host
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """``argv`` is read for ``--config`` first, so a plugin the config denies is never imported."""
+    from trackd.plugins import get_host_for_argv
 
     parser = argparse.ArgumentParser(
         prog="trackctl",
@@ -168,7 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("mark", cmd_mark, "put a labelled event in the run's log (to find demo spans later)")
     p.add_argument("label", nargs="+")
 
-    for command in get_host().commands("trackctl"):
+    for command in get_host_for_argv(argv).commands("trackctl"):
         p = sub.add_parser(command.name, help=command.help, description=command.help)
         command.add_arguments(p)
         p.set_defaults(_run=command.run)
