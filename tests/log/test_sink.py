@@ -132,7 +132,12 @@ def test_fsync_at_least_every_interval(tmp_path, monkeypatch):
 
 def test_full_queue_drops_counts_and_says_so_in_an_event(tmp_path):
     events = []
-    sink = make_sink(tmp_path, emit=events.append, queue_records=16)
+
+    def emit(event):  # as the daemon does: every event to every sink, this one included
+        events.append(event)
+        sink.write(event)
+
+    sink = make_sink(tmp_path, emit=emit, queue_records=16)
     for i in range(20):
         sink.write(ImuSample(float(i), i, 0, 0, 0))
     assert sink.stats()["dropped_queue_full"] == 4 and sink.stats()["queued"] == 16
@@ -142,7 +147,9 @@ def test_full_queue_drops_counts_and_says_so_in_an_event(tmp_path):
     sink.report()
     assert len(events) == 1  # reported once
     sink.close_sync()
-    assert [r.t_mcu_ms for r in read_segments(sink.paths)] == list(range(16))
+    back = read_segments(sink.paths)
+    assert [r.t_mcu_ms for r in back if isinstance(r, ImuSample)] == list(range(16))
+    assert [r.kind for r in back if isinstance(r, Event)] == ["log-dropped"]  # in the log once, though the queue was full
 
 
 def test_without_emit_the_events_go_into_the_log_itself(tmp_path):
@@ -209,10 +216,17 @@ def test_a_full_disk_degrades_logging_and_recovers_while_control_goes_on(tmp_pat
     stats = sink.stats()
     # Lost: what came while the disk was full, and at most one retry interval (50 steps) after.
     assert stats["degraded"] is None and 100 <= stats["lost_write_errors"] <= 160
-    back = [r.t_mcu_ms for r in read_segments(sink.paths)]
+    records = read_segments(sink.paths)
+    back = [r.t_mcu_ms for r in records if isinstance(r, ImuSample)]
     resumed = back[100]
     assert back[:100] == list(range(100)) and back[100:] == list(range(resumed, 300)) and resumed <= 260
     assert stats["lost_write_errors"] == resumed - 100
+    # The event about the full disk reached the log once the disk took writes again, before what followed.
+    logged = [(r.kind, r.message) for r in records if isinstance(r, Event)]
+    assert [k for k, _ in logged] == ["log-error", "log-recovered"] and "No space left" in logged[0][1]
+    first_after = next(i for i, r in enumerate(records) if isinstance(r, Event))
+    assert isinstance(records[first_after - 1], ImuSample) and records[first_after - 1].t_mcu_ms == 99
+    assert stats["log_errors"] == 1 and stats["held_events"] == 0
 
 
 def test_a_directory_that_cannot_be_created_degrades_instead_of_raising(tmp_path):
@@ -256,8 +270,10 @@ def test_threaded_sink_on_an_event_loop_never_fails_a_tick_with_the_disk_full(tm
     stats = sink.stats()
     assert stats["written"] + stats["lost_write_errors"] == stats["accepted"]
     assert stats["lost_write_errors"] > 0 and "log-error" in [e.kind for e in events]
-    numbers = [r.t_mcu_ms for r in read_segments(sink.paths) if isinstance(r, ImuSample)]
-    assert numbers == sorted(set(numbers)) and len(numbers) == stats["written"]
+    back = read_segments(sink.paths)
+    numbers = [r.t_mcu_ms for r in back if isinstance(r, ImuSample)]
+    assert numbers == sorted(set(numbers)) and len(back) == stats["written"]
+    assert "log-error" in [r.kind for r in back if isinstance(r, Event)]
 
 
 def test_segment_due():

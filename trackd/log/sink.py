@@ -5,8 +5,10 @@ queue; when the queue is full the record is dropped and counted. A writer thread
 and fsyncs (at least every ``fsync_interval_s``, at each rotation and at close) and rotates to a
 new file by size and by age. A failing disk (ENOSPC, EIO, a vanished directory) puts logging in a
 degraded state — records are counted as lost, the write is retried every ``retry_s`` — and control
-goes on. What happened is reported as events (``log-dropped``, ``log-error``, ``log-recovered``,
-``log-rotated``) through ``emit`` or, without one, into the log itself.
+goes on. A log file deleted under the sink (its link count drops to 0) is noticed at the next
+write and the run continues in a new file. What happened is reported as events (``log-dropped``,
+``log-error``, ``log-recovered``, ``log-rotated``) through ``emit`` and, held until a write
+succeeds, into the log itself.
 """
 
 from __future__ import annotations
@@ -117,6 +119,20 @@ class MsgpackLogSink:
         self.error: str | None = None
         self._retry_at = 0.0
         self._reported_drops = 0
+        #: ``log-error`` events raised (degraded disk, a deleted file, a failing writer thread).
+        self.log_errors = 0
+        #: Times a deleted log file was noticed and the run continued in a new one.
+        self.reopened = 0
+        #: write() calls after close(): ignored (nothing is written), counted.
+        self.writes_after_close = 0
+        self._closed = False
+        # The sink's own events (log-error, log-recovered, ...), encoded: kept until a write of
+        # them succeeds, so that an event about a failing disk reaches the log once it works again.
+        self._held: deque[bytes] = deque()
+        # Those events, by id, while ``emit`` may hand them back to write(): held already.
+        self._own: dict[int, Event] = {}
+        # Records the open file held at the last check that it still had a name.
+        self._checked_records = 0
 
     # -- on the loop ---------------------------------------------------------------------------
 
@@ -128,6 +144,11 @@ class MsgpackLogSink:
             self._thread.start()
 
     def write(self, record: Record) -> None:
+        if self._closed:  # a sink must survive a caller that goes on after close()
+            self.writes_after_close += 1
+            return
+        if self._own and self._own.pop(id(record), None) is record:
+            return  # one of this sink's own events, coming back from emit: held (and counted) already
         try:
             payload = self._encoders[type(record)](record)
         except Exception:  # a record that cannot be encoded must not reach the tick
@@ -157,6 +178,10 @@ class MsgpackLogSink:
             "encode_errors": self.encode_errors,
             "bytes": self.bytes_closed + (writer.bytes_written if writer is not None else 0),
             "degraded": self.error,
+            "log_errors": self.log_errors,
+            "reopened": self.reopened,
+            "held_events": len(self._held),
+            "writes_after_close": self.writes_after_close,
         }
 
     async def run(self) -> None:
@@ -184,10 +209,18 @@ class MsgpackLogSink:
         while self._notices:
             notice = self._notices.popleft()
             event = Event(self._clock(), notice.kind, notice.message, dict(notice.data))
+            if self._closed:
+                continue
+            try:
+                self._held.append(self._encoders[Event](event))
+                self.accepted += 1
+            except Exception:
+                self.encode_errors += 1
             if self._emit is not None:
+                if len(self._own) > 1000:  # emit never handed them back: stop waiting for them
+                    self._own.clear()
+                self._own[id(event)] = event
                 self._emit(event)
-            else:
-                self.write(event)
 
     # -- disk work (writer thread, or pump() when not threaded) ----------------------------------
 
@@ -216,6 +249,7 @@ class MsgpackLogSink:
         self.pump(force_sync=True)
         with self._lock:
             self._close_segment()
+        self._closed = True
 
     def _writer_main(self) -> None:
         failing = False
@@ -227,15 +261,22 @@ class MsgpackLogSink:
                 failing = False
             except Exception as exc:  # never let the thread die silently: note it (once) and go on
                 if not failing:
-                    self._notices.append(Notice("log-error", f"frame log writer failed: {type(exc).__name__}: {exc}", {}))
+                    self._log_error(f"frame log writer failed: {type(exc).__name__}: {exc}", {})
+                    _say("exception", "frame log writer failed")
                 failing = True
 
     def _service(self, batch: list[bytes], now: float, force_sync: bool) -> None:
+        if self._closed:
+            return
         if self.error is not None and now < self._retry_at:
             self.lost += len(batch)
             return
+        held = list(self._held)
         try:
             writer = self._writer
+            if writer is not None and writer.unlinked():
+                self._reopen_after_unlink(writer)
+                writer = None
             if writer is not None and segment_due(
                 writer.bytes_written, writer.opened_at, now, self.options.rotate_bytes, self.options.rotate_s
             ):
@@ -243,12 +284,19 @@ class MsgpackLogSink:
                 writer = None
             if writer is None:
                 writer = self._open_segment()
+            if held:
+                writer.write_payloads(held)
+                self.written += len(held)
+                for _ in held:
+                    self._held.popleft()
             if batch:
                 writer.write_payloads(batch)
                 self.written += len(batch)
             if force_sync or (writer.records_written > writer.records_synced and now - writer.last_sync >= self.options.fsync_interval_s):
                 writer.flush()
                 self.synced = self.written
+            if not writer.unlinked():  # checked before and after: a deletion is seen at the next pump
+                self._checked_records = writer.records_written
         except OSError as exc:
             self.lost += len(batch)
             self._degrade(exc, now)
@@ -263,11 +311,34 @@ class MsgpackLogSink:
         self._retry_at = now + self.options.retry_s
         if self.error is None:
             self.error = message
-            self._notices.append(
-                Notice("log-error", f"frame log degraded: {message}; control goes on, records are lost until it recovers",
-                       {"errno": exc.errno, "retry_s": self.options.retry_s})
-            )
+            self._log_error(f"frame log degraded: {message}; control goes on, records are lost until it recovers",
+                            {"errno": exc.errno, "retry_s": self.options.retry_s})
             _say("error", "frame log degraded", error=message)
+
+    def _log_error(self, message: str, data: dict[str, Any]) -> None:
+        self.log_errors += 1
+        self._notices.append(Notice("log-error", message, data))
+
+    def _reopen_after_unlink(self, writer: LogWriter) -> None:
+        """The open file lost its name (its directory was deleted, or the file): what went into it
+        since the last check is unreadable. Say so once, and go on in a new segment (the
+        directory is made again by _open_segment)."""
+        lost = writer.records_written - self._checked_records
+        self._writer = None
+        self.bytes_closed += writer.bytes_written
+        try:
+            writer.close()
+        except OSError:
+            pass
+        self.written -= lost
+        self.synced = min(self.synced, self.written)
+        self.lost += lost
+        self.reopened += 1
+        self._checked_records = 0
+        self._log_error(f"frame log file {writer.path} was deleted while open (or its directory), with the "
+                        f"{writer.records_written} records written to it ({lost} of them after the deletion); "
+                        "continuing in a new file", {"path": str(writer.path), "lost": lost, "deleted": writer.records_written})
+        _say("error", "frame log file deleted while open; continuing in a new file", path=str(writer.path), lost=lost)
 
     def _open_segment(self) -> LogWriter:
         self.directory.mkdir(parents=True, exist_ok=True)
@@ -278,6 +349,7 @@ class MsgpackLogSink:
         header = dict(self._header, segment=self._segment, previous=self.paths[-1].name if self.paths else None)
         # A segment number that failed to open is not reused: its file may exist.
         self._writer = LogWriter(path, header, buffer_bytes=0, clock=self._clock, open_file=self._open_file)
+        self._checked_records = self._writer.records_written
         self.paths.append(path)
         if self._segment > 0:
             self._notices.append(Notice("log-rotated", f"frame log continues in {path.name}", {"path": str(path), "segment": self._segment}))

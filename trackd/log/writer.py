@@ -22,13 +22,28 @@ from trackd.records import Record
 OpenFile = Callable[[Path], BinaryIO]
 
 
+#: Owner reads and writes, the group (trackd's, on a robot) reads, others nothing: logs hold the
+#: run's config and host details. Set on the file itself, whatever the umask.
+LOG_FILE_MODE = 0o640
+
+
+def _open_with_mode(path: Path, flags: int) -> BinaryIO:
+    fd = os.open(path, flags | os.O_WRONLY | os.O_CLOEXEC, LOG_FILE_MODE)
+    try:
+        os.fchmod(fd, LOG_FILE_MODE)
+    except BaseException:
+        os.close(fd)
+        raise
+    return open(fd, "wb", buffering=0)
+
+
 def open_new_file(path: Path) -> BinaryIO:
-    """Unbuffered, so that a write error says exactly which bytes did not reach the file."""
-    return open(path, "xb", buffering=0)
+    """Unbuffered, so that a write error says exactly which bytes did not reach the file; mode 0640."""
+    return _open_with_mode(path, os.O_CREAT | os.O_EXCL)
 
 
 def open_file_truncating(path: Path) -> BinaryIO:
-    return open(path, "wb", buffering=0)
+    return _open_with_mode(path, os.O_CREAT | os.O_TRUNC)
 
 
 def write_all(f: BinaryIO, data: bytes | bytearray | memoryview) -> None:
@@ -143,6 +158,13 @@ class LogWriter:
     @property
     def closed(self) -> bool:
         return self._file is None
+
+    def unlinked(self) -> bool:
+        """Whether the open file no longer has a name (it, or its directory, was deleted): what is
+        written from now on reaches no file anyone can read."""
+        if self._file is None:
+            return False
+        return os.fstat(self._file.fileno()).st_nlink == 0
 
     def __enter__(self) -> LogWriter:
         return self
