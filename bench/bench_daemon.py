@@ -272,7 +272,7 @@ async def realtime_run(config_path: Path, duration: float, standin: bool, meter:
             name = f"{kind} {hz:g} Hz"
             wakes[name] = []
             baselines[name] = (hz, asyncio.create_task(loop(hz, wakes[name])))
-    latencies = daemon._latency
+    latencies = daemon.policy_latency_ms
     result = await daemon_task
     meter.recording = False
     for _hz, task in baselines.values():

@@ -223,23 +223,23 @@ async def test_control_target_surface(tmp_path, host, fake):
     try:
         while not (daemon.ready.is_set() and fake.link.moving):
             await asyncio.sleep(0.02)
-        status = daemon.status()
+        status = daemon.control.status()
         assert status["health"]["ok"] is True and status["link"]["state"] == "up"
         assert status["tasks"]["tick"]["target_hz"] == 10.0
-        daemon.estop("test e-stop")
+        daemon.control.estop("test e-stop")
         while fake.link.moving:
             await asyncio.sleep(0.02)
-        assert daemon.status()["estop"] == {"latched": True, "reason": "test e-stop"}
-        daemon.resume()
-        daemon.override(14, 5.0)
-        while daemon.status()["action"]["source"] != "override":
+        assert daemon.control.status()["estop"] == {"latched": True, "reason": "test e-stop"}
+        daemon.control.resume()
+        daemon.control.override(14, 5.0)
+        while daemon.control.status()["action"]["source"] != "override":
             await asyncio.sleep(0.02)
         with pytest.raises(TrackdError):
-            daemon.override(450, 1.0)
+            daemon.control.override(450, 1.0)
         with pytest.raises(TrackdError):
-            daemon.set_mode("fly")
-        daemon.set_mode("hold")
-        daemon.mark("checkpoint")
+            daemon.control.set_mode("fly")
+        daemon.control.set_mode("hold")
+        daemon.control.mark("checkpoint")
     finally:
         daemon.request_stop("test")
         await asyncio.wait_for(task, 10)

@@ -38,7 +38,7 @@ async def test_faults_stop_the_simulated_mcu_and_shutdown_leaves_it_stopped(tmp_
         await wait_for(lambda: world.motors == (0.0, 0.0))
         assert daemon.controller.tick_count <= ticks_before + 2
         fake.policy.action = 5
-        daemon.resume()
+        daemon.control.resume()
         await wait_for(lambda: world.motors == (1.0, 1.0))
 
         # The IMU goes silent: stale after 3 periods, stopped at the next tick.

@@ -43,7 +43,7 @@ async def test_estop_stops_the_motors_before_it_returns_not_at_the_next_tick(tmp
     task = await start(daemon, fake)
     try:
         ticks_before = daemon.controller.tick_count
-        daemon.estop("operator")  # the control socket's call
+        daemon.control.estop("operator")  # the control socket's call
         assert fake.link.held and fake.link.motors[-1] == (0.0, 0.0)
         assert fake.link.stops[-1][0] == "stop"
         assert daemon.controller.tick_count == ticks_before  # no tick was needed
@@ -68,7 +68,7 @@ async def test_the_stop_is_held_for_as_long_as_the_estop_lasts(tmp_path, host, f
     task = await start(daemon, fake)
     try:
         before = len(fake.link.stops)
-        daemon.estop("operator")
+        daemon.control.estop("operator")
         sent = len(fake.link.motors)
         first = daemon.controller.tick_count
         await wait_for(lambda: daemon.controller.tick_count >= first + 5)
@@ -76,7 +76,7 @@ async def test_the_stop_is_held_for_as_long_as_the_estop_lasts(tmp_path, host, f
         # the MCU): the link holds SafeStop instead.
         assert len(fake.link.motors) == sent and fake.link.held
         assert [what for what, _ in fake.link.stops[before:]] == ["stop"]
-        daemon.resume()
+        daemon.control.resume()
         await wait_for(lambda: fake.link.moving)
         assert fake.link.stops[-1][0] == "release" and not fake.link.held
     finally:
@@ -88,8 +88,8 @@ async def test_an_estop_released_within_one_tick_still_reached_the_motors(tmp_pa
     task = await start(daemon, fake)
     try:
         first = daemon.controller.tick_count
-        daemon.estop("blip")
-        daemon.resume()
+        daemon.control.estop("blip")
+        daemon.control.resume()
         assert daemon.controller.tick_count == first
         assert ("stop" in [what for what, _ in fake.link.stops]) and fake.link.motors[-1] == (0.0, 0.0)
         await wait_for(lambda: fake.link.moving)  # and the next tick drives again
@@ -102,12 +102,12 @@ async def test_resume_cancels_an_override_given_before_the_estop(tmp_path, host,
     attach_recorder(daemon)
     task = await start(daemon, fake)
     try:
-        daemon.override(3, 60.0)  # back, for a minute
+        daemon.control.override(3, 60.0)  # back, for a minute
         await wait_for(lambda: fake.link.motors[-1] == (-1.0, -1.0))
-        daemon.estop("operator")
-        daemon.resume()
+        daemon.control.estop("operator")
+        daemon.control.resume()
         await wait_for(lambda: fake.link.motors[-1] == (1.0, 1.0))  # the policy's forward
-        assert daemon.status()["override"] is None
+        assert daemon.control.status()["override"] is None
     finally:
         await stop(daemon, task)
 
@@ -119,7 +119,7 @@ async def test_resume_with_nothing_latched_is_refused(tmp_path, host, fake):
     task = await start(daemon, fake)
     try:
         with pytest.raises(Refused, match="no e-stop is latched"):
-            daemon.resume()
+            daemon.control.resume()
     finally:
         await stop(daemon, task)
 
@@ -132,12 +132,12 @@ async def test_link_health_degrades_status_and_is_in_the_tick_record(tmp_path, h
         fake.link.health_reasons = ["MCU reports DEADMAN_STOPPED"]
         first = daemon.controller.tick_count
         await wait_for(lambda: daemon.controller.tick_count > first + 1)
-        status = daemon.status()
+        status = daemon.control.status()
         assert status["health"]["ok"] is False
         assert "link: MCU reports DEADMAN_STOPPED" in status["health"]["reasons"]
         assert "link: MCU reports DEADMAN_STOPPED" in ticks(daemon)[-1].health
         fake.link.health_reasons = []
-        await wait_for(lambda: daemon.status()["health"]["ok"])
+        await wait_for(lambda: daemon.control.status()["health"]["ok"])
     finally:
         await stop(daemon, task)
 
@@ -168,7 +168,7 @@ async def test_a_second_daemon_on_the_same_runtime_dir_is_refused_before_it_open
         with pytest.raises(TrackdError, match=r"another trackd \(pid \d+\) is running"):
             await second.run()
         assert made == []  # its link was never built, so the running daemon's port was never touched
-        assert fake.link.moving and first.status()["health"]["ok"]
+        assert fake.link.moving and first.control.status()["health"]["ok"]
     finally:
         await stop(first, task)
     # and once the first has stopped, the lock is free again
@@ -190,7 +190,7 @@ async def test_a_raising_policy_is_logged_once_with_its_traceback_then_counted(t
     daemon = Daemon(make_config(tmp_path), host, install_signals=False)
     task = asyncio.create_task(daemon.run())
     try:
-        await wait_for(lambda: daemon.controller is not None and daemon.status().get("plugin_errors", {}).get("policy:forward", 0) >= 3)
+        await wait_for(lambda: daemon.controller is not None and daemon.control.status().get("plugin_errors", {}).get("policy:forward", 0) >= 3)
     finally:
         await stop(daemon, task)
     raised = [line for line in log_lines() if line["event"] == "plugin raised"]

@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
 def _announce_ready(config_path: str, daemon: Any) -> None:
     from trackd.logsetup import announce
 
-    status = daemon.status()
+    status = daemon.control.status()
     announce(
         "trackd ready",
         config=config_path,

@@ -1,5 +1,11 @@
 """The daemon: the controller fed by fixed-rate tasks on the wall clock, and a staged shutdown.
 
+A run goes through one lifecycle, :class:`Lifecycle`: starting → running (the link is up and the
+first tick has acted: READY=1) → stopping → stopped. Each part registers its undo step in
+:class:`~trackd.runtime.shutdown.Cleanups` as it starts, so a start-up that fails half-way
+undoes exactly what it did. The control socket drives :class:`DaemonControl`, which sees the
+daemon only through its public surface.
+
 Tasks (all owned by :class:`~trackd.runtime.tasks.TaskSupervisor`): ``link`` (the transport
 streams samples into inboxes), ``imu`` 30 Hz and ``sonar`` 20 Hz (drain the inboxes through the
 filters), ``tick`` 10 Hz (one policy tick, inference on the policy thread), ``watchdog`` (task
@@ -12,6 +18,8 @@ re-enter. SIGHUP is ignored (logged): the config is read at start only; restart 
 from __future__ import annotations
 
 import asyncio
+import enum
+import functools
 import gc
 import os
 import signal
@@ -24,7 +32,7 @@ from trackd.config import Config
 from trackd.core.controller import Controller
 from trackd.core.plugin_errors import PluginErrors
 from trackd.core.ratekeeper import RateKeeper
-from trackd.core.tick import CommandGate, PolicyCall, call_policy
+from trackd.core.tick import CommandGate, PolicyCall
 from trackd.errors import TrackdError
 from trackd.interfaces import LinkState, PluginContext
 from trackd.logsetup import get_logger
@@ -32,19 +40,30 @@ from trackd.plugins import PluginHost
 from trackd.records import Event, ImuSample, Record, SonarSample, Tick
 from trackd.runtime.assembly import Parts, build_parts
 from trackd.runtime.control_target import DaemonControl
+from trackd.runtime.heartbeat import SystemdHeartbeat, stalled_loops, status_text
 from trackd.runtime.lock import RuntimeLock
 from trackd.runtime.notify import Notifier
 from trackd.runtime.policy_worker import PolicyWorker
-from trackd.runtime.shutdown import StagedShutdown
-from trackd.runtime.summary import RunResult
+from trackd.runtime.shutdown import Cleanups, StageRunner, sink_paths
+from trackd.runtime.summary import RunResult, finish_result
 from trackd.runtime.tasks import TaskSupervisor
 from trackd.runtime.timer import run_every
 
 log = get_logger("trackd.daemon")
 
+LOOP_TASKS = ("imu", "sonar", "tick", "watchdog")
 
-class Daemon(DaemonControl, StagedShutdown):
-    """One run of trackd: ``await Daemon(config).run()``. Also the control socket's target."""
+
+class Lifecycle(enum.Enum):
+    STARTING = "starting"
+    RUNNING = "running"
+    STOPPING = "stopping"
+    STOPPED = "stopped"
+
+
+class Daemon:
+    """One run of trackd: ``await Daemon(config).run()``; ``daemon.control`` is the control
+    socket's target."""
 
     def __init__(
         self,
@@ -80,19 +99,21 @@ class Daemon(DaemonControl, StagedShutdown):
         self.context: PluginContext | None = None
         self.keepers: dict[str, RateKeeper] = {}
         self.worker: PolicyWorker | None = None
+        self.state = Lifecycle.STARTING
+        #: Set on entering RUNNING, for whoever waits for it (tests, benches).
         self.ready = asyncio.Event()
-        self._stop = asyncio.Event()
-        self._stopping = False
+        self._stop_requested = asyncio.Event()
+        self.cleanups = Cleanups()
+        self.control = DaemonControl(self)
         self._imu_inbox: deque[ImuSample] = deque(maxlen=256)
         self._sonar_inbox: deque[SonarSample] = deque(maxlen=256)
         self.gate: CommandGate | None = None
-        self._sink_errors = 0
+        self.sink_errors = 0
         self._closed_sinks: set[int] = set()
-        self._latency = deque(maxlen=600)
-        self._status_line = ""
-        self._last_ping = -float("inf")
+        self.policy_latency_ms: deque[float] = deque(maxlen=600)
+        self.heartbeat = SystemdHeartbeat(self.notifier)
         self._trips_at_ready: dict[str, int] = {}
-        self._control_server: Any = None
+        self.control_server: Any = None
         self.events: deque[Event] = deque(maxlen=50)
 
     # -- the run -----------------------------------------------------------------------------
@@ -108,7 +129,7 @@ class Daemon(DaemonControl, StagedShutdown):
             await self._start()
             if self.duration_s is not None:
                 loop.call_later(self.duration_s, self.request_stop, f"duration {self.duration_s:g} s reached")
-            await self._stop.wait()
+            await self._stop_requested.wait()
         finally:
             await self._shutdown()
             if self.install_signals:
@@ -116,15 +137,23 @@ class Daemon(DaemonControl, StagedShutdown):
                     loop.remove_signal_handler(signum)
         return self.result
 
+    @property
+    def is_ready(self) -> bool:
+        return self.state is Lifecycle.RUNNING
+
+    @property
+    def _looping(self) -> bool:
+        return self.state in (Lifecycle.STARTING, Lifecycle.RUNNING)
+
     def request_stop(self, reason: str) -> None:
-        if not self._stop.is_set():
+        if not self._stop_requested.is_set():
             self.result.reason = reason
             log.info("stopping", reason=reason)
-            self._stop.set()
+            self._stop_requested.set()
 
     def _on_signal(self, signum: int) -> None:
         name = signal.Signals(signum).name
-        if self._stop.is_set():
+        if self._stop_requested.is_set():
             log.warning("already stopping; signal ignored", signal=name)
             return
         self.request_stop(f"{name} received")
@@ -136,6 +165,7 @@ class Daemon(DaemonControl, StagedShutdown):
         config = self.config
         # Before any device is opened: a second daemon on this config must not touch the port.
         self.lock.acquire()
+        self.cleanups.push("release lock", self.lock.release, stage=False)
         self.context = PluginContext(
             config, self.host.primitives(), spawn=self.tasks.spawn, emit=self._emit, estop=self.estop_now
         )
@@ -148,8 +178,12 @@ class Daemon(DaemonControl, StagedShutdown):
             self.tasks.closing = True
             await self.tasks.cancel(None, config.daemon.shutdown_stage_s)
             raise
+        # Undone in reverse: the link closes before the policies, so no policy call can follow.
+        self._register_policy_closes(self.parts.policies)
+        self.cleanups.push("close link", self.parts.link.close)
         self.gate = CommandGate(self.parts.link)
         self._open_sinks()
+        self.cleanups.push("close sinks", self._close_sinks, stage=False)
         names = {"mission": config.mission.controller, "teleop": config.teleop.source, **self.parts.policy_names}
         self.controller = Controller(
             config, self.context.primitives, self.parts.mission, self.parts.policies, self.parts.teleop,
@@ -158,6 +192,7 @@ class Daemon(DaemonControl, StagedShutdown):
         import numpy  # noqa: F401  (o_t becomes an array each tick: import it now, not in the first tick)
 
         self.worker = PolicyWorker()
+        self.cleanups.push("stop the policy thread", self.worker.close, stage=False)
         now = self.clock()
         rates = {"imu": config.imu.rate_hz, "sonar": config.sonar.rate_hz, "tick": config.tick.rate_hz, "watchdog": config.watchdog.rate_hz}
         self.keepers = {name: RateKeeper(name, hz, now) for name, hz in rates.items()}
@@ -166,10 +201,13 @@ class Daemon(DaemonControl, StagedShutdown):
             self.tasks.spawn("teleop", self.parts.teleop.run())
         for name, sink in self.parts.sinks:
             self.tasks.spawn(f"sink:{name}", sink.run())
-        self.tasks.spawn("imu", self._every(self.keepers["imu"], self._drain_imu))
-        self.tasks.spawn("sonar", self._every(self.keepers["sonar"], self._drain_sonar))
+        drain_imu = functools.partial(self._drain, self._imu_inbox, self.controller.on_imu)
+        drain_sonar = functools.partial(self._drain, self._sonar_inbox, self.controller.on_sonar)
+        self.tasks.spawn("imu", self._every(self.keepers["imu"], lambda now: drain_imu()))
+        self.tasks.spawn("sonar", self._every(self.keepers["sonar"], lambda now: drain_sonar()))
         self.tasks.spawn("tick", self._every(self.keepers["tick"], self._policy_tick))
         self.tasks.spawn("watchdog", self._every(self.keepers["watchdog"], self._watchdog))
+        self.cleanups.push("cancel tasks", self._cancel_tasks, timeout_s=config.daemon.shutdown_stage_s + 0.5)
         if self.control_enabled:
             await self._start_control_server()
         # Everything long-lived exists now: keep the collector from ever walking it (a full
@@ -178,13 +216,10 @@ class Daemon(DaemonControl, StagedShutdown):
         gc.freeze()
 
     async def _start_control_server(self) -> None:
-        try:
-            from trackd.runtime.control_server import ControlServer
-        except ImportError:  # pragma: no cover - the control server ships with the package
-            log.warning("no control server in this build; trackctl cannot reach this daemon")
-            return
+        from trackd.runtime.control_server import ControlServer
+
         os.makedirs(os.path.dirname(os.path.abspath(self.config.control.socket)), exist_ok=True)
-        server = ControlServer(self, self.config.control)
+        server = ControlServer(self.control, self.config.control)
         try:
             await server.start()
         except OSError as exc:
@@ -192,17 +227,15 @@ class Daemon(DaemonControl, StagedShutdown):
                 f"control socket {self.config.control.socket}: {exc.strerror or exc}; "
                 "check [control] socket and the runtime directory"
             ) from None
-        self._control_server = server
+        self.control_server = server
+        self.cleanups.push("control socket", server.close)
 
     def _open_sinks(self) -> None:
-        assert self.parts is not None
-        try:
-            from trackd.log.header import make_header
+        from trackd.log.header import make_header
 
-            header = make_header(self.config, primitives=self.host.primitives().fingerprint())
-        except ImportError:  # pragma: no cover
-            header = {"config": self.config.to_dict()}
-        for name, sink in self.parts.sinks:
+        assert self.parts is not None
+        header = make_header(self.config, primitives=self.host.primitives().fingerprint())
+        for _name, sink in self.parts.sinks:
             sink.open(header)
 
     # -- the link's sample sink (called on the loop by the link's reader) ---------------------
@@ -213,6 +246,10 @@ class Daemon(DaemonControl, StagedShutdown):
     def on_sonar(self, sample: SonarSample) -> None:
         self._sonar_inbox.append(sample)
 
+    def _drain(self, inbox: deque[Any], into: Callable[[Any], None]) -> None:
+        while inbox:
+            into(inbox.popleft())
+
     def on_link_state(self, state: LinkState, reason: str) -> None:
         if self.controller is not None:
             self.controller.on_link_state(state, reason)
@@ -221,50 +258,25 @@ class Daemon(DaemonControl, StagedShutdown):
     # -- fixed-rate tasks ----------------------------------------------------------------------
 
     async def _every(self, keeper: RateKeeper, work: Callable[[float], Any]) -> None:
-        await run_every(keeper, work, clock=self.clock, running=lambda: not self._stopping)
-
-    def _drain_imu(self, now: float) -> None:
-        assert self.controller is not None
-        inbox, on_imu = self._imu_inbox, self.controller.on_imu
-        while inbox:
-            on_imu(inbox.popleft())
-
-    def _drain_sonar(self, now: float) -> None:
-        assert self.controller is not None
-        inbox, on_sonar = self._sonar_inbox, self.controller.on_sonar
-        while inbox:
-            on_sonar(inbox.popleft())
+        await run_every(keeper, work, clock=self.clock, running=lambda: self._looping)
 
     async def _policy_tick(self, now: float) -> None:
         controller, worker = self.controller, self.worker
-        assert controller is not None and worker is not None and self.parts is not None
-        budget_s = self.config.watchdog.tick_budget / self.config.tick.rate_hz
+        assert controller is not None and worker is not None
         request = controller.begin_tick(now)
         call: PolicyCall | None = None
         hung_ms: float | None = None
-        if worker.busy_since is not None:
-            # The previous call never returned: no new call (policies are not re-entrant).
-            hung_ms = (time.perf_counter() - worker.busy_since) * 1000.0
-        elif request.policy is not None:
-            start = time.perf_counter()
-            future = worker.submit(call_policy, request.policy, request.array(), time.perf_counter)
-            future.add_done_callback(_consume)
-            # asyncio.wait, not wait_for: it never cancels the call, and never swallows our own
-            # cancellation when the call completes at the same moment (Python 3.11's wait_for can).
-            await asyncio.wait({future}, timeout=budget_s)
-            if future.done():
-                call = future.result()
-                self._latency.append(call.latency_ms)
-            else:
-                # still running past the budget: an overrun (hung once it lasts)
-                hung_ms = (time.perf_counter() - start) * 1000.0
-                self._latency.append(hung_ms)
-        controller.link_health = self._link_health()
-        tick = controller.complete_tick(now, request, call, hung_ms=hung_ms)
-        self._apply(tick)
+        if request.policy is not None or worker.busy_since is not None:
+            budget_s = self.config.watchdog.tick_budget / self.config.tick.rate_hz
+            call, hung_ms = await worker.call_within(request.policy, request.array(), budget_s)
+            self.policy_latency_ms.append(call.latency_ms if call is not None else hung_ms)
+        controller.link_health = self.link_health()
+        self._apply(controller.complete_tick(now, request, call, hung_ms=hung_ms))
 
-    def _link_health(self) -> list[str]:
-        assert self.parts is not None
+    def link_health(self) -> list[str]:
+        """What the link says is wrong with it (never raises)."""
+        if self.parts is None:
+            return []
         try:
             return [str(why) for why in self.parts.link.health()]
         except Exception as exc:
@@ -299,64 +311,41 @@ class Daemon(DaemonControl, StagedShutdown):
 
     def _apply(self, tick: Tick) -> None:
         assert self.controller is not None and self.gate is not None
-        if self._stopping:
+        if not self._looping:
             return  # shutting down: the safe stop is the last command the MCU gets
         self.gate.apply(self.controller.actuation(tick))
         self.result.sources[tick.source] = self.result.sources.get(tick.source, 0) + 1
-        if not self.ready.is_set() and self.controller.link_state == LinkState.UP:
+        if self.state is Lifecycle.STARTING and self.controller.link_state == LinkState.UP:
             self.result.ready_after_s = self.clock() - self.result.started
             self._trips_at_ready = dict(self.controller.watchdog.trips)
+            self.state = Lifecycle.RUNNING
             self.ready.set()
-            self.notifier.ready(self._status_text())
+            self.notifier.ready(status_text(self.controller))
             log.info("ready", after_s=round(self.result.ready_after_s, 3))
             if self.on_ready is not None:
-                self.on_ready(self)
+                try:
+                    self.on_ready(self)
+                except Exception:  # a report of READY must not cost the tick task
+                    log.exception("on_ready callback failed")
 
     def _watchdog(self, now: float) -> None:
         """Heartbeats of the loops themselves: the tick task stalled means no safe stop could
         come from it, so this task stops the motors directly."""
-        assert self.controller is not None and self.parts is not None
-        stalled = [
-            name
-            for name in ("imu", "sonar", "tick")
-            if now - max(self.keepers[name].last_wake, self.keepers[name].start) > 3 * self.keepers[name].period
-        ]
+        stalled = stalled_loops(self.keepers, now)
         if "tick" in stalled and self.gate is not None and not self.gate.holding:
             self.hold_stop()
-        worker_hung = self.worker is not None and self.worker.busy_since is not None and (
-            time.perf_counter() - self.worker.busy_since > self.config.watchdog.hang_timeout_s
+        worker = self.worker
+        worker_hung = worker is not None and worker.busy_since is not None and (
+            time.perf_counter() - worker.busy_since > self.config.watchdog.hang_timeout_s
         )
-        # WATCHDOG=1 says "this process works": faults the daemon handles itself (a stale
-        # sensor, the link down) keep it; stalled loops or a hung plugin call end it, so
-        # systemd restarts a daemon that can no longer act.
-        interval = self.notifier.watchdog_interval_s()
-        if (
-            interval is not None
-            and self.ready.is_set()
-            and not stalled
-            and not worker_hung
-            and now - self._last_ping >= min(interval, 1.0)
-        ):
-            self.notifier.watchdog()
-            self._last_ping = now
-        text = self._status_text()
-        if text != self._status_line:
-            self._status_line = text
-            self.notifier.status(text)
+        working = self.is_ready and not stalled and not worker_hung
+        self.heartbeat.beat(now, working=working, status=status_text(self.controller))
         if self.stop_when_done:
             world = self.context.shared.get("sim.world") if self.context else None
             outcome = getattr(world, "outcome", None)
             if outcome is not None:
                 self.result.outcome = outcome
                 self.request_stop(f"course ended: {outcome}")
-
-    def _status_text(self) -> str:
-        c = self.controller
-        if c is None:
-            return "starting"
-        faults = ",".join([*c.watchdog.active, *(["link-degraded"] if c.link_health else [])]) or "healthy"
-        estop = " E-STOP" if c.arbiter.estopped else ""
-        return f"{c.mode} link={c.link_state.value} {faults}{estop}"
 
     # -- records -------------------------------------------------------------------------------
 
@@ -371,7 +360,7 @@ class Daemon(DaemonControl, StagedShutdown):
             try:
                 sink.write(record)
             except Exception as exc:  # a sink must never break the tick; logged once, counted
-                self._sink_errors += 1
+                self.sink_errors += 1
                 self.plugin_errors.record("sink", name, exc)
 
     def _on_task_crash(self, name: str, exc: BaseException) -> None:
@@ -380,6 +369,60 @@ class Daemon(DaemonControl, StagedShutdown):
         self.request_stop(f"task {name} crashed: {type(exc).__name__}: {exc}")
 
 
-def _consume(future: asyncio.Future[Any]) -> None:
-    if not future.cancelled():
-        future.exception()  # a late result or error of an abandoned call: read, so never "unretrieved"
+    # -- shutdown ------------------------------------------------------------------------------
+
+    async def _shutdown(self) -> None:
+        if self.state in (Lifecycle.STOPPING, Lifecycle.STOPPED):
+            return
+        self.state = Lifecycle.STOPPING
+        stage_s = self.config.daemon.shutdown_stage_s
+        stages = StageRunner(self.result.stages, stage_s)
+        self.notifier.stopping(f"stopping: {self.result.reason or 'start-up failed'}")
+        # 1. No more decisions, then the MCU's acknowledged safe stop (the link must still run).
+        if self.keepers:
+            await stages.run("halt loops", lambda: self.tasks.cancel(set(LOOP_TASKS), stage_s), stage_s + 0.5)
+        if self.gate is not None and self.parts is not None:
+            link = self.parts.link
+            self.hold_stop()
+            timeout = self.config.daemon.safe_stop_timeout_s
+            acked = await stages.run("safe stop", lambda: link.safe_stop(timeout), max(stage_s, timeout + 0.5))
+            self.result.safe_stop_acked = bool(acked)
+        # 2. Whatever started, undone in reverse.
+        await self.cleanups.unwind(stages)
+        self._finish_result()
+        self.notifier.close()
+        gc.unfreeze()
+        self.state = Lifecycle.STOPPED
+
+    async def _cancel_tasks(self) -> list[str]:
+        self.tasks.closing = True
+        still = await self.tasks.cancel(None, self.config.daemon.shutdown_stage_s)
+        self._finish_result()  # the shutdown event the sinks get next carries the tick count
+        return still
+
+    def _close_sinks(self) -> None:
+        """Schedules each sink's close as a stage of its own, after the one shutdown event."""
+        assert self.parts is not None
+        self._emit(Event(self.clock(), "shutdown", self.result.reason, {"ticks": self.result.ticks}))
+        # Pushed in reverse, so they run in config order: each sink's close, then its paths.
+        for name, sink in reversed(self.parts.sinks):
+            self._closed_sinks.add(id(sink))
+            self.cleanups.push("log path", functools.partial(self._note_log_paths, sink), stage=False)
+            self.cleanups.push(f"sink {name}", sink.close)
+
+    def _note_log_paths(self, sink: Any) -> None:
+        self.result.log_paths.extend(p for p in sink_paths(sink) if p not in self.result.log_paths)
+
+    def _register_policy_closes(self, policies: dict[str, Any]) -> None:
+        seen: set[int] = set()
+        for mode, policy in reversed(list(policies.items())):
+            close = getattr(policy, "close", None)
+            if id(policy) in seen or not callable(close):
+                continue
+            seen.add(id(policy))
+            self.cleanups.push(f"close policy {mode}", functools.partial(asyncio.to_thread, close))
+
+    def _finish_result(self) -> None:
+        finish_result(self.result, self.clock(), self.keepers, self.tasks.crashes, self.controller, self._trips_at_ready)
+        if self.result.outcome is None and self.context is not None:
+            self.result.outcome = getattr(self.context.shared.get("sim.world"), "outcome", None)

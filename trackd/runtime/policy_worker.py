@@ -14,7 +14,14 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from trackd.core.tick import PolicyCall, call_policy
+
 _STOP = object()
+
+
+def _consume(future: asyncio.Future[Any]) -> None:
+    if not future.cancelled():
+        future.exception()  # a late result or error of an abandoned call: read, so never "unretrieved"
 
 
 class PolicyWorker:
@@ -32,6 +39,22 @@ class PolicyWorker:
         future: asyncio.Future[Any] = loop.create_future()
         self._inbox.put((loop, future, fn, args))
         return future
+
+    async def call_within(self, policy: Any, observation: Any, budget_s: float) -> tuple[PolicyCall | None, float | None]:
+        """One policy call on this thread, waited for at most ``budget_s``: (its result, None),
+        or (None, ms it has been running) when it is still running — then, or when the previous
+        call never returned, no new call is made (policies are not re-entrant)."""
+        if self.busy_since is not None:
+            return None, (time.perf_counter() - self.busy_since) * 1000.0
+        start = time.perf_counter()
+        future = self.submit(call_policy, policy, observation, time.perf_counter)
+        future.add_done_callback(_consume)
+        # asyncio.wait, not wait_for: it never cancels the call, and never swallows our own
+        # cancellation when the call completes at the same moment (Python 3.11's wait_for can).
+        await asyncio.wait({future}, timeout=budget_s)
+        if future.done():
+            return future.result(), None
+        return None, (time.perf_counter() - start) * 1000.0  # an overrun (hung once it lasts)
 
     @property
     def busy(self) -> bool:

@@ -1,109 +1,88 @@
-"""The daemon's staged shutdown: every stage bounded, run once whatever asks for it.
+"""The daemon's shutdown: bounded stages, and what each started part registered to undo.
 
-1. halt the control loops (no more decisions), zero the motors, then the MCU's acknowledged safe
-   stop — while the link reader still runs, so the acknowledgement can arrive;
-2. close the control socket, cancel every other task (link reader, plugins' tasks);
-3. flush and close the frame sinks, then close the link;
-4. close the policies that have a ``close()``.
+The daemon stops in this order, whatever asks for it and however far start-up got:
 
-A stage that overruns its ``[daemon] shutdown_stage_s`` is recorded as failed and the next one
-starts anyway: a hung log disk must not keep the link open, nor a dead MCU the logs unflushed.
+1. halt the control loops (no more decisions), then the MCU's acknowledged safe stop — while
+   the link reader still runs, so the acknowledgement can arrive;
+2. undo, in reverse, what each part registered as it started (:class:`Cleanups`): the control
+   socket, the remaining tasks, the frame sinks (flushed), the link, the policies that hold
+   resources, the runtime lock. A part that never started registered nothing.
+
+Every stage is bounded by ``[daemon] shutdown_stage_s``: one that overruns is recorded as failed
+and the next one starts anyway, so a hung log disk cannot keep the link open, nor a dead MCU the
+logs unflushed.
 """
 
 from __future__ import annotations
 
 import asyncio
-import gc
+import inspect
 import time
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable
+from typing import Any
 
 from trackd.logsetup import get_logger
-from trackd.records import Event
 from trackd.runtime.summary import Stage
-
-if TYPE_CHECKING:
-    from trackd.runtime.daemon import Daemon
 
 log = get_logger("trackd.daemon")
 
-LOOP_TASKS = ("imu", "sonar", "tick", "watchdog")
 
+class StageRunner:
+    """Runs one bounded stage at a time and records each as a :class:`Stage`."""
 
-class StagedShutdown:
-    async def _stage(self: Daemon, name: str, coro: Any, timeout_s: float) -> Any:
+    def __init__(self, record: list[Stage], default_timeout_s: float) -> None:
+        self.record = record
+        self.default_timeout_s = default_timeout_s
+
+    async def run(self, name: str, work: Callable[[], Any], timeout_s: float | None = None) -> Any:
+        """``work()`` may return an awaitable (awaited within the bound) or a plain value. A
+        returned non-empty list means "still running: …" (tasks that would not stop)."""
+        timeout_s = self.default_timeout_s if timeout_s is None else timeout_s
         start = time.perf_counter()
         try:
-            value = await asyncio.wait_for(coro, timeout_s)
+            value = work()
+            if inspect.isawaitable(value):
+                value = await asyncio.wait_for(value, timeout_s)
             ok, detail = True, ""
         except asyncio.TimeoutError:
             value, ok, detail = None, False, f"timed out after {timeout_s:g} s"
         except Exception as exc:
             value, ok, detail = None, False, f"{type(exc).__name__}: {exc}"
         if isinstance(value, list) and value:
-            ok, detail = False, "still running: " + ", ".join(value)
-        self.result.stages.append(Stage(name, ok, time.perf_counter() - start, detail))
+            ok, detail = False, "still running: " + ", ".join(map(str, value))
+        self.record.append(Stage(name, ok, time.perf_counter() - start, detail))
         (log.info if ok else log.warning)("shutdown stage", stage=name, ok=ok, detail=detail)
         return value
 
-    async def _shutdown(self: Daemon) -> None:
-        if self._stopping:
-            return
-        self._stopping = True
-        stage_s = self.config.daemon.shutdown_stage_s
-        self.notifier.stopping(f"stopping: {self.result.reason or 'start-up failed'}")
-        # 1. No more decisions, then the MCU's acknowledged safe stop (the link must still run).
-        await self._stage("halt loops", self.tasks.cancel(set(LOOP_TASKS), stage_s), stage_s + 0.5)
-        if self.parts is not None:
-            link = self.parts.link
-            self.hold_stop()
-            timeout = self.config.daemon.safe_stop_timeout_s
-            acked = await self._stage("safe stop", link.safe_stop(timeout), max(stage_s, timeout + 0.5))
-            self.result.safe_stop_acked = bool(acked)
-        # 2. Everything else: control socket, link reader, plugins' tasks.
-        self.tasks.closing = True
-        if self._control_server is not None:
-            await self._stage("control socket", self._control_server.close(), stage_s)
-        await self._stage("cancel tasks", self.tasks.cancel(None, stage_s), stage_s + 0.5)
-        self._finish_result()
-        # 3. Flush and close the logs, then the link.
-        if self.parts is not None:
-            # Once, before any sink closes: every sink gets it, and none gets a write after close.
-            self._emit(Event(self.clock(), "shutdown", self.result.reason, {"ticks": self.result.ticks}))
-            for name, sink in self.parts.sinks:
-                self._closed_sinks.add(id(sink))
-                await self._stage(f"sink {name}", sink.close(), stage_s)
-                path = _sink_path(sink)
-                self.result.log_paths.extend(p for p in path if p not in self.result.log_paths)
-            await self._stage("close link", self.parts.link.close(), stage_s)
-        if self.worker is not None:
-            self.worker.close()
-        # 4. Policies that hold resources (the lstm plugin's helper thread) release them.
-        if self.controller is not None:
-            seen: set[int] = set()
-            for mode, policy in self.controller.policies.items():
-                close = getattr(policy, "close", None)
-                if id(policy) in seen or not callable(close):
-                    continue
-                seen.add(id(policy))
-                await self._stage(f"close policy {mode}", asyncio.to_thread(close), stage_s)
-        self.notifier.close()
-        self.lock.release()
-        gc.unfreeze()
 
-    def _finish_result(self: Daemon) -> None:
-        r = self.result
-        r.duration_s = self.clock() - r.started
-        r.tasks = {name: keeper.stats() for name, keeper in self.keepers.items()}
-        r.crashes = list(self.tasks.crashes)
-        if self.controller is not None:
-            r.ticks = self.controller.tick_count
-            r.faults = dict(self.controller.watchdog.trips)
-            before = self._trips_at_ready
-            r.faults_after_ready = {k: n - before.get(k, 0) for k, n in r.faults.items() if n > before.get(k, 0)}
-        if r.outcome is None and self.context is not None:
-            r.outcome = getattr(self.context.shared.get("sim.world"), "outcome", None)
+class Cleanups:
+    """Undo steps pushed as parts start, run last-pushed first."""
 
-def _sink_path(sink: Any) -> list[str]:
+    def __init__(self) -> None:
+        self._steps: list[tuple[str, Callable[[], Any], float | None, bool]] = []
+
+    def push(self, name: str, undo: Callable[[], Any], *, timeout_s: float | None = None, stage: bool = True) -> None:
+        """``stage=False``: a quick local step (a thread told to stop, a lock released) that runs
+        without being a recorded stage; an exception from it is logged."""
+        self._steps.append((name, undo, timeout_s, stage))
+
+    def __len__(self) -> int:
+        return len(self._steps)
+
+    async def unwind(self, stages: StageRunner) -> None:
+        while self._steps:
+            name, undo, timeout_s, stage = self._steps.pop()
+            if stage:
+                await stages.run(name, undo, timeout_s)
+                continue
+            try:
+                undo()
+            except Exception as exc:
+                log.warning("shutdown step failed", step=name, error=f"{type(exc).__name__}: {exc}")
+
+
+def sink_paths(sink: Any) -> list[str]:
+    """The files a frame sink wrote (its ``paths``, else the ``path`` of its stats)."""
     paths = [str(p) for p in getattr(sink, "paths", []) or []]
     if not paths:
         try:

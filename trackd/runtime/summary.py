@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -33,6 +34,26 @@ class RunResult:
     safe_stop_acked: bool | None = None
     crashes: list[tuple[str, str]] = field(default_factory=list)
     sources: dict[str, int] = field(default_factory=dict)
+
+
+def finish_result(
+    result: RunResult,
+    now: float,
+    keepers: Mapping[str, Any],
+    crashes: list[tuple[str, str]],
+    controller: Any,
+    trips_at_ready: Mapping[str, int],
+) -> None:
+    """Fill in what a run did from the daemon's parts as they are at its end."""
+    result.duration_s = now - result.started
+    result.tasks = {name: keeper.stats() for name, keeper in keepers.items()}
+    result.crashes = list(crashes)
+    if controller is not None:
+        result.ticks = controller.tick_count
+        result.faults = dict(controller.watchdog.trips)
+        result.faults_after_ready = {
+            k: n - trips_at_ready.get(k, 0) for k, n in result.faults.items() if n > trips_at_ready.get(k, 0)
+        }
 
 
 def _fmt(value: Any, spec: str = ".2f") -> str:
