@@ -52,7 +52,17 @@ class LstmOptions:
 class LstmPolicy:
     """A loaded policy file as a :class:`trackd.interfaces.Policy`."""
 
-    def __init__(self, policy_file: Any, *, threads: int = 1, precision: str = "float32", defer_advance: bool = True) -> None:
+    def __init__(
+        self,
+        policy_file: Any,
+        *,
+        class_map: Any = None,
+        threads: int = 1,
+        precision: str = "float32",
+        defer_advance: bool = True,
+    ) -> None:
+        """``class_map``: the file's class → the running table's action ID (see
+        :func:`trackd.learn.policyfile.class_mapping`); None: the same numbering."""
         import numpy as np
 
         from trackd.learn.sliding import SlidingWindowLSTM
@@ -62,6 +72,7 @@ class LstmPolicy:
         self.window: int = policy_file.window
         self.model_sha256: str = policy_file.file_sha256
         self._np = np
+        self._class_map = np.arange(policy_file.classes) if class_map is None else np.asarray(class_map)
         self._runner = SlidingWindowLSTM(policy_file.weights, self.window, dtype=getattr(np, precision))
         # The runner holds its own (re-laid-out) copy; the file's arrays are not kept.
         self._threads = threads
@@ -122,7 +133,7 @@ class LstmPolicy:
                 f"{self.path}: {bad} of {logits.shape[0]} logits are not finite at this tick; "
                 "the policy is unfit: re-export it with `trackd learn export` or retrain"
             )
-        return int(self._np.argmax(logits))
+        return int(self._class_map[int(self._np.argmax(logits))])
 
     def close(self) -> None:
         self._settle()
@@ -131,20 +142,21 @@ class LstmPolicy:
             self._worker = None
 
 
-def load_checked(options: LstmOptions, context: PluginContext) -> Any:
-    """The policy file the options name, verified and checked against the running config."""
+def load_checked(options: LstmOptions, context: PluginContext) -> tuple[Any, Any]:
+    """The policy file the options name, verified and checked against the running config, and
+    its class → running action ID map."""
     from trackd.learn.policyfile import check_schema, load_policy_file
     from trackd.records import OBSERVATION_FEATURES
 
     policy_file = load_policy_file(context.config.resolve_path(options.model))
-    check_schema(
+    class_map = check_schema(
         policy_file,
         features=OBSERVATION_FEATURES,
         primitives_fingerprint=context.primitives.fingerprint(),
         window=options.window or None,
         mode=options.mode or None,
     )
-    return policy_file
+    return policy_file, class_map
 
 
 def check_lstm(options: LstmOptions, context: PluginContext) -> None:
@@ -159,8 +171,11 @@ def check_lstm(options: LstmOptions, context: PluginContext) -> None:
 
 
 def make_lstm(options: LstmOptions, context: PluginContext) -> LstmPolicy:
-    policy_file = load_checked(options, context)
-    return LstmPolicy(policy_file, threads=options.threads, precision=options.precision, defer_advance=options.defer_advance)
+    policy_file, class_map = load_checked(options, context)
+    return LstmPolicy(
+        policy_file, class_map=class_map, threads=options.threads, precision=options.precision,
+        defer_advance=options.defer_advance,
+    )
 
 
 @hookimpl

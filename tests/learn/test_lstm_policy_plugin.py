@@ -66,17 +66,57 @@ def test_blas_threads_are_bounded_on_the_inference_thread(lstm_host, exported, p
     assert policy.thread_control  # threadpoolctl, an OpenBLAS setter, or the environment
 
 
-def test_refuses_a_different_primitive_table(lstm_host, exported):
-    table = PrimitiveTable.default()
-    table.add(ArmPrimitive("wave", (90, 90, 90, 90, 90, 10), 0.5, 1.0))
-    with pytest.raises(InputError, match="54, .*primitive table gives|45 action classes"):
-        make(lstm_host, table, model=exported[0])
+WAVE = ArmPrimitive("wave", (90, 90, 90, 90, 90, 10), 0.5, 1.0)
+BOW = ArmPrimitive("bow", (90, 40, 40, 90, 90, 90), 0.8, 1.5)
+
+
+def biased_policy(tmp_path, table, favourite):
+    """A policy on ``table`` whose every answer is class ``favourite`` (its output bias)."""
+    net = tiny_net(classes=table.num_classes)
+    weights = net.to_weights()
+    weights.fc_b[:] = -50.0
+    weights.fc_b[favourite] = 50.0
+    path = tmp_path / f"biased-{favourite}.npz"
+    write_policy_file(path, weights, window=5, mode="mobility", features=OBSERVATION_FEATURES,
+                      primitives_fingerprint=table.fingerprint())
+    return path
+
+
+def test_a_plugin_primitive_added_later_leaves_a_trained_policy_working(lstm_host, tmp_path, primitives):
+    # Trained on the paper's five; the running table has wave appended (docs/plugins.md's example).
+    path = biased_policy(tmp_path, primitives, favourite=13)  # back/none/stop
+    running = PrimitiveTable.default()
+    running.add(WAVE)
+    policy = make(lstm_host, running, model=path)
+    actions = [policy.step(o) for o in observations(8)]
+    assert actions[4:] == [13] * 4
+
+
+def test_classes_map_by_name_when_a_new_primitive_renumbers_the_rest(lstm_host, tmp_path):
+    trained = PrimitiveTable.default()
+    trained.add(WAVE)  # wave is u_a 5 in the policy
+    path = biased_policy(tmp_path, trained, favourite=5 * 9 + 4)  # wave, no steer, stop
+    running = PrimitiveTable.default()
+    running.add(BOW)  # plugin order puts bow first: wave is u_a 6 here
+    running.add(WAVE)
+    policy = make(lstm_host, running, model=path)
+    assert [policy.step(o) for o in observations(8)][4:] == [6 * 9 + 4] * 4
+
+
+def test_refuses_in_one_line_when_a_primitive_it_uses_is_gone(lstm_host, tmp_path):
+    trained = PrimitiveTable.default()
+    trained.add(WAVE)
+    path = biased_policy(tmp_path, trained, favourite=4)
+    with pytest.raises(InputError) as exc:
+        make(lstm_host, PrimitiveTable.default(), model=path)
+    assert "uses arm primitive 'wave', which the running primitive table" in _one_line(exc)
+    assert "install the plugin that adds it, or retrain" in str(exc.value)
 
 
 def test_refuses_same_size_table_with_other_timings(lstm_host, exported):
     prims = list(PrimitiveTable.default())
     prims[1] = ArmPrimitive("back", prims[1].joints, 1.0, 1.5)
-    with pytest.raises(InputError, match="primitive table .* differs"):
+    with pytest.raises(InputError, match="arm primitive 'back' differs from the running table's"):
         make(lstm_host, PrimitiveTable(prims), model=exported[0])
 
 
@@ -215,3 +255,15 @@ def test_refuses_a_hashed_file_with_a_missing_array(lstm_host, exported, primiti
     np.savez(tmp_path / "partial.npz", **arrays)
     with pytest.raises(InputError, match="malformed policy file: no array or key 'lstm.1.w_hh_t'"):
         make(lstm_host, primitives, model=tmp_path / "partial.npz")
+
+
+def test_the_shipped_controllers_load_beside_the_wave_example_primitive(lstm_host):
+    from pathlib import Path
+
+    running = PrimitiveTable.default()
+    running.add(WAVE)
+    shipped = Path(__file__).resolve().parents[2] / "trackd" / "data" / "policies"
+    for name, mode in (("mobility", "mobility"), ("manipulation", "manipulation")):
+        policy = make(lstm_host, running, model=shipped / f"{name}.npz", mode=mode)
+        assert policy.window > 0
+        policy.close()

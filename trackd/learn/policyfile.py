@@ -241,27 +241,55 @@ def check_schema(
     primitives_fingerprint: list[dict[str, Any]],
     window: int | None = None,
     mode: str | None = None,
-) -> None:
-    """Refuse a policy trained for another observation, action table, window or mode."""
+) -> np.ndarray:
+    """Refuse a policy trained for another observation, window or mode, or one that uses an arm
+    primitive the running table lacks or defines otherwise. Returns the policy's class → running
+    action ID map: classes map by primitive name, so a plugin adding a primitive (which may
+    renumber those after it) leaves a trained policy working."""
     where = policy.path
     if policy.features != tuple(features):
         raise InputError(
             f"{where}: trained on features {list(policy.features)}, this trackd observes {list(features)}; retrain on current logs"
         )
-    classes = 9 * len(primitives_fingerprint)
-    if policy.classes != classes:
-        raise InputError(
-            f"{where}: has {policy.classes} action classes, the running primitive table gives {classes} "
-            f"({', '.join(str(p['name']) for p in primitives_fingerprint)}); retrain with this table"
-        )
-    if policy.meta.get("primitives") != primitives_fingerprint:
-        trained = ", ".join(str(p.get("name")) for p in policy.meta.get("primitives") or [])
-        running = ", ".join(str(p["name"]) for p in primitives_fingerprint)
-        raise InputError(
-            f"{where}: trained for primitive table [{trained}] (names, joints, timings), the running table is "
-            f"[{running}] and differs; retrain with this table"
-        )
+    class_map = class_mapping(policy, primitives_fingerprint)
     if window is not None and policy.window != window:
         raise InputError(f"{where}: window m = {policy.window}, the config asks for m = {window}")
     if mode and policy.mode and policy.mode != mode:
         raise InputError(f"{where}: trained for mode {policy.mode!r}, configured for mode {mode!r}")
+    return class_map
+
+
+def class_mapping(policy: PolicyFile, running: list[dict[str, Any]]) -> np.ndarray:
+    """Each class of ``policy`` (u_a·9 + steer/move) as the running table's action ID."""
+    where = policy.path
+    trained = policy.meta.get("primitives") or []
+    if not isinstance(trained, list) or not all(isinstance(p, dict) and "name" in p for p in trained):
+        raise InputError(f"{where}: its primitive table is unreadable; re-export it with `trackd learn export`")
+    if policy.classes != 9 * len(trained):
+        raise InputError(
+            f"{where}: has {policy.classes} action classes for {len(trained)} arm primitives (9 each); "
+            "re-export it with `trackd learn export`"
+        )
+    by_name = {str(p["name"]): (index, p) for index, p in enumerate(running)}
+    running_names = ", ".join(str(p["name"]) for p in running)
+    arm_index = []
+    for prim in trained:
+        name = str(prim["name"])
+        if name not in by_name:
+            raise InputError(
+                f"{where}: uses arm primitive {name!r}, which the running primitive table [{running_names}] lacks; "
+                "install the plugin that adds it, or retrain without it"
+            )
+        index, current = by_name[name]
+        if current != prim:
+            raise InputError(
+                f"{where}: arm primitive {name!r} differs from the running table's (trained {_timing(prim)}, "
+                f"running {_timing(current)}); retrain with this table"
+            )
+        arm_index.append(index)
+    classes = np.arange(policy.classes)
+    return (np.asarray(arm_index, dtype=np.int64)[classes // 9] * 9 + classes % 9).astype(np.int64)
+
+
+def _timing(prim: dict[str, Any]) -> str:
+    return f"joints {prim.get('joints')}, moving {prim.get('moving_time_s')} s, lasting {prim.get('duration_s')} s"
