@@ -114,8 +114,11 @@ class WatchdogSection:
     tick_budget: float = setting(0.8, gt=0, le=1.0)
     #: A plugin call that has not returned in this long is hung.
     hang_timeout_s: float = setting(0.5, gt=0, le=10)
-    #: Ticks of health needed before a safe stop clears by itself (e-stop never does).
+    #: Healthy ticks before a tick-overrun or hung-plugin stop clears by itself (e-stop never does).
     resume_after_ticks: int = setting(5, ge=1, le=1000)
+    #: Ticks of fresh samples and link up before a stale-sensor or link-down stop clears
+    #: (1: the first tick the data flows again).
+    sensor_resume_after_ticks: int = setting(1, ge=1, le=1000)
     #: The watchdog task's rate: task heartbeats, systemd's WATCHDOG=1, status lines.
     rate_hz: float = setting(10.0, gt=0, le=100)
 

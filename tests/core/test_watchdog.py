@@ -39,18 +39,33 @@ def test_stale_sensor_stops_within_one_tick_and_auto_resumes(sensor, fault):
     assert rig.events("auto-resume")
 
 
-def test_link_down_stops_and_resumes_after_healthy_ticks():
+def test_link_down_stops_and_resumes_at_the_first_tick_it_is_up():
     rig = make_rig()
     c = rig.controller
     rig.run_until(1.0)
     c.on_link_state(LinkState.DOWN, "serial read failed")
     tick = rig.run_until(1.1)[-1]
     assert _stops_now(rig, tick) and tick.health == [wd.LINK_DOWN]
-    c.on_link_state(LinkState.UP, "reconnected")
+    c.on_link_state(LinkState.UP, "frames again after 180 ms; same session")
     ticks = rig.run_until(2.0)
-    sources = [t.source for t in ticks]
-    # resume_after_ticks = 5 healthy ticks before driving again
-    assert sources[:4] == [SOURCE_SAFE_STOP] * 4 and sources[-1] == SOURCE_POLICY
+    assert [t.source for t in ticks] == [SOURCE_POLICY] * len(ticks)
+
+
+def test_a_sample_gap_resumes_driving_within_one_tick_of_the_samples_returning():
+    rig = make_rig()
+    assert rig.run_until(2.0)[-1].source == SOURCE_POLICY
+    rig.imu_on = rig.sonar_on = False
+    assert rig.run_until(2.3)[-1].source == SOURCE_SAFE_STOP  # a 300 ms gap
+    rig.imu_on = rig.sonar_on = True
+    assert rig.run_until(2.4)[-1].source == SOURCE_POLICY  # the first tick with fresh samples
+
+
+def test_an_overrun_keeps_its_hysteresis():
+    w = wd.Watchdog(1 / 30, 1 / 20, 0.1)
+    w.update({wd.TICK_OVERRUN: "slow"})
+    for _ in range(4):
+        assert not w.update({}).healthy
+    assert w.update({}).healthy
 
 
 def test_policy_that_raises_latches_until_resume():
@@ -138,7 +153,7 @@ def test_teleop_source_that_raises_is_a_fault_from_the_next_tick():
 
 
 def test_watchdog_rule_table_directly():
-    w = wd.Watchdog(1 / 30, 1 / 20, 0.1, resume_after_ticks=2)
+    w = wd.Watchdog(1 / 30, 1 / 20, 0.1, resume_after_ticks=2, sensor_resume_after_ticks=2)
     assert w.conditions(1.0, 0.95, 0.95, True, 10.0) == {}
     found = w.conditions(1.0, 0.8, 0.95, False, 90.0, "lost")
     assert set(found) == {wd.IMU_STALE, wd.LINK_DOWN, wd.TICK_OVERRUN}

@@ -119,6 +119,7 @@ class Controller:
             wd.stale_periods,
             wd.tick_budget,
             wd.resume_after_ticks,
+            wd.sensor_resume_after_ticks,
         )
         self.arbiter = Arbiter()
         self.link_state = LinkState.DOWN

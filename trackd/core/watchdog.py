@@ -5,10 +5,13 @@ active fault means a safe stop: motors 0, arm hold, from that very tick.
 
 Resume rules (the e-stop is not a fault here: it latches in the arbiter and never auto-resumes):
 
-* *Transient* faults — a stale IMU or sonar, the link not up, a tick overrun, a hung plugin
-  call — clear by themselves once the condition has been absent for ``resume_after_ticks``
-  consecutive ticks. Each of these is a property of the moment; once the data flows again the
-  robot may drive again.
+* *Data* faults — a stale IMU or sonar, the link not up — clear by themselves at the first tick
+  the data flows again (``sensor_resume_after_ticks``, default 1): the staleness limit already
+  is their debounce, and a robot that waits five more ticks after a 200 ms radio gap loses half a
+  second of every gap. The MCU's own session is kept through such a gap (docs/protocol.md).
+* *Performance* faults — a tick overrun, a hung plugin call — clear once the condition has been
+  absent for ``resume_after_ticks`` consecutive ticks (default 5), so a policy that overruns now
+  and then does not make the robot lurch.
 * *Latched* faults — a policy that raised or returned a non-finite or unknown action, a mission
   controller or teleop source that raised — stay until an explicit resume (``trackctl resume``):
   a broken plugin does not heal, and driving on its next output is unsafe.
@@ -32,7 +35,8 @@ POLICY_INVALID = "policy-invalid"
 #: A mission controller or teleop source that raised.
 PLUGIN_ERROR = "plugin-error"
 
-TRANSIENT = frozenset({IMU_STALE, SONAR_STALE, LINK_DOWN, TICK_OVERRUN, PLUGIN_HUNG})
+DATA = frozenset({IMU_STALE, SONAR_STALE, LINK_DOWN})
+TRANSIENT = DATA | frozenset({TICK_OVERRUN, PLUGIN_HUNG})
 LATCHED = frozenset({POLICY_ERROR, POLICY_INVALID, PLUGIN_ERROR})
 
 
@@ -59,6 +63,7 @@ class Watchdog:
     stale_periods: float = 3.0
     tick_budget: float = 0.8
     resume_after_ticks: int = 5
+    sensor_resume_after_ticks: int = 1
     _active: dict[str, str] = field(default_factory=dict)
     _healthy_for: dict[str, int] = field(default_factory=dict)
     trips: dict[str, int] = field(default_factory=dict)
@@ -97,7 +102,8 @@ class Watchdog:
             if name in present or name in LATCHED:
                 continue
             self._healthy_for[name] = self._healthy_for.get(name, 0) + 1
-            if self._healthy_for[name] >= self.resume_after_ticks:
+            needed = self.sensor_resume_after_ticks if name in DATA else self.resume_after_ticks
+            if self._healthy_for[name] >= needed:
                 del self._active[name]
                 del self._healthy_for[name]
                 cleared.append(name)
