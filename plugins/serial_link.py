@@ -117,6 +117,9 @@ class SerialLink:
     def health(self) -> list[str]:
         return self.session.health(self._clock())
 
+    def ended(self) -> str | None:
+        return None  # a real robot's world goes on
+
     async def safe_stop(self, timeout_s: float) -> bool:
         """Motors 0, arm hold; True once the MCU acknowledged within ``timeout_s``."""
         deadline = self._clock() + timeout_s

@@ -79,6 +79,10 @@ class SimLink(SerialLink):
             return
         super()._on_lost(exc)
 
+    def ended(self) -> str | None:
+        """The simulated course's outcome, once it has one."""
+        return getattr(self.mcu.world, "outcome", None)
+
     def status(self) -> dict[str, Any]:
         status = super().status()
         status["sim"] = {"pty": self.mcu.path, "radio": self.mcu.radio.settings.kind, **self.mcu.counters,

@@ -83,6 +83,10 @@ class Link(Protocol):
         """Why the link is degraded, one short reason each (the MCU reports DEADMAN_STOPPED or
         an active fault, a held SafeStop is unacknowledged); empty when it is fine."""
         ...
+    def ended(self) -> str | None:
+        """The outcome once the robot's world has ended — a simulated course ("delivered",
+        "toppled", …); None while it goes on, and always for a real robot."""
+        ...
     async def close(self) -> None: ...
 
 

@@ -340,9 +340,8 @@ class Daemon:
         )
         working = self.is_ready and not stalled and not worker_hung
         self.heartbeat.beat(now, working=working, status=status_text(self.controller))
-        if self.stop_when_done:
-            world = self.context.shared.get("sim.world") if self.context else None
-            outcome = getattr(world, "outcome", None)
+        if self.stop_when_done and self.parts is not None:
+            outcome = self.parts.link.ended()
             if outcome is not None:
                 self.result.outcome = outcome
                 self.request_stop(f"course ended: {outcome}")
@@ -424,5 +423,5 @@ class Daemon:
 
     def _finish_result(self) -> None:
         finish_result(self.result, self.clock(), self.keepers, self.tasks.crashes, self.controller, self._trips_at_ready)
-        if self.result.outcome is None and self.context is not None:
-            self.result.outcome = getattr(self.context.shared.get("sim.world"), "outcome", None)
+        if self.result.outcome is None and self.parts is not None:
+            self.result.outcome = self.parts.link.ended()
