@@ -36,6 +36,10 @@ class DaemonSection:
     shutdown_stage_s: float = setting(2.0, gt=0, le=30)
     #: How long the MCU has to acknowledge a safe-stop command.
     safe_stop_timeout_s: float = setting(0.5, gt=0, le=10)
+    #: The fixed-rate tasks' timer is armed this early and busy-waits the rest, so they wake on
+    #: their deadlines to ~0.1 ms despite the kernel's wake-up tail (0: no busy-wait; costs
+    #: about half of it in CPU per wake-up, ~2 % of one core at 0.6 ms).
+    wake_spin_ms: float = setting(0.6, ge=0, le=5)
 
 
 @dataclass

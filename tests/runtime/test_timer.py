@@ -60,3 +60,15 @@ async def test_run_every_serves_each_deadline_and_stops_when_asked():
     assert len(calls) == 20 and keeper.ticks == 20
     assert all(b > a for a, b in zip(calls, calls[1:]))
     assert all(now >= keeper.start for now in calls)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="timerfd is Linux's")
+async def test_a_timer_armed_early_spins_to_the_deadline_and_never_wakes_before_it():
+    timer = make_timer()
+    try:
+        for _ in range(20):
+            deadline = time.monotonic() + 0.003
+            await timer.sleep_until(deadline, spin_s=0.001)
+            assert time.monotonic() >= deadline
+    finally:
+        timer.close()

@@ -258,7 +258,8 @@ class Daemon:
     # -- fixed-rate tasks ----------------------------------------------------------------------
 
     async def _every(self, keeper: RateKeeper, work: Callable[[float], Any]) -> None:
-        await run_every(keeper, work, clock=self.clock, running=lambda: self._looping)
+        spin_s = self.config.daemon.wake_spin_ms / 1000.0
+        await run_every(keeper, work, clock=self.clock, running=lambda: self._looping, spin_s=spin_s)
 
     async def _policy_tick(self, now: float) -> None:
         controller, worker = self.controller, self.worker

@@ -5,6 +5,11 @@ rounded up, so every ``asyncio.sleep`` wakes up to 1 ms late (measured: p99 peri
 20 Hz). A timerfd armed with ``TFD_TIMER_ABSTIME`` on CLOCK_MONOTONIC becomes readable at the
 deadline itself (hrtimer precision), and the loop wakes at once because the fd is ready.
 
+On a virtual machine the kernel's own wake-up is late by ~0.25 ms with a tail past 1 ms; a
+timer armed ``spin_s`` early, followed by a short busy-wait to the deadline itself, takes that
+tail out (measured here: p99 period jitter 2.6 ms with no margin, 0.21 ms with 0.6 ms) for about
+0.3 ms of CPU per wake-up (2 % of one core for the daemon's 70 wake-ups a second).
+
 Python 3.11 has no ``os.timerfd_create`` (3.13 does), so the two calls go through ctypes. Where
 they are missing (not Linux) or the clock is not ``time.monotonic``, :func:`make_timer` gives a
 :class:`SleepTimer` (plain ``asyncio.sleep``) with the same interface.
@@ -44,7 +49,7 @@ class SleepTimer:
     def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
         self.clock = clock
 
-    async def sleep_until(self, deadline: float) -> None:
+    async def sleep_until(self, deadline: float, spin_s: float = 0.0) -> None:
         await asyncio.sleep(max(0.0, deadline - self.clock()))
 
     def close(self) -> None:
@@ -63,7 +68,13 @@ class TimerFd:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._waiter: asyncio.Future[None] | None = None
 
-    async def sleep_until(self, deadline: float) -> None:
+    async def sleep_until(self, deadline: float, spin_s: float = 0.0) -> None:
+        """Wake at ``deadline`` (time.monotonic); armed ``spin_s`` early and then spun to it."""
+        await self._wait(deadline - spin_s)
+        while time.monotonic() < deadline:
+            pass
+
+    async def _wait(self, deadline: float) -> None:
         if deadline <= time.monotonic():
             await asyncio.sleep(0)  # due already: still yield, as asyncio.sleep(0) would
             return
@@ -123,13 +134,15 @@ async def run_every(
     *,
     clock: Callable[[], float] = time.monotonic,
     running: Callable[[], bool] = lambda: True,
+    spin_s: float = 0.0,
 ) -> None:
     """Call ``work(now)`` (awaited when it returns an awaitable) at the keeper's deadlines, while
-    ``running()``; the keeper records each wake-up's lateness and each overrun."""
+    ``running()``; the keeper records each wake-up's lateness and each overrun. ``spin_s``: how
+    early the timer is armed, to busy-wait the rest (:class:`TimerFd`)."""
     timer = make_timer(clock)
     try:
         while running():
-            await timer.sleep_until(clock() + keeper.delay(clock()))
+            await timer.sleep_until(clock() + keeper.delay(clock()), spin_s)
             now = clock()
             keeper.wake(now)
             result = work(now)
