@@ -1,6 +1,6 @@
 """The tick's shared halves: the policy call and the command gate."""
 
-from trackd.core.controller import Actuation
+from trackd.core.actuation import Actuation
 from trackd.core.tick import CommandGate, call_policy
 
 

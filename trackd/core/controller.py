@@ -20,6 +20,7 @@ from typing import Any
 
 from trackd.actions import PrimitiveTable
 from trackd.config import Config
+from trackd.core.actuation import Actuation
 from trackd.core.arbiter import OPERATOR_AUTO, OPERATOR_MODES, Arbiter, Decision
 from trackd.core.filters import SonarFilter
 from trackd.core.observation import Observation, ObservationBuilder
@@ -58,16 +59,6 @@ class PolicyRequest:
 
     def array(self) -> Any:
         return self.observation.array()
-
-
-@dataclass(frozen=True, slots=True)
-class Actuation:
-    """What to send to the MCU for one tick. ``arm`` is None: hold (send nothing to the arm)."""
-
-    v_left: int
-    v_right: int
-    arm: int | None
-    stop: bool
 
 
 class Controller:

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 if TYPE_CHECKING:
     import numpy as np
 
-    from trackd.core.controller import Actuation
+    from trackd.core.actuation import Actuation
     from trackd.interfaces import Policy
 
 
