@@ -52,7 +52,7 @@ DAEMON_SOFT_NOFILE = 1024
 def serve_mcu(link: str, conn: Any) -> None:
     import asyncio
 
-    from trackd import protocol as p
+    from trackd.mcu import wire as p
     from trackd.mcu.sim import SimulatedMcu
     from trackd.mcu.world import make_world
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from trackd import protocol as p
+from trackd.mcu import wire as p
 from trackd.interfaces import LinkState
 from trackd_plugins.serial_link import SerialLink, SerialOptions
 

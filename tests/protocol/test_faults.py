@@ -5,7 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
-from trackd import protocol as p
+from trackd.mcu import wire as p
 from trackd.mcu.faults import FaultInjector, FaultSettings
 
 

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from trackd import protocol as p
+from trackd.mcu import wire as p
 from trackd.mcu.firmware import DEADMAN_S, FirmwareModel
 from trackd.mcu.world import StationaryWorld
 

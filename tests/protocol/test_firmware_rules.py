@@ -6,7 +6,7 @@ import re
 
 import pytest
 
-from trackd import protocol as p
+from trackd.mcu import wire as p
 from trackd.mcu.firmware import FirmwareModel, pwm_duty
 from trackd.mcu.world import StationaryWorld
 

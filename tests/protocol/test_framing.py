@@ -8,9 +8,9 @@ import struct
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from trackd import protocol as p
-from trackd.cobs import CobsError, cobs_decode, cobs_encode
-from trackd.crc import crc16
+from trackd.mcu import wire as p
+from trackd.mcu.cobs import CobsError, cobs_decode, cobs_encode
+from trackd.mcu.crc import crc16
 
 _FIELD = {
     "B": st.integers(0, 0xFF),
@@ -33,7 +33,7 @@ any_message = st.one_of(*(message_strategy(c) for c in p.MESSAGE_TYPES.values())
 
 @given(st.binary(max_size=80), st.integers(0, 0xFFFF))
 def test_fast_crc_equals_the_bitwise_reference_of_the_spec(data, start):
-    from trackd.crc import crc16_bitwise
+    from trackd.mcu.crc import crc16_bitwise
 
     assert crc16(data, start) == crc16_bitwise(data, start)
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from trackd import protocol as p
+from trackd.mcu import wire as p
 from trackd.interfaces import LinkState
 from trackd.mcu.session import HOLD_ACK_BOUND_S, HOLD_RESEND_S
 

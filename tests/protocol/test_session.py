@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from trackd import protocol as p
+from trackd.mcu import wire as p
 from trackd.interfaces import LinkState
 from trackd.mcu.faults import FaultInjector, FaultSettings
 from trackd.mcu.firmware import FirmwareModel

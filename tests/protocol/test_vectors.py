@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from trackd import protocol as p
-from trackd.cobs import cobs_decode, cobs_encode
-from trackd.crc import CRC16_CHECK, crc16, crc16_bitwise
+from trackd.mcu import wire as p
+from trackd.mcu.cobs import cobs_decode, cobs_encode
+from trackd.mcu.crc import CRC16_CHECK, crc16, crc16_bitwise
 
 SPEC = Path(__file__).resolve().parents[2] / "docs" / "protocol.md"
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
-from trackd import protocol as p
+from trackd.mcu import wire as p
 
 if TYPE_CHECKING:
     from trackd.interfaces import WorldPort

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from trackd import protocol as p
+from trackd.mcu import wire as p
 from trackd.interfaces import LinkState
 from trackd.records import ImuSample, SonarSample
 

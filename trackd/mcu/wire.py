@@ -20,8 +20,8 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field, fields
 from typing import ClassVar
 
-from trackd.cobs import CobsError, cobs_decode, cobs_encode
-from trackd.crc import crc16
+from trackd.mcu.cobs import CobsError, cobs_decode, cobs_encode
+from trackd.mcu.crc import crc16
 
 PROTOCOL_VERSION = 1
 HEADER_SIZE = 4
