@@ -126,8 +126,8 @@ def rss_mb(pid: int | str = "self") -> tuple[float, float]:
 
 def write_paper_size_policies(directory: Path) -> dict[str, Path]:
     from trackd.actions import PrimitiveTable
-    from trackd.learn.policyfile import write_policy_file
-    from trackd.learn.sliding import LstmWeights
+    from trackd.inference.policyfile import write_policy_file
+    from trackd.inference.sliding import LstmWeights
     from trackd.records import OBSERVATION_FEATURES
 
     rng = np.random.default_rng(0)

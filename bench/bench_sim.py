@@ -42,8 +42,8 @@ def _random_policy_file(path: Path, hidden: int, window: int = 25) -> Path:
     import numpy as np
 
     from trackd.actions import PrimitiveTable
-    from trackd.learn.policyfile import write_policy_file
-    from trackd.learn.sliding import LstmWeights
+    from trackd.inference.policyfile import write_policy_file
+    from trackd.inference.sliding import LstmWeights
     from trackd.records import OBSERVATION_FEATURES
 
     rng = np.random.default_rng(0)

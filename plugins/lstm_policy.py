@@ -1,7 +1,7 @@
 """The ``lstm`` policy: an exported LSTM policy file run with exact sliding-window numpy inference.
 
 Each tick's action is the argmax of the LSTM run over the last m observations from a zero state
-(the paper's ``Y_t = LSTM(X_t)``), computed by :class:`trackd.learn.sliding.SlidingWindowLSTM`.
+(the paper's ``Y_t = LSTM(X_t)``), computed by :class:`trackd.inference.sliding.SlidingWindowLSTM`.
 
 Before m observations have arrived — after start-up and after every ``reset()`` (the mission
 switches mode) — there is no complete window yet, and the policy answers the idle action
@@ -10,7 +10,7 @@ switches mode) — there is no complete window yet, and the policy answers the i
 The file is checked against the running config: observation features, number of classes and the
 primitive table fingerprint, and optionally the window and mode the config names. A mismatch or a
 damaged file is refused with a one-line error, and so is one whose values no trained policy has
-(see :func:`trackd.learn.policyfile.load_policy_file`: bounded weights, finite probe logits). A
+(see :func:`trackd.inference.policyfile.load_policy_file`: bounded weights, finite probe logits). A
 tick whose logits are not finite all the same raises (the watchdog's policy error, a safe stop)
 rather than acting on them. No torch is imported: the daemon stays small.
 
@@ -21,7 +21,7 @@ it, so a stuck or failed advance shows up as a slow or failing policy tick (the 
 Option ``defer_advance = false`` does the whole tick inside ``step``.
 
 BLAS threads are limited (option ``threads``, default 1) from each thread that runs inference, on
-its first tick there (see :mod:`trackd.learn.threads`).
+its first tick there (see :mod:`trackd.inference.threads`).
 """
 
 from __future__ import annotations
@@ -62,10 +62,10 @@ class LstmPolicy:
         defer_advance: bool = True,
     ) -> None:
         """``class_map``: the file's class → the running table's action ID (see
-        :func:`trackd.learn.policyfile.class_mapping`); None: the same numbering."""
+        :func:`trackd.inference.policyfile.class_mapping`); None: the same numbering."""
         import numpy as np
 
-        from trackd.learn.sliding import SlidingWindowLSTM
+        from trackd.inference.sliding import SlidingWindowLSTM
 
         self.path: str = policy_file.path
         self.meta: dict[str, Any] = policy_file.meta
@@ -91,7 +91,7 @@ class LstmPolicy:
     def _bound_threads(self) -> None:
         ident = threading.get_ident()
         if ident not in self._threads_set:
-            from trackd.learn.threads import limit_blas_threads
+            from trackd.inference.threads import limit_blas_threads
 
             with self._lock:
                 self.thread_control = limit_blas_threads(self._threads)
@@ -145,7 +145,7 @@ class LstmPolicy:
 def load_checked(options: LstmOptions, context: PluginContext) -> tuple[Any, Any]:
     """The policy file the options name, verified and checked against the running config, and
     its class → running action ID map."""
-    from trackd.learn.policyfile import check_schema, load_policy_file
+    from trackd.inference.policyfile import check_schema, load_policy_file
     from trackd.records import OBSERVATION_FEATURES
 
     policy_file = load_policy_file(context.config.resolve_path(options.model))

@@ -46,8 +46,8 @@ def policy_vs_expert(path: Path, config: Any, shipped: dict[str, Path], table: A
 
     from trackd_reproduction.record import record_demo, run_policies
     from trackd.learn.dataset import read_run
-    from trackd.learn.policyfile import load_policy_file
-    from trackd.learn.sliding import window_logits
+    from trackd.inference.policyfile import load_policy_file
+    from trackd.inference.sliding import window_logits
     from trackd.sim.generator import random_course
 
     course = random_course(seed, difficulty)

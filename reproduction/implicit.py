@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from trackd.learn.dataset import Run, class_weights, normalisation, segments
-from trackd.learn.sliding import LstmWeights
+from trackd.inference.sliding import LstmWeights
 from trackd.records import OBSERVATION_FEATURES, SOURCE_TELEOP
 
 

@@ -192,3 +192,16 @@ def test_every_exception_to_the_line_limit_is_still_needed():
         assert reason, name
         lines = sum(1 for line in modules[name].read_text().splitlines() if line.strip())
         assert lines > MAX_LINES, f"{name} is {lines} lines now: drop it from TOO_LONG_ON_PURPOSE"
+
+
+def test_what_the_daemon_imports_never_reaches_the_torch_side():
+    # trackd.learn is training (torch); a robot's install runs inference from trackd.inference.
+    graph = import_graph()
+    starts = [m for m in graph if m.startswith(("trackd.inference", "trackd.runtime", "trackd.core", "trackd.mcu"))]
+    seen, todo = set(), list(starts)
+    while todo:
+        module = todo.pop()
+        if module not in seen:
+            seen.add(module)
+            todo.extend(graph[module])
+    assert not {m for m in seen if m.startswith("trackd.learn")}, sorted(m for m in seen if m.startswith("trackd.learn"))

@@ -42,7 +42,7 @@ def primitives() -> PrimitiveTable:
 @pytest.fixture
 def exported(tmp_path, primitives):
     """(path, net) of a tiny exported mobility policy with m = 5."""
-    from trackd.learn.policyfile import write_policy_file
+    from trackd.inference.policyfile import write_policy_file
 
     net = tiny_net()
     path = tmp_path / "policy.npz"

@@ -9,7 +9,7 @@ import pytest
 
 from trackd.cli import main
 from trackd.learn.dataset import read_run
-from trackd.learn.policyfile import load_policy_file
+from trackd.inference.policyfile import load_policy_file
 
 from .conftest import demo_records, write_log
 

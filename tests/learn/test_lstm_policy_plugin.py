@@ -13,7 +13,7 @@ from trackd.actions import IDLE_ID, ArmPrimitive, PrimitiveTable
 from trackd.config import Config
 from trackd.errors import InputError
 from trackd.interfaces import PluginContext, Policy
-from trackd.learn.policyfile import load_policy_file, write_policy_file
+from trackd.inference.policyfile import load_policy_file, write_policy_file
 from trackd.records import OBSERVATION_FEATURES
 from trackd.settings import parse_options
 
@@ -244,7 +244,7 @@ def test_a_failing_deferred_advance_surfaces_at_the_next_step(lstm_host, exporte
 
 
 def test_refuses_a_hashed_file_with_a_missing_array(lstm_host, exported, primitives, tmp_path):
-    from trackd.learn.policyfile import META_KEY, content_hash
+    from trackd.inference.policyfile import META_KEY, content_hash
 
     with np.load(exported[0]) as archive:
         arrays = {k: archive[k].copy() for k in archive.files}

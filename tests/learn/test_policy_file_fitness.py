@@ -11,7 +11,7 @@ import pytest
 from trackd.config import Config
 from trackd.errors import InputError
 from trackd.interfaces import PluginContext
-from trackd.learn.policyfile import META_KEY, content_hash, load_policy_file
+from trackd.inference.policyfile import META_KEY, content_hash, load_policy_file
 from trackd.settings import parse_options
 
 from .conftest import observations
@@ -69,7 +69,7 @@ def test_a_resigned_unfit_file_is_refused_by_the_plugin_factory_in_one_line(tmp_
 
 
 def test_logits_that_overflow_within_the_bounds_are_caught_by_the_probe(tmp_path, primitives, monkeypatch):
-    import trackd.learn.sliding as sliding
+    import trackd.inference.sliding as sliding
 
     monkeypatch.setattr(sliding, "WEIGHT_LIMIT", float("inf"))  # only the probe stands in the way now
     path = resign(SHIPPED / "mobility.npz", tmp_path / "inf.npz", huge_logits)

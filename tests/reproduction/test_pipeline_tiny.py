@@ -11,7 +11,7 @@ import pytest
 from trackd.cli import main as trackd_main
 from trackd.config import load_config
 from trackd.errors import UsageError
-from trackd.learn.policyfile import load_policy_file
+from trackd.inference.policyfile import load_policy_file
 from trackd.plugins import get_host
 from trackd_reproduction.pipeline import PipelineSettings, run_pipeline
 

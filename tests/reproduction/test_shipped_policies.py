@@ -10,7 +10,7 @@ import pytest
 import trackd
 
 from trackd.config import load_config
-from trackd.learn.policyfile import load_policy_file
+from trackd.inference.policyfile import load_policy_file
 from trackd.plugins import get_host
 from trackd.sim.course import load_course
 from trackd_reproduction.pipeline import PipelineSettings

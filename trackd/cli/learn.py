@@ -287,7 +287,7 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from trackd.learn.policyfile import load_policy_file
+    from trackd.inference.policyfile import load_policy_file
 
     pf = load_policy_file(args.policy)
     meta = {k: v for k, v in pf.meta.items() if k != "primitives"}

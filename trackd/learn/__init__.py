@@ -7,10 +7,10 @@
   Default 64 hidden units (minutes on a 2-core CPU); the paper's 800 with ``--paper-size``.
 - :mod:`trackd.learn.train` — class-weighted CE, Adam, seeded, resumable, early stopping, DDP.
 - :mod:`trackd.learn.transfer` — restore the LSTM layers, re-initialise the head; steps vs scratch.
-- :mod:`trackd.learn.export`, :mod:`trackd.learn.policyfile` — the policy file the daemon loads.
-- :mod:`trackd.learn.sliding` — exact per-tick numpy inference (no torch) used by the ``lstm`` policy.
+- :mod:`trackd.learn.export` — writes the policy file the daemon loads.
 - :mod:`trackd.learn.report`, :mod:`trackd.learn.plot_run` — reports, curves, run plots.
 - :mod:`trackd.learn.distributed` — the ``torchrun`` entry point.
 
-Only ``sliding``, ``policyfile`` and ``threads`` are imported by the daemon; the rest imports torch.
+The daemon imports nothing from here: its numpy inference (the policy file, the sliding window,
+BLAS threads) is :mod:`trackd.inference`. Most of this package imports torch.
 """

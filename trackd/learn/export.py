@@ -8,7 +8,7 @@ from typing import Any
 from trackd.actions import PrimitiveTable
 from trackd.errors import InputError
 from trackd.learn.model import PolicyNet
-from trackd.learn.policyfile import write_policy_file
+from trackd.inference.policyfile import write_policy_file
 
 
 def export_policy(net: PolicyNet, path: str | Path, *, mode: str, primitives: PrimitiveTable,
@@ -37,6 +37,6 @@ def load_init_weights(path: str | Path) -> Any:
         from trackd.learn.train import net_from_checkpoint
 
         return net_from_checkpoint(path).to_weights()
-    from trackd.learn.policyfile import load_policy_file
+    from trackd.inference.policyfile import load_policy_file
 
     return load_policy_file(path).weights

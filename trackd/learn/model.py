@@ -1,7 +1,7 @@
 """The policy network (torch, training side): normalisation → 2-layer LSTM → fully connected → logits.
 
 Softmax is applied by the loss when training and by argmax when acting, so the network returns
-logits. The numpy runtime (:mod:`trackd.learn.sliding`) computes the same function per tick.
+logits. The numpy runtime (:mod:`trackd.inference.sliding`) computes the same function per tick.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from trackd.learn.sliding import LstmWeights
+from trackd.inference.sliding import LstmWeights
 from trackd.records import OBSERVATION_FEATURES
 
 #: Paper size: 800 hidden units per layer; windows of 25 (mobility) and 55 (manipulation) ticks.

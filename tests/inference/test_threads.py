@@ -2,7 +2,7 @@
 
 import os
 
-from trackd.learn import threads
+from trackd.inference import threads
 
 
 def test_loaded_openblas_is_limited_directly():

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from trackd.learn.sliding import SlidingWindowLSTM, window_logits
+from trackd.inference.sliding import SlidingWindowLSTM, window_logits
 
-from .conftest import observations, tiny_net
+from tests.learn.conftest import observations, tiny_net
 
 
 def reference_logits(net, obs: np.ndarray, window: int) -> np.ndarray:

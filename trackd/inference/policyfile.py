@@ -3,7 +3,7 @@
 An ``.npz`` archive (numpy's zip of arrays, read with ``allow_pickle=False``) holding the float32
 weights (``lstm.{l}.w_ih_t``, ``lstm.{l}.w_hh_t``: the LSTM matrices transposed, the layout the
 runtime multiplies by; ``lstm.{l}.b_ih``, ``lstm.{l}.b_hh``, ``fc.w``, ``fc.b``, ``norm.mean``,
-``norm.std``, ``norm.fill``; see :class:`~trackd.learn.sliding.LstmWeights`) and one array
+``norm.std``, ``norm.fill``; see :class:`~trackd.inference.sliding.LstmWeights`) and one array
 ``__meta__``: UTF-8 JSON with
 
 - ``format`` = "trackd-policy", ``format_version``;
@@ -17,7 +17,7 @@ runtime multiplies by; ``lstm.{l}.b_ih``, ``lstm.{l}.b_hh``, ``fc.w``, ``fc.b``,
 A hash proves only that the file is the one exported, not that it is fit to drive. So loading
 also refuses, each with one line naming the file and the array or key: an array missing, extra,
 misshapen or disagreeing with ``spec``; a value that is not finite or beyond what a trained LSTM
-has (:data:`~trackd.learn.sliding.WEIGHT_LIMIT`, :data:`~trackd.learn.sliding.NORM_LIMIT`); and a
+has (:data:`~trackd.inference.sliding.WEIGHT_LIMIT`, :data:`~trackd.inference.sliding.NORM_LIMIT`); and a
 probe (:func:`probe`: full windows of zeros, typical values, the training mean, no readings, and
 each feature at both ends of its range, in the runtime's float32) whose logits are not finite.
 """
@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from trackd.errors import InputError
-from trackd.learn.sliding import LstmWeights, UnfitWeights
+from trackd.inference.sliding import LstmWeights, UnfitWeights
 
 FORMAT = "trackd-policy"
 FORMAT_VERSION = 1
@@ -218,7 +218,7 @@ def probe_observations(weights: LstmWeights, features: tuple[str, ...]) -> list[
 
 def probe(weights: LstmWeights, window: int, features: tuple[str, ...]) -> str:
     """Run full windows of constant probe observations in float32; "" or what was not finite."""
-    from trackd.learn.sliding import window_logits
+    from trackd.inference.sliding import window_logits
 
     probes = probe_observations(weights, features)
     windows = np.stack([np.broadcast_to(obs, (window, len(obs))) for _, obs in probes])
