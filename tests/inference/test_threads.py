@@ -1,21 +1,19 @@
-"""BLAS thread bounding: the loaded OpenBLAS is told directly; otherwise the environment."""
+"""BLAS thread bounding: every BLAS numpy loaded runs the policy's thread count, and the log says so."""
 
-import os
+import numpy as np
+from threadpoolctl import threadpool_info, threadpool_limits
 
 from trackd.inference import threads
 
 
-def test_loaded_openblas_is_limited_directly():
-    import numpy  # noqa: F401  (loads numpy's OpenBLAS)
-
-    how = threads.limit_blas_threads(1)
-    assert how == "threadpoolctl" or "set_num_threads" in how
+def _blas_threads() -> set[int]:
+    return {pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"}
 
 
-def test_without_a_known_library_the_environment_is_set(monkeypatch):
-    monkeypatch.setattr(threads, "_loaded_blas_libraries", lambda: [])
-    for var in threads._ENV_VARS:
-        monkeypatch.delenv(var, raising=False)
-    monkeypatch.setitem(__import__("sys").modules, "threadpoolctl", None)  # as if not installed
-    assert threads.limit_blas_threads(3) == "environment"
-    assert all(os.environ[v] == "3" for v in threads._ENV_VARS)
+def test_the_loaded_blas_runs_the_requested_thread_count():
+    np.ones((4, 4)) @ np.ones((4, 4))  # numpy's own OpenBLAS is loaded and in use
+    with threadpool_limits(limits=None):  # restore what the process had afterwards
+        how = threads.limit_blas_threads(1)
+        assert _blas_threads() == {1}
+        assert how.startswith("threadpoolctl: ") and "=1" in how
+

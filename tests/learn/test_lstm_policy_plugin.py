@@ -63,7 +63,7 @@ def test_reset_on_mode_switch_answers_idle_until_refilled(lstm_host, exported, p
 def test_blas_threads_are_bounded_on_the_inference_thread(lstm_host, exported, primitives):
     policy = make(lstm_host, primitives, model=exported[0], threads=1)
     policy.step(observations(1)[0])
-    assert policy.thread_control  # threadpoolctl, an OpenBLAS setter, or the environment
+    assert policy.thread_control.startswith("threadpoolctl: ")  # what was bounded, for the log
 
 
 WAVE = ArmPrimitive("wave", (90, 90, 90, 90, 90, 10), 0.5, 1.0)
