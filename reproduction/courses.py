@@ -19,7 +19,8 @@ import random
 from collections.abc import Callable
 from typing import Any
 
-from trackd.sim.course import Course, load_course, parse_course
+from trackd.sim.course import Course, parse_course
+from trackd.sim.course_files import load_course
 
 SKILLS = ("topples", "pushes", "one-track")
 KINDS = ("mobility", *SKILLS, "manipulation", "door", "slip")

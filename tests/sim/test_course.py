@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from trackd.errors import InputError
-from trackd.sim.course import course_names, load_course
+from trackd.sim.course_files import course_names, load_course
 from trackd.sim.generator import random_course
 
 
@@ -99,3 +99,32 @@ def test_course_round_trips_through_the_dict_a_log_header_stores():
     course = load_course("test-variants")
     again = parse_course(course.to_dict())
     assert again.features == course.features and again.length_m == course.length_m
+
+
+SMALL_COURSE = "name = 'mine'\nlength_m = 5\n"
+
+
+def test_a_shipped_name_is_the_shipped_course_even_beside_a_file_of_that_name(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "paper-demo").write_text(SMALL_COURSE)
+    assert load_course("paper-demo").name == "paper-demo"
+    assert load_course("./paper-demo").name == "mine"  # given as a path, it is the file
+
+
+def test_a_name_with_a_slash_or_ending_in_toml_is_a_file(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "paper-demo.toml").write_text(SMALL_COURSE)
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "c").write_text(SMALL_COURSE)
+    assert load_course("paper-demo.toml").name == "mine"
+    assert load_course("sub/c").name == "mine"
+    with pytest.raises(InputError, match="missing.toml: cannot read course"):
+        load_course("missing.toml")
+
+
+def test_a_bare_name_that_is_only_a_local_file_says_how_to_name_it(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "mine").write_text(SMALL_COURSE)
+    with pytest.raises(InputError, match=r"unknown course 'mine'.*the file here is \./mine") as info:
+        load_course("mine")
+    assert "\n" not in str(info.value)

@@ -51,7 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _course_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--course", default="paper-demo",
-                        help="shipped course name, a .toml file, or random:SEED[:DIFFICULTY] (default paper-demo)")
+                        help="shipped course name, a file (a path with / or ending in .toml), or random:SEED[:DIFFICULTY] (default paper-demo)")
     parser.add_argument("--seed", type=int, default=0, help="sensor noise and expert seed (default 0)")
     parser.add_argument("--config", metavar="FILE", help="trackd config for rates, filters and the mission")
 
@@ -97,7 +97,7 @@ def _record(args: argparse.Namespace) -> int:
     from trackd.log.header import make_header
     from trackd.log.writer import LogWriter
     from trackd.sim import build_world
-    from trackd.sim.course import load_course
+    from trackd.sim.course_files import load_course
     from trackd.sim.session import run_course, sim_config
 
     if args.runs < 1:
@@ -164,7 +164,7 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def _show(args: argparse.Namespace) -> int:
-    from trackd.sim.course import load_course
+    from trackd.sim.course_files import load_course
     from trackd.sim.session import run_course, sim_config
     from trackd.sim.show import render
 

@@ -17,7 +17,8 @@ def build_world(course: str | Course = "paper-demo", seed: int = 0, *,
                 primitives: PrimitiveTable | None = None) -> SimWorld:
     """A fresh world on ``course`` (a shipped name, a TOML path, ``random:SEED[:DIFFICULTY]`` or a
     :class:`~trackd.sim.course.Course`); ``seed`` fixes the sensors' noise."""
-    from trackd.sim.course import Course, load_course
+    from trackd.sim.course import Course
+    from trackd.sim.course_files import load_course
     from trackd.sim.world import SimWorld
 
     if not isinstance(course, Course):

@@ -15,18 +15,19 @@ A course is TOML (see ``trackd/sim/courses/*.toml``)::
 Coordinates: x along the corridor from the start, y to the left, yaw counter-clockwise (to the
 left) from the corridor's axis. Obstacles and stairs become :class:`Block` s of the terrain; pushes
 and topples fire once when the robot's centre passes ``x_m``; slip acts over ``[x_m, x_m+length_m]``.
+
+The model is data: :func:`parse_course` checks TOML-shaped data; finding and reading a course
+by name or file is :mod:`trackd.sim.course_files`.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from trackd.errors import InputError
-from trackd.settings import decode_toml
 
 KINDS = ("small", "large", "stair", "push", "topple", "slip")
 SIDES = ("both", "left", "right")
@@ -256,33 +257,3 @@ def _parse_feature(raw: Any, where: str, length: float) -> Feature:
         raise InputError(f"{where}.slip: must lie in 0..0.8, got {feature.slip:g}")
     return feature
 
-
-def course_names() -> list[str]:
-    folder = resources.files("trackd.sim") / "courses"
-    return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
-
-
-def load_course(name_or_path: str | Path) -> Course:
-    """A shipped course by name (``paper-demo``), ``random:SEED[:DIFFICULTY]``, or a TOML file."""
-    text = str(name_or_path)
-    if text.startswith("random:"):
-        from trackd.sim.generator import parse_random_spec
-
-        return parse_random_spec(text)
-    path = Path(text)
-    if path.suffix == ".toml" or path.exists():
-        try:
-            raw = path.read_bytes()
-        except OSError as exc:
-            raise InputError(f"{path}: cannot read course: {exc.strerror}") from None
-        where = str(path)
-    else:
-        resource = resources.files("trackd.sim") / "courses" / f"{text}.toml"
-        if not resource.is_file():
-            raise InputError(
-                f"unknown course {text!r}; shipped: {', '.join(course_names())}; "
-                "or give a .toml path or random:SEED[:DIFFICULTY]"
-            )
-        raw = resource.read_bytes()
-        where = f"{text}.toml"
-    return parse_course(decode_toml(raw, where), where)

@@ -12,7 +12,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from trackd.config import Config
-from trackd.sim.course import Course, load_course
+from trackd.sim.course import Course
+from trackd.sim.course_files import load_course
 from trackd.sim.generator import DEFAULT_DIFFICULTY, random_course
 from trackd.sim.lockstep import RunResult
 from trackd.sim.session import run_course
