@@ -165,12 +165,24 @@ def test_fuzz_structured_requests_either_validate_or_get_an_error(cmd: str, args
         assert body["error"]["code"] in {E_BAD_ARGS, E_UNKNOWN, E_REFUSED, E_INTERNAL}
 
 
-def test_the_dispatch_knows_every_command_of_the_allow_list() -> None:
-    # execute() has one branch per allowed command; a command added to COMMANDS alone would
-    # reach its pragma'd fallback.
-    source = protocol.execute.__code__.co_consts
+def test_every_command_of_the_allow_list_reaches_its_target_method() -> None:
+    args = {"estop": {"reason": "r"}, "override": {"action_id": 3, "seconds": 1.0}, "mode": {"name": "hold"},
+            "mark": {"label": "x"}}
+    called = {"status": "status", "estop": "estop", "resume": "resume", "override": "override", "mode": "mode",
+              "mark": "mark"}
     for cmd in COMMANDS:
-        assert cmd in source
+        target = FakeDaemon(estopped=cmd == "resume")
+        result = protocol.execute(target, decode_request(encode_request(cmd, args.get(cmd)).rstrip(b"\n")))
+        if cmd == "hello":
+            assert result["commands"] == list(COMMANDS) and target.calls == []
+        else:
+            assert [name for name, _ in target.calls] == [called[cmd]], cmd
+
+
+def test_a_request_for_a_command_outside_the_table_is_unknown() -> None:
+    with pytest.raises(ProtocolError) as info:
+        protocol.execute(FakeDaemon(), protocol.Request("reboot"))
+    assert info.value.code == E_UNKNOWN
 
 
 @pytest.mark.parametrize(

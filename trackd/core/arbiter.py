@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from trackd.actions import IDLE_ID
+from trackd.core.operator_modes import OPERATOR_AUTO, OPERATOR_HOLD, OPERATOR_TELEOP
 from trackd.interfaces import TeleopCommand
 from trackd.records import SOURCE_ESTOP, SOURCE_OVERRIDE, SOURCE_POLICY, SOURCE_SAFE_STOP, SOURCE_TELEOP
 
@@ -31,10 +32,6 @@ class Decision:
 class Override:
     action: int
     until: float
-
-
-OPERATOR_AUTO, OPERATOR_TELEOP, OPERATOR_HOLD = "auto", "teleop", "hold"
-OPERATOR_MODES = (OPERATOR_AUTO, OPERATOR_TELEOP, OPERATOR_HOLD)
 
 
 class Arbiter:

@@ -21,9 +21,10 @@ from typing import Any
 from trackd.actions import PrimitiveTable
 from trackd.config import Config
 from trackd.core.actuation import Actuation
-from trackd.core.arbiter import OPERATOR_AUTO, OPERATOR_MODES, Arbiter, Decision
+from trackd.core.arbiter import Arbiter, Decision
 from trackd.core.filters import SonarFilter
 from trackd.core.observation import Observation, ObservationBuilder
+from trackd.core.operator_modes import OPERATOR_AUTO, OPERATOR_MODES
 from trackd.core.plugin_errors import PluginErrors
 from trackd.core.tick import PolicyCall, call_policy
 from trackd.core.watchdog import (

@@ -14,7 +14,8 @@ from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 from trackd import __version__
-from trackd.ctl.protocol import MAX_OVERRIDE_S, OPERATOR_MODES
+from trackd.core.operator_modes import OPERATOR_MODES
+from trackd.ctl.protocol import MAX_OVERRIDE_S
 
 if TYPE_CHECKING:
     from trackd.ctl.client import ControlClient

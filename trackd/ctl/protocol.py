@@ -22,13 +22,10 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
+from trackd.core.operator_modes import OPERATOR_MODES
 from trackd.errors import TrackdError
 
 PROTOCOL_VERSION = 1
-
-#: What the operator may put the daemon in (``trackctl mode``): the policy drives, only teleop
-#: drives, or the robot holds still whatever the policy proposes.
-OPERATOR_MODES = ("auto", "teleop", "hold")
 
 MAX_TEXT_CHARS = 200
 MAX_OVERRIDE_S = 600.0
@@ -177,15 +174,25 @@ def _mark_args(args: Mapping[str, Any]) -> dict[str, Any]:
     return {"label": label}
 
 
-#: The allow-list: command → argument validator. Nothing else reaches the daemon.
-COMMANDS: dict[str, Callable[[Mapping[str, Any]], dict[str, Any]]] = {
-    "hello": _no_args,
-    "status": _no_args,
-    "estop": _estop_args,
-    "resume": _no_args,
-    "override": _override_args,
-    "mode": _mode_args,
-    "mark": _mark_args,
+@dataclass(frozen=True, slots=True)
+class Command:
+    """One control command: how its arguments are checked, and what it does on the target."""
+
+    #: args as they arrived → the args ``run`` gets; raises :class:`ProtocolError` (bad-args).
+    validate: Callable[[Mapping[str, Any]], dict[str, Any]]
+    #: Carries it out; returns the response's result (None: an empty one).
+    run: Callable[[ControlTarget, dict[str, Any]], Mapping[str, Any] | None]
+
+
+#: The allow-list, its validation and its dispatch in one table: nothing else reaches the daemon.
+COMMANDS: dict[str, Command] = {
+    "hello": Command(_no_args, lambda target, args: hello()),
+    "status": Command(_no_args, lambda target, args: target.status()),
+    "estop": Command(_estop_args, lambda target, args: target.estop(args["reason"])),
+    "resume": Command(_no_args, lambda target, args: target.resume()),
+    "override": Command(_override_args, lambda target, args: target.override(args["action_id"], args["seconds"])),
+    "mode": Command(_mode_args, lambda target, args: target.set_mode(args["name"])),
+    "mark": Command(_mark_args, lambda target, args: target.mark(args["label"])),
 }
 
 
@@ -215,14 +222,14 @@ def decode_request(line: bytes) -> Request:
         raise ProtocolError(E_VERSION, f"protocol version {PROTOCOL_VERSION} expected (\"v\": {PROTOCOL_VERSION})")
     if not id_ok:
         raise ProtocolError(E_MALFORMED, "'id' must be an integer or a short string")
-    validate = COMMANDS.get(cmd) if isinstance(cmd, str) else None
-    if validate is None:
+    command = COMMANDS.get(cmd) if isinstance(cmd, str) else None
+    if command is None:
         shown = repr(cmd)[:40]
         raise ProtocolError(E_UNKNOWN, f"unknown command {shown}; known: {', '.join(COMMANDS)}")
     args = data.get("args", {})
     if not isinstance(args, dict):
         raise ProtocolError(E_BAD_ARGS, "'args' must be an object")
-    return Request(cmd, validate(args), ident)
+    return Request(cmd, command.validate(args), ident)
 
 
 def encode_request(cmd: str, args: Mapping[str, Any] | None = None, ident: int | str | None = None) -> bytes:
@@ -306,24 +313,10 @@ def hello() -> dict[str, Any]:
 
 def execute(target: ControlTarget, request: Request) -> dict[str, Any]:
     """Carry out a validated request on the target. Raises :class:`Refused`/TrackdError to decline."""
-    args = request.args
-    if request.cmd == "estop":
-        target.estop(args["reason"])
-    elif request.cmd == "status":
-        return dict(target.status())
-    elif request.cmd == "hello":
-        return hello()
-    elif request.cmd == "resume":
-        target.resume()
-    elif request.cmd == "override":
-        target.override(args["action_id"], args["seconds"])
-    elif request.cmd == "mode":
-        target.set_mode(args["name"])
-    elif request.cmd == "mark":
-        target.mark(args["label"])
-    else:  # pragma: no cover - COMMANDS and this dispatch are kept in step by a test
+    command = COMMANDS.get(request.cmd)
+    if command is None:
         raise ProtocolError(E_UNKNOWN, f"unknown command {request.cmd!r}")
-    return {}
+    return dict(command.run(target, request.args) or {})
 
 
 def respond(
