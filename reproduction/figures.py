@@ -1,8 +1,8 @@
 """The paper-style figures of docs/results.md.
 
 - the combined mobility demo and the manipulation demo: observations, actions as shading
-  (the paper's "Sensor observations and human operator's control actions"), by ``trackd learn plot``'s
-  :func:`~trackd.learn.plot_run.plot_run`;
+  (the paper's "Sensor observations and human operator's control actions"), by ``trackd log plot``'s
+  :func:`~trackd.log.plot.plot_records`;
 - a test course the controllers never saw: the demonstrator's actions against the trained
   mobility controller's, window by window over the same observations (the paper's "Observations
   and network's output actions"), and the closed-loop run of the shipped configuration on it;
@@ -20,14 +20,15 @@ import numpy as np
 def draw_all(folder: Path, res: dict[str, Any], combined: Any, two: Any, config: Any, shipped: dict[str, Path],
              table: Any, host: Any, test_seed: int, difficulty: float, windows: dict[str, int]) -> dict[str, str]:
     from trackd.learn.dataset import read_run
-    from trackd.learn.plot_run import plot_run
+    from trackd.log.plot import plot_records
 
     folder.mkdir(parents=True, exist_ok=True)
     files: dict[str, str] = {}
-    plot_run(combined.run, table, folder / "demo-mobility.png")
+    run = combined.run
+    plot_records(run.header, run.records, folder / "demo-mobility.png", title=run.name, table=table)
     files["demo_mobility"] = "demo-mobility.png"
-    manip = two.of(["manipulation"])[0]
-    plot_run(read_run(manip.path), table, folder / "demo-manipulation.png")
+    manip = read_run(two.of(["manipulation"])[0].path)
+    plot_records(manip.header, manip.records, folder / "demo-manipulation.png", title=manip.name, table=table)
     files["demo_manipulation"] = "demo-manipulation.png"
     res["test_course"] = policy_vs_expert(folder / "test-course.png", config, shipped, table, host, test_seed,
                                           difficulty, windows)
@@ -86,7 +87,8 @@ def _draw_policy_vs_expert(path: Path, t: np.ndarray, obs: np.ndarray, expert: n
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from trackd.learn.plot_run import LABELS, action_spans
+    from trackd.log.plot import OBSERVATION_LABELS as LABELS
+    from trackd.log.plot import runs
     from trackd.records import OBSERVATION_FEATURES
 
     present = sorted(set(expert.tolist()) | set(policy.tolist()))
@@ -95,13 +97,13 @@ def _draw_policy_vs_expert(path: Path, t: np.ndarray, obs: np.ndarray, expert: n
     fig, axes = plt.subplots(len(OBSERVATION_FEATURES) + 1, 1, figsize=(11, 8), sharex=True,
                              gridspec_kw={"height_ratios": [1] * len(OBSERVATION_FEATURES) + [0.6]})
     for ax, (k, name) in zip(axes, enumerate(OBSERVATION_FEATURES)):
-        for start, end, action in action_spans(t, expert):
+        for start, end, action in runs(list(t), expert.tolist(), float(t[-1])):
             ax.axvspan(start, end, color=colour[action], alpha=0.25, lw=0)
         ax.plot(t, obs[:, k], color="black", lw=0.8)
         ax.set_ylabel(LABELS.get(name, name), fontsize=8)
     bars = axes[-1]
     for row, actions in ((1, expert), (0, policy)):
-        for start, end, action in action_spans(t, actions):
+        for start, end, action in runs(list(t), actions.tolist(), float(t[-1])):
             bars.axvspan(start, end, ymin=row / 2 + 0.05, ymax=row / 2 + 0.45, color=colour[action], alpha=0.8, lw=0)
     bars.set_yticks([0.25, 0.75], ["policy", "demonstrator"], fontsize=8)
     bars.set_xlabel("time [s]")

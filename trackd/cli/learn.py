@@ -304,11 +304,11 @@ def _plot(args: argparse.Namespace) -> int:
 
     if args.run:
         from trackd.learn.dataset import read_run
-        from trackd.learn.plot_run import plot_run
+        from trackd.log.plot import plot_records
 
         run = read_run(args.run)
         _say_skipped("plot", [run])
-        plot_run(run, _primitives(), args.out)
+        plot_records(run.header, run.records, args.out, title=run.name, table=_primitives())
     elif args.reports:
         histories: dict[str, Any] = {}
         for path in args.reports:

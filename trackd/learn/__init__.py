@@ -8,7 +8,7 @@
 - :mod:`trackd.learn.train` — class-weighted CE, Adam, seeded, resumable, early stopping, DDP.
 - :mod:`trackd.learn.transfer` — restore the LSTM layers, re-initialise the head; steps vs scratch.
 - :mod:`trackd.learn.export` — writes the policy file the daemon loads.
-- :mod:`trackd.learn.report`, :mod:`trackd.learn.plot_run` — reports, curves, run plots.
+- :mod:`trackd.learn.report` — reports and training curves (a run's figure is :mod:`trackd.log.plot`).
 - :mod:`trackd.learn.distributed` — the ``torchrun`` entry point.
 
 The daemon imports nothing from here: its numpy inference (the policy file, the sliding window,

@@ -17,9 +17,12 @@ from typing import Any
 from trackd.actions import ArmPrimitive, PrimitiveTable
 from trackd.log.export import read_records
 from trackd.log.reader import LogReader
-from trackd.records import Event, ImuSample, SonarSample, Tick
+from trackd.records import Event, ImuSample, Record, SonarSample, Tick
 
 MODE_COLOURS = {"mobility": "#4c72b0", "manipulation": "#dd8452"}
+#: Axis labels of the observation features (trackd.records.OBSERVATION_FEATURES).
+OBSERVATION_LABELS = {"yaw_rel_deg": "yaw − ref (°)", "pitch_deg": "pitch (°)", "roll_deg": "roll (°)",
+                      "distance_cm": "distance (cm)"}
 MARKED_EVENTS = ("estop", "mark", "fault", "override", "safe-stop")
 
 
@@ -58,20 +61,28 @@ def runs(times: list[float], values: list[Any], end: float) -> list[tuple[float,
 
 def plot_run(paths: Sequence[str | Path], out: str | Path, *, title: str | None = None,
              report: Callable[[LogReader], None] | None = None) -> dict[str, Any]:
-    """Draw the figure into ``out`` (PNG, SVG or PDF by its suffix); returns what was drawn."""
+    """Draw the figure of the logs at ``paths`` into ``out`` (PNG, SVG or PDF by its suffix);
+    returns what was drawn."""
+    header, records = read_records(paths, report)
+    return plot_records(header, records, out, title=title or ", ".join(Path(p).name for p in paths))
+
+
+def plot_records(header: dict[str, Any], records: Sequence[Record], out: str | Path, *, title: str,
+                 table: PrimitiveTable | None = None) -> dict[str, Any]:
+    """The figure of records already read (``trackd learn plot --run``, the reproduction's
+    figures); ``table`` names the actions, by default the one the header lists."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    header, records = read_records(paths, report)
     imu = [r for r in records if isinstance(r, ImuSample)]
     sonar = [r for r in records if isinstance(r, SonarSample)]
     ticks = [r for r in records if isinstance(r, Tick)]
     events = [r for r in records if isinstance(r, Event) and r.kind in MARKED_EVENTS]
     t0 = min((r.t for r in records), default=0.0)
     t_end = max((r.t for r in records), default=1.0) - t0
-    table = action_names(header)
+    table = table or action_names(header)
 
     fig = plt.figure(figsize=(13, 10), constrained_layout=True)
     grid = fig.add_gridspec(6, 1, height_ratios=[1, 1, 1, 1, 0.22, 1.4])
@@ -165,7 +176,7 @@ def plot_run(paths: Sequence[str | Path], out: str | Path, *, title: str | None 
         fig.legend(handles=action_ax.get_legend_handles_labels()[0], loc="outside right lower", fontsize=8)
     action_ax.set_xlim(0, max(t_end, 1e-3))
 
-    name = title or ", ".join(Path(p).name for p in paths)
+    name = title
     what = [f"{t_end:.1f} s", f"{len(ticks)} ticks"]
     course = header.get("course")
     if isinstance(course, dict):  # the simulator logs the whole course description
