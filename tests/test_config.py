@@ -166,3 +166,48 @@ def test_paths_in_a_config_are_relative_to_its_folder(tmp_path):
     assert config.resolve_path("models/m.npz") == tmp_path.resolve() / "models" / "m.npz"
     assert config.resolve_path("/abs/m.npz") == Path("/abs/m.npz")
     assert parse_config({}).resolve_path("m.npz") == Path("m.npz")  # built in code: as given
+
+
+class I2cDevices:
+    @hookimpl
+    def trackd_register_sensors(self, register):
+        register("bus-imu", lambda options, ctx: None, provides=("imu",), options=DeviceOptions)
+
+    @hookimpl
+    def trackd_register_actuators(self, register):
+        register("esc", lambda options, ctx: None, provides=("tracks",))
+
+
+def test_channels_default_to_the_link():
+    config = parse_config({})
+    assert (config.channels.imu, config.channels.sonar, config.channels.tracks, config.channels.arm) == ("link",) * 4
+    assert config.channels.chosen() == {}
+
+
+def test_a_channel_names_a_plugin_that_provides_it_and_its_options_are_checked(tmp_path, plugin_host, register_plugin):
+    register_plugin(I2cDevices())
+    register_plugin(FakeTransport())
+    base = MINIMAL + '[link]\ntransport = "fake"\n'
+    good = load_config(write(tmp_path, base + '[channels]\nimu = "bus-imu"\ntracks = "esc"\n[channels.options.imu]\nbaud = 9600\n'))
+    parsed = check_plugins(good, plugin_host)
+    assert parsed["channels.imu"] == DeviceOptions(baud=9600) and parsed["channels.tracks"] is None
+    bad = load_config(write(tmp_path, base + (
+        '[channels]\nimu = "bno"\nsonar = "bus-imu"\narm = "esc"\ntracks = "esc"\n[channels.options.tracks]\nx = 1\n'
+    ), "b.toml"))
+    with pytest.raises(ConfigErrors) as exc:
+        check_plugins(bad, plugin_host)
+    lines = messages(exc)
+    assert any(line.endswith("channels.imu: unknown imu sensor 'bno'; known: bus-imu, link") for line in lines)
+    assert any(line.endswith("channels.sonar: sensor 'bus-imu' provides imu, not sonar; known for sonar: link") for line in lines)
+    assert any(line.endswith("channels.arm: actuator 'esc' provides tracks, not arm; known for arm: link") for line in lines)
+    assert any("channels.options.tracks" in line and "takes no options" in line for line in lines)
+    assert len(lines) == 4
+
+
+def test_channel_options_for_a_link_channel_or_an_unknown_channel_are_refused(tmp_path):
+    path = write(tmp_path, '[channels.options.imu]\nbus = 1\n[channels.options.gps]\nbus = 2\n')
+    with pytest.raises(ConfigErrors) as exc:
+        load_config(path)
+    lines = messages(exc)
+    assert f"{path}: channels.options.imu: options for a channel the link provides; set [channels] imu to a plugin, or put the link's options in [link.options]" in lines
+    assert f"{path}: channels.options.gps: unknown channel; expected one of: imu, sonar, tracks, arm" in lines

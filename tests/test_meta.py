@@ -62,7 +62,9 @@ def test_every_hook_config_chooses_from_has_a_builtin_plugin():
             module = importlib.import_module(name)
             implemented |= {h for h in HOOKS if hasattr(module, h)}
     # Extra subcommands are for third parties; trackd's own live in trackd/cli and trackd/ctl.
-    assert implemented >= set(HOOKS) - {"trackd_register_commands"}
+    # The MCU link is the built-in provider of tracks and arm; an actuator plugin stands in for
+    # it only on other hardware (tests/runtime/test_channels.py drives through one).
+    assert implemented >= set(HOOKS) - {"trackd_register_commands", "trackd_register_actuators"}
 
 
 # ---------------------------------------------------------------------------------------------

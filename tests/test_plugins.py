@@ -253,3 +253,42 @@ def test_sinks_teleops_missions_and_transports_register_by_name(plugin_host, reg
     assert plugin_host.transports().names() == ["loopback"]
     with pytest.raises(UnknownNameError, match="unknown teleop source 'ps5'; known: nobody"):
         plugin_host.teleops().get("ps5")
+
+
+def test_sensors_and_actuators_register_by_name_with_the_channels_they_provide(plugin_host, register_plugin):
+    class Devices:
+        @hookimpl
+        def trackd_register_sensors(self, register):
+            register("bno", lambda o, c: "imu", provides=("imu",), description="an IMU")
+
+        @hookimpl
+        def trackd_register_actuators(self, register):
+            register("esc", lambda o, c: "tracks", provides=["tracks"])
+            register("servo-arm", lambda o, c: "arm", provides=("arm",))
+
+    register_plugin(Devices(), "devices")
+    assert plugin_host.sensors().get("bno").provides == ("imu",)
+    assert plugin_host.sensors().get("bno").factory(None, None) == "imu"
+    assert plugin_host.actuators().names() == ["esc", "servo-arm"]
+    assert plugin_host.actuators().get("esc").provides == ("tracks",)
+    with pytest.raises(UnknownNameError, match="unknown sensor 'mpu'; known: bno"):
+        plugin_host.sensors().get("mpu")
+
+
+@pytest.mark.parametrize("provides", [(), ("gps",), ("tracks",)])
+def test_a_sensor_must_provide_a_sensor_channel(plugin_host, register_plugin, provides):
+    class Odd:
+        @hookimpl
+        def trackd_register_sensors(self, register):
+            register("odd", lambda o, c: None, provides=provides)
+
+    register_plugin(Odd(), "odd")
+    with pytest.raises(TrackdError, match=r"sensor 'odd' \(plugin 'odd'\) must provide one or more of imu, sonar"):
+        plugin_host.sensors()
+
+
+def test_the_i2c_imu_is_a_builtin_declared_in_the_entry_point_group_with_its_extra():
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    assert project["entry-points"]["trackd"]["i2c-imu"] == "trackd_plugins.i2c_imu"
+    assert any(req.startswith("smbus2") for req in project["optional-dependencies"]["i2c"])
+    assert not any("smbus2" in req for req in project["dependencies"])

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from trackd.errors import ConfigError, ConfigErrors, InputError, TrackdError, UnknownNameError
+from trackd.registry import ACTUATOR_CHANNELS, LINK_CHANNEL, SENSOR_CHANNELS
 from trackd.records import MODES
 from trackd.settings import Parser, decode_toml, parse_options, setting, to_plain
 
@@ -21,6 +22,7 @@ if TYPE_CHECKING:
     from trackd.plugins import PluginHost
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
+CHANNELS = SENSOR_CHANNELS + ACTUATOR_CHANNELS
 #: The longest path an AF_UNIX socket can be bound at: sun_path is 108 bytes with its NUL.
 SUN_PATH_MAX = 107
 
@@ -52,6 +54,34 @@ class PluginsSection:
 class LinkSection:
     transport: str = "serial"
     options: dict[str, Any] = setting({})
+
+
+@dataclass
+class ChannelsSection:
+    """Which plugin provides each channel: "link" (the MCU link, the default) or the name of a
+    sensor (imu, sonar) or actuator (tracks, arm) plugin, its options in ``options.<channel>``."""
+
+    imu: str = "link"
+    sonar: str = "link"
+    tracks: str = "link"
+    arm: str = "link"
+    options: dict[str, dict[str, Any]] = setting({})
+
+    def chosen(self) -> dict[str, str]:
+        """channel -> plugin name, for the channels not left to the link."""
+        return {c: getattr(self, c) for c in CHANNELS if getattr(self, c) != LINK_CHANNEL}
+
+    def check(self) -> list[tuple[str, str]]:
+        problems = []
+        for channel in self.options:
+            if channel not in CHANNELS:
+                problems.append((f"options.{channel}", f"unknown channel; expected one of: {', '.join(CHANNELS)}"))
+            elif getattr(self, channel) == LINK_CHANNEL:
+                problems.append((f"options.{channel}", (
+                    f"options for a channel the link provides; set [channels] {channel} to a plugin, "
+                    "or put the link's options in [link.options]"
+                )))
+        return problems
 
 
 @dataclass
@@ -175,6 +205,7 @@ class Config:
     daemon: DaemonSection = field(default_factory=DaemonSection)
     plugins: PluginsSection = field(default_factory=PluginsSection)
     link: LinkSection = field(default_factory=LinkSection)
+    channels: ChannelsSection = field(default_factory=ChannelsSection)
     imu: ImuSection = field(default_factory=ImuSection)
     sonar: SonarSection = field(default_factory=SonarSection)
     tick: TickSection = field(default_factory=TickSection)
@@ -261,6 +292,9 @@ def _slots(config: Config) -> list[tuple[str, str, str, dict[str, Any]]]:
         ("missions", config.mission.controller, "mission.controller", config.mission.options),
     ]
     slots += [("policies", s.plugin, f"policies.{m}.plugin", s.options) for m, s in config.policies.items()]
+    for channel, name in config.channels.chosen().items():
+        registry = "sensors" if channel in SENSOR_CHANNELS else "actuators"
+        slots.append((registry, name, f"channels.{channel}", config.channels.options.get(channel, {})))
     if config.teleop.source:
         slots.append(("teleops", config.teleop.source, "teleop.source", config.teleop.options))
     for i, sink in enumerate(config.log.sinks):
@@ -278,9 +312,18 @@ def check_plugins(config: Config, host: PluginHost) -> dict[str, Any]:
         try:
             entry = registry.get(name)
         except UnknownNameError as exc:
+            if key.startswith("channels."):
+                exc = _unknown_channel(registry, key.split(".", 1)[1], name)
             errors.append(ConfigError(file, key, str(exc)))
             continue
-        where = key.rsplit(".", 1)[0] + ".options" if not key.startswith("log.") else f"log.options.{name}"
+        channel = key.split(".", 1)[1] if key.startswith("channels.") else None
+        if channel is not None and channel not in entry.provides:
+            errors.append(ConfigError(file, key, (
+                f"{registry.kind} {name!r} provides {', '.join(entry.provides)}, not {channel}; "
+                f"known for {channel}: {', '.join(_known_for(registry, channel))}"
+            )))
+            continue
+        where = _options_key(key, name)
         try:
             parsed[key] = parse_options(entry.options, options, where, file)
         except ConfigErrors as exc:
@@ -291,6 +334,23 @@ def check_plugins(config: Config, host: PluginHost) -> dict[str, Any]:
     if errors:
         raise ConfigErrors(errors)
     return parsed
+
+
+def _options_key(key: str, name: str) -> str:
+    """Where a plugin's options live in the file, for the plugin chosen at ``key``."""
+    if key.startswith("log."):
+        return f"log.options.{name}"
+    if key.startswith("channels."):
+        return f"channels.options.{key.split('.', 1)[1]}"
+    return key.rsplit(".", 1)[0] + ".options"
+
+
+def _known_for(registry: Any, channel: str) -> list[str]:
+    return [LINK_CHANNEL] + sorted(e.name for e in registry if channel in e.provides)
+
+
+def _unknown_channel(registry: Any, channel: str, name: str) -> UnknownNameError:
+    return UnknownNameError(f"{channel} {registry.kind}", name, _known_for(registry, channel))
 
 
 def check_ready(config: Config, host: PluginHost) -> list[str]:
@@ -312,7 +372,7 @@ def check_ready(config: Config, host: PluginHost) -> list[str]:
         entry = getattr(host, registry_name)().get(name)
         if entry.check is None:
             continue
-        where = key.rsplit(".", 1)[0] + ".options" if not key.startswith("log.") else f"log.options.{name}"
+        where = _options_key(key, name)
         try:
             entry.check(parsed[key], context)
         except OptionError as exc:

@@ -28,10 +28,33 @@ hookspec = pluggy.HookspecMarker(PROJECT_NAME)
 
 @hookspec
 def trackd_register_transports(register: Callable[..., None]) -> None:
-    """Register MCU links (the IMU, sonar, tracks and arm behind one transport).
+    """Register MCU links (the IMU, sonar, tracks and arm behind one transport; each channel
+    may be taken from a sensor or actuator plugin instead, see ``[channels]``).
 
     :param register: ``register(name, factory, *, options=None, description="")``; the factory
         returns a :class:`trackd.interfaces.Link`. Config: ``[link] transport = "name"``.
+    """
+
+
+@hookspec
+def trackd_register_sensors(register: Callable[..., None]) -> None:
+    """Register sensors that provide a channel the MCU link would otherwise provide.
+
+    :param register: ``register(name, factory, *, provides=("imu",), options=None,
+        description="")``; ``provides`` names the channels (``imu``, ``sonar``) it can feed and
+        the factory returns a :class:`trackd.interfaces.Sensor`. Config: ``[channels] imu = "name"``,
+        options in ``[channels.options.imu]``.
+    """
+
+
+@hookspec
+def trackd_register_actuators(register: Callable[..., None]) -> None:
+    """Register actuators that drive a channel the MCU link would otherwise drive.
+
+    :param register: ``register(name, factory, *, provides=("tracks",), options=None,
+        description="")``; the factory returns a :class:`trackd.interfaces.Tracks` (for
+        ``tracks``) or a :class:`trackd.interfaces.Arm` (for ``arm``). Config:
+        ``[channels] tracks = "name"``, options in ``[channels.options.tracks]``.
     """
 
 

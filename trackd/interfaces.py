@@ -47,7 +47,7 @@ class PluginContext:
 
 
 class SampleSink(Protocol):
-    """Where a link delivers what the MCU sends."""
+    """Where a link delivers what the MCU sends, and a :class:`Sensor` what it reads."""
 
     def on_imu(self, sample: ImuSample) -> None: ...
     def on_sonar(self, sample: SonarSample) -> None: ...
@@ -56,7 +56,9 @@ class SampleSink(Protocol):
 
 @runtime_checkable
 class Link(Protocol):
-    """The MCU link: provides the IMU and sonar samples and drives tracks and arm.
+    """The MCU link: provides the IMU and sonar samples and drives tracks and arm — by default
+    all four channels; ``[channels]`` may take any of them from a :class:`Sensor`,
+    :class:`Tracks` or :class:`Arm` plugin instead.
 
     ``run`` connects, handshakes, streams samples into the sink and reconnects after a loss,
     until cancelled. Commands never block: they are written, or dropped while the link is down.
@@ -91,12 +93,59 @@ class Link(Protocol):
 
 
 @runtime_checkable
+class Sensor(Protocol):
+    """A sensor channel outside the MCU link (an IMU on the companion computer's I2C bus).
+
+    ``run`` reads the device until cancelled and delivers each reading into the sink — the same
+    :class:`SampleSink` the link feeds — as an :class:`~trackd.records.ImuSample` or
+    :class:`~trackd.records.SonarSample` stamped with the host's ``time.monotonic()``. A failed
+    read is counted (``counters()``) and reported (``health()``), never raised: a reading that
+    does not come makes the channel stale, and the watchdog stops the motors, exactly as for the
+    link's samples. ``on_link_state`` is never called on this sink: the link alone reports it.
+    """
+
+    def counters(self) -> Mapping[str, int]: ...
+    def health(self) -> list[str]: ...
+    async def run(self, sink: SampleSink) -> None: ...
+    async def close(self) -> None: ...
+
+
+@runtime_checkable
+class Tracks(Protocol):
+    """The track motors, when not driven through the MCU link.
+
+    The stop contract is the link's: ``stop_now`` puts motors 0 on the device before it returns
+    and then holds it — ``send_motors`` is dropped until ``release_stop``. Neither raises.
+    """
+
+    def send_motors(self, v_left: float, v_right: float) -> None: ...
+    def stop_now(self) -> None: ...
+    def release_stop(self) -> None: ...
+    def health(self) -> list[str]: ...
+    async def close(self) -> None: ...
+
+
+@runtime_checkable
+class Arm(Protocol):
+    """The arm, when not driven through the MCU link. ``hold`` keeps it where it is now (a
+    stop); the next ``send_arm`` moves it again. ``hold`` never raises."""
+
+    def send_arm(self, primitive_index: int) -> None: ...
+    def hold(self) -> None: ...
+    def health(self) -> list[str]: ...
+    async def close(self) -> None: ...
+
+
+@runtime_checkable
 class Policy(Protocol):
     """Maps observations, one per policy tick, to action IDs.
 
     ``step`` gets o_t = [yaw − yaw_ref, pitch, roll, distance] (see
-    :data:`trackd.records.OBSERVATION_FEATURES`) and returns an action ID of the primitive
-    table. ``reset`` forgets the history (called when the mission switches mode).
+    :data:`trackd.records.OBSERVATION_FEATURES`) as a numpy float32 array of shape (4,), every
+    value finite (no policy runs before each feature has been measured; a sonar with no echo
+    reads as ``[sonar] max_cm``), and returns an action ID of the primitive table (see
+    :func:`trackd.actions.action_id`). ``reset`` forgets the history (called when the mission
+    switches mode).
     """
 
     window: int

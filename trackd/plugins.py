@@ -25,7 +25,7 @@ import pluggy
 from trackd import PROJECT_NAME, hookspecs
 from trackd.actions import ArmPrimitive, PrimitiveTable
 from trackd.errors import TrackdError
-from trackd.registry import CommandRegistry, Registry
+from trackd.registry import ACTUATOR_CHANNELS, SENSOR_CHANNELS, CommandRegistry, Registry
 
 ENTRY_POINT_GROUP = PROJECT_NAME
 ENV_ALLOW = "TRACKD_PLUGINS"
@@ -36,11 +36,16 @@ BUILTIN_PRIMITIVES_PLUGIN = "primitives"
 #: registry -> (hook, what one entry is called in messages)
 REGISTRY_HOOKS = {
     "transports": ("trackd_register_transports", "transport"),
+    "sensors": ("trackd_register_sensors", "sensor"),
+    "actuators": ("trackd_register_actuators", "actuator"),
     "policies": ("trackd_register_policies", "policy"),
     "missions": ("trackd_register_missions", "mission controller"),
     "teleops": ("trackd_register_teleops", "teleop source"),
     "sinks": ("trackd_register_sinks", "frame sink"),
 }
+
+#: registry -> the channels its entries provide (``register(..., provides=...)``)
+REGISTRY_CHANNELS = {"sensors": SENSOR_CHANNELS, "actuators": ACTUATOR_CHANNELS}
 
 
 @dataclass(frozen=True, slots=True)
@@ -186,7 +191,7 @@ class PluginHost:
         if kind not in self._cache:
             self.raise_failures()
             hook_name, noun = REGISTRY_HOOKS[kind]
-            registry: Registry[Any] = Registry(noun)
+            registry: Registry[Any] = Registry(noun, REGISTRY_CHANNELS.get(kind, ()))
             for impl in self._impls(hook_name):
                 registry._current_plugin = impl.plugin_name
                 self._call(impl, hook_name, registry.register)
@@ -195,6 +200,14 @@ class PluginHost:
 
     def transports(self) -> Registry[Any]:
         return self._registry("transports")
+
+    def sensors(self) -> Registry[Any]:
+        """Sensors (:class:`trackd.interfaces.Sensor`) that ``[channels] imu/sonar`` may name."""
+        return self._registry("sensors")
+
+    def actuators(self) -> Registry[Any]:
+        """Tracks and arms (:class:`trackd.interfaces.Tracks`, :class:`~trackd.interfaces.Arm`)."""
+        return self._registry("actuators")
 
     def policies(self) -> Registry[Any]:
         return self._registry("policies")

@@ -14,6 +14,13 @@ from trackd.errors import InputError, TrackdError, UnknownNameError
 
 T = TypeVar("T")
 
+#: The four channels a robot has; each comes from the MCU link unless ``[channels]`` names a
+#: sensor or actuator plugin for it.
+SENSOR_CHANNELS = ("imu", "sonar")
+ACTUATOR_CHANNELS = ("tracks", "arm")
+#: The ``[channels]`` value that keeps a channel on the MCU link.
+LINK_CHANNEL = "link"
+
 
 @dataclass(frozen=True, slots=True)
 class Entry(Generic[T]):
@@ -23,6 +30,8 @@ class Entry(Generic[T]):
     ``check(options, context)``, when given, checks what the factory will need (a model file
     loads, a device exists) without starting anything: ``trackd config check`` calls it. It
     raises a :class:`~trackd.errors.TrackdError` (an :class:`OptionError` to name the option).
+    ``provides`` lists the channels a sensor or actuator can take (``imu``, ``sonar``,
+    ``tracks``, ``arm``); empty for the other kinds.
     """
 
     name: str
@@ -31,6 +40,7 @@ class Entry(Generic[T]):
     description: str
     plugin: str
     check: Callable[[Any, Any], None] | None = None
+    provides: tuple[str, ...] = ()
 
 
 class OptionError(InputError):
@@ -42,8 +52,10 @@ class OptionError(InputError):
 
 
 class Registry(Generic[T]):
-    def __init__(self, kind: str) -> None:
+    def __init__(self, kind: str, channels: tuple[str, ...] = ()) -> None:
         self.kind = kind
+        #: For sensors and actuators: the channels an entry may provide (it must name one).
+        self.channels = channels
         self._entries: dict[str, Entry[T]] = {}
         self._current_plugin = "?"
 
@@ -55,14 +67,25 @@ class Registry(Generic[T]):
         options: type | None = None,
         description: str = "",
         check: Callable[[Any, Any], None] | None = None,
+        provides: tuple[str, ...] | list[str] = (),
     ) -> None:
+        provides = tuple(provides)
+        if self.channels:
+            wrong = [c for c in provides if c not in self.channels]
+            if not provides or wrong:
+                raise TrackdError(
+                    f"{self.kind} {name!r} (plugin {self._current_plugin!r}) must provide one or more of "
+                    f"{', '.join(self.channels)}; got provides={provides!r}"
+                )
+        elif provides:
+            raise TrackdError(f"{self.kind} {name!r} (plugin {self._current_plugin!r}): provides= is for sensors and actuators")
         if name in self._entries:
             other = self._entries[name].plugin
             raise TrackdError(
                 f"{self.kind} {name!r} registered twice (by plugin {other!r} and {self._current_plugin!r}); "
                 "disable one with [plugins] deny or TRACKD_PLUGINS_DENY"
             )
-        self._entries[name] = Entry(name, factory, options, description, self._current_plugin, check)
+        self._entries[name] = Entry(name, factory, options, description, self._current_plugin, check, provides)
 
     __call__ = register
 

@@ -145,3 +145,52 @@ def make_config(tmp_path, **extra) -> Config:
     for key, value in extra.items():
         data[key] = {**data.get(key, {}), **value}
     return parse_config(data)
+
+
+class FakeI2cBus:
+    """An MPU-6050 on a scripted bus: WHO_AM_I answers, each 14-byte burst reads ``accel`` (g)
+    and ``gyro`` (°/s). ``fail`` makes reads raise the kernel's NACK error; ``hang()`` blocks
+    them (a silent device) until ``resume()``."""
+
+    def __init__(self, accel=(0.0, 0.0, 1.0), gyro=(0.0, 0.0, 0.0), who_am_i: int = 0x68) -> None:
+        import threading
+
+        self.accel = accel
+        self.gyro = gyro
+        self.who_am_i = who_am_i
+        self.fail = False
+        self.writes: list[tuple[int, int, int]] = []
+        self.reads = 0
+        self.closed = False
+        self._flowing = threading.Event()
+        self._flowing.set()
+
+    def hang(self) -> None:
+        self._flowing.clear()
+
+    def resume(self) -> None:
+        self._flowing.set()
+
+    def read_byte_data(self, i2c_addr: int, register: int) -> int:
+        assert register == 0x75, f"unexpected byte read of register {register:#x}"
+        return self.who_am_i
+
+    def write_byte_data(self, i2c_addr: int, register: int, value: int) -> None:
+        self.writes.append((i2c_addr, register, value))
+
+    def read_i2c_block_data(self, i2c_addr: int, register: int, length: int) -> list[int]:
+        assert (register, length) == (0x3B, 14)
+        self._flowing.wait()
+        self.reads += 1
+        if self.fail:
+            raise OSError(121, "Remote I/O error")
+        words = [round(a * 16384) for a in self.accel] + [0] + [round(g * 131) for g in self.gyro]
+        out: list[int] = []
+        for w in words:
+            w &= 0xFFFF
+            out += [w >> 8, w & 0xFF]
+        return out
+
+    def close(self) -> None:
+        self.closed = True
+        self._flowing.set()

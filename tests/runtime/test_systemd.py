@@ -44,6 +44,13 @@ def test_unit_has_the_promised_settings():
     assert d["ExecStart"][0].split()[1:3] == ["run", "--config"]
 
 
+def test_unit_allows_the_devices_of_the_link_pad_and_i2c_imu_and_nothing_more():
+    # DevicePolicy=closed plus exactly these: the MCU's serial devices, the pad, and the I2C bus
+    # an IMU on the companion computer ([channels] imu = "i2c-imu") reads.
+    allowed = sorted(directives()["DeviceAllow"])
+    assert allowed == sorted(["char-rfcomm rw", "char-ttyUSB rw", "char-ttyACM rw", "char-input r", "char-i2c rw"])
+
+
 def test_unit_gives_the_daemon_room_for_descriptors() -> None:
     # At systemd's default soft limit of 1024, 1,100 idle connections ran the daemon out of
     # descriptors (accept() failing with EMFILE); the limit must stay far above max_connections.

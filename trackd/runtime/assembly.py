@@ -1,20 +1,39 @@
 """Builds a run's parts from the config: plugin options checked, factories called, in order.
 
 The link comes first (the ``sim`` transport puts the simulated world in ``context.shared``, which
-the scripted expert reads), then the mission controller, the policies, the teleop source and the
-frame sinks. A factory may be a coroutine function (an :data:`trackd.interfaces.AsyncFactory`).
+the scripted expert reads), then the sensor and actuator plugins ``[channels]`` names, the mission
+controller, the policies, the teleop source and the frame sinks. A start-up that fails half-way
+closes the link and the channel plugins already built. A factory may be a coroutine function (an :data:`trackd.interfaces.AsyncFactory`).
 """
 
 from __future__ import annotations
 
 import inspect
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 from trackd.config import Config, check_plugins
 from trackd.errors import TrackdError
-from trackd.interfaces import FrameSink, Link, MissionController, PluginContext, Policy, TeleopSource
+from trackd.interfaces import (
+    Arm,
+    FrameSink,
+    Link,
+    LinkState,
+    MissionController,
+    PluginContext,
+    Policy,
+    SampleSink,
+    Sensor,
+    TeleopSource,
+    Tracks,
+)
+from trackd.logsetup import get_logger
 from trackd.plugins import PluginHost
+from trackd.records import ImuSample, SonarSample
+from trackd.registry import LINK_CHANNEL, SENSOR_CHANNELS
+
+log = get_logger("trackd.assembly")
 
 
 @dataclass
@@ -27,6 +46,31 @@ class Parts:
     teleop: TeleopSource | None
     teleop_name: str
     sinks: list[tuple[str, FrameSink]] = field(default_factory=list)
+    #: channel -> the sensor plugin that feeds it (channels absent here come from the link)
+    sensors: dict[str, Sensor] = field(default_factory=dict)
+    tracks: Tracks | None = None
+    arm: Arm | None = None
+    #: channel -> plugin name, for every channel not left to the link
+    channel_names: dict[str, str] = field(default_factory=dict)
+
+    def channel_plugins(self) -> list[tuple[str, Any]]:
+        """(channel, plugin object) for every channel a plugin provides, in config order."""
+        made: list[tuple[str, Any]] = list(self.sensors.items())
+        made += [(c, p) for c, p in (("tracks", self.tracks), ("arm", self.arm)) if p is not None]
+        return made
+
+    def channel_health(self, record: Callable[[str, str, BaseException], None]) -> list[str]:
+        """Each channel plugin's reasons, as "imu i2c-imu: ..."; what ``health()`` raises is
+        ``record(kind, name, exc)`` and a reason, never an exception."""
+        reasons: list[str] = []
+        for channel, plugin in self.channel_plugins():
+            name = self.channel_names[channel]
+            try:
+                reasons += [f"{channel} {name}: {why}" for why in plugin.health()]
+            except Exception as exc:
+                record("sensor" if channel in self.sensors else "actuator", name, exc)
+                reasons.append(f"{channel} {name}: health() raised {type(exc).__name__}")
+        return reasons
 
 
 async def _make(host_registry: Any, name: str, options: Any, context: PluginContext, what: str) -> Any:
@@ -48,14 +92,34 @@ async def build_parts(config: Config, host: PluginHost, context: PluginContext) 
     """Check every plugin choice and build the parts; raises TrackdError with a one-line reason."""
     options = check_plugins(config, host)
     link = await _make(host.transports(), config.link.transport, options["link.transport"], context, "transport")
+    built: dict[str, Any] = {}
     try:
-        return await _build_rest(config, host, context, options, link)
+        for channel, name in config.channels.chosen().items():
+            registry, what = (host.sensors(), "sensor") if channel in SENSOR_CHANNELS else (host.actuators(), "actuator")
+            built[channel] = await _make(registry, name, options[f"channels.{channel}"], context, f"{channel} {what}")
+        return await _build_rest(config, host, context, options, link, built)
     except BaseException:
+        for channel, made in reversed(list(built.items())):
+            close = getattr(made, "close", None)
+            if callable(close):
+                await _quietly(close, config.channels.chosen()[channel])
         await link.close()  # e.g. the sim transport's pty and its temporary directory
         raise
 
 
-async def _build_rest(config: Config, host: PluginHost, context: PluginContext, options: dict[str, Any], link: Link) -> Parts:
+async def _quietly(close: Any, name: str) -> None:
+    """A channel plugin's close during a failed start: its own failure must not hide the first."""
+    try:
+        result = close()
+        if inspect.isawaitable(result):
+            await result
+    except Exception:
+        log.exception("closing a channel plugin after a failed start raised", plugin=name)
+
+
+async def _build_rest(
+    config: Config, host: PluginHost, context: PluginContext, options: dict[str, Any], link: Link, built: dict[str, Any]
+) -> Parts:
     mission = await _make(
         host.missions(), config.mission.controller, options["mission.controller"], context, "mission controller"
     )
@@ -68,7 +132,63 @@ async def _build_rest(config: Config, host: PluginHost, context: PluginContext, 
     if config.teleop.source:
         teleop = await _make(host.teleops(), config.teleop.source, options["teleop.source"], context, "teleop source")
     parts = Parts(link, mission, policies, names, teleop, config.teleop.source)
+    parts.sensors = {c: p for c, p in built.items() if c in SENSOR_CHANNELS}
+    parts.tracks, parts.arm = built.get("tracks"), built.get("arm")
+    parts.channel_names = config.channels.chosen()
     for i, sink_name in enumerate(config.log.sinks):
         sink = await _make(host.sinks(), sink_name, options[f"log.sinks[{i}]"], context, "frame sink")
         parts.sinks.append((sink_name, sink))
     return parts
+
+
+class SampleRouter:
+    """Gives each sample source a sink that passes only the channels config gives it.
+
+    A channel taken by a sensor plugin no longer takes the link's samples: they are dropped and
+    counted (two IMUs feeding one filter would be wrong), and the first drop of each is logged.
+    """
+
+    def __init__(self, target: SampleSink, chosen: dict[str, str]) -> None:
+        self.target = target
+        self.chosen = {c: n for c, n in chosen.items() if c in SENSOR_CHANNELS}
+        #: "<source>.<channel>" -> samples dropped
+        self.dropped: dict[str, int] = {}
+
+    def for_link(self) -> SampleSink:
+        if not self.chosen:
+            return self.target  # nothing to route: the link feeds the daemon directly
+        return _Routed(self, LINK_CHANNEL, {c for c in SENSOR_CHANNELS if c not in self.chosen}, link_state=True)
+
+    def for_sensor(self, channel: str) -> SampleSink:
+        return _Routed(self, self.chosen[channel], {channel}, link_state=False)
+
+    def drop(self, source: str, channel: str) -> None:
+        key = f"{source}.{channel}"
+        self.dropped[key] = self.dropped.get(key, 0) + 1
+        if self.dropped[key] == 1:
+            owner = self.chosen.get(channel, LINK_CHANNEL)
+            log.info("samples dropped: another source provides this channel", source=source, channel=channel, provider=owner)
+
+
+class _Routed:
+    def __init__(self, router: SampleRouter, source: str, accepts: set[str], *, link_state: bool) -> None:
+        self.router = router
+        self.source = source
+        self.accepts = accepts
+        self.link_state = link_state
+
+    def on_imu(self, sample: ImuSample) -> None:
+        if "imu" in self.accepts:
+            self.router.target.on_imu(sample)
+        else:
+            self.router.drop(self.source, "imu")
+
+    def on_sonar(self, sample: SonarSample) -> None:
+        if "sonar" in self.accepts:
+            self.router.target.on_sonar(sample)
+        else:
+            self.router.drop(self.source, "sonar")
+
+    def on_link_state(self, state: LinkState, reason: str) -> None:
+        if self.link_state:  # a sensor plugin has no say in the link's state
+            self.router.target.on_link_state(state, reason)

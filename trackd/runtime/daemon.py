@@ -7,7 +7,9 @@ undoes exactly what it did. The control socket drives :class:`DaemonControl`, wh
 daemon only through its public surface.
 
 Tasks (all owned by :class:`~trackd.runtime.tasks.TaskSupervisor`): ``link`` (the transport
-streams samples into inboxes), ``imu`` 30 Hz and ``sonar`` 20 Hz (drain the inboxes through the
+streams samples into inboxes), ``sensor:<channel>`` for each channel ``[channels]`` takes from a
+sensor plugin (its samples go to the same inboxes; the link's for that channel are dropped and
+counted), ``imu`` 30 Hz and ``sonar`` 20 Hz (drain the inboxes through the
 filters), ``tick`` 10 Hz (one policy tick, inference on the policy thread), ``watchdog`` (task
 heartbeats, systemd's WATCHDOG=1, STATUS= lines), plus whatever the plugins spawn.
 
@@ -32,13 +34,13 @@ from trackd.config import Config
 from trackd.core.controller import Controller
 from trackd.core.plugin_errors import PluginErrors
 from trackd.core.ratekeeper import RateKeeper
-from trackd.core.tick import CommandGate, PolicyCall
+from trackd.core.tick import Channels, CommandGate, PolicyCall
 from trackd.errors import TrackdError
 from trackd.interfaces import LinkState, PluginContext
 from trackd.logsetup import get_logger
 from trackd.plugins import PluginHost
 from trackd.records import Event, ImuSample, Record, SonarSample, Tick
-from trackd.runtime.assembly import Parts, build_parts
+from trackd.runtime.assembly import Parts, SampleRouter, build_parts
 from trackd.runtime.control_target import DaemonControl
 from trackd.runtime.heartbeat import SystemdHeartbeat, stalled_loops, status_text
 from trackd.runtime.lock import RuntimeLock
@@ -108,6 +110,7 @@ class Daemon:
         self._imu_inbox: deque[ImuSample] = deque(maxlen=256)
         self._sonar_inbox: deque[SonarSample] = deque(maxlen=256)
         self.gate: CommandGate | None = None
+        self.router = SampleRouter(self, config.channels.chosen())
         self.sink_errors = 0
         self._closed_sinks: set[int] = set()
         self.policy_latency_ms: deque[float] = deque(maxlen=600)
@@ -181,7 +184,13 @@ class Daemon:
         # Undone in reverse: the link closes before the policies, so no policy call can follow.
         self._register_policy_closes(self.parts.policies)
         self.cleanups.push("close link", self.parts.link.close)
-        self.gate = CommandGate(self.parts.link)
+        for channel, plugin in self.parts.channel_plugins():
+            self.cleanups.push(f"close {channel} {config.channels.chosen()[channel]}", plugin.close)
+        link = self.parts.link
+        if self.parts.tracks is None and self.parts.arm is None:
+            self.gate = CommandGate(link)
+        else:
+            self.gate = CommandGate(Channels(link, self.parts.tracks, self.parts.arm, on_error=self._actuator_error))
         self._open_sinks()
         self.cleanups.push("close sinks", self._close_sinks, stage=False)
         names = {"mission": config.mission.controller, "teleop": config.teleop.source, **self.parts.policy_names}
@@ -196,7 +205,9 @@ class Daemon:
         now = self.clock()
         rates = {"imu": config.imu.rate_hz, "sonar": config.sonar.rate_hz, "tick": config.tick.rate_hz, "watchdog": config.watchdog.rate_hz}
         self.keepers = {name: RateKeeper(name, hz, now) for name, hz in rates.items()}
-        self.tasks.spawn("link", self.parts.link.run(self))
+        self.tasks.spawn("link", self.parts.link.run(self.router.for_link()))
+        for channel, sensor in self.parts.sensors.items():
+            self.tasks.spawn(f"sensor:{channel}", sensor.run(self.router.for_sensor(channel)))
         if self.parts.teleop is not None:
             self.tasks.spawn("teleop", self.parts.teleop.run())
         for name, sink in self.parts.sinks:
@@ -275,14 +286,22 @@ class Daemon:
         self._apply(controller.complete_tick(now, request, call, hung_ms=hung_ms))
 
     def link_health(self) -> list[str]:
-        """What the link says is wrong with it (never raises)."""
+        """What the link, and each channel plugin ("imu i2c-imu: ..."), says is wrong (never raises)."""
         if self.parts is None:
             return []
         try:
-            return [str(why) for why in self.parts.link.health()]
+            reasons = [str(why) for why in self.parts.link.health()]
         except Exception as exc:
             self.plugin_errors.record("transport", self.config.link.transport, exc)
-            return [f"health() raised {type(exc).__name__}"]
+            reasons = [f"health() raised {type(exc).__name__}"]
+        return reasons + self.parts.channel_health(self.plugin_errors.record)
+
+    def _actuator_error(self, channel: str, exc: BaseException) -> None:
+        """A provider raised while stopping: counted under its plugin (the stop went on)."""
+        if channel == "link":
+            self.plugin_errors.record("transport", self.config.link.transport, exc)
+        else:
+            self.plugin_errors.record("actuator", self.config.channels.chosen()[channel], exc)
 
     # -- stopping: the one path every stop takes -----------------------------------------------
 
@@ -403,6 +422,9 @@ class Daemon:
     def _close_sinks(self) -> None:
         """Schedules each sink's close as a stage of its own, after the one shutdown event."""
         assert self.parts is not None
+        if self.parts.channel_names:
+            self._emit(Event(self.clock(), "channels", "samples dropped per source", {
+                "providers": dict(self.parts.channel_names), "dropped": dict(self.router.dropped)}))
         self._emit(Event(self.clock(), "shutdown", self.result.reason, {"ticks": self.result.ticks}))
         # Pushed in reverse, so they run in config order: each sink's close, then its paths.
         for name, sink in reversed(self.parts.sinks):
