@@ -1,8 +1,12 @@
 """Transport "serial": the MCU over a serial device (HC-05 Bluetooth, /dev/rfcomm0), docs/protocol.md.
 
 A thin asyncio shell around :class:`trackd.mcu.session.LinkSession`, which decides everything:
-this module opens the port (pyserial-asyncio), feeds it bytes and the clock, writes what it
+this module opens the port (pyserial-asyncio-fast), feeds it bytes and the clock, writes what it
 returns, and reopens the port with backoff after a loss.
+
+The port is opened exclusively (pyserial's ``exclusive``: an advisory flock on the device), so a
+second process opening the same MCU fails at once with "device busy" instead of sharing, and
+stealing, the MCU's bytes. A vanished device is reported once, by the link, as "device lost".
 """
 
 from __future__ import annotations
@@ -84,6 +88,8 @@ class SerialLink:
         self._lost: asyncio.Event | None = None
         self._acked: asyncio.Event | None = None
         self._closed = False
+        #: Why the current connection's write failed; the transport then closes with no error of its own.
+        self._write_failure: BaseException | None = None
         self._errors = {"open_failures": 0, "sink_errors": 0}
 
     # -- Link ------------------------------------------------------------------------------------
@@ -152,11 +158,10 @@ class SerialLink:
                 self.session.connecting(f"opening {device}")
                 self._report()
                 try:
-                    port = serial.serial_for_url(device, baudrate=self.options.baud)
-                    transport = _quiet_transport_class()(loop, _Port(self), port)
+                    transport = self._open(loop)
                 except (serial.SerialException, OSError, ValueError) as exc:
                     self._errors["open_failures"] += 1
-                    self.session.lost(f"cannot open {device}: {_why(exc)}")
+                    self.session.lost(_open_failure(device, exc))
                     self._report()
                     await asyncio.sleep(backoff)
                     backoff = min(backoff * 2, self.options.reconnect_max_s)
@@ -181,9 +186,24 @@ class SerialLink:
 
     # -- internals -------------------------------------------------------------------------------
 
+    def _open(self, loop: asyncio.AbstractEventLoop) -> asyncio.Transport:
+        from serial_asyncio_fast import SerialTransport
+
+        port = _device_class()(self.options.device, baudrate=self.options.baud, exclusive=True)
+        transport = SerialTransport(loop, _Port(self), port)
+        port.on_write_failure = functools.partial(self._on_write_failure, loop, transport)
+        return transport
+
+    def _on_write_failure(self, loop: asyncio.AbstractEventLoop, transport: asyncio.Transport, exc: BaseException) -> None:
+        if self._write_failure is None:
+            self._write_failure = exc
+        # Not from inside the transport's own write: it finishes that write first.
+        loop.call_soon(_abort_unless_closing, transport)
+
     async def _serve(self, transport: asyncio.BaseTransport) -> bool:
         """One connection, until it is lost or the session gives up. True if it came up."""
         self._transport = transport
+        self._write_failure = None
         self._lost = asyncio.Event()
         serial_port = getattr(transport, "serial", None)
         with contextlib.suppress(Exception):
@@ -227,6 +247,7 @@ class SerialLink:
     def _on_lost(self, exc: Exception | None) -> None:
         if self._lost is not None:
             self._lost.set()
+        exc = exc or self._write_failure
         if self._transport is not None and not self._closed:  # None: we closed it ourselves
             self.session.lost(f"device lost: {_why(exc)}" if exc else "device closed")
             self._report()
@@ -268,20 +289,59 @@ class SerialLink:
 
 
 @functools.cache
-def _quiet_transport_class() -> type[asyncio.Transport]:
+def _device_class() -> type[Any]:
+    import termios
+
     import serial
-    import serial_asyncio
 
-    class QuietSerialTransport(serial_asyncio.SerialTransport):  # type: ignore[misc]
-        """A vanished device is reported once, by the link, as "device lost" — not as a traceback."""
+    class Device(serial.Serial):  # type: ignore[misc]
+        """A serial port whose failed write ends the connection through the link, quietly.
 
-        def _fatal_error(self, exc: BaseException, message: str = "Fatal error on serial transport") -> None:
-            if isinstance(exc, (serial.SerialException, OSError)):
-                self._abort(exc)
-            else:
-                super()._fatal_error(exc, message)
+        pyserial-asyncio-fast closes the transport cleanly when a read fails (the usual sign of a
+        vanished device), but hands a failed write to the event loop's exception handler, which
+        logs a traceback. A write into a vanished device fails before its hang-up is read often
+        enough (a tick's command is due every 50 ms), so that failure goes to the link instead:
+        the bytes are dropped, as they would be anyway, and the link closes the transport.
+        """
 
-    return QuietSerialTransport
+        on_write_failure: Callable[[BaseException], None] | None = None
+
+        def write(self, data: bytes) -> int | None:
+            try:
+                return super().write(data)
+            except serial.SerialException as exc:
+                if self.on_write_failure is None:
+                    raise
+                self.on_write_failure(exc)
+                return len(data)
+
+        def flush(self) -> None:
+            try:
+                super().flush()
+            except (termios.error, OSError):
+                # The transport drains before it closes, also after a failed read, where the
+                # drain fails too and it logs that with a traceback. Nothing is left to drain
+                # into a vanished device, and the read's error is what reaches the link.
+                if self.on_write_failure is None:
+                    raise
+
+    return Device
+
+
+def _abort_unless_closing(transport: asyncio.Transport) -> None:
+    # A transport already closing has its connection_lost on the way; a second would be one too many.
+    if not transport.is_closing():
+        transport.abort()
+
+
+def _open_failure(device: str, exc: BaseException) -> str:
+    """One line for a port that did not open: busy (held by another opener) or cannot open."""
+    import errno
+
+    if getattr(exc, "errno", None) in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EBUSY):
+        return (f"device busy: {device} is held by another process (exclusive lock); stop that process "
+                "(another trackd, or a terminal on the port) or set [link.options] device to another port")
+    return f"cannot open {device}: {_why(exc)}"
 
 
 def _why(exc: BaseException | None) -> str:
