@@ -198,3 +198,32 @@ def test_the_complementary_filter_follows_the_protocols_signs():
         yaw, pitch, roll = f.update((0.0, 0.0, 1.0), (0.0, -10.0, 45.0), 1 / 30)
     assert yaw == pytest.approx(45.0, abs=0.01)
     assert 0.0 < pitch < 10.0  # the gyro says nose up; the level accelerometer pulls it back
+
+
+def test_a_stop_reaches_every_provider_even_when_the_tracks_raise():
+    from trackd.core.tick import Channels, CommandGate
+
+    from .fakes import FakeLink
+
+    class BrokenTracks(FakeTracks):
+        def stop_now(self):
+            raise RuntimeError("ESC gone")
+
+    class Arm:
+        held = 0
+
+        def send_arm(self, index):
+            pass
+
+        def hold(self):
+            self.held += 1
+
+    link, tracks, arm, errors = FakeLink(), BrokenTracks(), Arm(), []
+    gate = CommandGate(Channels(link, tracks, arm, on_error=lambda channel, exc: errors.append((channel, str(exc)))))
+    gate.hold()
+    assert errors == [("tracks", "ESC gone")]
+    assert tracks.motors == [(0.0, 0.0)]  # motors 0 tried after the failed stop_now
+    assert arm.held == 1 and not link.held  # tracks and arm both from plugins: the MCU is left alone
+    with pytest.raises(RuntimeError, match="ESC gone"):  # without on_error the failure is raised, after the others
+        Channels(link, tracks, arm).stop_now()
+    assert arm.held == 2
