@@ -7,7 +7,7 @@ the movement ``u_m`` and the steering ``u_s``, both in {-1, 0, 1}. Its class ID 
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 from trackd.errors import InputError
@@ -186,7 +186,3 @@ class PrimitiveTable:
             {"name": p.name, "joints": list(p.joints), "moving_time_s": p.moving_time_s, "duration_s": p.duration_s}
             for p in self.primitives
         ]
-
-
-def ids_of(actions: Iterable[Action]) -> list[int]:
-    return [a.id for a in actions]

@@ -24,7 +24,7 @@ from typing import Any
 from trackd.actions import IDLE_ID, PrimitiveTable
 from trackd.errors import InputError, UsageError
 from trackd.learn.dataset import Run
-from trackd.records import Event, Record, Tick
+from trackd.records import Record, Tick
 
 #: Gap left between merged runs, in tick periods (so the tick clock stays regular).
 MERGE_GAP_TICKS = 1
@@ -195,7 +195,3 @@ def write_run(run: Run, path: str) -> None:
     with LogWriter(path, header) as writer:
         for record in run.records:
             writer.write(record)
-
-
-def event_labels(records: Sequence[Record]) -> list[str]:
-    return [e.message for e in records if isinstance(e, Event) and e.kind == "mark"]

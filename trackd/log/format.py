@@ -55,10 +55,6 @@ def preamble(version: int = FORMAT_VERSION) -> bytes:
     return PREAMBLE.pack(MAGIC, version)
 
 
-def frame_crc(payload: bytes | memoryview) -> int:
-    return zlib.crc32(payload, zlib.crc32(_LENGTH.pack(len(payload))))
-
-
 def frame(payload: bytes) -> bytes:
     """One framed record, ready to append to a log."""
     n = len(payload)
@@ -117,10 +113,6 @@ def _compile_encoder(code: int, names: list[str], pack: Callable[[Any], bytes]) 
     namespace: dict[str, Any] = {"pack": pack}
     exec(f"def encode(r):\n    return pack(({body},))\n", namespace)  # noqa: S102 - names checked above
     return namespace["encode"]  # type: ignore[no-any-return]
-
-
-def unpack_payload(payload: bytes | memoryview) -> Any:
-    return msgpack.unpackb(payload, raw=False, strict_map_key=False)
 
 
 class RecordDecoder:
