@@ -77,7 +77,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="torch threads (default: torch's own, all cores; when other work shares the cores, 1 is often several times faster)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (under torchrun: one GPU per rank)")
     p.add_argument("--report", help="write history and report (JSON) here, for `learn plot`")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress on stderr (otherwise: a bar with ETA on a terminal, a line every 5 s in a log; rank 0 only)")
     p.add_argument("-o", "--out", help="export the trained policy here (.npz)")
 
     p = sub.add_parser("export", help="export a training checkpoint as a policy file")

@@ -1,10 +1,12 @@
-"""Training reports: accuracy, per-class recall, confusion matrix, a progress bar, and curves."""
+"""Training reports: accuracy, per-class recall, confusion matrix, progress (tqdm), and curves."""
 
 from __future__ import annotations
 
 import json
+import os
 import sys
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -69,30 +71,80 @@ def format_report(report: dict[str, Any], table: PrimitiveTable | None = None) -
 
 
 class ProgressBar:
-    """A one-line progress bar with loss and accuracy, redrawn in place on a terminal."""
+    """Training progress with loss, accuracy and an ETA (tqdm), printed by rank 0 alone.
 
-    def __init__(self, total: int, stream: TextIO | None = None, width: int = 24) -> None:
+    On a terminal it is a bar redrawn in place. Into a file or a pipe (a CI log, journald, `tee`)
+    it is a plain line every ``interval_s`` seconds, since carriage returns make such a log one
+    unreadable line. :meth:`close` ends with one line naming the steps done (fewer than planned
+    when training stopped early), the time taken and the last loss and accuracy.
+    """
+
+    def __init__(self, total: int, stream: TextIO | None = None, *, interval_s: float = 5.0,
+                 rank: int | None = None, clock: Callable[[], float] = time.monotonic) -> None:
         self.total = max(1, total)
         self.stream = stream or sys.stderr
-        self.width = width
+        self.interval_s = interval_s
+        #: Under torchrun every rank runs the same loop; one voice is enough.
+        self.enabled = (_rank() if rank is None else rank) == 0
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        self._last_line = ""
+        self._clock = clock
+        self._start = clock()
+        self._next_line = self._start + interval_s
+        self._step = 0
+        self._postfix = ""
+        self._closed = False
+        self._bar: Any = None
+        if self.enabled and self.tty:
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=self.total, file=self.stream, desc="train", unit="step", dynamic_ncols=True)
 
     def update(self, step: int, loss: float, accuracy: float, val_accuracy: float | None = None) -> None:
-        done = int(self.width * min(step, self.total) / self.total)
+        if not self.enabled:
+            return
         val = f" val {100 * val_accuracy:5.1f}%" if val_accuracy is not None else ""
-        line = f"step {step:>6}/{self.total} [{'#' * done}{'.' * (self.width - done)}] loss {loss:.4f} acc {100 * accuracy:5.1f}%{val}"
-        self._last_line = line
-        if self.tty:
-            self.stream.write("\r" + line)
+        self._postfix = f"loss {loss:.4f} acc {100 * accuracy:5.1f}%{val}"
+        self._step = step
+        if self._bar is not None:
+            self._bar.set_postfix_str(self._postfix, refresh=False)
+            self._bar.update(step - self._bar.n)  # tqdm redraws at most ten times a second
+            return
+        now = self._clock()
+        if now >= self._next_line:
+            self._next_line = now + self.interval_s
+            self.stream.write(self._meter(now) + "\n")
             self.stream.flush()
-        elif step == self.total or step % max(1, self.total // 10) == 0:
-            self.stream.write(line + "\n")
 
     def close(self) -> None:
-        if self.tty and self._last_line:
-            self.stream.write("\n")
-            self.stream.flush()
+        if not self.enabled or self._closed:
+            return
+        self._closed = True
+        if self._bar is not None:
+            self._bar.close()
+        from tqdm import tqdm
+
+        elapsed = self._clock() - self._start
+        rate = f", {self._step / elapsed:.1f} steps/s" if elapsed > 0 else ""
+        self.stream.write(f"trained {self._step} of {self.total} steps in {tqdm.format_interval(elapsed)}{rate}"
+                          + (f"; {self._postfix}" if self._postfix else "") + "\n")
+        self.stream.flush()
+
+    def _meter(self, now: float) -> str:
+        from tqdm import tqdm
+
+        return tqdm.format_meter(min(self._step, self.total), self.total, now - self._start, prefix="train",
+                                 unit="step", postfix=self._postfix)
+
+
+def _rank() -> int:
+    """This process's torch.distributed rank; torchrun's RANK before the process group is up."""
+    try:
+        import torch.distributed as dist
+    except ImportError:
+        dist = None  # type: ignore[assignment]
+    if dist is not None and dist.is_available() and dist.is_initialized():
+        return int(dist.get_rank())
+    return int(os.environ.get("RANK", "0") or 0)
 
 
 def save_history(path: str | Path, history: Sequence[dict[str, Any]], report: dict[str, Any]) -> None:
