@@ -10,7 +10,9 @@ What it runs, all in one process and one event loop, at the same time:
 * a donkeycar-style loop (``sleep(period - elapsed)``) at 30 and 20 Hz.
 
 Then, separately, ``trackd run`` as a child process: seconds from exec to READY=1 (read from a
-notify socket this script listens on) and the child's RSS.
+notify socket this script listens on) and the child's RSS. Last, the task loop alone against its
+peers, donkeycar 5.3.0's own Vehicle loop among them (bench/bench_loop_peers.py; ``--no-peers``
+skips it).
 
     .venv/bin/python bench/bench_daemon.py              # 30 s
     .venv/bin/python bench/bench_daemon.py --long       # the 10-minute run
@@ -289,6 +291,7 @@ def main() -> int:
     parser.add_argument("--long", action="store_true", help="the 10-minute run (600 s)")
     parser.add_argument("--standin", action="store_true", help="numpy stand-in load instead of LSTM policy files")
     parser.add_argument("--course", default="stationary", help="sim course (default stationary: never ends)")
+    parser.add_argument("--no-peers", action="store_true", help="skip the loop-against-peers table (bench_loop_peers.py)")
     args = parser.parse_args()
     duration = 600.0 if args.long else args.duration
     command = " ".join(["bench/bench_daemon.py", *sys.argv[1:]])
@@ -331,6 +334,15 @@ def main() -> int:
     if ready is not None:
         print(f"trackd run child: READY after {ready['ready_s']:.2f} s from exec, RSS {ready['rss_mb']:.0f} MB "
               f"(peak {ready['hwm_mb']:.0f} MB), exit {ready['exit']}")
+    if not args.no_peers:
+        # The task loop alone against its peers (donkeycar's own Vehicle loop among them), in
+        # this same process: bench/bench_loop_peers.py, its default rounds.
+        sys.path.insert(0, str(Path(__file__).parent))
+        import bench_loop_peers
+
+        print()
+        sys.argv = [sys.argv[0]]
+        bench_loop_peers.main()
     return 0
 
 

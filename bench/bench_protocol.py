@@ -4,7 +4,7 @@
 
 Throughput is compared, in the same run, with the plain delimiter split that every framing
 scheme needs (the floor) and with the link's own budget (115200 baud ≈ 11.5 kB/s). Round trips
-run the real serial transport (pyserial-asyncio) against the simulated MCU, beside a raw pty
+run the real serial transport (pyserial-asyncio-fast) against the simulated MCU, beside a raw pty
 echo on the same event loop as the baseline. Report medians and p99; the machine is noisy.
 
 Gaps: the MCU goes quiet for 150–250 ms (it reads and sends nothing) while a 10 Hz "daemon"

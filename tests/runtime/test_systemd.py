@@ -65,7 +65,7 @@ def test_sysusers_and_tmpfiles_declare_the_user_and_directories():
     sysusers = (ROOT / "systemd" / "trackd.sysusers").read_text()
     rows = [line.split() for line in sysusers.splitlines() if line.strip() and not line.startswith("#")]
     assert ["u", "trackd"] == rows[0][:2]
-    assert {("m", "trackd", "dialout"), ("m", "trackd", "input")} <= {tuple(r[:3]) for r in rows}
+    assert {("m", "trackd", "dialout"), ("m", "trackd", "input"), ("m", "trackd", "i2c")} <= {tuple(r[:3]) for r in rows}
     tmpfiles = (ROOT / "systemd" / "trackd.tmpfiles").read_text()
     paths = {line.split()[1] for line in tmpfiles.splitlines() if line.strip() and not line.startswith("#")}
     assert {"/run/trackd", "/var/lib/trackd"} <= paths
