@@ -1,0 +1,83 @@
+"""docs/plugins.md against the code: a plugin author writes from the guide alone, so every name
+it tells them to import, every constructor it shows and every register() keyword must be real."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import inspect
+import re
+import typing
+from pathlib import Path
+
+import pytest
+
+from trackd import hookspecs, interfaces, records
+from trackd.registry import Registry
+
+ROOT = Path(__file__).resolve().parents[1]
+GUIDE = (ROOT / "docs" / "plugins.md").read_text()
+
+
+def _names_table() -> list[tuple[str, str]]:
+    """(module, name) for every name of the guide's 'The names an author uses' table."""
+    section = GUIDE.split("## The names an author uses", 1)[1].split("\n## ", 1)[0]
+    pairs = []
+    for row in section.splitlines():
+        if not row.startswith("| `"):
+            continue
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        module = re.search(r"from ([\w.]+) import", cells[1])
+        assert module, f"no 'from ... import' in row {row!r}"
+        for name in re.findall(r"`(\w+)", cells[0]):
+            pairs.append((module.group(1), name))
+    return pairs
+
+
+def test_every_name_in_the_guides_table_imports_from_where_it_says():
+    missing = [f"{m}.{n}" for m, n in _names_table() if not hasattr(importlib.import_module(m), n)]
+    assert not missing, f"docs/plugins.md names these, but they do not exist there: {missing}"
+
+
+def test_every_protocol_a_factory_returns_is_in_the_guides_table():
+    # What a factory returns is "a structural protocol in trackd/interfaces.py": an author who
+    # writes a mission, teleop or sink needs its protocol's name as much as one who writes a policy.
+    listed = {n for m, n in _names_table() if m == "trackd.interfaces"}
+    protocols = {
+        name for name, obj in vars(interfaces).items()
+        if inspect.isclass(obj) and getattr(obj, "_is_protocol", False) and obj.__module__ == interfaces.__name__
+        and name != "WorldPort"  # the simulated MCU's view of the world, not a plugin kind
+    }
+    assert protocols - listed == set(), f"docs/plugins.md's table leaves out {sorted(protocols - listed)}"
+
+
+@pytest.mark.parametrize("cls", [records.ImuSample, records.SonarSample])
+def test_the_sample_constructors_the_guide_shows_use_the_real_field_names(cls):
+    shown = re.findall(rf"{cls.__name__}\(([^)]*)\)", GUIDE)
+    assert shown, f"docs/plugins.md shows no {cls.__name__}(...)"
+    fields = [f.name for f in dataclasses.fields(cls)]
+    for args in shown:
+        names = [a.split("=")[0].strip() for a in args.split(",") if a.strip()]
+        if len(names) == 1 and "=" in args:  # a keyword example, e.g. SonarSample(distance_cm=nan)
+            assert names[0] in fields, f"{cls.__name__}({args}): no field {names[0]!r}; fields are {fields}"
+        else:
+            assert names == fields, f"docs/plugins.md shows {cls.__name__}({args}); the fields are {fields}"
+
+
+@pytest.mark.parametrize(
+    "hook", [n for n in dir(hookspecs) if n.startswith("trackd_register_") and n not in
+             ("trackd_register_primitives", "trackd_register_commands")],
+)
+def test_each_registration_hook_documents_every_keyword_register_takes(hook):
+    keywords = [p.name for p in inspect.signature(Registry.register).parameters.values()
+                if p.kind is inspect.Parameter.KEYWORD_ONLY and p.name != "provides"]
+    doc = getattr(hookspecs, hook).__doc__
+    missing = [k for k in keywords if f"{k}=" not in doc]
+    assert not missing, f"{hook}'s docstring leaves out register's {missing}"
+
+
+def test_a_mission_controllers_update_is_annotated_with_what_it_gets():
+    # The guide: "A mission controller's update gets the same four values as a list of floats,
+    # NaN where never measured" — the protocol must say the same.
+    hints = typing.get_type_hints(interfaces.MissionController.update, vars(interfaces) | {"np": None})
+    assert hints["observation"] == list[float]
