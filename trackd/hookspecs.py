@@ -31,7 +31,7 @@ def trackd_register_transports(register: Callable[..., None]) -> None:
     """Register MCU links (the IMU, sonar, tracks and arm behind one transport; each channel
     may be taken from a sensor or actuator plugin instead, see ``[channels]``).
 
-    :param register: ``register(name, factory, *, options=None, description="")``; the factory
+    :param register: ``register(name, factory, *, options=None, description="", check=None)``; the factory
         returns a :class:`trackd.interfaces.Link`. Config: ``[link] transport = "name"``.
     """
 
@@ -41,7 +41,7 @@ def trackd_register_sensors(register: Callable[..., None]) -> None:
     """Register sensors that provide a channel the MCU link would otherwise provide.
 
     :param register: ``register(name, factory, *, provides=("imu",), options=None,
-        description="")``; ``provides`` names the channels (``imu``, ``sonar``) it can feed and
+        description="", check=None)``; ``provides`` names the channels (``imu``, ``sonar``) it can feed and
         the factory returns a :class:`trackd.interfaces.Sensor`. Config: ``[channels] imu = "name"``,
         options in ``[channels.options.imu]``.
     """
@@ -52,7 +52,7 @@ def trackd_register_actuators(register: Callable[..., None]) -> None:
     """Register actuators that drive a channel the MCU link would otherwise drive.
 
     :param register: ``register(name, factory, *, provides=("tracks",), options=None,
-        description="")``; the factory returns a :class:`trackd.interfaces.Tracks` (for
+        description="", check=None)``; the factory returns a :class:`trackd.interfaces.Tracks` (for
         ``tracks``) or a :class:`trackd.interfaces.Arm` (for ``arm``). Config:
         ``[channels] tracks = "name"``, options in ``[channels.options.tracks]``.
     """
@@ -66,7 +66,7 @@ def trackd_register_actuators(register: Callable[..., None]) -> None:
 def trackd_register_policies(register: Callable[..., None]) -> None:
     """Register policies mapping observations to action IDs.
 
-    :param register: ``register(name, factory, *, options=None, description="")``; the factory
+    :param register: ``register(name, factory, *, options=None, description="", check=None)``; the factory
         returns a :class:`trackd.interfaces.Policy`. Config: ``[policies.<mode>] plugin = "name"``.
     """
 
@@ -75,7 +75,7 @@ def trackd_register_policies(register: Callable[..., None]) -> None:
 def trackd_register_missions(register: Callable[..., None]) -> None:
     """Register mission controllers (the state machine that picks the mode each tick).
 
-    :param register: ``register(name, factory, *, options=None, description="")``; the factory
+    :param register: ``register(name, factory, *, options=None, description="", check=None)``; the factory
         returns a :class:`trackd.interfaces.MissionController`. Config: ``[mission] controller``.
     """
 
@@ -84,7 +84,7 @@ def trackd_register_missions(register: Callable[..., None]) -> None:
 def trackd_register_teleops(register: Callable[..., None]) -> None:
     """Register operator input sources (gamepad, keyboard, scripted expert).
 
-    :param register: ``register(name, factory, *, options=None, description="")``; the factory
+    :param register: ``register(name, factory, *, options=None, description="", check=None)``; the factory
         returns a :class:`trackd.interfaces.TeleopSource`. Config: ``[teleop] source``.
     """
 
@@ -108,7 +108,7 @@ def trackd_register_primitives(register: Callable[[ArmPrimitive], None]) -> None
 def trackd_register_sinks(register: Callable[..., None]) -> None:
     """Register frame sinks that receive every record of a run (logs, live status, ...).
 
-    :param register: ``register(name, factory, *, options=None, description="")``; the factory
+    :param register: ``register(name, factory, *, options=None, description="", check=None)``; the factory
         returns a :class:`trackd.interfaces.FrameSink`. Config: ``[log] sinks = ["name", ...]``.
     """
 
