@@ -162,11 +162,14 @@ class MissionStep:
 
 
 class MissionController(Protocol):
-    """Chooses the mode (hence the policy) each tick from the observation and the applied action."""
+    """Chooses the mode (hence the policy) each tick from the observation and the applied action.
+
+    ``update`` gets o_t's four values as a list of floats, NaN where a feature was never
+    measured: unlike a policy, a controller runs from the first tick on."""
 
     mode: str
 
-    def update(self, now: float, observation: np.ndarray, applied_action: int) -> MissionStep: ...
+    def update(self, now: float, observation: list[float], applied_action: int) -> MissionStep: ...
     def reset(self, now: float) -> None: ...
 
 
