@@ -81,3 +81,11 @@ def test_a_mission_controllers_update_is_annotated_with_what_it_gets():
     # NaN where never measured" — the protocol must say the same.
     hints = typing.get_type_hints(interfaces.MissionController.update, vars(interfaces) | {"np": None})
     assert hints["observation"] == list[float]
+
+
+def test_the_example_says_what_the_guide_says_about_trained_policies():
+    # The guide: adding a primitive "leaves every trained policy working"; an author copying the
+    # example must not read the opposite in it.
+    source = (ROOT / "examples" / "trackd-wave" / "trackd_wave.py").read_text()
+    docstring = source.split('"""')[1]
+    assert "keep working" in docstring and "refused" not in docstring, docstring

@@ -1,8 +1,8 @@
 """A new arm primitive for trackd: wave the gripper at the door after a delivery.
 
 Installing this distribution adds ``u_a = 5`` to the action table (9 more action classes, 54 in
-all); trackd itself does not change. Policies trained before it was installed no longer match
-the table and are refused when loaded, which is what you want.
+all); trackd itself does not change. Policies trained before it was installed keep working:
+their classes map to the running table by primitive name, and they simply never choose ``wave``.
 """
 
 from trackd import hookimpl
