@@ -61,3 +61,21 @@ def test_the_receive_buffer_holds_55_bytes_and_only_a_56th_is_an_overflow():
     out = decoded(fw.receive(b"\x37" * 56 + b"\x00", 0.12))
     assert [m.code for m in out if isinstance(m, p.FaultReport)] == [p.FAULT_RX_OVERFLOW]
     assert fw.stream.discarded() == 2
+
+
+def test_a_hello_ends_safe_stopped_with_the_motors_still_stopped():
+    world = StationaryWorld()
+    fw = linked(world)
+    fw.receive(frames(p.MotorCommand(400, 400)), 0.05)
+    fw.receive(frames(p.SafeStop(1)), 0.1)
+    out = decoded(fw.receive(frames(HELLO), 0.15))
+    assert beats(out)[-1].state == p.MCU_RUNNING and world.motors == (0.0, 0.0)
+
+
+def test_heartbeats_are_never_more_than_200_ms_apart_and_an_at_once_one_restarts_the_period():
+    fw = linked()
+    fw.receive(frames(p.MotorCommand(0, 0)), 0.05)
+    out = decoded(fw.receive(frames(p.MotorCommand(5000, 0)), 0.1))  # bit 2 sets: a Heartbeat now
+    assert beats(out)[-1].t_ms == 100
+    times = [b.t_ms for b in beats(run(fw, 0.34, start=0.1))]
+    assert times == [300]  # not at 200: the period restarted at 100 ms
