@@ -46,15 +46,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("runs", nargs="+", metavar="RUN", help="log files, or one dataset file from `learn dataset`")
     _mode_args(p)
     p.add_argument("--hidden", type=int, default=None, help="hidden units per LSTM layer (default 64)")
-    p.add_argument("--layers", type=int, default=2)
+    p.add_argument("--layers", type=int, default=2, help="stacked LSTM layers (default 2, the paper's)")
     p.add_argument("--paper-size", action="store_true", help="800 hidden units, as in the paper (~0.5 s/step on 2 cores)")
     p.add_argument("--steps", type=int, default=1000, help="most Adam steps (default 1000)")
-    p.add_argument("--batch", type=int, default=64)
-    p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--batch", type=int, default=64, help="windows per Adam step (default 64)")
+    p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3, the paper's)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the initial weights and the batch order (default 0)")
     p.add_argument("--val", action="append", default=[], metavar="RUN", help="a validation run by file name (repeatable)")
     p.add_argument("--val-fraction", type=float, default=0.25, help="share of runs held out when --val is not given")
-    p.add_argument("--val-every", type=int, default=50)
+    p.add_argument("--val-every", type=int, default=50, help="steps between validations (default 50)")
     p.add_argument("--patience", type=int, default=8, help="validations without improvement before stopping")
     p.add_argument("--checkpoint", help="checkpoint file, written as training goes")
     p.add_argument("--resume", action="store_true", help="continue from --checkpoint")
@@ -82,12 +82,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--out", help="export the trained policy here (.npz)")
 
     p = sub.add_parser("export", help="export a training checkpoint as a policy file")
-    p.add_argument("checkpoint")
-    p.add_argument("--mode", required=True, choices=("mobility", "manipulation"))
-    p.add_argument("-o", "--out", required=True)
+    p.add_argument("checkpoint", help="a checkpoint file written by `learn train --checkpoint`")
+    p.add_argument("--mode", required=True, choices=("mobility", "manipulation"), help="the mode the policy drives")
+    p.add_argument("-o", "--out", required=True, help="the policy file to write (.npz)")
 
     p = sub.add_parser("info", help="print a policy file's schema, hash and provenance")
-    p.add_argument("policy")
+    p.add_argument("policy", help="a policy file (.npz)")
 
     p = sub.add_parser("plot", help="draw training curves, or a run's sensors with action shading")
     p.add_argument("reports", nargs="*", metavar="REPORT", help="training reports (JSON from --report)")
@@ -96,7 +96,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _mode_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--mode", default="mobility", choices=("mobility", "manipulation"))
+    p.add_argument("--mode", default="mobility", choices=("mobility", "manipulation"),
+                   help="which mode's ticks make the windows (default mobility)")
     p.add_argument("--window", type=int, default=None, help="m (default 25 mobility, 55 manipulation)")
 
 

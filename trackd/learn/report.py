@@ -27,9 +27,12 @@ def metrics(labels: np.ndarray, predicted: np.ndarray, classes: int) -> dict[str
     support = m.sum(axis=1)
     present = [int(c) for c in np.flatnonzero(support | m.sum(axis=0))]
     recall = {int(c): float(m[c, c] / support[c]) for c in present if support[c]}
+    majority = int(np.argmax(support)) if support.sum() else 0
     return {
         "accuracy": float(np.trace(m) / max(1, m.sum())),
         "samples": int(m.sum()),
+        # The floor any model must beat: always answering the most common true class.
+        "majority": {"class": majority, "accuracy": float(support[majority] / max(1, support.sum()))},
         "recall": recall,
         "support": {int(c): int(support[c]) for c in present},
         "classes": present,
@@ -47,11 +50,19 @@ def format_report(report: dict[str, Any], table: PrimitiveTable | None = None) -
     for split in ("train", "val"):
         part = report.get(split)
         if part:
-            lines.append(f"{split:5s} accuracy {100 * part['accuracy']:6.2f}% over {part['samples']} windows")
+            line = f"{split:5s} accuracy {100 * part['accuracy']:6.2f}% over {part['samples']} windows"
+            majority = part.get("majority")
+            if majority:
+                gain = 100 * (part["accuracy"] - majority["accuracy"])
+                line += (f"; always answering {name(majority['class'])} would score "
+                         f"{100 * majority['accuracy']:.2f}% ({gain:+.2f} pp)")
+            lines.append(line)
         elif split == "val":
             lines.append("val   none (a single run: every window trains, as in the paper)")
     if report.get("best_step") is not None:
-        lines.append(f"best validation at step {report['best_step']}")
+        lines.append(f"to export: the weights of step {report['best_step']}, the best validation accuracy")
+    else:
+        lines.append(f"to export: the weights of the last step ({report.get('steps', 0)}; no validation to choose by)")
     if report.get("target_accuracy") is not None:
         reached = report.get("steps_to_target")
         lines.append(f"steps to {100 * report['target_accuracy']:.1f}% validation accuracy: {reached if reached is not None else 'not reached'}")

@@ -1,0 +1,26 @@
+"""The training report puts the floor beside the accuracy and says which weights it exports."""
+
+import numpy as np
+
+from trackd.actions import PrimitiveTable
+from trackd.learn.report import format_report, metrics
+
+
+def test_the_majority_baseline_is_the_share_of_the_most_common_true_class():
+    labels = np.array([5] * 70 + [1] * 20 + [13] * 10)
+    predicted = np.array([5] * 100)
+    m = metrics(labels, predicted, 45)
+    assert m["majority"] == {"class": 5, "accuracy": 0.7}
+    assert m["accuracy"] == 0.7  # this model is no better than the floor
+
+
+def test_the_report_shows_the_baseline_and_the_exported_step():
+    table = PrimitiveTable.default()
+    labels = np.array([5] * 70 + [1] * 30)
+    val = metrics(labels, np.array([5] * 72 + [1] * 28), 45)
+    text = format_report({"mode": "mobility", "steps": 400, "stopped": "patience", "best_step": 250,
+                          "train": val, "val": val}, table)
+    assert f"always answering {table.describe(5)} would score 70.00% (+" in text
+    assert "to export: the weights of step 250, the best validation accuracy" in text
+    single = format_report({"mode": "mobility", "steps": 300, "stopped": "steps", "best_step": None, "train": val}, table)
+    assert "to export: the weights of the last step (300; no validation to choose by)" in single
