@@ -53,6 +53,21 @@ def test_show_writes_a_png(tmp_path, capsys):
     assert main(["sim", "show", "--course", "test-variants", "-o", str(out)]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert main(["sim", "show", "--course", "paper-demo", "--no-run", "-o", str(tmp_path / "c.png")]) == 0
+    assert "driven by expert" in capsys.readouterr().out
+
+
+def test_show_with_a_config_draws_that_configs_policies_not_the_expert(tmp_path, capsys):
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    config = (root / "etc" / "trackd-sim-learned.toml").read_text()
+    config = config.replace('"../trackd/data/policies/', f'"{root}/trackd/data/policies/')
+    path = tmp_path / "learned.toml"
+    path.write_text(config)
+    out = tmp_path / "run.png"
+    assert main(["sim", "show", "--config", str(path), "--course", "random:90001", "-o", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "driven by mobility=lstm, manipulation=lstm" in printed and "expert" not in printed
 
 
 @pytest.mark.parametrize(("argv", "message"), [

@@ -44,7 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     show = sub.add_parser("show", help="draw a course and a run to PNG")
     _course_arguments(show)
     show.add_argument("-o", "--output", required=True, metavar="PNG")
-    show.add_argument("--policy", default="expert", help="policy that drives the shown run (default expert)")
+    show.add_argument("--policy", default=None,
+                      help="policy plugin for every mode (default: --config's [policies], else expert)")
     show.add_argument("--option", action="append", default=[], metavar="KEY=VALUE", help="an option of --policy")
     show.add_argument("--no-run", action="store_true", help="draw the course only")
 
@@ -168,12 +169,22 @@ def _show(args: argparse.Namespace) -> int:
     from trackd.sim.session import run_course, sim_config
     from trackd.sim.show import render
 
+    from trackd.errors import UsageError
+
     config, host = _load(args)
     course = load_course(args.course)
     result = None
+    driver = ""
     if not args.no_run:
-        config = sim_config(config, policy=args.policy, policy_options=_parse_options(args.option), teleop="")
+        # As `sim eval`: --config's policies drive (never its teleop source), else the expert.
+        policy = args.policy or (None if args.config else "expert")
+        config = sim_config(config, teleop="")
+        if policy is not None:
+            config = sim_config(config, policy=policy, policy_options=_parse_options(args.option))
+        if not config.policies:
+            raise UsageError(f"{args.config}: no [policies.*] to drive the shown run; add them or give --policy")
+        driver = policy or ", ".join(f"{m}={s.plugin}" for m, s in config.policies.items())
         result = run_course(course, args.seed, config, trace=True, host=host)
     path = render(course, result, args.output)
-    print(f"{path}" + ("" if result is None else f": {result.outcome} in {result.time_s:.1f} s"))
+    print(f"{path}" + ("" if result is None else f": driven by {driver}: {result.outcome} in {result.time_s:.1f} s"))
     return 0
