@@ -130,13 +130,23 @@ class RecordDecoder:
         self.names: dict[int, str] = {}
         #: Per type code, the length of its payload array (the code and the logged fields).
         self.lengths: dict[int, int] = {}
-        declared = log_schema if isinstance(log_schema, dict) and log_schema else schema()
+        #: Schema entries that could not be used, one line each (reported like header problems).
+        self.problems: list[str] = []
+        own = schema()
+        declared = log_schema if isinstance(log_schema, dict) and log_schema else own
         for name, spec in declared.items():
             cls = RECORD_TYPES.get(name)
-            try:
-                code, logged = int(spec["code"]), [str(f) for f in spec["fields"]]
-            except (TypeError, KeyError, ValueError):
-                continue
+            code, logged = _schema_entry(spec)
+            if code is None or code in self.names:
+                if cls is None:  # a newer writer's type we could not read anyway
+                    continue
+                # A damaged entry for a type we know must not turn all its records into
+                # "unknown" (skipped without a word): read them by this version's schema.
+                what = f"code {code} already used by {self.names[code]!r}" if code is not None else "not {code, fields}"
+                self.problems.append(f"header schema entry {name!r}: {what}; read with this version's schema")
+                code, logged = own[name]["code"], own[name]["fields"]
+                if code in self.names:
+                    continue
             if cls is None:
                 continue
             current = [f.name for f in fields(cls)]  # type: ignore[arg-type]
@@ -148,6 +158,18 @@ class RecordDecoder:
         """None for a type code the schema does not name (a newer writer's record type)."""
         build = self.builders.get(values[0])
         return None if build is None else build(values)
+
+
+def _schema_entry(spec: Any) -> tuple[int | None, list[str]]:
+    """(code, field names) of one header schema entry; code None when the entry is malformed."""
+    if not isinstance(spec, dict):
+        return None, []
+    code, logged = spec.get("code"), spec.get("fields")
+    if type(code) is not int or not 0 < code <= 0x7F:  # type codes are positive fixints
+        return None, []
+    if not isinstance(logged, list) or not all(isinstance(f, str) for f in logged):
+        return None, []
+    return code, logged
 
 
 def _builder(cls: type, logged: list[str], current: list[str]) -> Callable[[list[Any]], Record]:

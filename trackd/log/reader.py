@@ -190,6 +190,7 @@ class LogReader:
         self._start = self._read_preamble_and_header()
         self._header_skips = list(self.skipped)
         self.decoder = RecordDecoder(self.header.get("schema"))
+        self.header_problems += self.decoder.problems
 
     # -- opening -------------------------------------------------------------------------------
 
