@@ -351,3 +351,14 @@ def test_status_carries_the_sockets_own_counters(served: ServedDaemon) -> None:
     with ControlClient(served.path) as client:
         control = client.request("status")["control"]
     assert control["connections"] == 1 and control["clients"] == 1 and control["refused_peers"] == 0
+
+
+def test_clients_is_in_the_status_even_when_the_daemon_reports_its_own_control_counters(socket_dir: Path) -> None:
+    # The daemon's status carries the server's counters as "control" already; the live client
+    # count must still be added (trackctl status shows it, docs/trackctl.md lists it).
+    with ServedDaemon(socket_dir) as daemon:
+        plain = daemon.target.status
+        daemon.target.status = lambda: {**plain(), "control": dict(daemon.server.counters)}  # type: ignore[method-assign]
+        with ControlClient(daemon.path) as client:
+            control = client.request("status")["control"]
+    assert control["clients"] == 1 and control["connections"] == 1

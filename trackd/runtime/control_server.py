@@ -359,7 +359,11 @@ class _WithServerCounters:
 
     def status(self) -> dict[str, Any]:
         status = dict(self._target.status())
-        status.setdefault("control", {**self._server.counters, "clients": len(self._server._clients)})
+        # Merged, not setdefault: the daemon's own status has a "control" of its counters, and
+        # "clients" (connections being served now) is known only here.
+        own = status.get("control")
+        status["control"] = {**(own if isinstance(own, dict) else {}), **self._server.counters,
+                             "clients": len(self._server._clients)}
         return status
 
     def __getattr__(self, name: str) -> Any:
