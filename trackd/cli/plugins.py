@@ -29,9 +29,10 @@ def run(args: argparse.Namespace) -> int:
         }, indent=2))
         return 0
     width = max((len(i.name) for i in infos), default=4)
-    for info in infos:
-        dist = f"{info.distribution} {info.version}" if info.distribution else "(registered in code)"
+    dists = [f"{i.distribution} {i.version}" if i.distribution else "(registered in code)" for i in infos]
+    dist_width = max((len(d) for d in dists), default=20)
+    for info, dist in zip(infos, dists):
         hooks = ", ".join(h.removeprefix("trackd_") for h in info.hooks)
-        print(f"{info.name:<{width}}  {dist:<20}  {hooks}")
+        print(f"{info.name:<{width}}  {dist:<{dist_width}}  {hooks}")
     print(f"arm primitives: {', '.join(table.names)} -> {table.num_classes} action classes")
     return 0
