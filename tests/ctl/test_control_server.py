@@ -242,6 +242,18 @@ def test_another_uid_is_refused_by_the_peer_check_even_when_the_mode_lets_it_con
 
 
 @needs_root
+def test_a_forbidden_peer_is_logged_once_and_counted_after_that(socket_dir: Path, capsys: pytest.CaptureFixture) -> None:
+    from trackd.logsetup import configure_logging
+
+    configure_logging("warning", json=True)
+    with ServedDaemon(socket_dir, mode=0o666) as daemon:
+        for _ in range(5):
+            assert connect_as(daemon.path, NOBODY, NOBODY, []).startswith("refused:")
+        assert daemon.server.counters["refused_peers"] == 5
+    assert capsys.readouterr().err.count("control connection refused") == 1
+
+
+@needs_root
 def test_another_uid_is_refused_by_the_socket_mode(socket_dir: Path) -> None:
     with ServedDaemon(socket_dir) as daemon:  # 0660, root's group
         outcome = connect_as(daemon.path, NOBODY, NOBODY, [])

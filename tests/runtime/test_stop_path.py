@@ -249,3 +249,18 @@ async def test_the_tick_stalled_holds_the_stop_from_the_watchdog(tmp_path, host,
         assert fake.link.motors[-1] == (0.0, 0.0)
     finally:
         await stop(daemon, task)
+
+
+async def test_a_safe_stop_and_an_estop_reach_the_daemons_own_log_once_each(tmp_path, host, fake, log_lines):
+    daemon = Daemon(make_config(tmp_path), host, install_signals=False)
+    task = await start(daemon, fake)
+    try:
+        daemon.control.estop("operator")
+        fake.link.sending = False  # the samples stop: one safe stop, however many ticks it lasts
+        first = daemon.controller.tick_count
+        await wait_for(lambda: daemon.controller.tick_count > first + 5)
+    finally:
+        await stop(daemon, task)
+    warned = [line["event"] for line in log_lines() if line.get("level") == "warning"]
+    after = warned[warned.index("estop"):]  # the start-up wait for samples is a safe stop too
+    assert after.count("estop") == 1 and after.count("safe-stop") == 1

@@ -129,6 +129,9 @@ class ControlServer:
         self._datagrams: EstopDatagramServer | None = None
         self._resume_accepting: asyncio.TimerHandle | None = None
         self._warned: set[str] = set()
+        #: uids whose refused connection was logged; later ones are only counted, so a forbidden
+        #: local user cannot flood the journal.
+        self._warned_uids: set[int] = set()
         self.access: AccessPolicy | None = None
         #: Shown in the daemon's status: connections, refused peers, requests, errors, connections
         #: closed at once over ``max_connections``, accept() failures, and the datagram socket's.
@@ -256,7 +259,10 @@ class ControlServer:
         refusal = self.access.refusal(peer, account_groups(peer.uid) if peer.groups is None else ())
         if refusal is not None:
             self.counters["refused_peers"] += 1
-            log.warning("control connection refused", uid=peer.uid, gid=peer.gid, pid=peer.pid)
+            if peer.uid not in self._warned_uids and len(self._warned_uids) < 64:
+                self._warned_uids.add(peer.uid)
+                log.warning("control connection refused (further ones from this uid are only counted)",
+                            uid=peer.uid, gid=peer.gid, pid=peer.pid)
             await self._send(writer, encode_error(E_FORBIDDEN, refusal))
             return
         framer = LineFramer(self.config.max_request_bytes)

@@ -46,7 +46,7 @@ from trackd.runtime.heartbeat import SystemdHeartbeat, stalled_loops, status_tex
 from trackd.runtime.lock import RuntimeLock
 from trackd.runtime.notify import Notifier
 from trackd.runtime.policy_worker import PolicyWorker
-from trackd.runtime.shutdown import Cleanups, StageRunner, sink_paths
+from trackd.runtime.shutdown import Cleanups, StageRunner, note_log_paths, push_policy_closes
 from trackd.runtime.summary import RunResult, finish_result
 from trackd.runtime.tasks import TaskSupervisor
 from trackd.runtime.timer import run_every
@@ -54,6 +54,8 @@ from trackd.runtime.timer import run_every
 log = get_logger("trackd.daemon")
 
 LOOP_TASKS = ("imu", "sonar", "tick", "watchdog")
+#: Events also written to the daemon's own log (the journal), besides the run's log.
+JOURNALED_EVENTS = frozenset({"safe-stop", "estop", "resume", "auto-resume"})
 
 
 class Lifecycle(enum.Enum):
@@ -182,7 +184,7 @@ class Daemon:
             await self.tasks.cancel(None, config.daemon.shutdown_stage_s)
             raise
         # Undone in reverse: the link closes before the policies, so no policy call can follow.
-        self._register_policy_closes(self.parts.policies)
+        push_policy_closes(self.cleanups, self.parts.policies)
         self.cleanups.push("close link", self.parts.link.close)
         for channel, plugin in self.parts.channel_plugins():
             self.cleanups.push(f"close {channel} {config.channels.chosen()[channel]}", plugin.close)
@@ -371,6 +373,10 @@ class Daemon:
     def _emit(self, record: Record) -> None:
         if isinstance(record, Event):
             self.events.append(record)
+            if record.kind in JOURNALED_EVENTS:
+                # Once per stop, not per tick: what an operator reading the journal must see.
+                level = log.warning if record.kind in ("safe-stop", "estop") else log.info
+                level(record.kind, reason=record.message)
         if self.parts is None:
             return
         for name, sink in self.parts.sinks:
@@ -429,20 +435,8 @@ class Daemon:
         # Pushed in reverse, so they run in config order: each sink's close, then its paths.
         for name, sink in reversed(self.parts.sinks):
             self._closed_sinks.add(id(sink))
-            self.cleanups.push("log path", functools.partial(self._note_log_paths, sink), stage=False)
+            self.cleanups.push("log path", functools.partial(note_log_paths, self.result, sink), stage=False)
             self.cleanups.push(f"sink {name}", sink.close)
-
-    def _note_log_paths(self, sink: Any) -> None:
-        self.result.log_paths.extend(p for p in sink_paths(sink) if p not in self.result.log_paths)
-
-    def _register_policy_closes(self, policies: dict[str, Any]) -> None:
-        seen: set[int] = set()
-        for mode, policy in reversed(list(policies.items())):
-            close = getattr(policy, "close", None)
-            if id(policy) in seen or not callable(close):
-                continue
-            seen.add(id(policy))
-            self.cleanups.push(f"close policy {mode}", functools.partial(asyncio.to_thread, close))
 
     def _finish_result(self) -> None:
         finish_result(self.result, self.clock(), self.keepers, self.tasks.crashes, self.controller, self._trips_at_ready)

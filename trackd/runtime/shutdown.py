@@ -16,6 +16,7 @@ logs unflushed.
 from __future__ import annotations
 
 import asyncio
+import functools
 import inspect
 import time
 from collections.abc import Callable
@@ -92,3 +93,19 @@ def sink_paths(sink: Any) -> list[str]:
         if path:
             paths.append(str(path))
     return paths
+
+
+def note_log_paths(result: Any, sink: Any) -> None:
+    """Add the files a closed sink wrote to the run's result."""
+    result.log_paths.extend(p for p in sink_paths(sink) if p not in result.log_paths)
+
+
+def push_policy_closes(cleanups: Cleanups, policies: dict[str, Any]) -> None:
+    """Each policy with a ``close()`` (once, however many modes share it), closed on a thread."""
+    seen: set[int] = set()
+    for mode, policy in reversed(list(policies.items())):
+        close = getattr(policy, "close", None)
+        if id(policy) in seen or not callable(close):
+            continue
+        seen.add(id(policy))
+        cleanups.push(f"close policy {mode}", functools.partial(asyncio.to_thread, close))
