@@ -20,7 +20,7 @@ if TYPE_CHECKING:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="log_command", metavar="ACTION", required=True)
-    info = sub.add_parser("info", help="duration, records per type, gaps and skipped bytes of each FILE")
+    info = sub.add_parser("info", help="duration, records per type, marks, idle spans (where a demo may be cut), outcome, gaps and skipped bytes of each FILE")
     info.add_argument("files", nargs="+", metavar="FILE")
     info.add_argument("--json", action="store_true", help="one JSON object per file")
 

@@ -1,4 +1,6 @@
-"""What ``trackd log info`` says about a log: span, counts, rates, gaps and what was skipped."""
+"""What ``trackd log info`` says about a log: span, counts, rates, gaps and what was skipped, and
+for editing a demo: its marks, the spans where the robot stood idle (where `trackd learn edit`
+may cut or join) and, for a simulated run, its outcome by name."""
 
 from __future__ import annotations
 
@@ -8,6 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from trackd.actions import IDLE_ID
 from trackd.log.reader import LogReader, SkippedRange
 from trackd.records import Event, ImuSample, SonarSample, Tick
 
@@ -44,6 +47,12 @@ class LogSummary:
     unknown_records: int
     sources: dict[str, int] = field(default_factory=dict)
     header_problems: list[str] = field(default_factory=list)
+    #: (seconds from the first record, label) of each ``mark`` event
+    marks: list[tuple[float, str]] = field(default_factory=list)
+    #: [start, end] seconds from the first record of each run of idle ticks (applied action 4)
+    idle_spans: list[tuple[float, float]] = field(default_factory=list)
+    #: the ``sim-outcome`` event's outcome ("delivered", "toppled", ...) and its reason
+    outcome: tuple[str, str] | None = None
 
     @property
     def duration_s(self) -> float:
@@ -72,6 +81,9 @@ class LogSummary:
             "skipped": [{"start": s.start, "end": s.end, "reason": s.reason} for s in self.skipped],
             "unknown_records": self.unknown_records,
             "header_problems": self.header_problems,
+            "marks": [{"t_s": round(t, 3), "label": label} for t, label in self.marks],
+            "idle_spans": [{"start_s": round(a, 3), "end_s": round(b, 3)} for a, b in self.idle_spans],
+            "outcome": None if self.outcome is None else {"outcome": self.outcome[0], "reason": self.outcome[1]},
         }
 
 
@@ -98,6 +110,9 @@ def summarise(path: str | Path) -> LogSummary:
     events: Counter[str] = Counter()
     sources: Counter[str] = Counter()
     tick_numbers: list[int] = []
+    marks: list[tuple[float, str]] = []
+    idle_ticks: list[tuple[float, bool]] = []
+    outcome: tuple[str, str] | None = None
     first = last = None
     for record in reader:
         counts[record.TYPE] += 1
@@ -106,11 +121,17 @@ def summarise(path: str | Path) -> LogSummary:
         last = t if last is None or t > last else last
         if isinstance(record, Event):
             events[record.kind] += 1
+            if record.kind == "mark":
+                marks.append((t, record.message))
+            elif record.kind == "sim-outcome":
+                data = record.data if isinstance(record.data, dict) else {}
+                outcome = (str(data.get("outcome", "?")), record.message)
             continue
         times[type(record)].append(t)
         if isinstance(record, Tick):
             tick_numbers.append(record.tick)
             sources[record.source] += 1
+            idle_ticks.append((t, record.applied == IDLE_ID))
     medians: dict[str, float] = {}
     gaps: list[Gap] = []
     origin = first or 0.0
@@ -123,13 +144,31 @@ def summarise(path: str | Path) -> LogSummary:
         limit = max(GAP_FACTOR * median, MIN_GAP_S)
         gaps += [Gap(cls.TYPE, a - origin, b - origin) for a, b in zip(ts, ts[1:]) if b - a > limit]
     missing = sum(max(0, b - a - 1) for a, b in zip(tick_numbers, tick_numbers[1:]))
+    spans = idle_spans(sorted(idle_ticks), medians.get("tick"), origin)
     return LogSummary(
         path=str(path), size=reader.size, header=reader.header,
         counts={name: counts.get(name, 0) for name in ("imu", "sonar", "tick", "event")},
         first_t=first, last_t=last, median_interval_s=medians, gaps=sorted(gaps, key=lambda g: g.start),
         missing_ticks=missing, events=dict(events), skipped=list(reader.skipped),
         unknown_records=reader.unknown_records, sources=dict(sources), header_problems=list(reader.header_problems),
+        marks=[(t - origin, label) for t, label in sorted(marks)], idle_spans=spans, outcome=outcome,
     )
+
+
+def idle_spans(ticks: list[tuple[float, bool]], period: float | None, origin: float) -> list[tuple[float, float]]:
+    """[first, last] idle tick times (from ``origin``) of each run of consecutive idle ticks. A
+    non-idle tick, or a gap in the log longer than 1.5 tick periods, ends a run."""
+    spans: list[tuple[float, float]] = []
+    previous: tuple[float, bool] | None = None
+    for t, idle in ticks:
+        continues = previous is not None and previous[1] and period is not None and t - previous[0] <= 1.5 * period
+        if idle:
+            if continues and spans:
+                spans[-1] = (spans[-1][0], t - origin)
+            else:
+                spans.append((t - origin, t - origin))
+        previous = (t, idle)
+    return spans
 
 
 def format_summary(s: LogSummary, max_gaps: int = 10) -> str:
@@ -148,6 +187,15 @@ def format_summary(s: LogSummary, max_gaps: int = 10) -> str:
         lines.append("  sources   " + ", ".join(f"{k} {v}" for k, v in sorted(s.sources.items())))
     if s.events:
         lines.append("  events    " + ", ".join(f"{k} {v}" for k, v in sorted(s.events.items())))
+    if s.outcome is not None:
+        lines.append(f"  outcome   {s.outcome[0]} ({s.outcome[1]})")
+    if s.marks:
+        lines.append("  marks     " + ", ".join(f"{t:.2f} s {label!r}" for t, label in s.marks))
+    lines.append(f"  idle      {len(s.idle_spans)} spans where `trackd learn edit` may cut or join")
+    for a, b in s.idle_spans[:max_gaps * 2]:
+        lines.append(f"    {a:9.2f} s .. {b:9.2f} s  ({b - a + (s.median_interval_s.get('tick') or 0):.2f} s)")
+    if len(s.idle_spans) > max_gaps * 2:
+        lines.append(f"    ... {len(s.idle_spans) - max_gaps * 2} more")
     if s.missing_ticks:
         lines.append(f"  missing   {s.missing_ticks} tick numbers")
     lines.append(f"  gaps      {len(s.gaps)}")

@@ -1,0 +1,43 @@
+"""`trackd log info` shows what editing a demo needs: marks, idle spans, the outcome by name."""
+
+import json
+
+from trackd.actions import IDLE_ID
+from trackd.cli import main
+from trackd.log.summary import idle_spans
+from trackd.log.writer import LogWriter
+from trackd.records import Event, Tick
+
+
+def tick(n, applied):
+    t = 0.1 * n
+    return Tick(t=t, tick=n, mode="mobility", obs=[0.0, 0.0, 0.0, 100.0], obs_age_s=[0.0] * 4,
+                proposed=applied, applied=applied, source="teleop", policy_latency_ms=0.0, health=[])
+
+
+def write_demo(path):
+    actions = [IDLE_ID] * 3 + [5] * 10 + [IDLE_ID] * 5 + [5] * 10 + [IDLE_ID] * 2
+    with LogWriter(path, {"config": {}}) as writer:
+        for n, applied in enumerate(actions):
+            writer.write(tick(n, applied))
+        writer.write(Event(0.55, "mark", "pushed"))
+        writer.write(Event(2.95, "sim-outcome", "parcel delivered at the door", {"outcome": "delivered"}))
+
+
+def test_idle_spans_are_runs_of_consecutive_idle_ticks_and_a_gap_ends_one():
+    ticks = [(0.0, True), (0.1, True), (0.2, False), (0.3, True), (0.4, True), (1.4, True)]
+    assert idle_spans(ticks, 0.1, 0.0) == [(0.0, 0.1), (0.3, 0.4), (1.4, 1.4)]
+
+
+def test_log_info_lists_marks_idle_spans_and_the_outcome_by_name(tmp_path, capsys):
+    path = tmp_path / "demo.tdlog"
+    write_demo(path)
+    assert main(["log", "info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "outcome   delivered (parcel delivered at the door)" in out
+    assert "marks     0.55 s 'pushed'" in out
+    assert "idle      3 spans where `trackd learn edit` may cut or join" in out
+    assert main(["log", "info", "--json", str(path)]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert [(s["start_s"], s["end_s"]) for s in info["idle_spans"]] == [(0.0, 0.2), (1.3, 1.7), (2.8, 2.9)]
+    assert info["outcome"]["outcome"] == "delivered" and info["marks"] == [{"t_s": 0.55, "label": "pushed"}]
