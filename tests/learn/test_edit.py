@@ -85,3 +85,34 @@ def test_merge_refuses_a_joint_that_is_not_idle():
     b = make_run("b", n=20, seed=2)
     with pytest.raises(InputError, match="a: refusing to merge b after its end"):
         merge_runs([a, b])
+
+
+def test_snap_moves_a_non_idle_cut_end_to_the_nearest_idle_state_and_says_how_far():
+    from trackd.learn.edit import snap_span
+
+    run = idle_run()
+    span, notes = snap_span(run, parse_span(run, "1.3:2.5"))  # 1.3 s is driving forward
+    assert span == pytest.approx((0.9, 2.5))  # idle ticks at 0.9 and 2.0: 0.9 is nearer
+    assert notes == ["demo: span start 1.30 s moved to the idle state at 0.90 s (-0.40 s)"]
+    out = remove_spans(run, [span])  # and the snapped cut is one the refusing check accepts
+    assert all(t.applied == IDLE_ID for t in out.ticks[8:11])
+
+
+def test_snap_leaves_idle_ends_alone_and_refuses_a_span_that_snaps_to_nothing():
+    from trackd.learn.edit import snap_span
+
+    run = idle_run()
+    assert snap_span(run, (0.5, 2.5)) == ((0.5, 2.5), [])
+    with pytest.raises(InputError, match="snaps to an empty span"):
+        snap_span(run, (1.2, 1.3))
+
+
+def test_snap_trims_a_merge_joint_back_to_the_last_idle_state(tmp_path):
+    from trackd.learn.edit import snap_joint_ends
+
+    run = idle_run()  # ends driving forward (3.0–3.9 s)
+    trimmed, notes = snap_joint_ends(run, start=False, end=True)
+    assert trimmed.ticks[-1].applied == IDLE_ID and trimmed.ticks[-1].t == pytest.approx(2.9)
+    assert notes == ["demo: joint moved to its last idle state at 2.90 s (removed 1.00 s)"]
+    merged = merge_runs([trimmed, idle_run()])  # accepted now
+    assert len(merged.ticks) == 30 + 40

@@ -40,6 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="remove a span: seconds from the run's start, @mark, @mark#N, or empty for start/end")
     p.add_argument("--keep", metavar="[RUN=]START:END", action="append", default=[],
                    help="keep only this span (applied before --cut, whose times then count from the span's start)")
+    p.add_argument("--snap", action="store_true",
+                   help="move each cut, kept span or joint that is not at an idle state to the nearest one, and say how far")
     p.add_argument("-o", "--out", required=True, help="the edited run's log file")
 
     p = sub.add_parser("train", help="train a policy (class-weighted CE, Adam), report, export")
@@ -161,7 +163,7 @@ def _dataset(args: argparse.Namespace) -> int:
 def _edit(args: argparse.Namespace) -> int:
     from trackd.errors import UsageError
     from trackd.learn.dataset import read_runs
-    from trackd.learn.edit import keep_span, merge_runs, parse_span, remove_spans, write_run
+    from trackd.learn.edit import keep_span, merge_runs, parse_span, remove_spans, snap_joint_ends, snap_span, write_run
 
     table = _primitives()
     runs = read_runs(args.runs)
@@ -180,13 +182,26 @@ def _edit(args: argparse.Namespace) -> int:
                 out.append(span)
         return out
 
+    def span(run: Any, spec: str) -> tuple[float, float]:
+        parsed = parse_span(run, spec)
+        if not args.snap:
+            return parsed
+        snapped, notes = snap_span(run, parsed)
+        for note in notes:
+            print(note)
+        return snapped
+
     edited = []
-    for run, name in zip(runs, names):
+    for i, (run, name) in enumerate(zip(runs, names)):
         for spec in specs_for(args.keep, name):
-            run = keep_span(run, parse_span(run, spec), table)
+            run = keep_span(run, span(run, spec), table)
         cuts = specs_for(args.cut, name)
         if cuts:
-            run = remove_spans(run, [parse_span(run, s) for s in cuts], table)
+            run = remove_spans(run, [span(run, s) for s in cuts], table)
+        if args.snap and len(runs) > 1:
+            run, notes = snap_joint_ends(run, start=i > 0, end=i < len(runs) - 1)
+            for note in notes:
+                print(note)
         edited.append(run)
     if not args.cut and not args.keep and len(edited) == 1:
         raise UsageError("nothing to do: give --cut or --keep, or several runs to merge")

@@ -93,6 +93,52 @@ def _require_idle(run: Run, ticks: Sequence[Tick], t_abs: float, what: str, tabl
     )
 
 
+def snap_span(run: Run, span: tuple[float, float]) -> tuple[tuple[float, float], list[str]]:
+    """``span`` with each end that is not at an idle state moved to the nearest idle tick, and a
+    line per move saying how far it went. Raises InputError when the run has no idle tick."""
+    origin = _start_time(run)
+    ticks = run.ticks
+    idle = [tick.t - origin for tick in ticks if tick.applied == IDLE_ID]
+    moved: list[str] = []
+    ends = list(span)
+    for i, (t, which) in enumerate(zip(span, ("start", "end"))):
+        state = _state_at(ticks, origin + t) if t != float("inf") else None
+        if state is None or state.applied == IDLE_ID:
+            continue
+        if not idle:
+            raise InputError(f"{run.name}: no idle tick to snap the span's {which} to; the robot never stood idle")
+        ends[i] = min(idle, key=lambda candidate: (abs(candidate - t), candidate))
+        moved.append(f"{run.name}: span {which} {t:.2f} s moved to the idle state at {ends[i]:.2f} s "
+                     f"({ends[i] - t:+.2f} s)")
+    if not ends[0] < ends[1]:
+        raise InputError(f"{run.name}: span {span[0]:g}:{span[1]:g} snaps to an empty span at {ends[0]:.2f} s; "
+                         "widen it so an idle state lies inside")
+    return (ends[0], ends[1]), moved
+
+
+def snap_joint_ends(run: Run, *, start: bool, end: bool) -> tuple[Run, list[str]]:
+    """``run`` trimmed so that, where it is joined to another, it begins (``start``) and ends
+    (``end``) at an idle tick; a line per trim saying how much it removed."""
+    ticks = run.ticks
+    idle = [tick.t for tick in ticks if tick.applied == IDLE_ID]
+    if not ticks or (ticks[0].applied == IDLE_ID or not start) and (ticks[-1].applied == IDLE_ID or not end):
+        return run, []
+    if not idle:
+        raise InputError(f"{run.name}: no idle tick to join at; the robot never stood idle")
+    origin = _start_time(run)
+    a = idle[0] if start and ticks[0].applied != IDLE_ID else origin
+    b = idle[-1] if end and ticks[-1].applied != IDLE_ID else float("inf")
+    notes = []
+    if a != origin:
+        notes.append(f"{run.name}: joint moved to its first idle state, {a - origin:.2f} s in (removed {a - origin:.2f} s)")
+    if b != float("inf"):
+        last = max(r.t for r in run.records)
+        notes.append(f"{run.name}: joint moved to its last idle state at {b - origin:.2f} s (removed {last - b:.2f} s)")
+        b += 1e-6  # keep that idle tick itself
+    kept = [r for r in run.records if a <= r.t < b]
+    return _edited(run.name, run.header, _renumber(kept), [_source(run)], [f"snap {a - origin:g}:{b - origin:g}"]), notes
+
+
 def _shift(record: Record, dt: float) -> Record:
     return dataclasses.replace(record, t=record.t + dt)  # type: ignore[type-var]
 
