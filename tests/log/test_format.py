@@ -188,3 +188,15 @@ def test_the_reader_sketched_in_the_format_doc_reads_a_real_log(tmp_path):
     back = list(namespace["read"](str(path)))
     assert [name for name, _ in back] == [r.TYPE for r in records[:-1]]
     assert back[0][1] == records[0].to_dict()
+
+
+def test_verify_says_how_many_records_of_unknown_types_it_did_not_check(tmp_path, capsys):
+    from trackd.cli import main
+
+    header = {"schema": dict(fmt.schema(), battery={"code": 9, "fields": ["t", "volts"]})}
+    path = tmp_path / "new.tdlog"
+    path.write_bytes(fmt.preamble() + fmt.frame(msgpack.packb([0, header])) + fmt.frame(msgpack.packb([9, 1.0, 7.4]))
+                     + fmt.frame(msgpack.packb([1, 1.0, 1, 0.0, 0.0, 0.0])))
+    assert main(["log", "verify", str(path)]) == 0
+    assert "ok: 1 records" in (out := capsys.readouterr().out)
+    assert "1 records of types this version does not know, not checked" in out

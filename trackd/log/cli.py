@@ -130,7 +130,9 @@ def run_verify(args: argparse.Namespace) -> int:
             for problem in reader.header_problems:
                 print(f"  {problem}")
         else:
-            print(f"{path}: ok: {records} records, {reader.size} bytes")
+            unknown = reader.unknown_records
+            note = f"; {unknown} records of types this version does not know, not checked" if unknown else ""
+            print(f"{path}: ok: {records} records, {reader.size} bytes{note}")
     return 1 if damaged else 0
 
 
