@@ -264,3 +264,10 @@ async def test_a_safe_stop_and_an_estop_reach_the_daemons_own_log_once_each(tmp_
     warned = [line["event"] for line in log_lines() if line.get("level") == "warning"]
     after = warned[warned.index("estop"):]  # the start-up wait for samples is a safe stop too
     assert after.count("estop") == 1 and after.count("safe-stop") == 1
+
+
+async def test_the_start_up_wait_for_samples_is_not_journaled_as_a_safe_stop(tmp_path, host, fake, log_lines):
+    daemon = Daemon(make_config(tmp_path), host, install_signals=False)
+    task = await start(daemon, fake)
+    await stop(daemon, task)
+    assert not [line for line in log_lines() if line["event"] == "safe-stop"]

@@ -373,8 +373,9 @@ class Daemon:
     def _emit(self, record: Record) -> None:
         if isinstance(record, Event):
             self.events.append(record)
-            if record.kind in JOURNALED_EVENTS:
-                # Once per stop, not per tick: what an operator reading the journal must see.
+            # Once per stop, not per tick: what an operator reading the journal must see (the
+            # start-up wait for the link and the first samples is not news).
+            if record.kind in JOURNALED_EVENTS and not (record.kind == "safe-stop" and self.state is Lifecycle.STARTING):
                 level = log.warning if record.kind in ("safe-stop", "estop") else log.info
                 level(record.kind, reason=record.message)
         if self.parts is None:
