@@ -34,6 +34,7 @@ from trackd import hookimpl
 from trackd.actions import IDLE_ID, action_id
 from trackd.interfaces import PluginContext, TeleopCommand
 from trackd.settings import setting
+from trackd_plugins.estop_relay import EstopRelay
 
 #: (move, steer) of each key position: forward-left, forward, forward-right, turn left, turn right,
 #: back-left, back, back-right.
@@ -145,23 +146,13 @@ class KeyboardTeleop:
         self.state = KeyState(hold_s=options.hold_s, arm_count=min(arm_count, 10), layout=options.layout)
         self.clock = clock
         self.started = False
-        self._daemon_estop = estop
-        self.estop_errors = 0
-        if estop is not None:
-            self.state.on_estop = self._estop_now
+        self._relay = None if estop is None else EstopRelay(estop, "keyboard e-stop (Space)", "keyboard")
+        if self._relay is not None:
+            self.state.on_estop = self._relay
 
-    def _estop_now(self) -> None:
-        assert self._daemon_estop is not None
-        try:
-            self._daemon_estop("keyboard e-stop (Space)")
-        except Exception as exc:  # the key is still reported as an e-stop at the next tick
-            self.estop_errors += 1
-            if self.estop_errors == 1:
-                from trackd.logsetup import get_logger
-
-                get_logger("trackd.teleop.keyboard").error(
-                    "keyboard teleop: the daemon's e-stop raised; the next tick latches it (further ones are counted)",
-                    error=f"{type(exc).__name__}: {exc}", exc_info=exc)
+    @property
+    def estop_errors(self) -> int:
+        return 0 if self._relay is None else self._relay.errors
 
     def poll(self, now: float) -> TeleopCommand | None:
         return self.state.command(now) if self.started else None

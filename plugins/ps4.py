@@ -26,6 +26,7 @@ from trackd.actions import IDLE_ID, PrimitiveTable, action_id
 from trackd.errors import InputError, TrackdError
 from trackd.interfaces import PluginContext, TeleopCommand
 from trackd.settings import setting
+from trackd_plugins.estop_relay import EstopRelay
 
 # Linux input ABI (linux/input-event-codes.h): stable numbers, so replaying needs no evdev.
 EV_SYN, EV_KEY, EV_ABS = 0, 1, 3
@@ -312,23 +313,13 @@ class Ps4Teleop:
         self.clock = clock  # must be the clock the daemon's ``now`` comes from
         self.device_path = ""
         self.reconnects = 0
-        self.estop_errors = 0
-        self._daemon_estop = estop
-        if estop is not None:
-            self.state.on_estop = self._estop_now
+        self._relay = None if estop is None else EstopRelay(estop, "ps4 e-stop button", "ps4")
+        if self._relay is not None:
+            self.state.on_estop = self._relay
 
-    def _estop_now(self) -> None:
-        assert self._daemon_estop is not None
-        try:
-            self._daemon_estop("ps4 e-stop button")
-        except Exception as exc:  # the press is still reported as an e-stop at the next tick
-            self.estop_errors += 1
-            if self.estop_errors == 1:
-                from trackd.logsetup import get_logger
-
-                get_logger("trackd.teleop.ps4").error(
-                    "ps4 teleop: the daemon's e-stop raised; the next tick latches it (further ones are counted)",
-                    error=f"{type(exc).__name__}: {exc}", exc_info=exc)
+    @property
+    def estop_errors(self) -> int:
+        return 0 if self._relay is None else self._relay.errors
 
     def poll(self, now: float) -> TeleopCommand | None:
         return self.state.command(now)
