@@ -14,6 +14,8 @@ from trackd.errors import UsageError
 from trackd.log.summary import skip_summary
 from trackd.records import RECORD_TYPES
 
+EXPORT_FORMATS = ("npz", "mcap")
+
 if TYPE_CHECKING:
     from trackd.log.reader import LogReader
 
@@ -36,9 +38,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     verify = sub.add_parser("verify", help="exit 1 if any FILE has bytes that could not be read")
     verify.add_argument("files", nargs="+", metavar="FILE")
 
-    export = sub.add_parser("export", help="arrays for analysis (.npz; see docs/log-format.md)")
+    export = sub.add_parser("export", help="arrays for analysis (.npz), or MCAP for Foxglove and PlotJuggler "
+                                           "(see docs/log-format.md)")
     export.add_argument("files", nargs="+", metavar="FILE", help="one run's files, in order")
-    export.add_argument("-o", "--output", required=True, metavar="OUT.npz")
+    export.add_argument("-o", "--output", required=True, metavar="OUT", help="OUT.npz or OUT.mcap")
+    export.add_argument("--format", choices=EXPORT_FORMATS, default=None,
+                        help="npz: column arrays; mcap: one JSON channel per record type (default: by OUT's suffix, "
+                             "else npz)")
 
     plot = sub.add_parser("plot", help="yaw, pitch, roll, distance with action shading; proposed vs applied")
     plot.add_argument("files", nargs="+", metavar="FILE", help="one run's files, in order")
@@ -140,6 +146,13 @@ def run_export(args: argparse.Namespace) -> int:
     from trackd.log.export import export_npz
 
     out = Path(args.output)
+    fmt = args.format or ("mcap" if out.suffix.lower() == ".mcap" else "npz")
+    if fmt == "mcap":
+        from trackd.log.mcap_export import export_mcap, topic
+
+        counts = export_mcap(args.files, out, report=_report_skips("export"))
+        print(f"{out}: {sum(counts.values())} messages; " + ", ".join(f"{topic(k)} {n}" for k, n in counts.items()))
+        return 0
     arrays = export_npz(args.files, out, report=_report_skips("export"))
     counts = {k.removesuffix("_t"): len(v) for k, v in arrays.items() if k.endswith("_t") and k.count("_") == 1}
     print(f"{out}: {len(arrays)} arrays; " + ", ".join(f"{k} {n}" for k, n in counts.items()))
