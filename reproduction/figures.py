@@ -82,6 +82,16 @@ def policy_vs_expert(path: Path, config: Any, shipped: dict[str, Path], table: A
 
 def _draw_policy_vs_expert(path: Path, t: np.ndarray, obs: np.ndarray, expert: np.ndarray, policy: np.ndarray,
                            table: Any, title: str) -> None:
+    import matplotlib.pyplot as plt
+
+    fig = policy_vs_expert_figure(t, obs, expert, policy, table, title)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def policy_vs_expert_figure(t: np.ndarray, obs: np.ndarray, expert: np.ndarray, policy: np.ndarray, table: Any,
+                            title: str) -> Any:
+    """The figure of :func:`_draw_policy_vs_expert`, not yet saved; actions in the shared colours."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -89,17 +99,17 @@ def _draw_policy_vs_expert(path: Path, t: np.ndarray, obs: np.ndarray, expert: n
 
     from trackd.log.plot import OBSERVATION_LABELS as LABELS
     from trackd.log.plot import runs
+    from trackd.colors import ACTION_ALPHA, SIGNAL_COLOUR, action_colour
     from trackd.records import OBSERVATION_FEATURES
 
     present = sorted(set(expert.tolist()) | set(policy.tolist()))
-    cmap = plt.get_cmap("tab10" if len(present) <= 10 else "tab20")
-    colour = {a: cmap(i % cmap.N) for i, a in enumerate(present)}
+    colour = {a: action_colour(a) for a in present}
     fig, axes = plt.subplots(len(OBSERVATION_FEATURES) + 1, 1, figsize=(11, 8), sharex=True,
                              gridspec_kw={"height_ratios": [1] * len(OBSERVATION_FEATURES) + [0.6]})
     for ax, (k, name) in zip(axes, enumerate(OBSERVATION_FEATURES)):
         for start, end, action in runs(list(t), expert.tolist(), float(t[-1])):
-            ax.axvspan(start, end, color=colour[action], alpha=0.25, lw=0)
-        ax.plot(t, obs[:, k], color="black", lw=0.8)
+            ax.axvspan(start, end, color=colour[action], alpha=ACTION_ALPHA, lw=0)
+        ax.plot(t, obs[:, k], color=SIGNAL_COLOUR, lw=0.8)
         ax.set_ylabel(LABELS.get(name, name), fontsize=8)
     bars = axes[-1]
     for row, actions in ((1, expert), (0, policy)):
@@ -112,30 +122,43 @@ def _draw_policy_vs_expert(path: Path, t: np.ndarray, obs: np.ndarray, expert: n
                bbox_to_anchor=(0.5, 0.965))
     fig.suptitle(title, y=0.995, fontsize=9)
     fig.tight_layout(rect=(0, 0, 1, 0.9))
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    return fig
 
 
 def transfer_curves(path: Path, comparisons: list[tuple[str, dict[str, Any]]]) -> None:
     """One panel per comparison: the mean validation curves of scratch and transfer learning."""
+    import matplotlib.pyplot as plt
+
+    fig = transfer_figure(comparisons)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def transfer_figure(comparisons: list[tuple[str, dict[str, Any]]]) -> Any:
+    """The figure of :func:`transfer_curves`, not yet saved: scratch and transfer keep one colour
+    each in every panel, and the accuracy axis spans 0..100 %."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from trackd.colors import BASELINE_COLOUR, ROLE_STYLES, run_colour
+
     fig, axes = plt.subplots(1, len(comparisons), figsize=(3.6 * len(comparisons), 3.6), sharey=True, squeeze=False)
     for ax, (name, c) in zip(axes[0], comparisons):
-        for label, key in (("from scratch", "scratch_history"), ("transfer learning", "transfer_history")):
+        for index, (label, key) in enumerate((("from scratch", "scratch_history"),
+                                              ("transfer learning", "transfer_history"))):
             val = [(h["step"], 100 * h["val_accuracy"]) for h in c[key] if h.get("val_accuracy") is not None]
             if val:
-                ax.plot([v[0] for v in val], [v[1] for v in val], marker=".", label=label)
+                ax.plot([v[0] for v in val], [v[1] for v in val], marker=".", label=f"{label} (val)",
+                        color=run_colour(index), linestyle=ROLE_STYLES["val"])
         target = c.get("target_accuracy")
         if target:
-            ax.axhline(100 * target, color="grey", ls="--", lw=0.8, label="converged")
+            ax.axhline(100 * target, color=BASELINE_COLOUR, ls=":", lw=0.8, label="converged")
+        ax.set_ylim(0, 100)
         ax.set(xlabel="training step", title=f"{name} ({c.get('seeds', 1)} seeds)")
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("mean validation accuracy [%]")
     axes[0][0].legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    return fig

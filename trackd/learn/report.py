@@ -176,37 +176,60 @@ def load_history(path: str | Path) -> dict[str, Any]:
     return data
 
 
-def plot_curves(histories: dict[str, Sequence[dict[str, Any]]], out: str | Path) -> None:
+def plot_curves(histories: dict[str, Sequence[dict[str, Any]]], out: str | Path, *,
+                baselines: dict[str, float] | None = None) -> None:
     """Loss and accuracy against step for one or more trainings (e.g. transfer vs scratch)."""
+    import matplotlib.pyplot as plt
+
+    fig = draw_curves(histories, baselines=baselines)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+
+
+def draw_curves(histories: dict[str, Sequence[dict[str, Any]]], *,
+                baselines: dict[str, float] | None = None) -> Any:
+    """The figure of :func:`plot_curves`, not yet saved. Each training has one colour, its train
+    curve solid and its validation curve dashed; the accuracy axis spans 0..100 %, so that two
+    trainings are never made to look further apart than they are. ``baselines`` (label → the
+    majority-class accuracy, 0..1) are drawn dotted."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from trackd.colors import BASELINE_STYLE, ROLE_STYLES, run_colour
+
     fig, (ax_loss, ax_acc) = plt.subplots(1, 2, figsize=(10, 4))
-    for label, history in histories.items():
+    for index, (label, history) in enumerate(histories.items()):
+        colour = run_colour(index)
         # A mean validation curve over seeds (trackd.learn.transfer) has no per-batch entries.
         batches = [h for h in history if "loss" in h]
         if batches:
             steps = [h["step"] for h in batches]
             # Per-batch figures are noisy: draw their running mean over ~2 % of the steps.
             span = max(1, len(batches) // 50)
-            ax_loss.plot(steps, _running_mean([h["loss"] for h in batches], span), label=f"{label} train")
-            ax_acc.plot(steps, _running_mean([100 * h["accuracy"] for h in batches], span), label=f"{label} train")
+            style = {"color": colour, "linestyle": ROLE_STYLES["train"]}
+            ax_loss.plot(steps, _running_mean([h["loss"] for h in batches], span), label=f"{label} train", **style)
+            ax_acc.plot(steps, _running_mean([100 * h["accuracy"] for h in batches], span), label=f"{label} train",
+                        **style)
         val = [(h["step"], h.get("val_loss"), h["val_accuracy"]) for h in history if h.get("val_accuracy") is not None]
         if val:
+            style = {"color": colour, "linestyle": ROLE_STYLES["val"]}
             if all(v[1] is not None for v in val):
-                ax_loss.plot([v[0] for v in val], [v[1] for v in val], "--", label=f"{label} val")
-            ax_acc.plot([v[0] for v in val], [100 * v[2] for v in val], "--", label=f"{label} val")
+                ax_loss.plot([v[0] for v in val], [v[1] for v in val], label=f"{label} val", **style)
+            ax_acc.plot([v[0] for v in val], [100 * v[2] for v in val], label=f"{label} val", **style)
+        if baselines and label in baselines:
+            ax_acc.axhline(100 * baselines[label], color=colour, linestyle=BASELINE_STYLE, linewidth=1.0,
+                           label=f"{label}: always the majority class")
     ax_loss.set(xlabel="step", ylabel="class-weighted cross-entropy", title="loss")
     ax_acc.set(xlabel="step", ylabel="accuracy [%]", title="accuracy")
+    ax_acc.set_ylim(0, 100)
     for ax in (ax_loss, ax_acc):
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
+    return fig
 
 
 def _running_mean(values: Sequence[float], span: int) -> np.ndarray:

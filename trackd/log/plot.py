@@ -15,11 +15,11 @@ from pathlib import Path
 from typing import Any
 
 from trackd.actions import ArmPrimitive, PrimitiveTable
+from trackd.colors import ACTION_ALPHA, EVENT_COLOURS, MODE_COLOURS, SIGNAL_COLOUR, UNKNOWN_MODE, action_colour
 from trackd.log.export import read_records
 from trackd.log.reader import LogReader
 from trackd.records import Event, ImuSample, Record, SonarSample, Tick
 
-MODE_COLOURS = {"mobility": "#4c72b0", "manipulation": "#dd8452"}
 #: Axis labels of the observation features (trackd.records.OBSERVATION_FEATURES).
 OBSERVATION_LABELS = {"yaw_rel_deg": "yaw − ref (°)", "pitch_deg": "pitch (°)", "roll_deg": "roll (°)",
                       "distance_cm": "distance (cm)"}
@@ -47,6 +47,14 @@ def describe(table: PrimitiveTable, ident: int) -> str:
         return f"{ident}"
 
 
+def event_label(event: Event) -> str:
+    """What a figure writes at an event: a mark's own label, else the event's kind."""
+    if event.kind == "mark":
+        label = event.message or str((event.data or {}).get("label", "") if isinstance(event.data, dict) else "")
+        return f"mark: {label}" if label else "mark"
+    return event.kind
+
+
 def runs(times: list[float], values: list[Any], end: float) -> list[tuple[float, float, Any]]:
     """(start, stop, value) for each stretch of equal consecutive values; each holds until the next."""
     out: list[tuple[float, float, Any]] = []
@@ -71,6 +79,17 @@ def plot_records(header: dict[str, Any], records: Sequence[Record], out: str | P
                  table: PrimitiveTable | None = None) -> dict[str, Any]:
     """The figure of records already read (``trackd learn plot --run``, the reproduction's
     figures); ``table`` names the actions, by default the one the header lists."""
+    import matplotlib.pyplot as plt
+
+    fig, drawn = draw_records(header, records, title=title, table=table)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return drawn
+
+
+def draw_records(header: dict[str, Any], records: Sequence[Record], *, title: str,
+                 table: PrimitiveTable | None = None) -> tuple[Any, dict[str, Any]]:
+    """The matplotlib figure of :func:`plot_records`, not yet saved, and what was drawn."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -99,13 +118,13 @@ def plot_records(header: dict[str, Any], records: Sequence[Record], out: str | P
         series = [[r.obs[k] for r in ticks] for k in range(3)]
         labels = ["yaw − ref (°)", "pitch (°)", "roll (°)"]
     for ax, ys, label in zip(sensor_axes[:3], series, labels):
-        ax.plot(ts, ys, color="black", linewidth=0.9)
+        ax.plot(ts, ys, color=SIGNAL_COLOUR, linewidth=0.9)
         ax.set_ylabel(label)
     if sonar:
         sonar_t, sonar_d = [r.t - t0 for r in sonar], [r.distance_cm for r in sonar]
     else:
         sonar_t, sonar_d = [r.t - t0 for r in ticks], [r.obs[3] for r in ticks]
-    sensor_axes[3].plot(sonar_t, sonar_d, color="black", linewidth=0.9)
+    sensor_axes[3].plot(sonar_t, sonar_d, color=SIGNAL_COLOUR, linewidth=0.9)
     no_echo = [t for t, d in zip(sonar_t, sonar_d) if isinstance(d, float) and math.isnan(d)]
     if no_echo:
         sensor_axes[3].plot(no_echo, [0.0] * len(no_echo), "|", color="grey", label="no echo")
@@ -115,12 +134,12 @@ def plot_records(header: dict[str, Any], records: Sequence[Record], out: str | P
     tick_t = [r.t - t0 for r in ticks]
     applied_runs = runs(tick_t, [r.applied for r in ticks], t_end)
     used = sorted({r.applied for r in ticks} | {r.proposed for r in ticks if r.proposed is not None})
-    cmap = plt.get_cmap("tab20" if len(used) > 10 else "tab10")
-    colour = {ident: cmap(i % cmap.N) for i, ident in enumerate(used)}
+    colour = {ident: action_colour(ident) for ident in used}
     for ax in sensor_axes:
         for ident in {v for _, _, v in applied_runs}:
             spans = [(a, b - a) for a, b, v in applied_runs if v == ident]
-            ax.broken_barh(spans, (0, 1), transform=ax.get_xaxis_transform(), color=colour[ident], alpha=0.28, linewidth=0)
+            ax.broken_barh(spans, (0, 1), transform=ax.get_xaxis_transform(), color=colour[ident], alpha=ACTION_ALPHA,
+                           linewidth=0)
         ax.grid(True, alpha=0.3)
         ax.tick_params(labelbottom=False)
     handles = [matplotlib.patches.Patch(color=colour[i], alpha=0.5, label=describe(table, i)) for i in sorted({v for _, _, v in applied_runs})]
@@ -130,7 +149,7 @@ def plot_records(header: dict[str, Any], records: Sequence[Record], out: str | P
     # The mode: a strip, and a dashed line across the sensor axes at each change.
     mode_runs = runs(tick_t, [r.mode for r in ticks], t_end)
     for a, b, mode in mode_runs:
-        mode_ax.broken_barh([(a, b - a)], (0, 1), color=MODE_COLOURS.get(mode, "grey"))
+        mode_ax.broken_barh([(a, b - a)], (0, 1), color=MODE_COLOURS.get(mode, UNKNOWN_MODE))
         if b - a > 0.04 * max(t_end, 1e-9):
             mode_ax.text((a + b) / 2, 0.5, mode, ha="center", va="center", color="white", fontsize=8)
     for a, _, _ in mode_runs[1:]:
@@ -141,10 +160,11 @@ def plot_records(header: dict[str, Any], records: Sequence[Record], out: str | P
     mode_ax.tick_params(labelbottom=False)
     for event in events:
         x = event.t - t0
+        ink = EVENT_COLOURS.get(event.kind, "red")
         for ax in sensor_axes:
-            ax.axvline(x, color="red", linewidth=0.8, alpha=0.7)
-        sensor_axes[0].annotate(event.kind, (x, 1.0), xycoords=("data", "axes fraction"), fontsize=7, color="red",
-                                rotation=90, va="bottom", ha="center")
+            ax.axvline(x, color=ink, linewidth=0.8, alpha=0.7)
+        sensor_axes[0].annotate(event_label(event), (x, 1.0), xycoords=("data", "axes fraction"), fontsize=7,
+                                color=ink, rotation=90, va="bottom", ha="center")
 
     # Proposed against applied.
     differ = [r for r in ticks if r.proposed is not None and r.proposed != r.applied]
@@ -184,6 +204,4 @@ def plot_records(header: dict[str, Any], records: Sequence[Record], out: str | P
     if course:
         what.append(f"course {course}")
     fig.suptitle(f"{name} ({', '.join(what)})", fontsize=10)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return {"ticks": len(ticks), "imu": len(imu), "sonar": len(sonar), "differ": len(differ), "actions": used}
+    return fig, {"ticks": len(ticks), "imu": len(imu), "sonar": len(sonar), "differ": len(differ), "actions": used}

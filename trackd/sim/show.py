@@ -11,10 +11,17 @@ import math
 from pathlib import Path
 from typing import Any
 
-from trackd.sim.course import Course, stair_end_m
+from trackd.colors import (
+    ACTION_ALPHA,
+    FEATURE_COLOURS,
+    FEATURE_LABELS,
+    HEADING_COLOUR,
+    PATH_COLOUR,
+    PITCH_COLOUR,
+    action_colour,
+)
+from trackd.sim.course import Course, build_blocks, stair_end_m
 from trackd.sim.lockstep import RunResult
-
-_FEATURE_COLOURS = {"push": "tab:orange", "topple": "tab:red", "slip": "tab:cyan"}
 
 
 def terrain_profile(course: Course, y: float = 0.0, step_m: float = 0.005) -> tuple[list[float], list[float]]:
@@ -33,6 +40,18 @@ def terrain_profile(course: Course, y: float = 0.0, step_m: float = 0.005) -> tu
 
 
 def render(course: Course, result: RunResult | None, path: str | Path, *, title: str | None = None) -> Path:
+    fig = draw(course, result, title=title)
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def draw(course: Course, result: RunResult | None, *, title: str | None = None) -> Any:
+    """The figure of :func:`render`, not yet saved."""
     try:
         import matplotlib
     except ImportError:
@@ -41,9 +60,8 @@ def render(course: Course, result: RunResult | None, path: str | Path, *, title:
         raise TrackdError("drawing needs matplotlib: pip install 'trackd[plot]'") from None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Polygon, Rectangle
+    from matplotlib.patches import Patch, Polygon, Rectangle
 
-    path = Path(path)
     fig, (side, top) = plt.subplots(2, 1, figsize=(13, 7.5), sharex=True,
                                     gridspec_kw={"height_ratios": [1.1, 1.0]})
     # -- side view ----------------------------------------------------------------------------
@@ -57,35 +75,44 @@ def render(course: Course, result: RunResult | None, path: str | Path, *, title:
     side.set_ylim(-2, max(25.0, max(terrain_profile(course)[1]) + 8))
     if result is not None and result.trace:
         xs = [p.x for p in result.trace]
-        side.plot(xs, [p.z * 100 for p in result.trace], color="tab:blue", lw=1.5, label="robot height")
+        side.plot(xs, [p.z * 100 for p in result.trace], color=PATH_COLOUR, lw=1.5, label="robot height")
         pitch_ax = side.twinx()
-        pitch_ax.plot(xs, [p.pitch_deg for p in result.trace], color="tab:purple", lw=1.0, alpha=0.8)
-        pitch_ax.set_ylabel("pitch [deg]", color="tab:purple")
+        pitch_ax.plot(xs, [p.pitch_deg for p in result.trace], color=PITCH_COLOUR, lw=1.0, alpha=0.8)
+        pitch_ax.set_ylabel("pitch [deg]", color=PITCH_COLOUR)
         pitch_ax.set_ylim(-40, 40)
-        pitch_ax.axhline(0, color="tab:purple", lw=0.5, alpha=0.4)
+        pitch_ax.axhline(0, color=PITCH_COLOUR, lw=0.5, alpha=0.4)
     for f in course.features:
-        colour = _FEATURE_COLOURS.get(f.kind)
-        if colour and f.kind != "slip":
+        if f.kind in ("push", "topple"):
+            colour = FEATURE_COLOURS[f.kind]
             side.axvline(f.x_m, color=colour, lw=1, ls=":")
             label = f"{f.kind} {f.side if f.kind == 'topple' else ''} {f.turn_deg:+.0f}°"
             side.text(f.x_m, side.get_ylim()[1] * 0.92, label, color=colour, fontsize=7, rotation=90, va="top")
     side.legend(loc="upper left", fontsize=7)
+    # One legend of what the course holds, in the colours both views draw it with.
+    kinds = [k for k in FEATURE_COLOURS if k == "door" or any(f.kind == k for f in course.features)]
+    fig.legend(handles=[Patch(color=FEATURE_COLOURS[k], alpha=0.6, label=FEATURE_LABELS[k]) for k in kinds],
+               title="course features", loc="upper center", bbox_to_anchor=(0.5, 0.965), fontsize=7,
+               title_fontsize=7, ncol=len(kinds))
     # -- top view -----------------------------------------------------------------------------
     half = course.corridor_width_m / 2
     top.add_patch(Rectangle((0, -half), course.length_m, 2 * half, fill=False, ec="k", lw=1))
     for f in course.features:
         if f.kind == "slip":
-            top.add_patch(Rectangle((f.x_m, -half), f.length_m, 2 * half, color="tab:cyan", alpha=0.15))
+            top.add_patch(Rectangle((f.x_m, -half), f.length_m, 2 * half, color=FEATURE_COLOURS["slip"], alpha=0.15))
         elif f.kind == "stair":
-            top.add_patch(Rectangle((f.x_m, -half), stair_end_m(f) - f.x_m, 2 * half, color="tab:brown", alpha=0.12))
-    for b in course.blocks:
-        corners = []
-        for du, dv in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
-            u, v = du * b.length / 2, dv * min(b.width, 2 * half) / 2
-            corners.append((b.cx + u * b.cos - v * b.sin, b.cy + u * b.sin + v * b.cos))
-        shade = min(0.9, 0.25 + b.height * 6)
-        top.add_patch(Polygon(corners, closed=True, color=(0.55, 0.35, 0.15, shade), lw=0))
-    top.plot([course.wall_x] * 2, [-half, half], color="k", lw=4)
+            top.add_patch(Rectangle((f.x_m, -half), stair_end_m(f) - f.x_m, 2 * half, color=FEATURE_COLOURS["stair"],
+                                    alpha=0.12))
+        elif f.kind in ("push", "topple"):
+            top.axvline(f.x_m, color=FEATURE_COLOURS[f.kind], lw=1, ls=":")
+    for f in course.features:  # each feature's own blocks, so that an obstacle has its kind's colour
+        for b in build_blocks((f,), course.corridor_width_m):
+            corners = []
+            for du, dv in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
+                u, v = du * b.length / 2, dv * min(b.width, 2 * half) / 2
+                corners.append((b.cx + u * b.cos - v * b.sin, b.cy + u * b.sin + v * b.cos))
+            shade = min(0.9, 0.25 + b.height * 6)
+            top.add_patch(Polygon(corners, closed=True, color=FEATURE_COLOURS.get(f.kind, "0.5"), alpha=shade, lw=0))
+    top.plot([course.wall_x] * 2, [-half, half], color=FEATURE_COLOURS["door"], lw=4)
     if result is not None and result.trace:
         _trajectory(top, result)
     top.set_ylim(-half - 0.05, half + 0.05)
@@ -95,28 +122,41 @@ def render(course: Course, result: RunResult | None, path: str | Path, *, title:
     heading = title or f"course {course.name}"
     if result is not None:
         heading += f" — seed {result.seed}: {result.outcome} at {result.time_s:.1f} s ({result.reason})"
-    fig.suptitle(heading, fontsize=10)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    fig.suptitle(heading, fontsize=10, y=0.995)
+    fig.tight_layout(rect=(0, 0, 1, 0.9))
+    return fig
 
 
 def _trajectory(ax: Any, result: RunResult) -> None:
     xs = [p.x for p in result.trace]
     ys = [p.y for p in result.trace]
-    ax.plot(xs, ys, color="tab:blue", lw=1.2, label="trajectory")
+    from matplotlib.collections import LineCollection
+    from matplotlib.patches import Patch
+
+    ax.plot(xs, ys, color=PATH_COLOUR, lw=0.6, alpha=0.5)
+    # The path coloured by the applied action, in the colours of `trackd log plot`.
+    segments = [[(a.x, a.y), (b.x, b.y)] for a, b in zip(result.trace, result.trace[1:])]
+    ax.add_collection(LineCollection(segments, colors=[action_colour(p.applied) for p in result.trace[:-1]],
+                                     linewidths=3.0, alpha=min(1.0, 2.5 * ACTION_ALPHA)))
     every = max(1, len(result.trace) // 60)
     for p in result.trace[::every]:
         dx, dy = math.cos(math.radians(p.yaw_deg)) * 0.12, math.sin(math.radians(p.yaw_deg)) * 0.12
-        ax.arrow(p.x, p.y, dx, dy, head_width=0.025, head_length=0.03, color="tab:green", alpha=0.7, lw=0.6)
+        ax.arrow(p.x, p.y, dx, dy, head_width=0.025, head_length=0.03, color=HEADING_COLOUR, alpha=0.7, lw=0.6)
     toppled = [p for p in result.trace if p.toppled]
     if toppled:
         ax.scatter([p.x for p in toppled], [p.y for p in toppled], color="tab:red", s=10, zorder=3, label="lying on its side")
-    arm_back = [p for p in result.trace if p.applied // 9 == 1]
-    if arm_back:
-        ax.scatter([p.x for p in arm_back], [p.y for p in arm_back], color="tab:purple", s=6, zorder=3, label="arm at back")
     end = result.trace[-1]
     ax.scatter([end.x], [end.y], marker="x", color="k", zorder=4, label=f"end: {result.outcome}")
-    ax.legend(loc="upper left", fontsize=7, ncol=4)
+    handles = ax.get_legend_handles_labels()[0]
+    handles += [Patch(color=action_colour(a), label=_action_name(result, a))
+                for a in sorted({p.applied for p in result.trace})]
+    ax.legend(handles=handles, loc="upper left", fontsize=7, ncol=5, title="applied action", title_fontsize=7)
+
+
+def _action_name(result: RunResult, ident: int) -> str:
+    from trackd.actions import PrimitiveTable
+
+    try:
+        return PrimitiveTable.default().describe(ident)
+    except ValueError:
+        return str(ident)
