@@ -1,10 +1,10 @@
-"""Recording demonstrations and running policies in lockstep, assembled as the daemon assembles them.
+"""Recording demonstrations and running policies in lockstep: :mod:`trackd.sim.record`'s functions.
 
-A demonstration is a lockstep run of the daemon's controller (``trackd.sim.session``) with the
-demonstrator of :mod:`trackd_reproduction.demonstrator` as its teleop source, written through the
-frame log's :class:`~trackd.log.writer.LogWriter`: exactly what ``trackd sim record`` writes, plus
-the spans of the demonstrator's over-steers, which :func:`trim` cuts with ``trackd learn edit``'s
-functions.
+A demonstration is exactly what ``trackd sim record`` writes (the same function,
+:func:`trackd.sim.record.record_demo`, with the demonstrator of :mod:`trackd.sim.demonstrator`),
+named by the reproduction's demo kind; its over-steers are marked in the log and also returned as
+spans, which :func:`~trackd_reproduction.demos.trimmed` cuts with ``trackd learn edit``'s functions.
+A correction run is ``trackd sim record --correct``'s :func:`trackd.sim.record.record_corrections`.
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ from typing import Any
 
 from trackd.config import Config
 from trackd.sim.course import Course
-from trackd.sim.lockstep import LockstepRunner, RunResult
-from trackd_reproduction.demonstrator import BracedExpert, CorrectingTeleop, DemoTeleop, demonstrator_options
+from trackd.sim.lockstep import RunResult
+from trackd.sim.record import run_policies  # noqa: F401  (the reproduction's closed-loop runs)
 
 
 @dataclass
@@ -38,94 +38,31 @@ class Demo:
                 "mistake_spans": [[round(a, 2), round(b, 2)] for a, b in self.mistake_spans]}
 
 
-def _runner(world: Any, controller: Any, config: Config, trace: bool = False) -> LockstepRunner:
-    return LockstepRunner(world, controller, imu_hz=config.imu.rate_hz, sonar_hz=config.sonar.rate_hz,
-                          tick_hz=config.tick.rate_hz, trace=trace)
-
-
-def _logged_run(course: Course, seed: int, config: Config, path: Path, expert: dict[str, Any], host: Any,
-                make_teleop: Any) -> tuple[RunResult, Any]:
-    """A lockstep run of ``config`` on ``course`` written to ``path``, the teleop source built by
-    ``make_teleop(world, controller)``; its policies are closed afterwards."""
-    from trackd.log.header import make_header
-    from trackd.log.writer import LogWriter
-    from trackd.sim import build_world
-    from trackd.sim.session import build_controller
-
-    world = build_world(course, seed, primitives=host.primitives())
-    header = make_header(config, course=course.to_dict(), seed=seed, recorder="trackd reproduce", expert=expert)
-    with LogWriter(path, header) as writer:
-        controller = build_controller(world, config, emit=writer.write, host=host)
-        teleop = controller.teleop = make_teleop(world, controller)
-        try:
-            result = _runner(world, controller, config).run()
-        finally:
-            _close(controller)
-    return result, teleop
-
-
 def record_demo(kind: str, course: Course, seed: int, config: Config, windows: Mapping[str, int], out: Path, *,
                 mistakes: float, host: Any, stock: bool = False) -> Demo:
     """One demonstration of ``course`` by the demonstrator (``stock``: the simulator's own scripted
     expert, for the ablation that shows why the demonstrator differs), written to
-    ``out``/demo-KIND-sSEED.tdlog."""
-    from trackd.sim.expert import ExpertOptions, ScriptedExpert
+    ``out``/demo-KIND-sSEED.tdlog, as ``trackd sim record --driver demonstrator|expert`` does."""
+    from trackd.sim.record import record_demo as record
     from trackd.sim.session import sim_config
 
-    path = out / f"demo-{kind}-s{seed}.tdlog"
-    expert_options = ExpertOptions(seed=seed, mistakes=mistakes) if stock else demonstrator_options(seed, mistakes)
-    expert = {"seed": seed, "mistakes": mistakes, "demonstrator": "stock" if stock else "braced", "windows": dict(windows)}
-    result, teleop = _logged_run(course, seed, sim_config(config, policy="idle"), path, expert, host, lambda world, c: DemoTeleop(
-        (ScriptedExpert if stock else BracedExpert)(world, expert_options), c.mission, dict(windows)))
-    return Demo(kind, seed, path, result, mistakes, list(teleop.mistake_spans))
+    made = record(course, seed, sim_config(config, policy="idle"), out / f"demo-{kind}-s{seed}.tdlog",
+                  driver="expert" if stock else "demonstrator", mistakes=mistakes, windows=windows, host=host,
+                  recorder="trackd reproduce")
+    return Demo(kind, seed, made.path, made.result, mistakes, made.mistake_spans)
 
 
 def record_corrections(course: Course, seed: int, config: Config, windows: Mapping[str, int], out: Path, *,
-                       host: Any) -> tuple[Demo, CorrectingTeleop]:
-    """One correction run: ``config``'s learned controllers drive ``course``, the demonstrator
-    (no mistakes) takes over where they go wrong; written to ``out``/corrections-sSEED.tdlog.
-    The run counts whatever its outcome: every tick the demonstrator drove is a label."""
-    from dataclasses import replace
+                       host: Any) -> tuple[Demo, Any]:
+    """One correction run (``trackd sim record --correct``): ``config``'s learned controllers drive
+    ``course``, the demonstrator takes over where they go wrong; written to
+    ``out``/corrections-sSEED.tdlog. The second value has the run's ``takeovers`` and
+    ``corrected_ticks``."""
+    from trackd.sim.record import record_corrections as record
 
-    from trackd.config import TeleopSection
-
-    path = out / f"corrections-s{seed}.tdlog"
-    expert = {"seed": seed, "mistakes": 0.0, "demonstrator": "braced", "corrections": True, "windows": dict(windows)}
-    result, teleop = _logged_run(course, seed, replace(config, teleop=TeleopSection("")), path, expert, host,
-                                 lambda world, c: CorrectingTeleop(BracedExpert(world, demonstrator_options(seed, 0.0)),
-                                                                   c, dict(windows)))
-    return Demo("corrections", seed, path, result, 0.0), teleop
-
-
-def _close(controller: Any) -> None:
-    for policy in {id(p): p for p in controller.policies.values()}.values():
-        close = getattr(policy, "close", None)
-        if close is not None:
-            close()
-
-
-def run_policies(course: Course, seed: int, config: Config, policies: Mapping[str, Any] | None = None, *,
-                 host: Any, trace: bool = False, emit: Any = None) -> RunResult:
-    """A lockstep run of ``config`` with no teleop; ``policies`` replaces the config's (by mode).
-
-    Policies built in code (the ablations' stateful LSTM) run under the same controller, mission
-    controller and arbiter as the plugins the config names.
-    """
-    from dataclasses import replace
-
-    from trackd.config import TeleopSection
-    from trackd.sim import build_world
-    from trackd.sim.session import build_controller
-
-    config = replace(config, teleop=TeleopSection(""))
-    world = build_world(course, seed, primitives=host.primitives())
-    controller = build_controller(world, config, emit=emit, host=host)
-    if policies is not None:
-        controller.policies = dict(policies)
-    try:
-        return _runner(world, controller, config, trace).run()
-    finally:
-        _close(controller)
+    made = record(course, seed, config, out / f"corrections-s{seed}.tdlog", windows=windows, host=host,
+                  recorder="trackd reproduce")
+    return Demo("corrections", seed, made.path, made.result, 0.0), made
 
 
 def relative_spans(run: Any, spans: list[tuple[float, float]]) -> list[tuple[float, float]]:

@@ -12,7 +12,7 @@ from trackd.plugins import get_host
 from trackd.records import SOURCE_TELEOP
 from trackd.sim.session import sim_config
 from trackd_reproduction.courses import demo_course
-from trackd_reproduction.demonstrator import CorrectingTeleop
+from trackd.sim.demonstrator import CorrectingTeleop
 from trackd_reproduction.record import record_corrections
 
 FORWARD, ARC, BACK = 14, 11, 3

@@ -22,6 +22,9 @@ from trackd.sim.world import SimWorld
 #: Shared-object keys of the simulator in :attr:`PluginContext.shared`.
 SHARED_WORLD = "sim.world"
 SHARED_EXPERT = "sim.expert"
+#: The mission controller, for a teleop source that must know the mode (the demonstrator holds
+#: idle while a fresh policy window fills). Lockstep runs share it; the daemon does not.
+SHARED_MISSION = "sim.mission"
 
 
 def sim_config(config: Config | None = None, *, policy: str | None = None,
@@ -59,6 +62,7 @@ def build_controller(world: SimWorld, config: Config, *, emit: Callable[[Record]
     file = config.source or "<config>"
     context = PluginContext(config, primitives, emit=emit, shared={SHARED_WORLD: world})
     mission = _build(host.missions(), config.mission.controller, config.mission.options, "mission.options", context, file)
+    context.shared[SHARED_MISSION] = mission
     policies = {
         mode: _build(host.policies(), slot.plugin, slot.options, f"policies.{mode}.options", context, file)
         for mode, slot in config.policies.items()

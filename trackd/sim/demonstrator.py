@@ -1,6 +1,9 @@
-"""The demonstrator of the reproduction: the scripted expert, adapted to what the robot can sense.
+"""The demonstrator: a simulated operator who drives on what the robot can sense, teleop source
+``demonstrator``.
 
-Three changes to :class:`trackd.sim.expert.ScriptedExpert`, all because a policy sees only
+A simulator user drives demonstrations with it (``trackd sim record`` uses it by default; the
+stock :class:`trackd.sim.expert.ScriptedExpert` stays available as ``--driver expert``). It is the
+scripted expert with three changes, all because a policy sees only
 o_t = [yaw − yaw_ref, pitch, roll, distance] and the simulated sonar sees only the door:
 
 - **Braced cruising.** The stock expert puts the arm at ``back`` just before a large obstacle or a
@@ -16,19 +19,25 @@ o_t = [yaw − yaw_ref, pitch, roll, distance] and the simulated sonar sees only
   robot's lateral position, which no sensor gives. This one steers back to the original heading,
   as the paper's operators did, and corrects small errors on the move with one track stopped
   (forward + turn, eq. 2 of the paper): a turn in place moves 4.2° per 0.1 s tick, too coarse to
-  hold a 0.9 m corridor for 12 m; the arc's half rate is not (tests/reproduction checks that the
-  demonstrator delivers on random courses).
+  hold a 0.9 m corridor for 12 m; the arc's half rate is not (tests/sim/test_demonstrator.py
+  checks that the demonstrator delivers on random courses).
 - **A steady hand.** Its reaction time is always 0.3 s (:data:`REACTION_S`), and it steers on the
   heading the robot reports (the IMU's yaw, gyro drift included), not on the true one, so each
   label follows from what the policy sees.
 - **Idle between manoeuvres.** Between driving and turning it lets go of the sticks for one
-  reaction time (action 4, the idle state), as a human does; the paper cuts demos only at idle
-  states, so an over-steered correction becomes a span that can be cut.
+  reaction time (action 4, the idle state), as a human does. ``trackd learn edit`` cuts and joins
+  demos only at idle states (trackd/learn/edit.py), so every turn, recovery and delivery is
+  bracketed by places where a demo can be cut, and an over-steered correction is a span that can.
 
 :class:`DemoTeleop` is the teleop source around it. After every mode switch it holds idle for the
 m − 1 ticks the deployed policy needs to fill its window (the controller resets the policy at each
-switch), so the demonstration starts each mode the way the learned controller will. It also
-records the spans of over-steered corrections, for trimming.
+switch), so the demonstration starts each mode the way the learned controller will. It marks its
+own over-steers in the log, as an operator would with a pad button or ``trackctl mark``: a mark
+``oversteer`` when the thumb stays on the stick too long and a mark ``ok`` once it drives on, so
+``trackd learn edit RUN --snap --cut @oversteer:@ok`` removes the whole correction, idle to idle.
+
+:class:`CorrectingTeleop` is the operator of a correction run: a learned controller drives, and
+the demonstrator takes the sticks where it goes wrong (``trackd sim record --correct``).
 """
 
 from __future__ import annotations
@@ -36,8 +45,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from collections.abc import Callable
+
+from trackd import hookimpl
 from trackd.actions import IDLE_ID
-from trackd.interfaces import TeleopCommand
+from trackd.interfaces import PluginContext, TeleopCommand
+from trackd.records import Event
+from trackd.settings import setting
 from trackd.sim.course import START_X_M
 from trackd.sim.expert import ExpertOptions, ScriptedExpert
 
@@ -164,16 +178,24 @@ class _ModeClock:
         return False
 
 
+#: The windows of the policies the demonstrations are for (trackd.learn.model.PAPER_WINDOWS).
+DEFAULT_WINDOWS = {"mobility": 25, "manipulation": 55}
+#: The labels of the marks :class:`DemoTeleop` puts in the log around each over-steer.
+MISTAKE_MARK, RECOVERED_MARK = "oversteer", "ok"
+
+
 @dataclass
 class DemoTeleop(_ModeClock):
-    """Teleop source ``expert`` for recording: warm-up idle after mode switches, mistake spans.
+    """Teleop source ``demonstrator``: warm-up idle after mode switches, its mistakes marked.
 
-    ``windows`` maps a mission mode to the m of its policy; ``mission`` is read for the mode.
+    ``windows`` maps a mission mode to the m of its policy; ``mission`` is read for the mode (None:
+    always mobility). ``emit``, when given, receives the ``oversteer``/``ok`` marks.
     """
 
     expert: ScriptedExpert
     mission: Any
     windows: dict[str, int]
+    emit: Callable[[Event], None] | None = None
     #: (start, end) times of steering episodes that held an over-steer, from idle to idle.
     mistake_spans: list[tuple[float, float]] = field(default_factory=list)
     _last_idle_t: float = 0.0
@@ -188,6 +210,10 @@ class DemoTeleop(_ModeClock):
         self._track(now, action)
         return TeleopCommand(action=action, deadman=True)
 
+    def _mark(self, now: float, label: str) -> None:
+        if self.emit is not None:
+            self.emit(Event(now, "mark", label))
+
     def _track(self, now: float, action: int) -> None:
         if action == IDLE_ID:
             self._last_idle_t = now
@@ -195,14 +221,48 @@ class DemoTeleop(_ModeClock):
         if _is_turn(action):
             if self._episode_start is None:
                 self._episode_start, self._episode_bad = self._last_idle_t, False
-            if getattr(self.expert, "_overrun_until", None) is not None:
+            if getattr(self.expert, "_overrun_until", None) is not None and not self._episode_bad:
                 self._episode_bad = True
+                self._mark(now, MISTAKE_MARK)
             return
         # Driving again: the steering episode (if any) ended at the last idle tick.
         if self._episode_start is not None:
-            if self._episode_bad and self._last_idle_t > self._episode_start:
-                self.mistake_spans.append((self._episode_start, self._last_idle_t))
+            if self._episode_bad:
+                self._mark(now, RECOVERED_MARK)
+                if self._last_idle_t > self._episode_start:
+                    self.mistake_spans.append((self._episode_start, self._last_idle_t))
             self._episode_start, self._episode_bad = None, False
+
+
+@dataclass
+class DemonstratorOptions:
+    #: The operator's own randomness (mistakes); -1: the world's seed.
+    seed: int = setting(-1, ge=-1)
+    #: Probability that one decision is a mistake (an over-steer, or a late reaction).
+    mistakes: float = setting(0.0, ge=0.0, le=1.0)
+    #: m of the mobility and the manipulation policy: the idle ticks held after each mode switch.
+    mobility_window: int = setting(DEFAULT_WINDOWS["mobility"], ge=1, le=1000)
+    manipulation_window: int = setting(DEFAULT_WINDOWS["manipulation"], ge=1, le=1000)
+
+
+def make_teleop(options: DemonstratorOptions | None, context: PluginContext) -> DemoTeleop:
+    from trackd.errors import TrackdError
+    from trackd.sim.session import SHARED_MISSION, SHARED_WORLD
+
+    o = options or DemonstratorOptions()
+    world = context.shared.get(SHARED_WORLD)
+    if world is None:
+        raise TrackdError('the demonstrator needs the simulated world: use [link] transport = "sim" or trackd sim record')
+    seed = o.seed if o.seed >= 0 else world.seed
+    return DemoTeleop(BracedExpert(world, demonstrator_options(seed, o.mistakes)), context.shared.get(SHARED_MISSION),
+                      {"mobility": o.mobility_window, "manipulation": o.manipulation_window}, emit=context.emit)
+
+
+@hookimpl
+def trackd_register_teleops(register: Callable[..., None]) -> None:
+    register("demonstrator", make_teleop, options=DemonstratorOptions,
+             description="simulated operator driving on what the robot senses, idle between manoeuvres, "
+                         "marking its mistakes (simulator only)")
 
 
 @dataclass
