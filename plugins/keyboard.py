@@ -32,6 +32,7 @@ from typing import Any
 
 from trackd import hookimpl
 from trackd.actions import IDLE_ID, action_id
+from trackd.configpaths import path_setting
 from trackd.interfaces import PluginContext, TeleopCommand
 from trackd.settings import setting
 from trackd_plugins.estop_relay import EstopRelay
@@ -64,7 +65,7 @@ class KeyboardOptions:
     #: How long a motion key lasts after its last press; above the terminal's auto-repeat delay.
     hold_s: float = setting(0.6, gt=0, le=5)
     #: A terminal device to read instead of standard input ("" = stdin).
-    tty: str = ""
+    tty: str = path_setting("", kind="device")
     #: Where the driving keys are: the same positions on a qwerty, azerty or qwertz keyboard.
     layout: str = setting("qwerty", choices=tuple(LAYOUTS))
 

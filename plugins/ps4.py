@@ -23,6 +23,7 @@ from typing import Any
 
 from trackd import hookimpl
 from trackd.actions import IDLE_ID, PrimitiveTable, action_id
+from trackd.configpaths import path_setting
 from trackd.errors import InputError, TrackdError
 from trackd.interfaces import PluginContext, TeleopCommand
 from trackd.settings import setting
@@ -53,7 +54,7 @@ ESTOP_REPORT_S = 0.5
 @dataclass
 class Ps4Options:
     #: /dev/input/eventN or a /dev/input/by-id/... link; "" finds the pad by ``name``.
-    device: str = ""
+    device: str = path_setting("", kind="device")
     #: A substring of the pad's evdev name.
     name: str = "Wireless Controller"
     #: No event (pad or its motion sensors) for this long: teleop released.

@@ -68,33 +68,36 @@ def test_the_socket_length_counts_bytes_not_characters():
 
 
 def test_a_state_dir_that_is_a_file_is_an_error_and_a_missing_one_a_note(tmp_path, installed_host, monkeypatch):
-    monkeypatch.chdir(tmp_path)  # relative directories are the daemon's working directory's
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)  # relative directories are the config's folder's, not the working directory's
     (tmp_path / "state").write_text("not a directory")
     with pytest.raises(ConfigErrors) as exc:
         check_ready(load_config(config_file(tmp_path, "")), installed_host)
     assert [str(e) for e in exc.value.errors] == [
-        f"{tmp_path / 'trackd.toml'}: daemon.state_dir: state exists and is not a directory; remove it or choose another path"
+        f"{tmp_path / 'trackd.toml'}: daemon.state_dir: {tmp_path / 'state'} exists and is not a directory; "
+        "remove it or choose another path"
     ]
     (tmp_path / "state").unlink()
     notes = check_ready(load_config(config_file(tmp_path, "")), installed_host)
-    assert notes == ["daemon.state_dir: state does not exist yet; run creates it",
-                     "daemon.runtime_dir: run does not exist yet; run creates it"]
+    assert notes == [f"daemon.state_dir: {tmp_path / 'state'} does not exist yet; run creates it",
+                     f"daemon.runtime_dir: {tmp_path / 'run'} does not exist yet; run creates it"]
 
 
 def test_a_state_dir_under_a_file_can_never_be_created(tmp_path, installed_host, monkeypatch):
-    monkeypatch.chdir(tmp_path)
+    monkeypatch.chdir("/")
     (tmp_path / "blocker").write_text("")
-    with pytest.raises(ConfigErrors, match=r"daemon.state_dir: blocker/logs cannot be created: .*blocker is not a directory"):
+    with pytest.raises(ConfigErrors, match=r"daemon.state_dir: .*/blocker/logs cannot be created: .*blocker is not a directory"):
         check_ready(load_config(config_file(tmp_path, "", daemon='runtime_dir = "run"\nstate_dir = "blocker/logs"\n')), installed_host)
 
 
-def test_config_check_loads_the_model_file_and_names_the_key(tmp_path):
+def test_config_check_names_a_missing_model_file_its_key_and_where_it_was_looked_for(tmp_path):
     path = config_file(tmp_path, '[policies.mobility]\nplugin = "lstm"\n[policies.mobility.options]\nmodel = "absent.npz"\n')
-    out = check(path)
+    out = subprocess.run([TRACKD, "config", "check", str(path)], capture_output=True, text=True, cwd="/")
     assert out.returncode == 2
     assert out.stderr.splitlines() == [
-        f"trackd: error: {path}: policies.mobility.options.model: {tmp_path / 'absent.npz'}: no such policy file; "
-        "export one with `trackd learn export`"
+        f"trackd: error: {path}: policies.mobility.options.model: {tmp_path / 'absent.npz'} does not exist "
+        f"(a relative path in a config resolves against its folder, {tmp_path}); fix the path, or put the file there"
     ]
 
 

@@ -3,6 +3,9 @@
 ``load_config(path)`` reads and checks the file; ``check_plugins(config, host)`` then checks every
 plugin name it picks and each plugin's own ``options`` table. Every problem is one line naming
 the file, the key path and what was expected (:class:`~trackd.errors.ConfigErrors`).
+
+Every relative path in a config file resolves against the file's folder, never the working
+directory: ``parse_config`` makes them absolute as the file is read (:mod:`trackd.configpaths`).
 """
 
 from __future__ import annotations
@@ -13,6 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from trackd.configpaths import (config_folder, directory_problem, is_path, path_options, path_problem, resolve_core,
+                                resolve_options)
 from trackd.errors import ConfigError, ConfigErrors, InputError, TrackdError, UnknownNameError
 from trackd.registry import ACTUATOR_CHANNELS, LINK_CHANNEL, SENSOR_CHANNELS
 from trackd.records import MODES
@@ -253,13 +258,22 @@ class Config:
 
 
 def parse_config(data: dict[str, Any], file: str = "<config>", host: PluginHost | None = None) -> Config:
-    """Build the config; with ``host``, also check plugin names and options, reporting all at once."""
+    """Build the config; with ``host``, also check plugin names and options, reporting all at once.
+    Relative paths become absolute, against the folder of ``file``."""
     parser = Parser(file)
     if "source" in data:
         parser.error("source", "unknown key")
         data = {k: v for k, v in data.items() if k != "source"}
+    folder = config_folder(file)
+    if folder is not None:
+        data = resolve_core(data, folder)
     config = parser.parse(Config, data, "")
     config.source = file
+    if folder is not None:
+        # The inner tables may be the caller's own: copied before their paths change.
+        config.log.options = {k: dict(v) if isinstance(v, dict) else v for k, v in config.log.options.items()}
+        config.channels.options = {k: dict(v) if isinstance(v, dict) else v for k, v in config.channels.options.items()}
+        resolve_options(_slots(config), folder, host)
     if host is not None:
         try:
             check_plugins(config, host)
@@ -368,19 +382,35 @@ def check_ready(config: Config, host: PluginHost) -> list[str]:
     notes: list[str] = []
     parsed = check_plugins(config, host)
     context = PluginContext(config=config, primitives=host.primitives())
-    for registry_name, name, key, _ in _slots(config):
+    for registry_name, name, key, options in _slots(config):
         entry = getattr(host, registry_name)().get(name)
-        if entry.check is None:
-            continue
         where = _options_key(key, name)
+        missing = False
+        for option, kind in path_options(registry_name, name, entry.options).items():
+            value = options.get(option) if isinstance(options, dict) else None
+            if not is_path(kind, value):
+                continue
+            problem, note = path_problem(kind, value, file)
+            if problem:
+                errors.append(ConfigError(file, f"{where}.{option}", problem))
+                missing = True
+            elif note:
+                notes.append(f"{where}.{option}: {note}")
+        if entry.check is None or missing:  # a missing file is one line, not one more from its loader
+            continue
+        options = parsed[key]
+        mode = key.split(".")[1] if registry_name == "policies" else ""
+        if mode in MODES and getattr(options, "mode", None) == "":
+            # A policy is checked against the slot it fills even where its options leave mode out.
+            options = dataclasses.replace(options, mode=mode)
         try:
-            entry.check(parsed[key], context)
+            entry.check(options, context)
         except OptionError as exc:
             errors.append(ConfigError(file, f"{where}.{exc.option}", str(exc)))
         except TrackdError as exc:
             errors.append(ConfigError(file, key, str(exc)))
     for key in ("state_dir", "runtime_dir"):
-        problem, note = _directory(getattr(config.daemon, key))
+        problem, note = directory_problem(getattr(config.daemon, key))
         if problem:
             errors.append(ConfigError(file, f"daemon.{key}", problem))
         elif note:
@@ -390,20 +420,3 @@ def check_ready(config: Config, host: PluginHost) -> list[str]:
     return notes
 
 
-def _directory(value: str) -> tuple[str, str]:
-    """(problem, note) for a directory the daemon creates if missing (relative: to its cwd)."""
-    path = Path(value)
-    if path.exists():
-        if not path.is_dir():
-            return f"{value} exists and is not a directory; remove it or choose another path", ""
-        if not os.access(path, os.W_OK | os.X_OK):
-            return "", f"{value} is not writable by this user; the daemon's user must be able to write it"
-        return "", ""
-    parent = path.absolute().parent
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir():
-        return f"{value} cannot be created: {parent} is not a directory; choose another path", ""
-    if not os.access(parent, os.W_OK | os.X_OK):
-        return "", f"{value} does not exist; run creates it, which needs write access to {parent} (systemd: StateDirectory=/RuntimeDirectory=)"
-    return "", f"{value} does not exist yet; run creates it"

@@ -14,7 +14,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     check = sub.add_parser(
         "check",
         help="validate FILE as `trackd run` would: syntax, types, ranges, plugin names and options, "
-        "model files, the daemon's directories and socket paths",
+        "the files it names (each model loaded against the running primitive table: features, actions, "
+        "window, mode), the daemon's directories and socket paths",
+        description="Validate FILE as `trackd run` would and print the effective settings. Every relative "
+        "path in a config (models, course files, directories, sockets) resolves against FILE's folder, "
+        "never the current directory; the effective settings show each path resolved.",
     )
     check.add_argument("file")
     check.add_argument("--json", action="store_true", help="print the effective config as JSON")
