@@ -1,0 +1,293 @@
+/* The parts on the board: HC-SR04 on PB1/PB0, BNO055 and PCA9685 on the TWI bus. */
+#include <stdlib.h>
+#include <string.h>
+
+#include <avr_ioport.h>
+#include <avr_twi.h>
+#include <sim_cycle_timers.h>
+#include <sim_irq.h>
+#include <sim_time.h>
+
+#include "rig.h"
+
+#define BNO055_ADDR (0x28 << 1)
+#define PCA9685_ADDR (0x40 << 1)
+/* HC-SR04: echo rises this long after TRIG falls (the part sends its 40 kHz burst first). */
+#define ECHO_DELAY_US 460
+#define TRIG_MIN_US 10
+
+typedef struct i2c_dev {
+	uint8_t addr;
+	uint8_t present;
+	uint8_t selected;
+	uint8_t index;   /* bytes written in this transaction */
+	uint8_t ptr;     /* register pointer */
+	uint8_t regs[256];
+} i2c_dev_t;
+
+struct rig_parts {
+	avr_t *avr;
+	avr_irq_t *twi_in;    /* to the MCU's TWI */
+	avr_irq_t *echo_pin;  /* PB0 input */
+	avr_irq_t *self_irq;  /* our TWI listener */
+	i2c_dev_t bno, pca;
+	int16_t euler[3];
+	avr_cycle_count_t trig_rise;
+	int trig_high;
+	int trig_pending;     /* fell; waiting for the world's answer */
+	int echo_busy;
+	uint32_t echo_us;
+	uint32_t triggers;
+	uint16_t naks;
+};
+
+static void bno_reset(i2c_dev_t *d)
+{
+	memset(d->regs, 0, sizeof(d->regs));
+	d->regs[0x00] = 0xA0; /* CHIP_ID */
+	d->regs[0x01] = 0xFB; /* ACC_ID */
+	d->regs[0x02] = 0x32; /* MAG_ID */
+	d->regs[0x03] = 0x0F; /* GYR_ID */
+	d->regs[0x36] = 0x0F; /* ST_RESULT: all self-tests passed */
+	d->regs[0x3D] = 0x00; /* OPR_MODE: CONFIG */
+}
+
+static void pca_reset(i2c_dev_t *d)
+{
+	memset(d->regs, 0, sizeof(d->regs));
+	d->regs[0x00] = 0x11; /* MODE1: SLEEP | ALLCALL */
+	d->regs[0x01] = 0x04; /* MODE2: OUTDRV */
+	d->regs[0xFE] = 0x1E; /* PRE_SCALE: 200 Hz */
+	for (int n = 0; n < 16; n++)
+		d->regs[0x06 + 4 * n + 3] = 0x10; /* LEDn_OFF_H: full off */
+}
+
+static uint8_t bno_read(rig_parts_t *p, uint8_t reg)
+{
+	i2c_dev_t *d = &p->bno;
+	if (reg >= 0x1A && reg <= 0x1F) {
+		/* Fusion output only in a fusion mode (0x08..0x0C), as on the chip. */
+		if ((d->regs[0x3D] & 0x0F) < 0x08)
+			return 0;
+		int16_t v = p->euler[(reg - 0x1A) / 2];
+		return (reg & 1) ? (uint8_t)((uint16_t)v >> 8) : (uint8_t)(v & 0xFF);
+	}
+	if (reg == 0x39) /* SYS_STATUS: 5 = fusion algorithm running, 0 = idle */
+		return (d->regs[0x3D] & 0x0F) >= 0x08 ? 5 : 0;
+	if (reg == 0x35) /* CALIB_STAT: fully calibrated */
+		return 0xFF;
+	return d->regs[reg];
+}
+
+static void bno_write(i2c_dev_t *d, uint8_t reg, uint8_t v)
+{
+	if (reg == 0x3F && (v & 0x20)) { /* SYS_TRIGGER.RST_SYS */
+		bno_reset(d);
+		return;
+	}
+	if (reg <= 0x06 || (reg >= 0x08 && reg <= 0x3A && reg != 0x3B))
+		return; /* read-only on the chip */
+	d->regs[reg] = v;
+}
+
+static void pca_write(i2c_dev_t *d, uint8_t reg, uint8_t v)
+{
+	if (reg == 0xFE) { /* PRE_SCALE: only written while asleep, minimum 3 */
+		if (d->regs[0x00] & 0x10)
+			d->regs[0xFE] = v < 3 ? 3 : v;
+		return;
+	}
+	if (reg >= 0xFA && reg <= 0xFD) { /* ALL_LED_ON/OFF */
+		for (int n = 0; n < 16; n++)
+			d->regs[0x06 + 4 * n + (reg - 0xFA)] = v;
+		return;
+	}
+	if (reg == 0x00)
+		v &= 0x7F; /* RESTART reads back 0 here: PWM restarts at once */
+	d->regs[reg] = v;
+}
+
+static uint8_t dev_read(rig_parts_t *p, i2c_dev_t *d)
+{
+	uint8_t v = d == &p->bno ? bno_read(p, d->ptr) : d->regs[d->ptr];
+	/* The BNO055 always auto-increments; the PCA9685 only with MODE1.AI. */
+	if (d == &p->bno || (d->regs[0x00] & 0x20))
+		d->ptr++;
+	return v;
+}
+
+static void dev_write(rig_parts_t *p, i2c_dev_t *d, uint8_t v)
+{
+	if (d->index++ == 0) {
+		d->ptr = v;
+		return;
+	}
+	if (d == &p->bno)
+		bno_write(d, d->ptr, v);
+	else
+		pca_write(d, d->ptr, v);
+	if (d == &p->bno || (d->regs[0x00] & 0x20))
+		d->ptr++;
+}
+
+static void twi_hook(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+	(void)irq;
+	rig_parts_t *p = param;
+	avr_twi_msg_irq_t v;
+	v.u.v = value;
+	i2c_dev_t *devs[2] = { &p->bno, &p->pca };
+
+	if (v.u.twi.msg & TWI_COND_STOP)
+		for (int i = 0; i < 2; i++)
+			devs[i]->selected = 0;
+	if (v.u.twi.msg & TWI_COND_START) {
+		int acked = 0;
+		for (int i = 0; i < 2; i++) {
+			i2c_dev_t *d = devs[i];
+			d->selected = 0;
+			if ((v.u.twi.addr & 0xFE) == d->addr && d->present) {
+				d->selected = v.u.twi.addr;
+				d->index = 0;
+				acked = 1;
+				avr_raise_irq(p->twi_in, avr_twi_irq_msg(TWI_COND_ACK, d->selected, 1));
+			}
+		}
+		if (!acked)
+			p->naks++;
+	}
+	for (int i = 0; i < 2; i++) {
+		i2c_dev_t *d = devs[i];
+		if (!d->selected)
+			continue;
+		if (v.u.twi.msg & TWI_COND_WRITE) {
+			avr_raise_irq(p->twi_in, avr_twi_irq_msg(TWI_COND_ACK, d->selected, 1));
+			dev_write(p, d, v.u.twi.data);
+		}
+		if (v.u.twi.msg & TWI_COND_READ)
+			avr_raise_irq(p->twi_in, avr_twi_irq_msg(TWI_COND_READ, d->selected, dev_read(p, d)));
+	}
+}
+
+static avr_cycle_count_t echo_fall(avr_t *avr, avr_cycle_count_t when, void *param)
+{
+	(void)avr;
+	(void)when;
+	rig_parts_t *p = param;
+	avr_raise_irq(p->echo_pin, 0);
+	p->echo_busy = 0;
+	return 0;
+}
+
+static avr_cycle_count_t echo_rise(avr_t *avr, avr_cycle_count_t when, void *param)
+{
+	(void)when;
+	rig_parts_t *p = param;
+	avr_raise_irq(p->echo_pin, 1);
+	avr_cycle_timer_register_usec(avr, p->echo_us, echo_fall, p);
+	return 0;
+}
+
+static void trig_hook(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+	(void)irq;
+	rig_parts_t *p = param;
+	avr_t *avr = p->avr;
+	if (value && !p->trig_high) {
+		p->trig_high = 1;
+		p->trig_rise = avr->cycle;
+	} else if (!value && p->trig_high) {
+		p->trig_high = 0;
+		/* A pulse too short, or one during a measurement, is ignored, as by the part. */
+		if (!p->echo_busy && !p->trig_pending &&
+		    avr->cycle - p->trig_rise >= avr_usec_to_cycles(avr, TRIG_MIN_US)) {
+			p->trig_pending = 1;
+			p->triggers++;
+		}
+	}
+}
+
+rig_parts_t *parts_init(avr_t *avr)
+{
+	rig_parts_t *p = calloc(1, sizeof(*p));
+	if (!p)
+		return NULL;
+	p->avr = avr;
+	p->bno.addr = BNO055_ADDR;
+	p->pca.addr = PCA9685_ADDR;
+	p->bno.present = p->pca.present = 1;
+	bno_reset(&p->bno);
+	pca_reset(&p->pca);
+
+	static const char *names[2] = { "8>parts.out", "32<parts.in" };
+	p->self_irq = avr_alloc_irq(&avr->irq_pool, 0, 2, names);
+	avr_irq_register_notify(p->self_irq + TWI_IRQ_OUTPUT, twi_hook, p);
+	avr_connect_irq(p->self_irq + TWI_IRQ_INPUT, avr_io_getirq(avr, AVR_IOCTL_TWI_GETIRQ(0), TWI_IRQ_INPUT));
+	avr_connect_irq(avr_io_getirq(avr, AVR_IOCTL_TWI_GETIRQ(0), TWI_IRQ_OUTPUT), p->self_irq + TWI_IRQ_OUTPUT);
+	p->twi_in = p->self_irq + TWI_IRQ_INPUT;
+
+	p->echo_pin = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 0);
+	avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 1), trig_hook, p);
+	return p;
+}
+
+void parts_set_inputs(rig_parts_t *p, const rig_req_t *req)
+{
+	p->bno.present = (req->flags & RIG_IN_IMU_OK) != 0;
+	p->pca.present = (req->flags & RIG_IN_ARM_OK) != 0;
+	memcpy(p->euler, req->euler, sizeof(p->euler));
+	if (p->trig_pending) {
+		p->trig_pending = 0;
+		if (req->echo_us) {
+			p->echo_busy = 1;
+			p->echo_us = req->echo_us;
+			avr_cycle_timer_register_usec(p->avr, ECHO_DELAY_US, echo_rise, p);
+		}
+	}
+}
+
+void parts_rearm(rig_parts_t *p)
+{
+	/* A reset cancelled the echo's timers: the pin returns low and the part is idle again. */
+	if (p->echo_busy) {
+		avr_raise_irq(p->echo_pin, 0);
+		p->echo_busy = 0;
+	}
+	p->trig_pending = 0;
+}
+
+int parts_take_trigger(rig_parts_t *p)
+{
+	return p->trig_pending;
+}
+
+void parts_servo_us(rig_parts_t *p, uint16_t out[6])
+{
+	const uint8_t *r = p->pca.regs;
+	uint32_t prescale = r[0xFE];
+	for (int n = 0; n < 6; n++) {
+		const uint8_t *led = r + 0x06 + 4 * n;
+		uint32_t on = led[0] | ((led[1] & 0x0F) << 8);
+		uint32_t off = led[2] | ((led[3] & 0x0F) << 8);
+		uint32_t counts;
+		if ((r[0x00] & 0x10) || (led[3] & 0x10))
+			counts = 0; /* asleep or full off */
+		else if (led[1] & 0x10)
+			counts = 4096; /* full on */
+		else
+			counts = (off - on) & 0x0FFF;
+		/* 25 MHz oscillator: one count is (prescale + 1) / 25 us. */
+		uint32_t us = counts * (prescale + 1) / 25;
+		out[n] = us > 0xFFFF ? 0xFFFF : (uint16_t)us;
+	}
+}
+
+uint32_t parts_triggers(rig_parts_t *p)
+{
+	return p->triggers;
+}
+
+uint16_t parts_naks(rig_parts_t *p)
+{
+	return p->naks;
+}
