@@ -44,6 +44,10 @@ class PluginContext:
     estop: Callable[[str], None] | None = None
     #: Shared objects between plugins of one process, e.g. the simulated world ("sim.world").
     shared: dict[str, Any] = field(default_factory=dict)
+    #: The daemon's control target, what the control socket drives
+    #: (:class:`trackd.runtime.control_target.DaemonControl`: ``status()``, ``resume()``,
+    #: ``set_mode(name)``): for a plugin that serves operators (the web view). None outside the daemon.
+    control: Any = None
 
 
 class SampleSink(Protocol):
