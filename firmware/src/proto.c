@@ -18,7 +18,10 @@ static int8_t primitive;
 static uint8_t imu_misses, sonar_misses;
 static uint32_t last_command, last_rx, safe_stopped_at, next_imu, next_sonar, next_beat;
 
+/* Signed differences: millis() wraps after 49.7 days, and a time before the last event (a host
+ * test stepping back) is "not yet" rather than "four billion ms later". */
 static uint8_t due(uint32_t now, uint32_t deadline) { return (int32_t)(now - deadline) >= 0; }
+static uint8_t elapsed(uint32_t now, uint32_t since, uint16_t ms) { return (int32_t)(now - since) >= (int32_t)ms; }
 
 static uint32_t saturating_add(uint32_t a, uint32_t b) { return a + b < a ? 0xFFFFFFFFUL : a + b; }
 
@@ -346,13 +349,13 @@ static void reports(uint32_t now)
 
 void fw_poll(uint32_t now)
 {
-    if (state != FW_AWAITING_HELLO && (uint32_t)(now - last_rx) >= FW_SESSION_TIMEOUT_MS) {
+    if (state != FW_AWAITING_HELLO && elapsed(now, last_rx, FW_SESSION_TIMEOUT_MS)) {
         stop(now);
         state = FW_AWAITING_HELLO;
         report_changes(now); /* the one Heartbeat of state 0 */
         return;
     }
-    if (state == FW_RUNNING && (uint32_t)(now - last_command) >= FW_DEADMAN_MS) {
+    if (state == FW_RUNNING && elapsed(now, last_command, FW_DEADMAN_MS)) {
         stop(now);
         state = FW_DEADMAN_STOPPED;
         raise_fault(FW_FAULT_DEADMAN, now - last_command, now);
