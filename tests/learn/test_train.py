@@ -147,7 +147,7 @@ def test_class_weight_power_between_balanced_and_plain():
     zero = train(tr, va, TrainSettings(steps=30, class_weight_power=0.0, **SMALL))
     assert torch.equal(params(plain.net), params(zero.net))  # power 0 is plain cross-entropy
     half = train(tr, va, TrainSettings(steps=30, class_weight_power=0.5, **SMALL))
-    full = train(tr, va, TrainSettings(steps=30, **SMALL))
+    full = train(tr, va, TrainSettings(steps=30, class_weight_power=1.0, **SMALL))
     assert not torch.equal(params(half.net), params(full.net)) and not torch.equal(params(half.net), params(zero.net))
 
 

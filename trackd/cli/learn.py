@@ -47,17 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser("train", help="train a policy (class-weighted CE, Adam), report, export")
     p.add_argument("runs", nargs="+", metavar="RUN", help="log files, or one dataset file from `learn dataset`")
     _mode_args(p)
-    p.add_argument("--hidden", type=int, default=None, help="hidden units per LSTM layer (default 64)")
-    p.add_argument("--layers", type=int, default=2, help="stacked LSTM layers (default 2, the paper's)")
-    p.add_argument("--paper-size", action="store_true", help="800 hidden units, as in the paper (~0.5 s/step on 2 cores)")
-    p.add_argument("--steps", type=int, default=1000, help="most Adam steps (default 1000)")
-    p.add_argument("--batch", type=int, default=64, help="windows per Adam step (default 64)")
-    p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3, the paper's)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the initial weights and the batch order (default 0)")
+    add_train_options(p)
     p.add_argument("--val", action="append", default=[], metavar="RUN", help="a validation run by file name (repeatable)")
     p.add_argument("--val-fraction", type=float, default=0.25, help="share of runs held out when --val is not given")
-    p.add_argument("--val-every", type=int, default=50, help="steps between validations (default 50)")
-    p.add_argument("--patience", type=int, default=8, help="validations without improvement before stopping")
     p.add_argument("--checkpoint", help="checkpoint file, written as training goes")
     p.add_argument("--resume", action="store_true", help="continue from --checkpoint")
     p.add_argument("--init-from", metavar="POLICY", help="transfer learning: restore LSTM layers from a policy or checkpoint")
@@ -67,17 +59,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="with --compare-scratch: train both N times (seeds SEED…SEED+N-1, every step) and compare "
                         "their mean validation curves; one run's first crossing is mostly luck; -o keeps seed SEED's "
                         "transfer run (default 1)")
-    p.add_argument("--bf16", action="store_true", help="bf16 autocast for training (about 2.4x faster at paper size on AMX CPUs)")
-    p.add_argument("--no-class-weights", action="store_true", help="plain cross-entropy instead of the paper's class weighting")
-    p.add_argument("--class-weight-power", type=float, default=1.0, metavar="P",
-                   help="class weights = inverse frequency ** P (default 1: balanced; 0.5 tempered; 0 none)")
-    p.add_argument("--schedule", choices=("constant", "cosine"), default="constant",
-                   help="learning rate over the run: constant (the paper's) or cosine down to zero")
-    p.add_argument("--clip-grad-norm", type=float, default=5.0, metavar="N",
-                   help="scale a step's gradient down to total norm N when it is larger (default 5; 0: never)")
-    p.add_argument("--threads", type=int, default=None,
-                   help="torch threads (default: torch's own, all cores; when other work shares the cores, 1 is often several times faster)")
-    p.add_argument("--device", default="cpu", help="cpu or cuda (under torchrun: one GPU per rank)")
+    p.add_argument("--eval-courses", type=int, default=0, metavar="N",
+                   help=f"drive the {TOP_K} best checkpoints by validation accuracy on N random simulator courses "
+                        "no training run used, report each one's delivery rate and export the one that delivers "
+                        "most (default 0: export the best by validation accuracy)")
+    p.add_argument("--eval-seed", type=int, default=DEFAULT_EVAL_SEED, metavar="SEED",
+                   help=f"with --eval-courses: the courses are random:SEED … SEED+N-1 (default {DEFAULT_EVAL_SEED}); "
+                        "refused if a training run drove one of them")
+    p.add_argument("--eval-config", metavar="FILE",
+                   help="with --eval-courses: the config whose mission and other mode's policy the checkpoints drive "
+                        "under (default: the delivery state machine with the controllers shipped with trackd)")
     p.add_argument("--report", help="write history and report (JSON) here, for `learn plot`")
     p.add_argument("--no-progress", action="store_true",
                    help="no progress on stderr (otherwise: a bar with ETA on a terminal, a line every 5 s in a log; rank 0 only)")
@@ -95,6 +86,43 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("reports", nargs="*", metavar="REPORT", help="training reports (JSON from --report)")
     p.add_argument("--run", help="a log file: sensor curves with the applied actions shaded")
     p.add_argument("-o", "--out", required=True, help="image file (.png, .svg, .pdf)")
+
+
+#: trackd.learn.train.TrainSettings' defaults (not imported: building the parser must not import torch;
+#: tests/learn/test_defaults.py holds them equal).
+TRAIN_DEFAULTS = {"steps": 3000, "batch": 64, "lr": 1e-3, "seed": 0, "layers": 2, "val_every": 100, "patience": 15,
+                  "class_weight_power": 0.5, "clip_grad_norm": 5.0, "threads": 1}
+#: trackd.sim.scoring.TOP_K and DEFAULT_EVAL_SEED, for the same reason.
+TOP_K, DEFAULT_EVAL_SEED = 3, 70_000
+
+
+def add_train_options(p: argparse.ArgumentParser) -> None:
+    """The options of one training (model, optimiser, validation, class weights, device), shared by
+    every command that trains; :func:`train_settings` turns them into TrainSettings."""
+    d = TRAIN_DEFAULTS
+    p.add_argument("--hidden", type=int, default=None, help="hidden units per LSTM layer (default 64)")
+    p.add_argument("--layers", type=int, default=d["layers"], help="stacked LSTM layers (default 2, the paper's)")
+    p.add_argument("--paper-size", action="store_true", help="800 hidden units, as in the paper (~0.5 s/step on 2 cores)")
+    p.add_argument("--steps", type=int, default=d["steps"], help=f"most Adam steps (default {d['steps']})")
+    p.add_argument("--batch", type=int, default=d["batch"], help=f"windows per Adam step (default {d['batch']})")
+    p.add_argument("--lr", type=float, default=d["lr"], help="Adam learning rate (default 1e-3, the paper's)")
+    p.add_argument("--seed", type=int, default=d["seed"], help="seed of the initial weights and the batch order (default 0)")
+    p.add_argument("--val-every", type=int, default=d["val_every"],
+                   help=f"steps between validations (default {d['val_every']})")
+    p.add_argument("--patience", type=int, default=d["patience"],
+                   help=f"validations without improvement before stopping (default {d['patience']})")
+    p.add_argument("--bf16", action="store_true", help="bf16 autocast for training (about 2.4x faster at paper size on AMX CPUs)")
+    p.add_argument("--no-class-weights", action="store_true", help="plain cross-entropy instead of the paper's class weighting")
+    p.add_argument("--class-weight-power", type=float, default=d["class_weight_power"], metavar="P",
+                   help="class weights = inverse frequency ** P (default 0.5: tempered; 1 balanced; 0 none)")
+    p.add_argument("--schedule", choices=("constant", "cosine"), default="constant",
+                   help="learning rate over the run: constant (the paper's, default) or cosine down to zero")
+    p.add_argument("--clip-grad-norm", type=float, default=d["clip_grad_norm"], metavar="N",
+                   help="scale a step's gradient down to total norm N when it is larger (default 5; 0: never)")
+    p.add_argument("--threads", type=int, default=d["threads"],
+                   help="torch threads (default 1: on a shared machine one thread is often several times faster; "
+                        "0: torch's own, all cores)")
+    p.add_argument("--device", default="cpu", help="cpu or cuda (under torchrun: one GPU per rank)")
 
 
 def _mode_args(p: argparse.ArgumentParser) -> None:
@@ -212,16 +240,22 @@ def _edit(args: argparse.Namespace) -> int:
     return 0
 
 
-def _settings(args: argparse.Namespace) -> Any:
+def train_settings(args: argparse.Namespace, **extra: Any) -> Any:
+    """TrainSettings from :func:`add_train_options`' options (``extra``: other fields)."""
     from trackd.learn.model import DEFAULT_HIDDEN, PAPER_HIDDEN
     from trackd.learn.train import TrainSettings
 
     hidden = args.hidden or (PAPER_HIDDEN if args.paper_size else DEFAULT_HIDDEN)
     return TrainSettings(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed, hidden=hidden, layers=args.layers,
-                         val_every=args.val_every, patience=args.patience, target_accuracy=args.target_accuracy,
-                         checkpoint=args.checkpoint, threads=args.threads, device=args.device,
-                         class_weighted=not args.no_class_weights, class_weight_power=args.class_weight_power,
-                         schedule=args.schedule, bf16=args.bf16, clip_grad_norm=args.clip_grad_norm or None)
+                         val_every=args.val_every, patience=args.patience, threads=args.threads or None,
+                         device=args.device, class_weighted=not args.no_class_weights,
+                         class_weight_power=args.class_weight_power, schedule=args.schedule, bf16=args.bf16,
+                         clip_grad_norm=args.clip_grad_norm or None, **extra)
+
+
+def _settings(args: argparse.Namespace) -> Any:
+    return train_settings(args, target_accuracy=args.target_accuracy, checkpoint=args.checkpoint,
+                          keep_best=TOP_K if args.eval_courses else 1)
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -239,10 +273,15 @@ def _train(args: argparse.Namespace) -> int:
         raise UsageError("--compare-scratch needs --init-from and --target-accuracy")
     if args.compare_seeds < 1 or (args.compare_seeds > 1 and not args.compare_scratch):
         raise UsageError(f"--compare-seeds must be 1 or more and needs --compare-scratch, got {args.compare_seeds}")
+    if args.eval_courses < 0:
+        raise UsageError(f"--eval-courses must be 0 or more, got {args.eval_courses}")
+    if args.eval_courses and args.compare_scratch:
+        raise UsageError("--eval-courses and --compare-scratch exclude each other: compare first, then evaluate")
     init_from_environment(args.device)
     ws, table = _windows(args)
     train_idx, val_idx = split_runs(ws.runs, val_fraction=args.val_fraction, seed=args.seed, val_names=args.val)
     tr, va = ws.subset(train_idx), (ws.subset(val_idx) if val_idx else None)
+    eval_config = _closed_loop_setup(args, ws) if args.eval_courses else None
     settings = _settings(args)
     init = load_init_weights(args.init_from) if args.init_from else None
     main = is_main_process()
@@ -265,6 +304,8 @@ def _train(args: argparse.Namespace) -> int:
     if not main:
         return 0
     print(format_report(result.report, table))
+    if eval_config is not None:
+        _closed_loop(args, result, table, eval_config)
     if args.compare_scratch:
         s = comparison["steps"]
         saving = comparison["saving"]
@@ -287,10 +328,53 @@ def _train(args: argparse.Namespace) -> int:
             "batch": settings.batch, "init_from": args.init_from,
             "train_accuracy": result.report["train"]["accuracy"],
             "val_accuracy": (result.report.get("val") or {}).get("accuracy"),
+            **({"closed_loop": result.report["closed_loop"]} if "closed_loop" in result.report else {}),
         }
         digest = export_policy(result.net, args.out, mode=args.mode, primitives=table, provenance=provenance)
         print(f"{args.out}: exported (sha256 {digest[:16]}…)")
     return 0
+
+
+def _closed_loop_setup(args: argparse.Namespace, ws: Any) -> Any:
+    """The config the checkpoints will drive under, checked before training: a bad --eval-config
+    or an overlap with the training courses is one line now, not after the training."""
+    from trackd.config import load_config
+    from trackd.errors import UsageError
+    from trackd.log.reader import read_log
+    from trackd.plugins import get_host
+    from trackd.sim.scoring import check_disjoint, default_eval_config, used_course_seeds
+
+    if args.device != "cpu":
+        raise UsageError("--eval-courses drives on the CPU simulator; train with --device cpu, or evaluate the "
+                         "exported policy afterwards with `trackd sim eval`")
+    host = get_host()
+    headers = [read_log(path)[0] for path in args.runs if not path.endswith(".npz")]
+    check_disjoint(used_course_seeds(headers, ws.runs), args.eval_seed, args.eval_courses)
+    return load_config(args.eval_config, host) if args.eval_config else default_eval_config(host)
+
+
+def _closed_loop(args: argparse.Namespace, result: Any, table: Any, config: Any) -> None:
+    """Score ``result``'s best checkpoints on --eval-courses courses; load the best by delivery
+    into ``result.net`` and record the scores in ``result.report["closed_loop"]``."""
+    from trackd.errors import UsageError
+    from trackd.sim.generator import DEFAULT_DIFFICULTY
+    from trackd.sim.scoring import best_by_delivery, score_candidates
+
+    if not result.candidates:
+        raise UsageError("--eval-courses needs validation runs to pick checkpoints by (give several runs or --val)")
+    print(f"closed loop: the {len(result.candidates)} best checkpoints by validation accuracy on {args.eval_courses} "
+          f"courses random:{args.eval_seed} … {args.eval_seed + args.eval_courses - 1}", flush=True)
+    scores = score_candidates(result.net, result.candidates, mode=args.mode, table=table, config=config,
+                              courses=args.eval_courses, seed=args.eval_seed, difficulty=DEFAULT_DIFFICULTY,
+                              say=lambda line: print(line, flush=True))
+    best = best_by_delivery(scores)
+    result.net.load_state_dict(result.candidates[best][2])
+    chosen = scores[best]
+    result.report["closed_loop"] = {"courses": args.eval_courses, "first_seed": args.eval_seed, "scores": scores,
+                                    "exported_step": chosen["step"]}
+    print(f"exported: the weights of step {chosen['step']}, the best delivery rate: {chosen['delivered']} of "
+          f"{chosen['courses']} courses ({100 * chosen['success_rate']:.0f}%), val accuracy "
+          f"{100 * chosen['val_accuracy']:.2f}%")
 
 
 def _export(args: argparse.Namespace) -> int:

@@ -10,21 +10,36 @@ import json
 import sys
 from typing import Any
 
+#: trackd.sim.record.DRIVERS (not imported: building the parser must stay light).
+DRIVERS = ("demonstrator", "expert")
+
 COMMAND = "sim"
-HELP = "simulator: record expert demonstrations, evaluate a policy over courses, draw a run"
+HELP = "simulator: record demonstrations and corrections, evaluate a policy over courses, draw a run"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="sim_command", metavar="ACTION", required=True)
 
-    record = sub.add_parser("record", help="record scripted-expert demonstrations as frame logs",
-                            description="Drive COURSE with the scripted expert as teleoperator and write "
-                                        "each run as a frame log (the applied action's source is teleop).")
+    record = sub.add_parser(
+        "record", help="record demonstrations (or correction runs) as frame logs",
+        description="Drive COURSE with a simulated operator as teleop source and write each run as a frame log "
+                    "(the applied action's source is teleop). The default operator, the demonstrator, drives on "
+                    "what the robot senses, stands idle between manoeuvres (where `learn edit` may cut and join) "
+                    "and marks its own over-steers (marks 'oversteer' ... 'ok'). With --correct the config's "
+                    "policies drive and the demonstrator takes over where they go wrong.")
     _course_arguments(record)
     record.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for the .tdlog files")
-    record.add_argument("--runs", type=int, default=1, help="how many demonstrations (seeds SEED, SEED+1, ...)")
+    record.add_argument("--runs", type=int, default=1,
+                        help="how many runs (seeds SEED, SEED+1, ...; with --course random each on its own "
+                             "course random:SEED+i)")
+    record.add_argument("--driver", choices=DRIVERS, default="demonstrator",
+                        help="who drives: demonstrator (default: senses what a policy senses) or expert (the stock "
+                             "scripted expert, which sees the world's ground truth; its demos teach poorly)")
     record.add_argument("--mistakes", type=float, default=0.0, metavar="P",
-                        help="probability of a human mistake per decision (over-steer, late reaction)")
+                        help="probability of a human mistake per decision (over-steer, late reaction; default 0)")
+    record.add_argument("--correct", action="store_true",
+                        help="correction runs: --config's policies drive, the demonstrator takes the sticks where "
+                             "the mobility policy goes wrong (every run is kept: its takeovers are the labels)")
     record.add_argument("--keep-failed", action="store_true", help="keep the logs of runs that did not deliver")
 
     ev = sub.add_parser("eval", help="evaluate a policy configuration over courses",
@@ -52,7 +67,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _course_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--course", default="paper-demo",
-                        help="shipped course name, a file (a path with / or ending in .toml), or random:SEED[:DIFFICULTY] (default paper-demo)")
+                        help="shipped course name, a file (a path with / or ending in .toml), random:SEED[:DIFFICULTY], "
+                             "or random: the course random:SEED of each run's seed (default paper-demo)")
     parser.add_argument("--seed", type=int, default=0, help="sensor noise and expert seed (default 0)")
     parser.add_argument("--config", metavar="FILE", help="trackd config for rates, filters and the mission")
 
@@ -91,44 +107,62 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any]:
     return Config(), get_host()
 
 
+def _course_for(name: str, seed: int) -> Any:
+    from trackd.sim.course_files import load_course
+
+    return load_course(f"random:{seed}" if name == "random" else name)
+
+
 def _record(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from trackd.errors import InputError, UsageError
-    from trackd.log.header import make_header
-    from trackd.log.writer import LogWriter
-    from trackd.sim import build_world
-    from trackd.sim.course_files import load_course
-    from trackd.sim.session import run_course, sim_config
+    from trackd.sim.record import record_corrections, record_demo
+    from trackd.sim.session import sim_config
 
     if args.runs < 1:
         raise UsageError("--runs must be at least 1")
     if not 0.0 <= args.mistakes <= 1.0:
         raise UsageError("--mistakes must lie in 0..1")
+    if args.correct and (args.driver != "demonstrator" or args.mistakes):
+        raise UsageError("--correct: the demonstrator corrects, without mistakes; drop --driver/--mistakes")
     config, host = _load(args)
-    course = load_course(args.course)
+    if args.correct and not any(slot.plugin not in ("idle", "expert") for slot in config.policies.values()):
+        raise UsageError("--correct needs --config FILE whose [policies.*] are learned controllers (plugin = \"lstm\") "
+                         "to correct")
     out = Path(args.output)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"{out}: cannot create the output folder: {exc.strerror}") from None
-    failed = 0
+    failed, driven, takeovers = 0, 0.0, 0
     for i in range(args.runs):
         seed = args.seed + i
-        run_config = sim_config(config, teleop="expert", teleop_options={"seed": seed, "mistakes": args.mistakes})
-        path = out / f"demo-{course.name}-s{seed}.tdlog"
-        header = make_header(run_config, course=course.to_dict(), seed=seed, recorder="trackd sim record",
-                             expert={"seed": seed, "mistakes": args.mistakes})
-        world = build_world(course, seed, primitives=host.primitives())
-        with LogWriter(path, header) as writer:
-            result = run_course(course, seed, run_config, emit=writer.write, host=host, world=world)
-        line = f"{path}: {result.outcome} in {result.time_s:.1f} s, {result.ticks} ticks ({result.reason})"
+        course = _course_for(args.course, seed)
+        if args.correct:
+            made = record_corrections(course, seed, config, out / f"corrections-{course.name}-s{seed}.tdlog", host=host)
+            takeovers += made.takeovers
+            print(f"{made.path}: {made.result.outcome} in {made.result.time_s:.1f} s; the demonstrator took over "
+                  f"{made.takeovers} times and drove {made.corrected_ticks} of {made.result.ticks} ticks")
+            continue
+        made = record_demo(course, seed, sim_config(config, teleop=""), out / f"demo-{course.name}-s{seed}.tdlog",
+                           driver=args.driver, mistakes=args.mistakes, host=host)
+        result = made.result
+        line = f"{made.path}: {result.outcome} in {result.time_s:.1f} s, {result.ticks} ticks ({result.reason})"
+        if made.mistake_spans:
+            line += f"; {len(made.mistake_spans)} over-steers marked (cut with --cut @oversteer:@ok)"
         if not result.success:
             failed += 1
             if not args.keep_failed:
-                path.unlink()
+                made.path.unlink()
                 line += "; removed (use --keep-failed to keep it)"
+        if result.success or args.keep_failed:
+            driven += result.time_s
         print(line)
+    if args.correct:
+        print(f"{args.runs} correction runs, {takeovers} takeovers; train on them with `trackd learn correct`")
+    else:
+        print(f"{args.runs - failed} of {args.runs} runs kept, {driven / 60:.1f} min of driving")
     return 1 if failed else 0
 
 
@@ -172,7 +206,7 @@ def _show(args: argparse.Namespace) -> int:
     from trackd.errors import UsageError
 
     config, host = _load(args)
-    course = load_course(args.course)
+    course = _course_for(args.course, args.seed)
     result = None
     driver = ""
     if not args.no_run:
@@ -185,6 +219,7 @@ def _show(args: argparse.Namespace) -> int:
             raise UsageError(f"{args.config}: no [policies.*] to drive the shown run; add them or give --policy")
         driver = policy or ", ".join(f"{m}={s.plugin}" for m, s in config.policies.items())
         result = run_course(course, args.seed, config, trace=True, host=host)
-    path = render(course, result, args.output)
+    title = None if result is None else f"{course.name}: driven by {driver}: {result.outcome} in {result.time_s:.1f} s"
+    path = render(course, result, args.output, title=title)
     print(f"{path}" + ("" if result is None else f": driven by {driver}: {result.outcome} in {result.time_s:.1f} s"))
     return 0

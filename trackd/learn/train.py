@@ -36,22 +36,33 @@ SCHEDULES = ("constant", "cosine")
 
 @dataclass
 class TrainSettings:
-    steps: int = 1000
+    """Every default is what the reproduction (reproduction/pipeline.py) trains its shipped
+    mobility controller with, so ``trackd learn train`` with no tuning trains the same way
+    (tests/learn/test_defaults.py holds the two, and the CLI's defaults, together)."""
+
+    steps: int = 3000
     batch: int = 64
     lr: float = 1e-3
     seed: int = 0
     hidden: int = DEFAULT_HIDDEN
     layers: int = DEFAULT_LAYERS
-    val_every: int = 50
-    patience: int = 8
+    #: Validation accuracy is noisy from one evaluation to the next: validate every 100 steps and
+    #: stop only after a long plateau (15 validations, 1500 steps).
+    val_every: int = 100
+    patience: int = 15
+    #: How many of the best validation checkpoints to keep (``TrainResult.candidates``): the ones
+    #: ``--eval-courses`` scores in closed loop. 1 keeps only the best.
+    keep_best: int = 1
     #: Validation accuracy whose first crossing is reported (transfer vs scratch); None: not tracked.
     target_accuracy: float | None = None
     #: Stop as soon as the target is reached (comparisons of steps-to-target).
     stop_at_target: bool = False
     checkpoint: str | None = None
     checkpoint_every: int = 100
-    #: torch threads for training (the machine's cores by default).
-    threads: int | None = None
+    #: torch threads for training (None: torch's own, all cores). One: these small networks gain
+    #: nothing from a second thread, and on a shared 2-core machine two threads spin against each
+    #: other (measured 80 vs 680 ms per step).
+    threads: int | None = 1
     #: bf16 autocast for the training forward pass (weights, optimiser and evaluation stay fp32):
     #: ~2.4x faster on a CPU with AMX at paper size. The exported policy is fp32 either way.
     bf16: bool = False
@@ -60,7 +71,9 @@ class TrainSettings:
     #: recall without giving up so much accuracy on the common ones; 0 or ``class_weighted``
     #: False: plain cross-entropy).
     class_weighted: bool = True
-    class_weight_power: float = 1.0
+    #: Balanced weights buy rare actions' recall with the common ones' accuracy; 0.5 keeps most of
+    #: both (measured on the reproduction's data: validation accuracy 89.6% at 1, 94.8% at 0.5).
+    class_weight_power: float = 0.5
     #: "cpu", or "cuda" (under torchrun each rank takes the GPU of its LOCAL_RANK).
     device: str = "cpu"
     #: Learning rate over the run: "constant" (the paper's Adam at ``lr``) or "cosine" (from ``lr``
@@ -80,6 +93,8 @@ class TrainResult:
     report: dict[str, Any]
     settings: TrainSettings
     provenance: dict[str, Any] = field(default_factory=dict)
+    #: The ``keep_best`` best validation checkpoints, best first: (step, val accuracy, state dict).
+    candidates: list[tuple[int, float, dict[str, Any]]] = field(default_factory=list)
 
 
 def _distributed() -> tuple[int, int]:
@@ -168,7 +183,7 @@ def train(train_set: WindowSet, val_set: WindowSet | None, settings: TrainSettin
     optim = torch.optim.Adam(model.parameters(), lr=settings.lr)
     gen = torch.Generator().manual_seed(settings.seed * 1000 + rank)
     state = {"step": 0, "history": [], "best": None, "best_acc": -1.0, "best_step": None, "since_best": 0,
-             "steps_to_target": None, "stopped": "steps"}
+             "steps_to_target": None, "stopped": "steps", "top": []}
     ckpt = Path(settings.checkpoint) if settings.checkpoint else None
     if resume and ckpt is not None and ckpt.exists():
         saved = load_checkpoint(ckpt)
@@ -209,6 +224,7 @@ def train(train_set: WindowSet, val_set: WindowSet | None, settings: TrainSettin
                              best_step=step, since_best=0)
             else:
                 state["since_best"] += 1
+            _keep_top(state["top"], settings.keep_best, step, val_acc, net)
             target = settings.target_accuracy
             if target is not None and state["steps_to_target"] is None and val_acc >= target:
                 state["steps_to_target"] = step
@@ -231,7 +247,18 @@ def train(train_set: WindowSet, val_set: WindowSet | None, settings: TrainSettin
         net.load_state_dict(state["best"])
     net = net.cpu()
     report = _report(net, train_set, val_set, weights, state, settings)
-    return TrainResult(net, state["history"], report, settings)
+    candidates = [(int(c["step"]), float(c["val_accuracy"]), c["weights"]) for c in state.get("top", [])]
+    return TrainResult(net, state["history"], report, settings, candidates=candidates)
+
+
+def _keep_top(top: list[dict[str, Any]], k: int, step: int, val_acc: float, net: nn.Module) -> None:
+    """Keep the ``k`` best validation checkpoints, best first (a tie goes to the earlier step)."""
+    if k < 1 or (len(top) >= k and val_acc <= top[-1]["val_accuracy"]):
+        return
+    top.append({"step": step, "val_accuracy": val_acc,
+                "weights": {name: v.detach().cpu().clone() for name, v in net.state_dict().items()}})
+    top.sort(key=lambda c: (-c["val_accuracy"], c["step"]))
+    del top[k:]
 
 
 def _report(net: PolicyNet, train_set: WindowSet, val_set: WindowSet | None, weights: torch.Tensor,

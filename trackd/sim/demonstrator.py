@@ -32,9 +32,10 @@ o_t = [yaw − yaw_ref, pitch, roll, distance] and the simulated sonar sees only
 :class:`DemoTeleop` is the teleop source around it. After every mode switch it holds idle for the
 m − 1 ticks the deployed policy needs to fill its window (the controller resets the policy at each
 switch), so the demonstration starts each mode the way the learned controller will. It marks its
-own over-steers in the log, as an operator would with a pad button or ``trackctl mark``: a mark
-``oversteer`` when the thumb stays on the stick too long and a mark ``ok`` once it drives on, so
-``trackd learn edit RUN --snap --cut @oversteer:@ok`` removes the whole correction, idle to idle.
+own over-steers in the log, as an operator would with a pad button or ``trackctl mark``: when the
+thumb stays on the stick too long, a mark ``oversteer`` stamped at the correction's last idle tick
+before it, and once it drives on, a mark ``ok`` at the last idle tick; so ``trackd learn edit RUN
+--cut @oversteer:@ok`` removes the whole correction, idle to idle (``@oversteer#2:@ok#2`` the next).
 
 :class:`CorrectingTeleop` is the operator of a correction run: a learned controller drives, and
 the demonstrator takes the sticks where it goes wrong (``trackd sim record --correct``).
@@ -210,9 +211,9 @@ class DemoTeleop(_ModeClock):
         self._track(now, action)
         return TeleopCommand(action=action, deadman=True)
 
-    def _mark(self, now: float, label: str) -> None:
+    def _mark(self, t: float, label: str, now: float) -> None:
         if self.emit is not None:
-            self.emit(Event(now, "mark", label))
+            self.emit(Event(t, "mark", label, {"noticed_t": now} if t != now else {}))
 
     def _track(self, now: float, action: int) -> None:
         if action == IDLE_ID:
@@ -223,12 +224,14 @@ class DemoTeleop(_ModeClock):
                 self._episode_start, self._episode_bad = self._last_idle_t, False
             if getattr(self.expert, "_overrun_until", None) is not None and not self._episode_bad:
                 self._episode_bad = True
-                self._mark(now, MISTAKE_MARK)
+                # Stamped where the correction began (its last idle tick), so that the span from
+                # this mark to ``ok`` is the whole correction, idle at both ends.
+                self._mark(self._episode_start, MISTAKE_MARK, now)
             return
         # Driving again: the steering episode (if any) ended at the last idle tick.
         if self._episode_start is not None:
             if self._episode_bad:
-                self._mark(now, RECOVERED_MARK)
+                self._mark(self._last_idle_t, RECOVERED_MARK, now)
                 if self._last_idle_t > self._episode_start:
                     self.mistake_spans.append((self._episode_start, self._last_idle_t))
             self._episode_start, self._episode_bad = None, False
