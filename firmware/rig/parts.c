@@ -1,4 +1,5 @@
 /* The parts on the board: HC-SR04 on PB1/PB0, BNO055 and PCA9685 on the TWI bus. */
+#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -39,6 +40,10 @@ struct rig_parts {
 	uint32_t echo_us;
 	uint32_t triggers;
 	uint16_t naks;
+	int trace;
+	avr_twi_t *twi;
+	avr_io_write_t twcr_write;
+	void *twcr_param;
 };
 
 static void bno_reset(i2c_dev_t *d)
@@ -137,6 +142,9 @@ static void twi_hook(struct avr_irq_t *irq, uint32_t value, void *param)
 	avr_twi_msg_irq_t v;
 	v.u.v = value;
 	i2c_dev_t *devs[2] = { &p->bno, &p->pca };
+	if (p->trace)
+		fprintf(stderr, "twi %llu msg %02x addr %02x data %02x\n", (unsigned long long)p->avr->cycle,
+			v.u.twi.msg, v.u.twi.addr, v.u.twi.data);
 
 	if (v.u.twi.msg & TWI_COND_STOP)
 		for (int i = 0; i < 2; i++)
@@ -207,6 +215,38 @@ static void trig_hook(struct avr_irq_t *irq, uint32_t value, void *param)
 	}
 }
 
+/*
+ * Two fixes to simavr 1.6's TWI master, on the way into its TWCR write handler. First, it answers SLA+W with TWSR 0x28 (data ACK) instead of 0x18 (SLA+W ACK) whenever TWDR
+ * was written before TWCR, which is how every master sends the address: the write latch flag
+ * set by that TWDR write is taken for a data byte. Clearing it just before the address phase
+ * gives the status the datasheet (and the firmware's driver) expects.
+ */
+static void twcr_fix(avr_t *avr, avr_io_addr_t addr, uint8_t v, void *param)
+{
+	rig_parts_t *p = param;
+	avr_twi_t *t = p->twi;
+	uint8_t st = t->state;
+	if ((st & TWI_COND_START) && !(st & (TWI_COND_ADDR | TWI_COND_SLAVE)) && (v & 0x80) && !(v & 0x30))
+		t->state &= (uint8_t)~TWI_COND_WRITE;
+	if (p->trace)
+		fprintf(stderr, "twcr %llu write %02x state %02x twsr %02x\n", (unsigned long long)avr->cycle, v, st,
+			avr->data[p->twi->r_twsr]);
+	p->twcr_write(avr, addr, v, p->twcr_param);
+	/* TWINT is declared sticky in simavr 1.6, so writing one never clears it and a polling
+	 * master sees its previous status at once. Writing one clears it on the chip: do that here
+	 * (the next status arrives on a cycle timer, so it is never lost). */
+	if (v & 0x80)
+		avr_regbit_clear(avr, t->twi.raised);
+}
+
+static avr_twi_t *find_twi(avr_t *avr)
+{
+	for (avr_io_t *io = avr->io_port; io; io = io->next)
+		if (io->kind && strcmp(io->kind, "twi") == 0)
+			return (avr_twi_t *)io;
+	return NULL;
+}
+
 rig_parts_t *parts_init(avr_t *avr)
 {
 	rig_parts_t *p = calloc(1, sizeof(*p));
@@ -216,8 +256,20 @@ rig_parts_t *parts_init(avr_t *avr)
 	p->bno.addr = BNO055_ADDR;
 	p->pca.addr = PCA9685_ADDR;
 	p->bno.present = p->pca.present = 1;
+	p->trace = getenv("TRACKD_RIG_TRACE") != NULL;
 	bno_reset(&p->bno);
 	pca_reset(&p->pca);
+
+	p->twi = find_twi(avr);
+	if (!p->twi) {
+		free(p);
+		return NULL;
+	}
+	int io = AVR_DATA_TO_IO(p->twi->r_twcr);
+	p->twcr_write = avr->io[io].w.c;
+	p->twcr_param = avr->io[io].w.param;
+	avr->io[io].w.c = twcr_fix;
+	avr->io[io].w.param = p;
 
 	static const char *names[2] = { "8>parts.out", "32<parts.in" };
 	p->self_irq = avr_alloc_irq(&avr->irq_pool, 0, 2, names);

@@ -118,6 +118,7 @@ static uint8_t run_step(rig_parts_t *parts, rig_uart_t *uart, uint32_t step_us)
 {
 	uint8_t events = 0;
 	step_done = 0;
+	uart_sync_rate(uart);
 	avr_cycle_timer_cancel(avr, step_end, NULL);
 	avr_cycle_timer_register_usec(avr, step_us, step_end, NULL);
 	while (!step_done) {

@@ -52,7 +52,7 @@ typedef struct rig_out {
 	uint32_t resets;       /* every reset since start (watchdog ones included) */
 	uint32_t wdt_resets;
 	uint32_t soft_resets;  /* jumps to address 0 that were no reset (a bad vector, a wild pointer) */
-	uint32_t uart_dropped; /* bytes the UART lost: receiver off or its 2-byte buffer full */
+	uint32_t uart_dropped; /* bytes the UART lost: receiver off, or shift register and 2-byte buffer full */
 	uint32_t uart_queued;  /* bytes waiting to be shifted into the UART */
 	uint32_t triggers;
 	uint32_t lag_us;       /* --speed real: how far emulated time trails the wall clock */
@@ -79,6 +79,7 @@ void uart_queue(rig_uart_t *u, const uint8_t *data, size_t n);
 void uart_poll_pty(rig_uart_t *u);              /* pty → input queue, output → pty */
 size_t uart_take_tx(rig_uart_t *u, uint8_t *buf, size_t max);
 void uart_rearm(rig_uart_t *u);
+void uart_sync_rate(rig_uart_t *u);
 uint32_t uart_dropped(rig_uart_t *u);
 uint32_t uart_queued(rig_uart_t *u);
 void uart_close(rig_uart_t *u);

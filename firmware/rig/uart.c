@@ -59,6 +59,13 @@ static avr_cycle_count_t frame_cycles(rig_uart_t *u)
 	return (avr_cycle_count_t)10 * div * (ubrr + 1);
 }
 
+void uart_sync_rate(rig_uart_t *u)
+{
+	/* simavr 1.6 times a frame only when UBRR is written (a U2X0 set afterwards is missed) and
+	 * counts a parity bit that 8N1 has not: the line rate comes from the registers, each step. */
+	u->port->cycles_per_byte = frame_cycles(u);
+}
+
 static avr_cycle_count_t shift_in(avr_t *avr, avr_cycle_count_t when, void *param)
 {
 	rig_uart_t *u = param;
@@ -66,6 +73,7 @@ static avr_cycle_count_t shift_in(avr_t *avr, avr_cycle_count_t when, void *para
 		u->ticking = 0;
 		return 0;
 	}
+	uart_sync_rate(u);
 	uint8_t b = u->q[u->q_head];
 	u->q_head = (u->q_head + 1) % QUEUE_MAX;
 	u->q_len--;

@@ -14,6 +14,7 @@ import shutil
 import socket
 import struct
 import subprocess
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -134,8 +135,11 @@ class Rig:
         if link:
             argv += ["--link", link]
         argv.append(elf)
+        # stderr to a file, not a pipe: a chatty rig (TRACKD_RIG_TRACE) never blocks on it, and
+        # its last line is there to report when it dies.
+        self._stderr = tempfile.TemporaryFile()
         try:
-            self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+            self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=self._stderr,
                                          pass_fds=(theirs.fileno(),))
         except OSError as e:
             raise RigError(f"{binary}: {e.strerror}; rebuild it with: make -C firmware/rig") from None
@@ -152,8 +156,8 @@ class Rig:
 
     def _death(self) -> str:
         code = self.proc.wait(timeout=10)
-        assert self.proc.stderr is not None
-        err = self.proc.stderr.read().decode(errors="replace").strip().splitlines()
+        self._stderr.seek(0)
+        err = self._stderr.read().decode(errors="replace").strip().splitlines()
         if err and "libsimavr" in err[-1]:
             return f"trackd-rig cannot load libsimavr ({err[-1]}); apt-get install libsimavr2"
         last = err[-1] if err else f"exit status {code}"
@@ -206,9 +210,14 @@ class Rig:
                 self.proc.kill()
                 self.proc.wait()
         self.sock.close()
-        for stream in (self.proc.stdout, self.proc.stderr):
-            if stream is not None:
-                stream.close()
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
+        self._stderr.close()
+
+    def log_text(self) -> str:
+        """What the rig wrote on stderr so far (TRACKD_RIG_TRACE=1 traces the TWI bus there)."""
+        self._stderr.seek(0)
+        return self._stderr.read().decode(errors="replace")
 
 
 def have_tools() -> list[str]:
