@@ -16,6 +16,9 @@ the robot stands still. 0–9 pick an arm primitive by its index (0 middle, 1 ba
 latches the e-stop the moment it is read (``context.estop``), and is reported for 0.5 s as well.
 End of input (the terminal closed) releases teleop.
 
+The terminal shows the key map when the source starts and again on ``?`` or ``h``, and a line
+each time teleop is engaged (the keys drive, overriding the policy) or released.
+
 :class:`KeyState` is sans-IO: bytes and times in, :class:`TeleopCommand` out.
 """
 
@@ -58,6 +61,21 @@ def key_help(layout: str) -> str:
 ARROWS = {b"\x1b[A": "up", b"\x1b[B": "down", b"\x1b[C": "right", b"\x1b[D": "left",
           b"\x1bOA": "up", b"\x1bOB": "down", b"\x1bOC": "right", b"\x1bOD": "left"}
 ESTOP_REPORT_S = 0.5
+HELP_KEYS = ("?", "h")
+ENGAGED = "keyboard: ENGAGED - the keys drive, overriding the policy (Enter or Escape releases)"
+RELEASED = "keyboard: released - the policy drives (Enter engages, ? shows the keys)"
+
+
+def key_map(layout: str, arm_names: list[str]) -> str:
+    """The keys of ``layout``, as the terminal shows them."""
+    k = LAYOUTS[layout]
+    rows = ((f"{k[0]} {k[1]} {k[2]}", "forward-left  forward  forward-right", "Enter   engage / release"),
+            (f"{k[3]}   {k[4]}", "turn left     (stop)   turn right", "Escape  release"),
+            (f"{k[5]} {k[6]} {k[7]}", "back-left     back     back-right", "Space   e-stop"),
+            ("arrows", "forward, back, turn left, turn right", "? or h  this map"))
+    arm = ", ".join(f"{i} {name}" for i, name in enumerate(arm_names[:10]))
+    return "\n".join([f"keyboard teleop ({layout}):"] + [f"  {a:8s} {b:38s} {c}" for a, b, c in rows]
+                     + [f"  {'0-' + str(min(len(arm_names), 10) - 1):8s} arm: {arm}"])
 
 
 @dataclass
@@ -86,6 +104,10 @@ class KeyState:
     estop_until: float = float("-inf")
     #: Called the moment Space is read (the daemon's e-stop, not waiting for a tick).
     on_estop: Callable[[], None] | None = field(default=None, repr=False)
+    #: Where the lines for the operator go (the key map, engaged or released); None: nowhere.
+    say: Callable[[str], None] | None = field(default=None, repr=False)
+    #: What ``?`` and ``h`` show.
+    help_text: str = field(default="", repr=False)
     _partial: bytes = field(default=b"", repr=False)
     _keys: dict[str, tuple[int, int]] = field(default_factory=dict, repr=False)
 
@@ -106,7 +128,7 @@ class KeyState:
                 if sequence in (b"\x1b[", b"\x1bO"):
                     self._partial = sequence  # the rest of an arrow key is still on its way
                     return
-                self.engaged = False  # a lone Escape releases
+                self._engage(False)  # a lone Escape releases
                 i += 1
                 continue
             self._key(now, chr(data[i]).lower())
@@ -117,15 +139,28 @@ class KeyState:
             self.move, self.steer = self._keys[key]
             self.motion_until = now + self.hold_s
         elif key in ("\r", "\n"):
-            self.engaged = not self.engaged
+            self._engage(not self.engaged)
             self.motion_until = float("-inf")
         elif key == " ":
             self.estop_until = now + ESTOP_REPORT_S
-            self.engaged = False
             if self.on_estop is not None:
                 self.on_estop()
+            self._tell("keyboard: e-stop latched (trackctl resume releases it)")
+            self._engage(False)
         elif key.isdigit() and int(key) < self.arm_count:
             self.arm = int(key)
+        elif key in HELP_KEYS:
+            self._tell(self.help_text)
+            self._tell(ENGAGED if self.engaged else RELEASED)
+
+    def _engage(self, engaged: bool) -> None:
+        if engaged != self.engaged:
+            self.engaged = engaged
+            self._tell(ENGAGED if engaged else RELEASED)
+
+    def _tell(self, text: str) -> None:
+        if self.say is not None and text:
+            self.say(text)
 
     def end_of_input(self) -> None:
         self.closed = True
@@ -142,12 +177,16 @@ class KeyState:
 
 class KeyboardTeleop:
     def __init__(self, options: KeyboardOptions, arm_count: int, clock: Callable[[], float] = time.monotonic,
-                 estop: Callable[[str], None] | None = None) -> None:
+                 estop: Callable[[str], None] | None = None, arm_names: list[str] | None = None) -> None:
         self.options = options
-        self.state = KeyState(hold_s=options.hold_s, arm_count=min(arm_count, 10), layout=options.layout)
+        self.state = KeyState(hold_s=options.hold_s, arm_count=min(arm_count, 10), layout=options.layout,
+                              help_text=key_map(options.layout, list(arm_names or [str(i) for i in range(arm_count)])))
         self.clock = clock
         self.started = False
+        #: Lines for the operator that could not be written to the terminal (logged once).
+        self.screen_errors = 0
         self._relay = None if estop is None else EstopRelay(estop, "keyboard e-stop (Space)", "keyboard")
+        self._screen_fd: int | None = None
         if self._relay is not None:
             self.state.on_estop = self._relay
 
@@ -160,7 +199,26 @@ class KeyboardTeleop:
 
     def status(self) -> dict[str, Any]:
         return {"source": "keyboard", "connected": self.started and not self.state.closed, "deadman": self.state.engaged,
-                "estop_errors": self.estop_errors}
+                "estop_errors": self.estop_errors, "screen_errors": self.screen_errors}
+
+    def _screen(self, fd: int, log: Any) -> Callable[[str], None]:
+        """Writes lines to the terminal the keys come from, whatever stdout and stderr are."""
+        try:
+            out = os.open(os.ttyname(fd), os.O_WRONLY | os.O_NOCTTY)
+        except OSError:
+            out = sys.stderr.fileno()
+
+        def say(text: str) -> None:
+            try:
+                os.write(out, (text + "\n").encode())
+            except OSError as exc:
+                self.screen_errors += 1
+                if self.screen_errors == 1:
+                    log.warning("keyboard teleop: cannot write to the terminal (further failures are counted)",
+                                error=exc.strerror or str(exc))
+
+        self._screen_fd = out if out != sys.stderr.fileno() else None
+        return say
 
     async def run(self) -> None:
         import termios
@@ -194,6 +252,9 @@ class KeyboardTeleop:
 
         try:
             tty.setcbreak(fd)  # keys arrive one by one, unechoed; Ctrl-C still signals
+            self.state.say = self._screen(fd, log)
+            self.state.say(self.state.help_text)
+            self.state.say(ENGAGED if self.state.engaged else RELEASED)
             self.started = True
             loop.add_reader(fd, readable)
             log.info(f"keyboard teleop: Enter engages, {key_help(self.options.layout)} or arrows drive, 0-9 arm, "
@@ -205,12 +266,17 @@ class KeyboardTeleop:
                 termios.tcsetattr(fd, termios.TCSADRAIN, saved)
             if own:
                 os.close(fd)
+            self.state.say = None
+            if self._screen_fd is not None:
+                os.close(self._screen_fd)
+                self._screen_fd = None
 
 
 def make_keyboard(options: KeyboardOptions | None, context: PluginContext) -> KeyboardTeleop:
-    return KeyboardTeleop(options or KeyboardOptions(), len(context.primitives), estop=context.estop)
+    return KeyboardTeleop(options or KeyboardOptions(), len(context.primitives), estop=context.estop,
+                          arm_names=list(context.primitives.names))
 
 
 @hookimpl
 def trackd_register_teleops(register: Callable[..., None]) -> None:
-    register("keyboard", make_keyboard, options=KeyboardOptions, description="drive from the terminal: Enter engages, qwe/asd/zsc (layout: qwerty, azerty, qwertz)")
+    register("keyboard", make_keyboard, options=KeyboardOptions, description="drive from the terminal: Enter engages, qwe/asd/zsc (layout: qwerty, azerty, qwertz), ? shows the keys")

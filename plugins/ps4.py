@@ -2,8 +2,10 @@
 
 Defaults, PS4 layout: hold **L1** (the dead-man) and drive with the **left stick** or the
 **D-pad** (up forward, left/right steer); **cross** arm middle, **triangle** back, **square**
-recover-left, **circle** recover-right, **R1** deliver; the **PS** button latches the e-stop.
-Arm buttons latch: the arm keeps the last primitive pressed until another is.
+recover-left, **circle** recover-right, **R1** deliver; the **PS** button latches the e-stop;
+**Share** marks the start of a span in the run's log (label ``start``), **Options** its end
+(``end``), the record ``trackctl mark`` writes. Arm buttons latch: the arm keeps the last
+primitive pressed until another is.
 
 The mapping (:class:`PadState`) is sans-IO: a state machine over evdev ``(type, code, value)``
 events with explicit times, so tests replay recorded sequences without a device. The pad is
@@ -27,7 +29,7 @@ from trackd.configpaths import path_setting
 from trackd.errors import InputError, TrackdError
 from trackd.interfaces import PluginContext, TeleopCommand
 from trackd.settings import setting
-from trackd_plugins.estop_relay import EstopRelay
+from trackd_plugins.estop_relay import EstopRelay, MarkRelay, label_problem
 
 # Linux input ABI (linux/input-event-codes.h): stable numbers, so replaying needs no evdev.
 EV_SYN, EV_KEY, EV_ABS = 0, 1, 3
@@ -76,6 +78,8 @@ class Ps4Options:
     )
     #: True: the arm keeps the last pressed primitive; False: only while its button is held.
     arm_latch: bool = True
+    #: Button → label of the mark a press puts in the run's log (``trackd learn edit @start:@end``).
+    marks: dict[str, Any] = setting({"share": "start", "options": "end"})
     #: Seconds between attempts to find the pad while it is absent.
     reconnect_s: float = setting(1.0, gt=0, le=60)
 
@@ -112,6 +116,7 @@ class PadMapping:
     arm: Mapping[int, int]
     arm_latch: bool
     silence_s: float
+    marks: Mapping[int, str] = field(default_factory=dict)
 
     @classmethod
     def from_options(cls, options: Ps4Options, primitives: PrimitiveTable) -> PadMapping:
@@ -120,6 +125,11 @@ class PadMapping:
             if not isinstance(primitive, str):
                 raise InputError(f"teleop.options.arm.{button}: expected a primitive name, got {primitive!r}")
             arm[resolve_code(button, f"arm.{button}")] = primitives.index(primitive)
+        marks: dict[int, str] = {}
+        for button, label in options.marks.items():
+            if problem := label_problem(label):
+                raise InputError(f"teleop.options.marks.{button}: {problem}")
+            marks[resolve_code(button, f"marks.{button}")] = label
         return cls(
             move_axis=resolve_code(options.move_axis, "move_axis"),
             steer_axis=resolve_code(options.steer_axis, "steer_axis"),
@@ -132,6 +142,7 @@ class PadMapping:
             arm=arm,
             arm_latch=options.arm_latch,
             silence_s=options.silence_s,
+            marks=marks,
         )
 
 
@@ -161,6 +172,8 @@ class PadState:
     #: Called the moment an e-stop button's press is read, before its frame ends (even in a
     #: frame the kernel reports damaged): the daemon's e-stop, not waiting for a tick.
     on_estop: Callable[[], None] | None = field(default=None, repr=False)
+    #: Called with the label when a mark button is pressed (at its frame's end).
+    on_mark: Callable[[str], None] | None = field(default=None, repr=False)
 
     # -- inputs ----------------------------------------------------------------------------
 
@@ -205,27 +218,29 @@ class PadState:
     def sync(self, now: float, keys: Iterable[int], axes: Mapping[int, int]) -> None:
         """The device's whole state, read after connecting or a SYN_DROPPED."""
         self.alive(now)
-        held_before = self.keys & self.mapping.estop
+        held_before = set(self.keys)
         keys = set(keys)
         if keys & (self.mapping.estop - held_before) and self.on_estop is not None:
             self.on_estop()  # pressed while the events were lost
         self.keys = set()
         self.axes = {}
         for code in keys:
-            self._apply(EV_KEY, code, 1)
+            self._apply(EV_KEY, code, 1, pressed=code not in held_before)
         for code, value in axes.items():
             self._apply(EV_ABS, code, value)
         self._pending.clear()
         self.in_sync = True
         self.needs_sync = False
 
-    def _apply(self, type_: int, code: int, value: int) -> None:
+    def _apply(self, type_: int, code: int, value: int, pressed: bool | None = None) -> None:
         if type_ == EV_ABS:
             self.axes[code] = value
             return
         if value:  # 1 press, 2 autorepeat
             if code not in self.keys and code in self.mapping.estop:
                 self._estop_until = self.last_event + ESTOP_REPORT_S
+            if (code not in self.keys if pressed is None else pressed) and code in self.mapping.marks and self.on_mark:
+                self.on_mark(self.mapping.marks[code])
             self.keys.add(code)
             if code in self.mapping.arm and self.mapping.arm_latch:
                 self.arm_index = self.mapping.arm[code]
@@ -308,7 +323,7 @@ class Ps4Teleop:
     """The ``ps4`` teleop source: ``run`` keeps the pad open (reopening it after an unplug)."""
 
     def __init__(self, options: Ps4Options, mapping: PadMapping, clock: Callable[[], float] = time.monotonic,
-                 estop: Callable[[str], None] | None = None) -> None:
+                 estop: Callable[[str], None] | None = None, emit: Callable[[Any], None] | None = None) -> None:
         self.options = options
         self.state = PadState(mapping)
         self.clock = clock  # must be the clock the daemon's ``now`` comes from
@@ -317,6 +332,8 @@ class Ps4Teleop:
         self._relay = None if estop is None else EstopRelay(estop, "ps4 e-stop button", "ps4")
         if self._relay is not None:
             self.state.on_estop = self._relay
+        self._marks = None if emit is None else MarkRelay(emit, clock, "ps4")
+        self.state.on_mark = self._marks
 
     @property
     def estop_errors(self) -> int:
@@ -333,6 +350,8 @@ class Ps4Teleop:
             "deadman": self.state.mapping.deadman in self.state.keys,
             "reconnects": self.reconnects,
             "estop_errors": self.estop_errors,
+            "marks": 0 if self._marks is None else self._marks.marks,
+            "mark_errors": 0 if self._marks is None else self._marks.errors,
         }
 
     async def run(self) -> None:
@@ -401,9 +420,9 @@ def make_ps4(options: Ps4Options | None, context: PluginContext) -> Ps4Teleop:
         import evdev  # noqa: F401
     except ImportError:
         raise TrackdError("the ps4 teleop needs python-evdev: pip install 'trackd[ps4]'") from None
-    return Ps4Teleop(options, mapping, estop=context.estop)
+    return Ps4Teleop(options, mapping, estop=context.estop, emit=context.emit)
 
 
 @hookimpl
 def trackd_register_teleops(register: Callable[..., None]) -> None:
-    register("ps4", make_ps4, options=Ps4Options, description="a PS4 pad through evdev: L1 dead-man, left stick drives")
+    register("ps4", make_ps4, options=Ps4Options, description="a PS4 pad through evdev: L1 dead-man, left stick drives, Share/Options mark a span")

@@ -8,7 +8,7 @@ import os
 from trackd.actions import IDLE_ID, PrimitiveTable, action_id
 from trackd.interfaces import PluginContext
 from trackd.config import Config
-from trackd_plugins.keyboard import KeyboardOptions, KeyState, make_keyboard
+from trackd_plugins.keyboard import ENGAGED, RELEASED, KeyboardOptions, KeyState, key_map, make_keyboard
 
 
 def test_not_engaged_means_no_dead_man() -> None:
@@ -152,3 +152,72 @@ def test_a_raising_estop_callback_is_counted_and_the_key_still_reported() -> Non
     source.state.feed(0.0, b"  ")
     assert source.status()["estop_errors"] == 2
     assert source.poll(0.1).estop
+
+
+def test_the_operator_sees_each_engage_and_release_and_the_key_map_on_question_mark_or_h() -> None:
+    lines: list[str] = []
+    keys = KeyState(say=lines.append, help_text="THE MAP")
+    keys.feed(0.0, b"\r")
+    keys.feed(0.1, b"\r")  # Enter again releases
+    keys.feed(0.2, b"\r\x1b")  # Escape releases too
+    keys.feed(0.3, b"\x1b")  # already released: nothing to say
+    keys.feed(0.4, b"?")
+    keys.feed(0.5, b"H")
+    assert lines == [ENGAGED, RELEASED, ENGAGED, RELEASED, "THE MAP", RELEASED, "THE MAP", RELEASED]
+    assert not keys.command(0.5).deadman  # h is not a driving key on any layout
+
+
+def test_space_says_the_estop_is_latched_and_that_teleop_is_released() -> None:
+    lines: list[str] = []
+    keys = KeyState(say=lines.append)
+    keys.feed(0.0, b"\r ")
+    assert lines == [ENGAGED, "keyboard: e-stop latched (trackctl resume releases it)", RELEASED]
+
+
+def test_the_key_map_follows_the_layout_and_names_the_arm_primitives() -> None:
+    table = PrimitiveTable.default()
+    text = key_map("azerty", table.names)
+    assert "  a z e    forward-left" in text and "  w s x    back-left" in text
+    assert "0-4      arm: 0 middle, 1 back, 2 recover-left, 3 recover-right, 4 deliver" in text
+    assert "? or h  this map" in text
+
+
+def test_the_terminal_shows_the_key_map_at_start_and_the_engaged_state_as_it_changes() -> None:
+    master, slave = os.openpty()
+    source = make_keyboard(KeyboardOptions(tty=os.ttyname(slave)), PluginContext(Config(), PrimitiveTable.default()))
+
+    def read_until(text: str) -> str:
+        seen = b""
+        for _ in range(200):
+            try:
+                seen += os.read(master, 4096)
+            except BlockingIOError:
+                pass
+            if text.encode() in seen:
+                break
+        return seen.decode(errors="replace")
+
+    async def scenario() -> tuple[str, str]:
+        task = asyncio.ensure_future(source.run())
+        for _ in range(100):
+            await asyncio.sleep(0.005)
+            if source.started:
+                break
+        started = read_until(RELEASED)
+        os.write(master, b"\r")
+        for _ in range(100):
+            await asyncio.sleep(0.005)
+            if source.status()["deadman"]:
+                break
+        engaged = read_until(ENGAGED)
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+        return started, engaged
+
+    os.set_blocking(master, False)
+    started, engaged = asyncio.run(scenario())
+    assert "keyboard teleop (qwerty):" in started and "4 deliver" in started and RELEASED in started
+    assert ENGAGED in engaged
+    assert source.status()["screen_errors"] == 0
+    os.close(master)
+    os.close(slave)

@@ -421,3 +421,79 @@ def test_the_factory_passes_the_contexts_estop(monkeypatch: pytest.MonkeyPatch) 
     teleop = ps4.make_ps4(None, PluginContext(Config(), PrimitiveTable.default(), estop=reasons.append))
     teleop.state.feed(0.0, EV_KEY, ps4.CODES["BTN_MODE"], 1)
     assert reasons == ["ps4 e-stop button"]
+
+
+# -- marks: a span of the demo, from the pad ---------------------------------------------------
+
+
+def _press(state: PadState, t: float, button: str, value: int = 1) -> None:
+    state.feed(t, EV_KEY, ps4.CODES[button], value)
+    state.feed(t, EV_SYN, SYN_REPORT, 0)
+
+
+def test_share_marks_a_spans_start_and_options_its_end_once_per_press() -> None:
+    labels: list[str] = []
+    state = PadState(default_mapping(), on_mark=labels.append)
+    state.connect(0.0)
+    _press(state, 0.1, "BTN_SELECT")
+    _press(state, 0.2, "BTN_SELECT", 2)  # the kernel's autorepeat of a held button: not a new press
+    _press(state, 0.3, "BTN_SELECT", 0)
+    _press(state, 1.0, "BTN_START")
+    _press(state, 1.1, "BTN_START", 0)
+    assert labels == ["start", "end"]
+    assert state.command(1.2) == ps4.TeleopCommand(STOP, deadman=False, estop=False)  # marking drives nothing
+
+
+def test_a_mark_pressed_while_events_were_lost_is_caught_at_the_read_back_and_a_held_one_is_not_repeated() -> None:
+    labels: list[str] = []
+    state = PadState(default_mapping(), on_mark=labels.append)
+    state.connect(0.0)
+    state.feed(0.1, EV_SYN, SYN_DROPPED, 0)
+    state.sync(0.2, [ps4.CODES["BTN_SELECT"]], {})
+    state.sync(0.3, [ps4.CODES["BTN_SELECT"]], {})
+    assert labels == ["start"]
+
+
+def test_mark_buttons_and_labels_come_from_the_options_and_a_bad_label_is_one_line() -> None:
+    labels: list[str] = []
+    state = PadState(default_mapping(marks={"R2": "oversteer"}), on_mark=labels.append)
+    state.connect(0.0)
+    _press(state, 0.1, "BTN_SELECT")
+    _press(state, 0.2, "BTN_TR2")
+    assert labels == ["oversteer"]
+    with pytest.raises(InputError, match=r"^teleop.options.marks.share: a mark label is 1 to 200 printable characters, got ''$"):
+        default_mapping(marks={"share": ""})
+    with pytest.raises(InputError, match=r"^teleop.options.marks.nope: unknown button or axis 'nope'; known: "):
+        default_mapping(marks={"nope": "x"})
+
+
+def test_a_press_writes_the_record_trackctl_mark_writes_into_the_runs_log(tmp_path: Path) -> None:
+    from trackd.config import Config
+    from trackd.log.header import make_header
+    from trackd.log.summary import summarise
+    from trackd.log.writer import LogWriter
+    from trackd.records import Event
+
+    path = tmp_path / "demo.tdlog"
+    with LogWriter(path, make_header(Config())) as writer:
+        writer.write(Event(10.0, "mode-set", "mobility"))
+        teleop = Ps4Teleop(Ps4Options(), default_mapping(), clock=lambda: 12.5, emit=writer.write)
+        teleop.state.connect(0.0)
+        _press(teleop.state, 0.1, "BTN_SELECT")
+    assert teleop.status()["marks"] == 1
+    assert summarise(path).marks == [(2.5, "start")]  # what `trackd log info` lists and `learn edit @start` finds
+
+
+def test_a_failing_mark_is_logged_once_counted_and_driving_goes_on(capsys: pytest.CaptureFixture[str]) -> None:
+    def broken(event: object) -> None:
+        raise OSError("sink gone")
+
+    teleop = Ps4Teleop(Ps4Options(), default_mapping(), clock=lambda: 0.0, emit=broken)
+    teleop.state.connect(0.0)
+    for t in (0.1, 0.3):
+        _press(teleop.state, t, "BTN_SELECT")
+        _press(teleop.state, t, "BTN_SELECT", 0)
+    assert teleop.status()["mark_errors"] == 2
+    logged = [line for line in capsys.readouterr().err.splitlines() if "could not be logged" in line]
+    assert len(logged) == 1 and "Traceback" in logged[0]
+    assert teleop.poll(0.35) is not None

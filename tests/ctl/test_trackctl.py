@@ -128,7 +128,7 @@ def test_socket_resolution_order(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
     config.write_text('[control]\nsocket = "from-config.sock"\n')
     assert resolve_socket("flag.sock", str(config), {ENV_SOCKET: "env.sock"}) == "flag.sock"
     assert resolve_socket(None, str(config), {ENV_SOCKET: "env.sock"}) == "env.sock"
-    assert resolve_socket(None, str(config), {}) == "from-config.sock"
+    assert resolve_socket(None, str(config), {}) == str(tmp_path / "from-config.sock")  # the config's folder, not the cwd
     assert resolve_socket(None, None, {}) == DEFAULT_SOCKET
 
 
