@@ -51,11 +51,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     plot.add_argument("-o", "--output", required=True, metavar="OUT.png")
     plot.add_argument("--title", default=None)
 
+    view = sub.add_parser("view", help="one self-contained HTML page of runs: outcome, marks, idle spans; scrub "
+                                       "through a run's signals, actions and (simulated) path; where a cut is allowed")
+    view.add_argument("files", nargs="+", metavar="RUN", help="log files, one run each")
+    view.add_argument("-o", "--output", default="view.html", metavar="OUT.html", help="default view.html")
+    view.add_argument("--open", action="store_true", help="open the page in the default browser")
+
 
 def run(args: argparse.Namespace) -> int:
-    return {"info": run_info, "cat": run_cat, "verify": run_verify, "export": run_export, "plot": run_plot}[
-        args.log_command
-    ](args)
+    return {"info": run_info, "cat": run_cat, "verify": run_verify, "export": run_export, "plot": run_plot,
+            "view": run_view}[args.log_command](args)
 
 
 def run_info(args: argparse.Namespace) -> int:
@@ -165,4 +170,20 @@ def run_plot(args: argparse.Namespace) -> int:
     drawn = plot_run(args.files, args.output, title=args.title, report=_report_skips("plot"))
     print(f"{args.output}: {drawn['ticks']} ticks, {drawn['imu']} IMU and {drawn['sonar']} sonar samples, "
           f"{drawn['differ']} ticks where applied differs from proposed")
+    return 0
+
+
+def run_view(args: argparse.Namespace) -> int:
+    from trackd.log.view import write_view
+
+    out = Path(args.output)
+    data = write_view(args.files, out, report=_report_skips("view"))
+    paths = sum(1 for r in data["runs"] if r["path_xy"])
+    print(f"{out}: {len(data['runs'])} runs ({paths} with the robot's path), {out.stat().st_size} bytes; "
+          f"open it in a browser (file://{out.resolve()})")
+    if args.open:
+        import webbrowser
+
+        if not webbrowser.open(out.resolve().as_uri()):
+            print(f"trackd log view: no browser to open here; open {out.resolve()} yourself", file=sys.stderr)
     return 0
