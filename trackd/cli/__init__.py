@@ -14,6 +14,7 @@ import pkgutil
 import sys
 from collections.abc import Callable, Sequence
 from types import ModuleType
+from typing import Any
 
 from trackd import __version__
 from trackd.config import LOG_LEVELS
@@ -55,7 +56,44 @@ def build_parser(argv: Sequence[str] | None = None, prog: str = "trackd") -> arg
         p = sub.add_parser(command.name, help=command.help, description=command.help)
         command.add_arguments(p)
         p.set_defaults(_run=command.run)
+    add_completion_command(parser, sub)
     return parser
+
+
+#: Arguments named like these complete as paths (shtab's FILE / DIRECTORY completers).
+_FILE_WORDS = ("FILE", "RUN", "OUT", "PNG", "PATH", "LOG", "REPORT", "POLICY", "CONFIG", ".")
+_DIR_WORDS = ("DIR",)
+
+
+def add_completion_command(parser: argparse.ArgumentParser, sub: Any) -> None:
+    """``PROG completion bash|zsh``: print a shell completion script of ``parser`` (shtab), with
+    its subcommands, options and choices, and paths where an argument names a file or folder."""
+    help = "print a bash or zsh completion script (see README: Shell completion)"
+    p = sub.add_parser("completion", help=help, description=help)
+    p.add_argument("shell", choices=("bash", "zsh"))
+
+    def run(args: argparse.Namespace) -> int:
+        import shtab
+
+        _mark_paths(parser, shtab)
+        print(shtab.complete(parser, shell=args.shell), end="")
+        return 0
+
+    p.set_defaults(_run=run)
+
+
+def _mark_paths(parser: argparse.ArgumentParser, shtab: Any) -> None:
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in set(action.choices.values()):
+                _mark_paths(child, shtab)
+            continue
+        words = " ".join(str(w) for w in (action.metavar, action.dest) if w).upper()
+        if action.choices is None and action.nargs != 0 and hasattr(action, "complete") is False:
+            if any(w in words for w in _DIR_WORDS):
+                action.complete = shtab.DIRECTORY  # type: ignore[attr-defined]
+            elif any(w in words for w in _FILE_WORDS) or action.dest in ("files", "output", "out", "socket"):
+                action.complete = shtab.FILE  # type: ignore[attr-defined]
 
 
 def run_cli(

@@ -174,6 +174,9 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
         p = sub.add_parser(command.name, help=command.help, description=command.help)
         command.add_arguments(p)
         p.set_defaults(_run=command.run)
+    from trackd.cli import add_completion_command
+
+    add_completion_command(parser, sub)
     return parser
 
 
