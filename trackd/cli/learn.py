@@ -40,6 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="remove a span: seconds from the run's start, @mark, @mark#N, or empty for start/end")
     p.add_argument("--keep", metavar="[RUN=]START:END", action="append", default=[],
                    help="keep only this span (applied before --cut, whose times then count from the span's start)")
+    p.add_argument("--cut-marks", action="append", default=[], metavar="START:END",
+                   help="remove every span from a mark labelled START to the next mark labelled END, in each run "
+                        "(e.g. oversteer:ok, the marks the simulator's demonstrator puts around its mistakes)")
     p.add_argument("--snap", action="store_true",
                    help="move each cut, kept span or joint that is not at an idle state to the nearest one, and say how far")
     p.add_argument("-o", "--out", required=True, help="the edited run's log file")
@@ -223,19 +226,24 @@ def _edit(args: argparse.Namespace) -> int:
     for i, (run, name) in enumerate(zip(runs, names)):
         for spec in specs_for(args.keep, name):
             run = keep_span(run, span(run, spec), table)
-        cuts = specs_for(args.cut, name)
+        cuts = [span(run, s) for s in specs_for(args.cut, name)]
+        for labels in args.cut_marks:
+            marked = marked_spans(run, labels)
+            print(f"{name}: {len(marked)} marked spans {labels} to cut" + "".join(f"; {a:.1f}–{b:.1f} s" for a, b in marked))
+            cuts += [span(run, f"{a!r}:{b!r}") for a, b in marked]
         if cuts:
-            run = remove_spans(run, [span(run, s) for s in cuts], table)
+            run = remove_spans(run, cuts, table)
         if args.snap and len(runs) > 1:
             run, notes = snap_joint_ends(run, start=i > 0, end=i < len(runs) - 1)
             for note in notes:
                 print(note)
         edited.append(run)
-    if not args.cut and not args.keep and len(edited) == 1:
-        raise UsageError("nothing to do: give --cut or --keep, or several runs to merge")
+    if not args.cut and not args.keep and not args.cut_marks and len(edited) == 1:
+        raise UsageError("nothing to do: give --cut, --cut-marks or --keep, or several runs to merge")
     result = merge_runs(edited, table=table) if len(edited) > 1 else edited[0]
     write_run(result, args.out)
-    ops = "; ".join(result.header["edit"]["operations"])
+    # --cut-marks with no marks in the run leaves it as it was: written unchanged, and said so.
+    ops = "; ".join((result.header.get("edit") or {}).get("operations") or ["nothing cut: unchanged"])
     print(f"{args.out}: {len(result.ticks)} ticks ({ops})")
     return 0
 
@@ -251,6 +259,33 @@ def train_settings(args: argparse.Namespace, **extra: Any) -> Any:
                          device=args.device, class_weighted=not args.no_class_weights,
                          class_weight_power=args.class_weight_power, schedule=args.schedule, bf16=args.bf16,
                          clip_grad_norm=args.clip_grad_norm or None, **extra)
+
+
+def marked_spans(run: Any, labels: str) -> list[tuple[float, float]]:
+    """(start, end) seconds from the run's start of each span from a mark ``START`` to the next
+    mark ``END`` (``labels`` = "START:END"); a START with no END after it is an error."""
+    from trackd.errors import UsageError
+
+    first, sep, last = labels.partition(":")
+    if not sep or not first or not last:
+        raise UsageError(f"--cut-marks {labels!r}: expected START:END, two mark labels, e.g. oversteer:ok")
+    origin = min(r.t for r in run.records)
+
+    def label(e: Any) -> str:
+        return e.message or str(e.data.get("label", ""))
+
+    marks = sorted((e.t - origin, label(e)) for e in run.events if e.kind == "mark")
+    spans, start = [], None
+    for t, name in marks:
+        if name == first and start is None:
+            start = t
+        elif name == last and start is not None:
+            spans.append((start, t))
+            start = None
+    if start is not None:
+        raise UsageError(f"{run.name}: mark {first!r} at {start:.2f} s has no {last!r} after it; "
+                         f"cut that span with --cut {start:.2f}:END")
+    return spans
 
 
 def _settings(args: argparse.Namespace) -> Any:
