@@ -150,7 +150,7 @@ def _record(args: argparse.Namespace) -> int:
         result = made.result
         line = f"{made.path}: {result.outcome} in {result.time_s:.1f} s, {result.ticks} ticks ({result.reason})"
         if made.mistake_spans:
-            line += f"; {len(made.mistake_spans)} over-steers marked (cut with --cut @oversteer:@ok)"
+            line += f"; {len(made.mistake_spans)} over-steers marked (cut them with `learn edit --cut-marks oversteer:ok`)"
         if not result.success:
             failed += 1
             if not args.keep_failed:
