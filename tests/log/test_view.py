@@ -174,3 +174,12 @@ def test_a_missing_run_is_one_line(tmp_path, capsys):
     assert main(["log", "view", str(tmp_path / "nope.tdlog"), "-o", str(tmp_path / "v.html")]) == 2
     (line,) = capsys.readouterr().err.splitlines()
     assert "no such log file" in line and not (tmp_path / "v.html").exists()
+
+
+def test_each_action_has_the_palettes_colour_on_the_page(tmp_path):
+    from trackd.colors import action_colour
+    from trackd.log.view import run_data
+
+    records = a_demo_run(3.0) + [Tick(3.5, 99, "mobility", [0.0] * 4, [0.0] * 4, None, 50, "teleop")]
+    data = run_data(write(tmp_path / "demo.tdlog", records))
+    assert data["action_colours"] == {str(a): action_colour(a) for a in (5, 50)}

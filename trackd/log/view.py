@@ -106,6 +106,7 @@ def _course_shape(header: dict[str, Any]) -> dict[str, Any] | None:
 
 def run_data(path: str | Path, report: Callable[[LogReader], None] | None = None) -> dict[str, Any]:
     """What the page shows of one run's log file."""
+    from trackd.colors import action_colour
     from trackd.learn.dataset import Run
     from trackd.log.plot import action_names, describe
     from trackd.log.replay import replay_path
@@ -152,6 +153,7 @@ def run_data(path: str | Path, report: Callable[[LogReader], None] | None = None
         },
         "bands": _bands(tick_t, [t.applied for t in ticks], round(duration, 4)),
         "action_names": {str(a): describe(table, a) for a in used},
+        "action_colours": {str(a): action_colour(a) for a in used},
         "course": _course_shape(header),
         "path_xy": None,
         "path_note": "",

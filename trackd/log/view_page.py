@@ -42,7 +42,7 @@ const PLOT_H = 92, STRIP_H = 26, LEFT = 70, RIGHT = 10;
 let run = null, k = 0, cutA = null, cutB = null;
 const $ = (id) => document.getElementById(id);
 const fmt = (v, d = 2) => (v === null || v === undefined) ? '—' : Number(v).toFixed(d);
-function colour(a) { return P.actions[String(a)] || '#777'; }
+function colour(a) { return (run && run.action_colours[String(a)]) || P.actions[String(a)] || '#777'; }
 function name(a) { return (a === null || a === undefined) ? 'none' : (run.action_names[String(a)] || String(a)); }
 
 function listRuns() {
