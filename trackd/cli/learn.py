@@ -77,6 +77,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="no progress on stderr (otherwise: a bar with ETA on a terminal, a line every 5 s in a log; rank 0 only)")
     p.add_argument("-o", "--out", help="export the trained policy here (.npz)")
 
+    p = sub.add_parser(
+        "correct", help="train a policy on where an operator took over from it (transfer from --init), export",
+        description="The ticks an operator drove while the --init policy drove (the pad's or keyboard's dead-man, "
+                    "or `trackd sim record --correct`) are labels, the policy's own observations before each are "
+                    "their windows; the new policy is trained on every window of RUN... (give the demos too) by "
+                    "transfer from --init (its LSTM layers and size kept, final layer fresh), and the report puts "
+                    "--init's and the new policy's accuracy on the corrected windows side by side. Exit 1 when no "
+                    "run has an operator tick while a policy drove.")
+    p.add_argument("runs", nargs="+", metavar="RUN", help="log files: correction runs, and the demos the policy learned from")
+    p.add_argument("--init", required=True, metavar="POLICY", help="the policy file (.npz) that drove the correction runs")
+    p.add_argument("--out", "-o", required=True, metavar="NEW", help="export the corrected policy here (.npz)")
+    add_train_options(p)
+    p.add_argument("--val", action="append", default=[], metavar="RUN",
+                   help="a validation run by file name (repeatable; default none: every run trains, for all --steps)")
+    p.add_argument("--no-progress", action="store_true", help="no progress on stderr")
+
     p = sub.add_parser("export", help="export a training checkpoint as a policy file")
     p.add_argument("checkpoint", help="a checkpoint file written by `learn train --checkpoint`")
     p.add_argument("--mode", required=True, choices=("mobility", "manipulation"), help="the mode the policy drives")
@@ -135,8 +151,15 @@ def _mode_args(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    handler = {"dataset": _dataset, "edit": _edit, "train": _train, "export": _export, "info": _info, "plot": _plot}
+    handler = {"dataset": _dataset, "edit": _edit, "train": _train, "export": _export, "info": _info, "plot": _plot,
+               "correct": _correct}
     return handler[args.learn_command](args)
+
+
+def _correct(args: argparse.Namespace) -> int:
+    from trackd.learn.corrections import correct_command
+
+    return correct_command(args)
 
 
 def _primitives() -> Any:
