@@ -16,10 +16,12 @@
 #include <time.h>
 #include <unistd.h>
 
+#include <avr_extint.h>
 #include <sim_avr.h>
 #include <sim_core.h>
 #include <sim_cycle_timers.h>
 #include <sim_elf.h>
+#include <sim_io.h>
 #include <sim_time.h>
 
 #include "rig.h"
@@ -46,6 +48,25 @@ static void usage(FILE *f)
 		"  --uart ctl     USART0 bytes inside the control channel (tests: exact emulated time)\n"
 		"  --link PATH    a symlink to the pty, replaced atomically, removed at exit\n"
 		"  --speed real   emulated time follows the wall clock (for a daemon); max: flat out\n");
+}
+
+/*
+ * Every WDR instruction is an avr_ioctl() that walks the list of I/O modules until one takes it,
+ * and the watchdog was registered first, so it sits last: a firmware that kicks the watchdog on
+ * every pass of its main loop spends most of its emulation there. Moving it to the front makes
+ * the walk one call.
+ */
+static void watchdog_first(avr_t *a)
+{
+	avr_io_t **link = &a->io_port;
+	while (*link && !((*link)->kind && strcmp((*link)->kind, "watchdog") == 0))
+		link = &(*link)->next;
+	if (*link && *link != a->io_port) {
+		avr_io_t *wd = *link;
+		*link = wd->next;
+		wd->next = a->io_port;
+		a->io_port = wd;
+	}
 }
 
 static void on_reset(avr_t *a)
@@ -214,6 +235,13 @@ int main(int argc, char **argv)
 	avr->frequency = freq;
 	avr->log = LOG_ERROR;
 	avr->sleep = no_sleep;
+	watchdog_first(avr);
+	/* INT0/INT1 share PD2/PD3 with BIN1/BIN2. simavr 1.6 "strictly" emulates their low-level
+	 * trigger by polling the pin on every cycle while it is low, interrupt enabled or not: a
+	 * motor direction pin held low cost the emulation a factor of twenty. Edge mode suffices
+	 * (the firmware uses neither interrupt). */
+	avr_extint_set_strict_lvl_trig(avr, 0, 0);
+	avr_extint_set_strict_lvl_trig(avr, 1, 0);
 	core_reset = avr->reset;
 	avr->reset = on_reset;
 	signal(SIGPIPE, SIG_IGN);

@@ -1,4 +1,5 @@
-"""``trackd sim-mcu``: a simulated MCU on a pseudo-terminal, for a daemon or a bench to open."""
+"""``trackd sim-mcu``: a simulated MCU on a pseudo-terminal, for a daemon or a bench to open; with
+``--firmware ELF``, the real firmware on an emulated ATmega328P (firmware/rig/) over the same world."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import os
 import tempfile
 
 COMMAND = "sim-mcu"
-HELP = "serve a simulated MCU (docs/protocol.md) on a pseudo-terminal; prints the device path"
+HELP = "serve a simulated MCU (docs/protocol.md), or the real firmware in the emulation rig, on a pseudo-terminal; prints the device path"
 
 
 def default_link_path() -> str:
@@ -22,6 +23,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='simulator course (name, TOML path, random:SEED) or "stationary"')
     parser.add_argument("--seed", type=int, default=0, help="sensor-noise and fault seed")
     parser.add_argument("--imu-period-ms", type=int, default=33)
+    rig = parser.add_argument_group("the real firmware on an emulated ATmega328P (firmware/rig/README.md)")
+    rig.add_argument("--firmware", default=None, metavar="ELF",
+                     help="run this firmware .elf (firmware/build/trackd-fw.elf) in the emulation rig instead of the Python MCU")
+    rig.add_argument("--speed", choices=("real", "max"), default="real",
+                     help="--firmware: emulated time follows the wall clock (real, for a daemon) or runs flat out (max)")
+    rig.add_argument("--step-us", type=int, default=1000, metavar="US",
+                     help="--firmware: emulated microseconds between exchanges with the world (default 1000)")
+    rig.add_argument("--until-outcome", action="store_true",
+                     help="--firmware: exit when the course ends (status 0 if delivered, 1 if not)")
+    rig.add_argument("--rig", default=None, metavar="PATH", help="the trackd-rig binary (default: firmware/rig/build/trackd-rig)")
     parser.add_argument("--sonar-period-ms", type=int, default=50)
     faults = parser.add_argument_group("fault injection")
     faults.add_argument("--drop-rate", type=float, default=0.0, help="probability an outgoing frame is lost")
@@ -66,6 +77,17 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--imu-period-ms and --sonar-period-ms must lie in 1..1000")
     world = make_world(args.course, args.seed)
     link = args.link or default_link_path()
+    if args.firmware:
+        defaults = (0.0, 0.0, 0.0, 0.0, 0.0, "direct")
+        given = (args.drop_rate, args.flip_rate, args.garbage_per_s, args.stall_every, args.disconnect_every, args.radio)
+        if given != defaults:
+            raise UsageError("--firmware runs the real firmware: fault injection and --radio spp are the Python MCU's; drop them")
+        if not 100 <= args.step_us <= 100_000:
+            raise UsageError(f"--step-us must lie in 100..100000, got {args.step_us}")
+        from trackd.mcu.rig_serve import serve_firmware
+
+        return serve_firmware(world, args.firmware, link=link, speed=args.speed, step_us=args.step_us,
+                              imu_period_ms=args.imu_period_ms, until_outcome=args.until_outcome, rig=args.rig)
     mcu = SimulatedMcu(world, link_path=link, faults=faults, radio=radio,  # type: ignore[arg-type]
                        imu_period_ms=args.imu_period_ms, sonar_period_ms=args.sonar_period_ms)
 
