@@ -4,7 +4,7 @@ A controller cloned from demos drifts into states the demos never show (a headin
 the target, a back-away begun late, a pause that never ends), and there it has no right action
 to copy. In each round the current controller drives ``correction_courses`` random courses
 (seeds ``correction_seed`` on, never the evaluation's) while the demonstrator watches and takes
-over where it goes wrong (:class:`~trackd_reproduction.demonstrator.CorrectingTeleop`); the runs
+over where it goes wrong (:class:`~trackd.sim.demonstrator.CorrectingTeleop`, what ``trackd sim record --correct`` runs); the runs
 are logged as any run is, the operator's ticks being labels, and the controller is retrained on
 everything so far by the paper's transfer learning (LSTM layers restored, final layer fresh).
 

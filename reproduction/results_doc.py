@@ -138,7 +138,7 @@ def render(res: dict[str, Any]) -> str:
         lines += ["## Corrections", "",
                   f"{len(co['rounds']) - 1} rounds: the current mobility controller drives {s.get('correction_courses')} "
                   "random courses while the demonstrator watches and takes the sticks where it goes wrong "
-                  "(trackd_reproduction.demonstrator.CorrectingTeleop; its ticks are labels, the controller's own ticks "
+                  "(trackd.sim.demonstrator.CorrectingTeleop, what `trackd sim record --correct` runs; its ticks are labels, the controller's own ticks "
                   "before them are the windows' history), then transfer learning on the demos plus every correction so "
                   f"far ({s.get('steps_correction')} steps). Each round's controller is scored on "
                   f"{s.get('selection_courses')} selection courses; round {co['best_round']} ships.", ""]
@@ -288,7 +288,7 @@ def render(res: dict[str, Any]) -> str:
     lines += ["", "## How this differs from the paper", "",
               "- **Demonstrator.** The simulated sonar sees only the door, so nothing the policy observes announces a "
               "large obstacle or a stair; the stock scripted expert raises the arm from ground truth just before them, "
-              "which no policy can copy. The demonstrator here (trackd_reproduction.demonstrator) drives with the arm "
+              "which no policy can copy. The demonstrator here (trackd.sim.demonstrator, `trackd sim record`'s default driver) drives with the arm "
               "braced at `back` (action 14), brings it to the middle only to steer, recover or deliver, braces again "
               "standing still (13), and releases the sticks (idle, 4) between manoeuvres — the paper's ten actions, and "
               "cuts at idle states become possible around each correction.",
