@@ -92,7 +92,8 @@ static void start_ticking(rig_uart_t *u)
 {
 	if (!u->ticking && u->q_len) {
 		u->ticking = 1;
-		avr_cycle_timer_register(u->avr, frame_cycles(u), shift_in, u);
+		/* The start bit goes out now; simavr shows the byte one frame later, as the chip would. */
+		avr_cycle_timer_register(u->avr, 1, shift_in, u);
 	}
 }
 
