@@ -16,6 +16,7 @@ import pytest
 
 from trackd.mcu import wire as p
 from trackd.mcu.rig import have_tools
+from trackd.mcu.rig_fuzz import FW_STATS
 from trackd.mcu.rig_world import FirmwareRig
 from trackd.mcu.world import StationaryWorld
 
@@ -24,14 +25,7 @@ RIG_DIR = ROOT / "firmware" / "rig"
 RIG = RIG_DIR / "build" / "trackd-rig"
 #: One UART frame (start, 8 data, stop) at U2X0=1, UBRR0=16: 10 * 8 * 17 cycles at 16 MHz.
 BYTE_S = 10 * 8 * 17 / 16e6
-#: fw_stats in firmware/src/stats.h's order (uint32 each).
-FW_STATS = ("frames_ok", "frames_oversize", "frames_bad_cobs", "frames_bad_len", "frames_bad_crc",
-            "frames_bad_version", "frames_unknown", "frames_bad_size", "frames_wrong_dir", "frames_ignored",
-            "commands_rejected", "bytes_dropped", "uart_overruns", "tx_dropped", "sessions", "wdt_resets")
-FW_DISCARDS = FW_STATS[1:9]
-#: The same reasons as trackd.mcu.wire's decoder and stream count them.
-WIRE_DISCARDS = ("oversize", "cobs_errors", "length_errors", "crc_errors", "bad_version", "unknown_messages",
-                 "malformed", "wrong_direction")
+
 
 
 def build_rig() -> Path:

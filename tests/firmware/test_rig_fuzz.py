@@ -1,0 +1,63 @@
+"""Hostile input on the real firmware's UART, at the line's full rate, in the rig.
+
+bench/bench_firmware_rig.py runs the same fuzz for 10^5 frames; this test runs fewer to stay
+quick, with the same checks: no reset, no overrun in the USART, every frame counted once and
+for the reason the spec gives, and a fresh handshake working afterwards.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from trackd.mcu import wire as p
+from trackd.mcu.firmware import pwm_duty
+from trackd.mcu.rig_fuzz import run_fuzz
+
+from .rig_helpers import open_session, rig_binary  # noqa: F401  (fixture)
+
+pytestmark = pytest.mark.timeout(240)
+
+#: The RAM budget of firmware/Makefile keeps this much for the stack.
+STACK_RESERVE = 384
+
+
+# In session (Hellos in the input too) the firmware answers while the flood goes on; out of
+# session it only listens, and must then count every frame exactly as the spec does.
+@pytest.mark.parametrize(("seed", "sessions"), [(1, True), (2, False)])
+def test_fuzzed_uart_counts_every_frame_and_leaves_the_firmware_working(firmware_elf, rig_binary, seed, sessions):  # noqa: F811
+    fw = open_session(firmware_elf, rig=rig_binary, step_us=2000)
+    try:
+        if sessions:
+            assert fw.handshake().result == p.HELLO_ACCEPTED
+        result = run_fuzz(fw.bridge, frames=2500, seed=seed, hellos=sessions)
+        print(f"fuzz seed {seed}: {result.frames} frames, {result.bytes} bytes in {result.emulated_s:.2f} s emulated; "
+              f"firmware {result.got}")
+        assert result.frames >= 2500
+        assert (result.resets, result.wdt_resets, result.soft_resets) == (0, 0, 0), "the chip reset"
+        assert result.uart_dropped == 0 and result.got["uart_overruns"] == 0, "the USART itself overran"
+        # Every frame is counted once, valid or for one reason. A byte the RX ring had no room
+        # for (counted in bytes_dropped) changes the frame it was in: it may be filed under
+        # another reason than the spec's, or, a lost delimiter, merge with the next.
+        lost = result.got["bytes_dropped"]
+        if not sessions:
+            assert lost == 0, "the firmware lost input while it had nothing to send"
+        if lost == 0:
+            assert result.counted == result.frames, (result.counted, result.frames)
+            assert not result.mismatches(), result.mismatches()
+        else:
+            assert result.frames - lost <= result.counted <= result.frames, (result.counted, result.frames, lost)
+            assert result.misfiled() <= lost, result.mismatches()
+        # Not stuck: the session the fuzz left (if any) times out, a new one drives the tracks.
+        fw.run(1.1)
+        assert fw.handshake().result == p.HELLO_ACCEPTED
+        fw.send(p.MotorCommand(-700, 700))
+        fw.run(0.01)
+        assert fw.bridge.pins.motor_duty() == (pwm_duty(-700), pwm_duty(700))
+        assert fw.stats()["wdt_resets"] == 0
+        stack = fw.bridge.stack_high_water()
+        deepest = 0x8FF + 1 - fw.bridge.pins.sp_min
+        print(f"stack high-water mark after the fuzz: {stack} bytes painted, {deepest} bytes by the deepest SP")
+        assert 0 < stack < STACK_RESERVE
+        assert abs(stack - deepest) <= 2
+    finally:
+        fw.bridge.close()
