@@ -8,7 +8,6 @@
 
 #define RX_SIZE 64 /* 5.5 ms of input at full rate; powers of two keep the index math cheap */
 #define TX_SIZE 128
-#define TX_WAIT_MS 10
 
 static volatile uint8_t rx_ring[RX_SIZE], tx_ring[TX_SIZE];
 static volatile uint8_t rx_head, rx_tail, tx_head, tx_tail;
@@ -66,14 +65,13 @@ static uint8_t tx_free(void) { return (uint8_t)((tx_tail - tx_head - 1) & (TX_SI
 
 void hal_tx(const uint8_t *frame, uint8_t n)
 {
-    /* The UDRE interrupt drains the ring, so the wait is short; a frame that still finds no room
-     * is dropped whole (a partial frame would only cost the host a CRC error). */
-    uint32_t start = millis();
-    while (tx_free() < n) {
-        if ((uint32_t)(millis() - start) >= TX_WAIT_MS) {
-            fw_stats.tx_dropped++;
-            return;
-        }
+    /* Never wait for room: a main loop blocked on output stops reading input, and the commands
+     * it would then drop (a SafeStop among them) matter more than any report. Output beyond the
+     * line's rate (a flood of requests that each get an answer) is dropped whole and counted;
+     * a partial frame would only cost the host a CRC error. */
+    if (tx_free() < n) {
+        fw_stats.tx_dropped++;
+        return;
     }
     for (uint8_t i = 0; i < n; i++) {
         tx_ring[tx_head] = frame[i];

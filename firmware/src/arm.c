@@ -51,9 +51,8 @@ void arm_move(const uint16_t target[ARM_JOINTS], uint16_t moving_ms, uint32_t no
     duration = moving_ms ? moving_ms : 1;
     started = now;
     moving = 1;
-    /* the first step is written at once, then every ARM_STEP_MS */
-    last_step = now - ARM_STEP_MS;
-    arm_update(now);
+    /* No write here: servo writes keep to their own 20 ms grid in arm_update, so a burst of arm
+     * commands costs no more bus time than one (six I2C writes take about 1 ms). */
 }
 
 void arm_start_primitive(uint8_t index, uint32_t now)
@@ -64,13 +63,11 @@ void arm_start_primitive(uint8_t index, uint32_t now)
 
 void arm_hold(uint32_t now)
 {
-    if (!moving)
-        return;
-    uint32_t elapsed = now - started;
+    /* The servos stay at the pose last written (at most one 20 ms step behind the trajectory). */
+    (void)now;
     for (uint8_t j = 0; j < ARM_JOINTS; j++)
-        pose[j] = from[j] = to[j] = interpolate(j, elapsed);
+        from[j] = to[j] = pose[j];
     moving = 0;
-    write_pose();
 }
 
 void arm_update(uint32_t now)

@@ -243,3 +243,14 @@ def test_the_firmware_primitive_table_is_trackds(host_lib):
         assert list(joints[:6]) == [round(j * 10) for j in prim.joints], prim.name
         assert joints[6] == round(prim.moving_time_s * 1000), prim.name
     assert not host_lib.host_primitive(len(DEFAULT_PRIMITIVES), (ctypes.c_uint16 * 7)())
+
+
+def test_a_burst_of_arm_commands_costs_no_more_servo_writes_than_the_50_hz_grid(mcu):
+    # Six I2C writes take about 1 ms on the chip: writing on every command would let a burst of
+    # short arm commands outrun the UART and overflow the receive ring.
+    mcu.handshake(0)
+    before = mcu.lib.host_servo_writes()
+    for t in range(0, 100):
+        mcu.send(p.ArmPrimitiveCommand(t % 2), t)
+        mcu.poll(t)
+    assert mcu.lib.host_servo_writes() - before <= 6 * (100 // 20 + 1)
