@@ -21,9 +21,11 @@ struct arm_primitive {
 extern const struct arm_primitive arm_primitives[ARM_PRIMITIVES];
 
 void arm_init(void);
+/* Start a straight line in joint space from the pose last written; the writes follow in
+ * arm_update, on their 20 ms grid. */
 void arm_move(const uint16_t target[ARM_JOINTS], uint16_t moving_ms, uint32_t now);
 void arm_start_primitive(uint8_t index, uint32_t now);
-/* Stop where the arm is now: the interpolated pose becomes the target. */
+/* Stop: the arm holds the pose last written (no write; at most one 20 ms step behind). */
 void arm_hold(uint32_t now);
 void arm_update(uint32_t now);
 uint8_t arm_moving(void);
