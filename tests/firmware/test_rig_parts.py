@@ -1,0 +1,153 @@
+"""The board's parts as the rig emulates them, seen through the real firmware's reports.
+
+The world says what the sensors would measure and the firmware reports it back over the link:
+the HC-SR04's echo, the BNO055's fused attitude, the PCA9685's servo pulses back into the
+world's arm, and each part's silence as the fault the protocol names for it.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import stat
+
+import pytest
+
+from trackd.mcu import wire as p
+from trackd.errors import InputError
+from trackd.mcu.rig import Rig
+from trackd.mcu.rig_world import ArmDecoder, euler_registers
+from trackd.mcu.world import StationaryWorld
+
+from .rig_helpers import open_session, rig_binary  # noqa: F401  (fixture)
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def session(elf, rig, world):
+    fw = open_session(elf, world, rig=rig)
+    assert fw.handshake().result == p.HELLO_ACCEPTED
+    return fw
+
+
+@pytest.mark.parametrize("distance_cm", [2.5, 37.0, 120.0, 399.0])
+def test_sonar_reports_the_worlds_distance(firmware_elf, rig_binary, distance_cm):  # noqa: F811
+    fw = session(firmware_elf, rig_binary, StationaryWorld(distance_cm=distance_cm))
+    try:
+        fw.run(0.3)
+        reports = [r.message.distance_mm for r in fw.of(p.SonarReport)]
+        assert len(reports) >= 4  # 20 Hz
+        # Timer1 counts 4 us: 0.7 mm of range.
+        assert all(abs(mm - distance_cm * 10) <= 1 for mm in reports), reports
+    finally:
+        fw.bridge.close()
+
+
+def test_no_echo_and_a_silent_sonar_are_told_apart(firmware_elf, rig_binary):  # noqa: F811
+    world = StationaryWorld(distance_cm=math.nan)
+    fw = session(firmware_elf, rig_binary, world)
+    try:
+        fw.run(0.3)
+        assert {r.message.distance_mm for r in fw.of(p.SonarReport)} == {p.NO_ECHO}
+        world.sonar_silent = True  # no echo pulse at all: the part does not answer
+        since = fw.now
+        fw.run(0.8)
+        assert not fw.of(p.SonarReport, since + 0.06)
+        assert p.FAULT_SONAR in [r.message.code for r in fw.of(p.FaultReport, since)]
+    finally:
+        fw.bridge.close()
+
+
+def test_imu_reports_the_worlds_attitude(firmware_elf, rig_binary):  # noqa: F811
+    world = StationaryWorld(yaw_deg=-135.5, pitch_deg=12.25, roll_deg=-30.0)
+    fw = session(firmware_elf, rig_binary, world)
+    try:
+        fw.run(0.3)
+        reports = [r.message for r in fw.of(p.ImuReport)]
+        assert len(reports) >= 7  # 30 Hz
+        # The BNO055 holds 1/16 degree: 6.25 hundredths at most, after rounding.
+        for r in reports:
+            assert abs(r.yaw - -13550) <= 4 and abs(r.pitch - 1225) <= 4 and abs(r.roll - -3000) <= 4, r
+        world.imu_silent = True
+        since = fw.now
+        fw.run(0.6)
+        assert p.FAULT_IMU in [r.message.code for r in fw.of(p.FaultReport, since)]
+    finally:
+        fw.bridge.close()
+
+
+def test_euler_registers_follow_the_bno055_conventions():
+    heading, reg_1c, reg_1e = euler_registers(90.0, -10.0, 179.0)
+    assert heading == 270 * 16  # clockwise from north
+    assert (reg_1c, reg_1e) == (-160, 179 * 16)
+
+
+def test_arm_primitives_reach_the_worlds_arm(firmware_elf, rig_binary):  # noqa: F811
+    world = StationaryWorld()
+    fw = session(firmware_elf, rig_binary, world)
+    try:
+        for index in (1, 4, 2, 0):
+            fw.send(p.ArmPrimitiveCommand(index))
+            start = fw.now
+            # Recognised from the trajectory's first steps, long before it ends (1 s or more).
+            at = fw.run_until(lambda: world.arm == index, 0.3)
+            assert at - start < 0.2, (index, at - start)
+            for _ in range(30):
+                fw.send(p.ArmPrimitiveCommand(index))
+                fw.run(0.1)
+            assert world.arm == index
+        pulses = fw.bridge.pins.servo_us
+        assert all(abs(us - 1500) <= 6 for us in pulses), pulses  # middle: 90 degrees each
+    finally:
+        fw.bridge.close()
+
+
+def test_a_dead_servo_driver_is_an_arm_fault(firmware_elf, rig_binary):  # noqa: F811
+    world = StationaryWorld(arm_fault=True)
+    fw = session(firmware_elf, rig_binary, world)
+    try:
+        fw.send(p.ArmPrimitiveCommand(1))
+        fw.run(0.2)
+        assert p.FAULT_ARM in [r.message.code for r in fw.of(p.FaultReport)]
+        assert fw.bridge.pins.twi_naks > 0
+    finally:
+        fw.bridge.close()
+
+
+def test_arm_decoder_names_the_primitive_from_the_direction_of_motion():
+    targets = [(90,) * 6, (90, 165, 30, 60, 90, 90), (170, 150, 20, 90, 90, 90)]
+    decoder = ArmDecoder(targets)
+
+    def pulses(pose):
+        return [round(500 + j * 2000 / 180) for j in pose]
+
+    assert decoder.feed(pulses(targets[0]), 0.0) == 0
+    assert decoder.feed(pulses(targets[0]), 0.2) == 0
+    # 3 % of the way from middle to recover-left: already recognised.
+    step = [a + 0.03 * (b - a) for a, b in zip(targets[0], targets[2])]
+    assert decoder.feed(pulses(step), 0.22) == 2
+
+
+def test_a_bad_elf_or_a_missing_rig_is_one_line(tmp_path, firmware_elf, rig_binary):  # noqa: F811
+    text = tmp_path / "fw.hex"
+    text.write_text(":00000001FF\n")
+    with pytest.raises(InputError, match=r"not an ELF file .*pass the \.elf"):
+        Rig(str(text), rig=str(rig_binary))
+    with pytest.raises(InputError, match=r"no trackd-rig there; build it with: make -C firmware/rig"):
+        Rig(str(firmware_elf), rig=str(tmp_path / "nowhere"))
+    # A rig that cannot load libsimavr names the package to install.
+    fake = tmp_path / "trackd-rig"
+    fake.write_text("#!/bin/sh\necho 'trackd-rig: error while loading shared libraries: libsimavr.so.2: "
+                    "cannot open shared object file' >&2\nexit 127\n")
+    fake.chmod(fake.stat().st_mode | stat.S_IEXEC)
+    with pytest.raises(InputError, match=r"apt-get install libsimavr2$"):
+        Rig(str(firmware_elf), rig=str(fake))
+    # An AVR ELF without code: the rig itself says so.
+    empty = tmp_path / "empty.elf"
+    data = bytearray(firmware_elf.read_bytes()[:52])
+    data[32:36] = data[44:48] = b"\0\0\0\0"  # no sections, no program headers
+    empty.write_bytes(bytes(data))
+    with pytest.raises(InputError) as err:
+        Rig(str(empty), rig=str(rig_binary))
+    assert "\n" not in str(err.value) and "make -C firmware" in str(err.value)
+    assert os.path.exists(firmware_elf)
