@@ -26,9 +26,7 @@
 #define PCA9685_ADDR 0x40
 #define TWI_HZ 400000UL
 
-/* Flip a sign here when the BNO055 is mounted another way round (docs/firmware.md, "IMU"). */
-#define IMU_YAW_SIGN (-1)  /* BNO055 heading grows clockwise; the protocol's yaw counter-clockwise */
-#define IMU_PITCH_SIGN 1
-#define IMU_ROLL_SIGN 1
+/* The BNO055's signs: see src/units.h; define IMU_YAW_SIGN, IMU_PITCH_SIGN or IMU_ROLL_SIGN here
+ * (as -1 or 1) to flip one for another mounting. */
 
 #endif

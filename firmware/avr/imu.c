@@ -1,14 +1,7 @@
-/*
- * BNO055 in NDOF fusion mode. Euler angles at 0x1A..0x1F, int16 little-endian, 1/16 degree, in
- * the chip's order heading, roll, pitch. With the chip's default axes and Windows orientation
- * its "roll" is the +-90 degree angle and its "pitch" the +-180 degree one, so (docs/firmware.md):
- *   protocol yaw   = IMU_YAW_SIGN   * heading (wrapped into -180..180)
- *   protocol pitch = IMU_PITCH_SIGN * register 0x1C (clamped to +-90)
- *   protocol roll  = IMU_ROLL_SIGN  * register 0x1E (wrapped into -180..180)
- * each * 100 / 16 for hundredths of a degree.
- */
+/* BNO055 in NDOF fusion mode; the Euler registers' conversion is fw_euler_to_protocol (units.h). */
 #include "../src/hal.h"
 #include "board.h"
+#include "../src/units.h"
 #include "drivers.h"
 
 #define REG_CHIP_ID 0x00
@@ -35,18 +28,6 @@ static uint8_t try_init(void)
     return 1;
 }
 
-static int16_t wrap_cdeg(int32_t cdeg)
-{
-    cdeg %= 36000;
-    if (cdeg >= 18000)
-        cdeg -= 36000;
-    else if (cdeg < -18000)
-        cdeg += 36000;
-    return (int16_t)(cdeg == 18000 ? -18000 : cdeg);
-}
-
-static int32_t cdeg(const uint8_t *p) { return (int32_t)(int16_t)(p[0] | (p[1] << 8)) * 25 / 4; }
-
 uint8_t hal_imu_read(int16_t *yaw, int16_t *pitch, int16_t *roll)
 {
     if (!ready) {
@@ -60,9 +41,6 @@ uint8_t hal_imu_read(int16_t *yaw, int16_t *pitch, int16_t *roll)
         ready = 0; /* it may have reset: check its id and set the mode again */
         return 0;
     }
-    int32_t p = IMU_PITCH_SIGN * cdeg(e + 2);
-    *yaw = wrap_cdeg(IMU_YAW_SIGN * cdeg(e));
-    *pitch = (int16_t)(p > 9000 ? 9000 : p < -9000 ? -9000 : p);
-    *roll = wrap_cdeg(IMU_ROLL_SIGN * cdeg(e + 4));
+    fw_euler_to_protocol(e, yaw, pitch, roll);
     return 1;
 }

@@ -1,11 +1,11 @@
 /*
- * PCA9685 at 50 Hz (PRE_SCALE 121 with its 25 MHz oscillator), channels 0..5 = joints 0..5.
- * A joint angle of 0..180 degrees is a pulse of 500..2500 us: counts = us * 4096 / 20000, written
- * as LEDn_ON = 0, LEDn_OFF = counts at 0x06 + 4n.
+ * PCA9685 at 50 Hz (PRE_SCALE 121 with its 25 MHz oscillator), channels 0..5 = joints 0..5, each
+ * written as LEDn_ON = 0, LEDn_OFF = fw_servo_counts(angle) (units.h) at 0x06 + 4n.
  */
 #include <util/delay.h>
 
 #include "../src/hal.h"
+#include "../src/units.h"
 #include "board.h"
 #include "drivers.h"
 
@@ -31,17 +31,11 @@ static uint8_t try_init(void)
 
 void servo_init(void) { ready = try_init(); }
 
-static uint16_t servo_counts(uint16_t tenths)
-{
-    uint32_t us = 500 + (uint32_t)tenths * 2000 / 1800;
-    return (uint16_t)(us * 4096 / 20000);
-}
-
 uint8_t hal_servo(uint8_t joint, uint16_t tenths)
 {
     if (!ready && !(ready = try_init()))
         return 0;
-    uint16_t off = servo_counts(tenths);
+    uint16_t off = fw_servo_counts(tenths);
     uint8_t regs[4] = {0, 0, (uint8_t)off, (uint8_t)(off >> 8)};
     if (!twi_write(PCA9685_ADDR, (uint8_t)(REG_LED0 + 4 * joint), regs, sizeof regs)) {
         ready = 0;

@@ -10,10 +10,10 @@
 #include <util/delay.h>
 
 #include "../src/hal.h"
+#include "../src/units.h"
 #include "board.h"
 #include "drivers.h"
 
-#define SONAR_MAX_MM 4000
 #define PHASE_RISE 0
 #define PHASE_FALL 1
 #define PHASE_DONE 2
@@ -61,8 +61,7 @@ uint8_t hal_sonar_cycle(uint32_t now, uint16_t *mm, uint32_t *t_ping)
         if (p == PHASE_RISE) {
             outcome = HAL_SONAR_SILENT;
         } else {
-            uint32_t d = (uint32_t)width * 686 / 1000; /* 4 us a count * 0.1715 mm/us */
-            *mm = (p == PHASE_DONE && d <= SONAR_MAX_MM) ? (uint16_t)d : 0xFFFF;
+            *mm = p == PHASE_DONE ? fw_echo_mm(width) : SONAR_NO_ECHO;
             outcome = HAL_SONAR_ANSWER;
         }
     }

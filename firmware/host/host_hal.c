@@ -10,6 +10,7 @@
 #include "../src/hal.h"
 #include "../src/proto.h"
 #include "../src/stats.h"
+#include "../src/units.h"
 
 #define TX_CAP 65536
 
@@ -132,3 +133,11 @@ uint8_t host_primitive(uint8_t index, uint16_t *joints)
     joints[ARM_JOINTS] = arm_primitives[index].moving_ms;
     return 1;
 }
+
+/* The drivers' unit conversions (units.h), for the tests. */
+void host_euler(const uint8_t *e, int16_t *out)
+{
+    fw_euler_to_protocol(e, &out[0], &out[1], &out[2]);
+}
+uint16_t host_echo_mm(uint16_t counts) { return fw_echo_mm(counts); }
+uint16_t host_servo_counts(uint16_t tenths) { return fw_servo_counts(tenths); }
