@@ -6,6 +6,7 @@ from __future__ import annotations
 import ipaddress
 from dataclasses import dataclass
 
+from trackd.configpaths import path_setting
 from trackd.settings import setting
 
 #: Names a browser on the robot itself (or through an SSH tunnel) puts in the Host header.
@@ -29,7 +30,7 @@ class WebOptions:
     #: A page whose socket takes longer than this to accept one frame is dropped.
     send_timeout_s: float = setting(2.0, gt=0.0, le=60.0)
     #: The control token's file; "" is web.token in [daemon] runtime_dir.
-    token_file: str = ""
+    token_file: str = path_setting("", kind="new")
     #: Extra names the page may be reached under (the Host header), e.g. "robot.local" when
     #: host is a LAN address; loopback names and host itself are always accepted.
     allowed_hosts: list[str] = setting([])

@@ -17,9 +17,13 @@
   // The token: from the address's #token=... once (then removed from the address bar), or typed.
   // It lives in this tab's sessionStorage and travels only in a header, never in a cookie.
   const tokenInput = $("token");
-  const fromHash = new URLSearchParams(location.hash.slice(1)).get("token");
-  if (fromHash) { sessionStorage.setItem("trackd-token", fromHash); history.replaceState(null, "", location.pathname); }
-  tokenInput.value = sessionStorage.getItem("trackd-token") || "";
+  function tokenFromHash() {
+    const fromHash = new URLSearchParams(location.hash.slice(1)).get("token");
+    if (fromHash) { sessionStorage.setItem("trackd-token", fromHash); history.replaceState(null, "", location.pathname); }
+    tokenInput.value = sessionStorage.getItem("trackd-token") || "";
+  }
+  tokenFromHash();
+  window.addEventListener("hashchange", tokenFromHash);
   tokenInput.addEventListener("change", () => sessionStorage.setItem("trackd-token", tokenInput.value.trim()));
 
   function say(text, bad) { const m = $("message"); m.textContent = text; m.className = bad ? "bad" : ""; }
