@@ -201,14 +201,19 @@ def learned_config(config: Config, policies: dict[str, Path]) -> Config:
 
 
 def evaluation(config: Config, n: int, seed: int, difficulty: float, host: Any, overrides: Any = None) -> dict[str, Any]:
-    """Lockstep runs on random courses ``random:seed … seed+n−1`` → success rate, failures by kind."""
-    from trackd_reproduction.record import run_policies
-    from trackd.sim.evaluate import EvalReport, eval_courses
+    """Lockstep runs on random courses ``random:seed … seed+n−1`` → success rate, failures by kind:
+    ``trackd sim eval``'s :func:`trackd.sim.evaluate.evaluate` (with ``overrides``, policies built
+    in code for an ablation, run under the same controller)."""
+    from trackd.sim.evaluate import EvalReport, eval_courses, evaluate
+    from trackd.sim.record import run_policies
+    from trackd.sim.session import sim_config
 
-    report = EvalReport()
-    for course, run_seed in eval_courses(n, seed, difficulty):
-        policies = overrides() if overrides is not None else None
-        report.runs.append(run_policies(course, run_seed, config, policies, host=host))
+    if overrides is None:
+        report = evaluate(sim_config(config, teleop=""), n, seed, difficulty, host=host)
+    else:
+        report = EvalReport()
+        for course, run_seed in eval_courses(n, seed, difficulty):
+            report.runs.append(run_policies(course, run_seed, config, overrides(), host=host))
     d = report.to_dict(runs=True)
     d["first_course"] = f"random:{seed}:{difficulty:g}"
     return d

@@ -92,3 +92,18 @@ def test_outside_the_simulator_it_says_so(sim_host):
 
     with pytest.raises(TrackdError, match="needs the simulated world"):
         make_teleop(None, PluginContext(Config(), sim_host.primitives()))
+
+
+def test_demos_are_recorded_under_a_timer_that_fits_the_delivery(tmp_path, capsys):
+    from pathlib import Path
+
+    assert main(["sim", "record", "--course", "random", "--seed", "1001", "-o", str(tmp_path / "a")]) == 0
+    header = LogReader(tmp_path / "a" / "demo-random-1001-d0.5-s1001.tdlog").header
+    assert header["config"]["mission"]["options"]["manipulation_s"] == 10.5  # 54 idle ticks, 5 s, one tick
+    run = read_run(tmp_path / "a" / "demo-random-1001-d0.5-s1001.tdlog")
+    assert 40 in {t.applied for t in run.ticks if t.mode == "manipulation"}  # delivered in manipulation
+    etc = Path(__file__).resolve().parents[2] / "etc" / "trackd-sim.toml"  # its timer: 6 s
+    capsys.readouterr()
+    main(["sim", "record", "--config", str(etc), "--course", "random", "--seed", "1001", "-o", str(tmp_path / "b")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "manipulation_s = 6 ends manipulation before the demonstrator has delivered" in err[0]

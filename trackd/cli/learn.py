@@ -10,6 +10,8 @@
     trackd learn plot report.json -o curves.png                  # or --run RUN.tlog for sensor curves
     torchrun --nproc-per-node 2 -m trackd.learn.distributed RUN.tlog... -o mobility.npz
 
+docs/learning.md walks the whole loop: demonstrate, trim, train, evaluate, correct, deploy.
+
 The default model is small (64 hidden units, see trackd.learn.model) so that training takes
 minutes on a 2-core CPU; ``--paper-size`` gives the paper's 800 units.
 """

@@ -127,6 +127,18 @@ def _record(args: argparse.Namespace) -> int:
     if args.correct and (args.driver != "demonstrator" or args.mistakes):
         raise UsageError("--correct: the demonstrator corrects, without mistakes; drop --driver/--mistakes")
     config, host = _load(args)
+    if not args.config:
+        from dataclasses import replace
+
+        from trackd.sim.demonstrator import delivery_mission
+
+        config = replace(config, mission=delivery_mission(tick_hz=config.tick.rate_hz))
+    else:
+        from trackd.sim.demonstrator import short_timer_warning
+
+        warning = short_timer_warning(config)
+        if warning:
+            print(f"trackd sim record: warning: {warning}", file=sys.stderr)
     if args.correct and not any(slot.plugin not in ("idle", "expert") for slot in config.policies.values()):
         raise UsageError("--correct needs --config FILE whose [policies.*] are learned controllers (plugin = \"lstm\") "
                          "to correct")

@@ -5,6 +5,7 @@ rendezvous address; the process group uses nccl when training on GPUs (``--devic
 GPU per rank) and gloo on CPU. ``trackd learn train`` itself also joins a group when started by
 torchrun, so either command works. Every rank draws its own batches, DistributedDataParallel
 averages the gradients, and rank 0 alone prints, writes checkpoints, reports and exports.
+docs/learning.md (section "Bigger runs: torchrun") shows it in the whole teach loop.
 """
 
 from __future__ import annotations

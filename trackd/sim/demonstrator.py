@@ -237,6 +237,41 @@ class DemoTeleop(_ModeClock):
             self._episode_start, self._episode_bad = None, False
 
 
+#: What the ``deliver`` primitive takes (trackd.actions.DELIVER.duration_s).
+DELIVER_S = 5.0
+
+
+def manipulation_timer_s(windows: dict[str, int] | None = None, tick_hz: float = 10.0) -> float:
+    """The ``delivery`` mission's manipulation timer a demo (and the controller learned from it)
+    needs: the m − 1 idle ticks while the manipulation window fills, the delivery, and one tick.
+    The mission's own default (6 s) ends manipulation mid-delivery for m = 55."""
+    m = (windows or DEFAULT_WINDOWS)["manipulation"]
+    return round((m - 1) / tick_hz + DELIVER_S + 1 / tick_hz, 3)
+
+
+def delivery_mission(windows: dict[str, int] | None = None, tick_hz: float = 10.0) -> Any:
+    """The mission demos are recorded and learned controllers are scored under, unless a config
+    names its own (as etc/trackd-sim-learned.toml's ``[mission]``)."""
+    from trackd.config import MissionSection
+
+    return MissionSection("delivery", {"wall_cm": 15.0, "hold_ticks": 3,
+                                       "manipulation_s": manipulation_timer_s(windows, tick_hz)})
+
+
+def short_timer_warning(config: Any, windows: dict[str, int] | None = None) -> str | None:
+    """A line saying why demos recorded under ``config`` would teach a cut-short delivery, or None."""
+    if config.mission.controller != "delivery":
+        return None
+    need = manipulation_timer_s(windows, config.tick.rate_hz)
+    timer = float(config.mission.options.get("manipulation_s", 6.0))
+    if timer + 1e-9 >= need:
+        return None
+    where = config.source or "the config"
+    return (f"{where}: [mission.options] manipulation_s = {timer:g} ends manipulation before the demonstrator "
+            f"has delivered (it waits for the m = {(windows or DEFAULT_WINDOWS)['manipulation']} window, then "
+            f"delivers for {DELIVER_S:g} s); set it to {need:g}")
+
+
 @dataclass
 class DemonstratorOptions:
     #: The operator's own randomness (mistakes); -1: the world's seed.

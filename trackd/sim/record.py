@@ -23,6 +23,7 @@ from trackd.sim.course import Course
 from trackd.sim.demonstrator import (DEFAULT_WINDOWS, BracedExpert, CorrectingTeleop, DemoTeleop,
                                      demonstrator_options)
 from trackd.sim.lockstep import LockstepRunner, RunResult
+from trackd.sim.session import close_policies
 
 #: ``trackd sim record --driver``: who holds the sticks.
 DRIVERS = ("demonstrator", "expert")
@@ -42,13 +43,6 @@ class Recorded:
 def runner(world: Any, controller: Any, config: Config, trace: bool = False) -> LockstepRunner:
     return LockstepRunner(world, controller, imu_hz=config.imu.rate_hz, sonar_hz=config.sonar.rate_hz,
                           tick_hz=config.tick.rate_hz, trace=trace)
-
-
-def close_policies(controller: Any) -> None:
-    for policy in {id(p): p for p in controller.policies.values()}.values():
-        close = getattr(policy, "close", None)
-        if close is not None:
-            close()
 
 
 def _logged_run(course: Course, seed: int, config: Config, path: Path, expert: dict[str, Any], host: Any,

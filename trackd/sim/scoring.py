@@ -36,11 +36,12 @@ def default_eval_config(host: Any = None) -> Config:
     trackd/data/policies/ (as etc/trackd-sim-learned.toml, no teleop)."""
     import trackd
     from trackd.config import parse_config
+    from trackd.sim.demonstrator import delivery_mission
 
     shipped = Path(trackd.__file__).resolve().parent / "data" / "policies"
+    mission = delivery_mission()
     data = {
-        "mission": {"controller": "delivery",
-                    "options": {"wall_cm": 15.0, "hold_ticks": 3, "manipulation_s": 10.5}},
+        "mission": {"controller": mission.controller, "options": dict(mission.options)},
         "policies": {mode: {"plugin": "lstm", "options": {"model": str(shipped / f"{mode}.npz"), "mode": mode}}
                      for mode in ("mobility", "manipulation")},
     }

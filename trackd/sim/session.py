@@ -85,4 +85,16 @@ def run_course(course: str | Course, seed: int, config: Config, *, emit: Callabl
     controller = build_controller(world, config, emit=emit, host=host)
     runner = LockstepRunner(world, controller, imu_hz=config.imu.rate_hz, sonar_hz=config.sonar.rate_hz,
                             tick_hz=config.tick.rate_hz, trace=trace)
-    return runner.run()
+    try:
+        return runner.run()
+    finally:
+        close_policies(controller)
+
+
+def close_policies(controller: Any) -> None:
+    """Close each policy of ``controller`` once (the lstm plugin's worker thread ends with it):
+    an evaluation of many courses would otherwise leave one behind per course."""
+    for policy in {id(p): p for p in controller.policies.values()}.values():
+        close = getattr(policy, "close", None)
+        if close is not None:
+            close()
