@@ -132,14 +132,15 @@ def test_pressing_estop_latches_it_within_200_ms(browser, daemon):
     _open(browser, daemon)
     with ControlClient(daemon["socket"]) as client:
         assert client.request("status")["estop"]["latched"] is False
-        button = browser.find_element("id", "estop-button")
-        pressed = time.perf_counter()
-        button.click()
-        while not client.request("status")["estop"]["latched"] and time.perf_counter() - pressed < 2.0:
+        browser.find_element("id", "estop-button").click()
+        deadline = time.monotonic() + 5
+        while not client.request("status")["estop"]["latched"]:
+            assert time.monotonic() < deadline, browser.find_element("id", "message").text
             time.sleep(0.005)
-        elapsed = time.perf_counter() - pressed
-        message = browser.find_element("id", "message").text
-    assert elapsed <= 0.2, f"{elapsed * 1000:.0f} ms; the page says: {message}"
+    # From the press (the click event's time stamp) to the daemon's answer, which it sends only
+    # once the e-stop is latched; the WebDriver's own round trips are not part of a press.
+    pressed_to_latched_ms = browser.execute_script("return window.trackdView.lastEstopMs")
+    assert pressed_to_latched_ms is not None and pressed_to_latched_ms <= 200, pressed_to_latched_ms
     out = subprocess.run([str(Path(sys.executable).with_name("trackctl")), "--socket", daemon["socket"], "status"],
                          capture_output=True, text=True, timeout=30).stdout
     assert "e-stop    LATCHED: web view e-stop" in out, out

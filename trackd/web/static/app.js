@@ -28,8 +28,8 @@
 
   function say(text, bad) { const m = $("message"); m.textContent = text; m.className = bad ? "bad" : ""; }
 
-  async function post(path, body) {
-    const t0 = performance.now();
+  async function post(path, body, since) {
+    const t0 = since === undefined ? performance.now() : since;
     let answer;
     try {
       const r = await fetch(path, { method: "POST", headers: { "Content-Type": "application/json",
@@ -39,14 +39,16 @@
     answer.ms = performance.now() - t0;
     return answer;
   }
-  async function estop() {
-    const a = await post("/api/estop", { reason: "web view" });
+  // Timed from the press itself (the event's time stamp) to the daemon's answer, which comes
+  // only once the e-stop is latched and the motors are stopped on the wire.
+  async function estop(event) {
+    const a = await post("/api/estop", { reason: "web view" }, event ? event.timeStamp : undefined);
     view.lastEstopMs = a.ms;
     say(a.ok ? `e-stop latched (${a.ms.toFixed(0)} ms)` : "E-STOP REFUSED: " + a.error + " — use trackctl estop", !a.ok);
   }
   $("estop-button").addEventListener("click", estop);
   document.addEventListener("keydown", (e) => {
-    if ((e.code === "Space" || e.key === "Escape") && e.target !== tokenInput) { e.preventDefault(); estop(); }
+    if ((e.code === "Space" || e.key === "Escape") && e.target !== tokenInput) { e.preventDefault(); estop(e); }
   });
   $("resume-button").addEventListener("click", async () => {
     const a = await post("/api/resume"); say(a.ok ? "resumed" : "resume refused: " + a.error, !a.ok);
