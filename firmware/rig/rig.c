@@ -30,6 +30,8 @@
 #define SPH 0x5E
 #define MCUSR 0x54
 #define DATA_MAX 8192
+/* --speed real: a lag beyond this is given up rather than caught up. */
+#define SLIP_NS 5000000u
 
 static avr_t *avr;
 static void (*core_reset)(avr_t *);
@@ -300,6 +302,10 @@ int main(int argc, char **argv)
 					lag_us = 0;
 				} else {
 					lag_us = (uint32_t)((t - due) / 1000);
+					/* Behind (the host machine stalled us): slip instead of racing to catch up,
+					 * which would squeeze the firmware's timers against the host's. */
+					if (t - due > SLIP_NS)
+						wall0 += t - due;
 				}
 			}
 		}

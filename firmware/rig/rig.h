@@ -55,7 +55,7 @@ typedef struct rig_out {
 	uint32_t uart_dropped; /* bytes the UART lost: receiver off, or shift register and 2-byte buffer full */
 	uint32_t uart_queued;  /* bytes waiting to be shifted into the UART */
 	uint32_t triggers;
-	uint32_t lag_us;       /* --speed real: how far emulated time trails the wall clock */
+	uint32_t lag_us;       /* --speed real: how far emulated time trailed the wall clock (over 5 ms: slipped) */
 	uint16_t sp_min;       /* lowest stack pointer seen since start */
 	uint16_t twi_naks;     /* bus transactions the absent parts did not acknowledge */
 } rig_out_t;

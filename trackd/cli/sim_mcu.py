@@ -32,6 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="--firmware: emulated microseconds between exchanges with the world (default 1000)")
     rig.add_argument("--until-outcome", action="store_true",
                      help="--firmware: exit when the course ends (status 0 if delivered, 1 if not)")
+    rig.add_argument("--daemon", default=None, metavar="CONFIG",
+                     help="--firmware: also run `trackd run --config CONFIG` on the pty, and stop it when the course ends "
+                          "(status 0 if delivered, 1 if not)")
     rig.add_argument("--rig", default=None, metavar="PATH", help="the trackd-rig binary (default: firmware/rig/build/trackd-rig)")
     parser.add_argument("--sonar-period-ms", type=int, default=50)
     faults = parser.add_argument_group("fault injection")
@@ -87,7 +90,8 @@ def run(args: argparse.Namespace) -> int:
         from trackd.mcu.rig_serve import serve_firmware
 
         return serve_firmware(world, args.firmware, link=link, speed=args.speed, step_us=args.step_us,
-                              imu_period_ms=args.imu_period_ms, until_outcome=args.until_outcome, rig=args.rig)
+                              imu_period_ms=args.imu_period_ms, until_outcome=args.until_outcome, rig=args.rig,
+                              daemon=args.daemon)
     mcu = SimulatedMcu(world, link_path=link, faults=faults, radio=radio,  # type: ignore[arg-type]
                        imu_period_ms=args.imu_period_ms, sonar_period_ms=args.sonar_period_ms)
 
