@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test venv bench bench-transfer reproduce clean
+.PHONY: demo demo-firmware test venv bench bench-transfer reproduce clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,17 @@ venv: $(STAMP)
 # reports, not a failure of the demo; any other status is.
 demo: $(STAMP)
 	$(BIN)/trackd run --config etc/trackd-sim-learned.toml --demo || [ $$? -eq 1 ]
+
+# The same course and controllers through the real firmware (firmware/build/trackd-fw.elf) on an
+# emulated ATmega328P (firmware/rig/README.md): the rig runs in real time, the daemon talks to it
+# over the serial link on its pty and is stopped when the course ends. Needs gcc-avr, avr-libc,
+# gcc and libsimavr-dev. Status 1 (not delivered) is an outcome, as for `make demo`.
+demo-firmware: $(STAMP)
+	$(MAKE) -C firmware
+	$(MAKE) -C firmware/rig
+	@mkdir -p runs
+	$(BIN)/trackd sim-mcu --firmware firmware/build/trackd-fw.elf --course random:90001 --seed 90001 \
+		--link runs/firmware-mcu --daemon etc/trackd-firmware-learned.toml || [ $$? -eq 1 ]
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
