@@ -22,7 +22,7 @@ STACK_RESERVE = 384
 
 
 # In session (Hellos in the input too) the firmware answers while the flood goes on; out of
-# session it only listens, and must then count every frame exactly as the spec does.
+# session it only listens. Either way it must count every frame exactly as the spec does.
 @pytest.mark.parametrize(("seed", "sessions"), [(1, True), (2, False)])
 def test_fuzzed_uart_counts_every_frame_and_leaves_the_firmware_working(firmware_elf, rig_binary, seed, sessions):  # noqa: F811
     fw = open_session(firmware_elf, rig=rig_binary, step_us=2000)
@@ -35,18 +35,11 @@ def test_fuzzed_uart_counts_every_frame_and_leaves_the_firmware_working(firmware
         assert result.frames >= 2500
         assert (result.resets, result.wdt_resets, result.soft_resets) == (0, 0, 0), "the chip reset"
         assert result.uart_dropped == 0 and result.got["uart_overruns"] == 0, "the USART itself overran"
-        # Every frame is counted once, valid or for one reason. A byte the RX ring had no room
-        # for (counted in bytes_dropped) changes the frame it was in: it may be filed under
-        # another reason than the spec's, or, a lost delimiter, merge with the next.
-        lost = result.got["bytes_dropped"]
-        if not sessions:
-            assert lost == 0, "the firmware lost input while it had nothing to send"
-        if lost == 0:
-            assert result.counted == result.frames, (result.counted, result.frames)
-            assert not result.mismatches(), result.mismatches()
-        else:
-            assert result.frames - lost <= result.counted <= result.frames, (result.counted, result.frames, lost)
-            assert result.misfiled() <= lost, result.mismatches()
+        # No byte lost anywhere (the firmware never lets its main loop stall long enough for the
+        # 64-byte RX ring to fill), and every frame counted once, for the reason the spec gives.
+        assert result.got["bytes_dropped"] == 0, f"the RX ring lost {result.got['bytes_dropped']} bytes"
+        assert result.counted == result.frames, (result.counted, result.frames)
+        assert not result.mismatches(), result.mismatches()
         # Not stuck: the session the fuzz left (if any) times out, a new one drives the tracks.
         fw.run(1.1)
         assert fw.handshake().result == p.HELLO_ACCEPTED
