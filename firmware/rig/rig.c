@@ -240,7 +240,7 @@ int main(int argc, char **argv)
 	watchdog_first(avr);
 	/* INT0/INT1 share PD2/PD3 with BIN1/BIN2. simavr 1.6 "strictly" emulates their low-level
 	 * trigger by polling the pin on every cycle while it is low, interrupt enabled or not: a
-	 * motor direction pin held low made the emulation 2.6 times slower. Edge mode suffices
+	 * motor direction pin held low made the emulation over twice as slow. Edge mode suffices
 	 * (the firmware uses neither interrupt). */
 	avr_extint_set_strict_lvl_trig(avr, 0, 0);
 	avr_extint_set_strict_lvl_trig(avr, 1, 0);
