@@ -151,3 +151,18 @@ def test_a_bad_elf_or_a_missing_rig_is_one_line(tmp_path, firmware_elf, rig_bina
         Rig(str(empty), rig=str(rig_binary))
     assert "\n" not in str(err.value) and "make -C firmware" in str(err.value)
     assert os.path.exists(firmware_elf)
+
+
+def test_a_missing_build_tool_fails_the_rig_tests_with_its_package(monkeypatch):
+    import shutil
+
+    from . import rig_helpers
+
+    real = shutil.which
+    monkeypatch.setattr(shutil, "which", lambda name: None if name == "gcc" else real(name))
+    with pytest.raises(pytest.fail.Exception, match=r"^gcc missing: apt-get install gcc$"):
+        rig_helpers.build_rig()
+    monkeypatch.setattr(shutil, "which", real)
+    monkeypatch.setattr(os.path, "exists", lambda path: False if "simavr" in str(path) else True)
+    with pytest.raises(pytest.fail.Exception, match=r"apt-get install libsimavr-dev$"):
+        rig_helpers.build_rig()

@@ -9,6 +9,7 @@ on the other side.
 
 from __future__ import annotations
 
+import glob
 import os
 import shutil
 import socket
@@ -223,10 +224,14 @@ class Rig:
 def have_tools() -> list[str]:
     """What is missing to build and run the rig, one line each (apt package named)."""
     missing = []
+    if not shutil.which("make"):
+        missing.append("make missing: apt-get install make")
     if not shutil.which("gcc"):
         missing.append("gcc missing: apt-get install gcc")
     if not os.path.exists("/usr/include/simavr/sim_avr.h"):
-        missing.append("simavr headers missing: apt-get install libsimavr-dev")
+        missing.append("simavr headers missing (/usr/include/simavr/sim_avr.h): apt-get install libsimavr-dev")
+    if not glob.glob("/usr/lib/*/libsimavr.so") and not glob.glob("/usr/lib/libsimavr.so"):
+        missing.append("libsimavr missing (/usr/lib/*/libsimavr.so): apt-get install libsimavr-dev")
     if not shutil.which("avr-gcc"):
         missing.append("avr-gcc missing: apt-get install gcc-avr avr-libc")
     return missing
