@@ -166,3 +166,22 @@ def test_a_missing_build_tool_fails_the_rig_tests_with_its_package(monkeypatch):
     monkeypatch.setattr(os.path, "exists", lambda path: False if "simavr" in str(path) else True)
     with pytest.raises(pytest.fail.Exception, match=r"apt-get install libsimavr-dev$"):
         rig_helpers.build_rig()
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--firmware", "fw.elf", "--radio", "spp"], "fault injection and --radio spp are the Python MCU's"),
+    (["--speed", "max"], "--speed: only with --firmware ELF"),
+    (["--firmware", "fw.elf", "--step-us", "5"], "--step-us must lie in 100..100000"),
+    (["--firmware", "missing.elf"], "missing.elf: No such file or directory; build the firmware with: make -C firmware"),
+])
+def test_sim_mcu_firmware_usage_errors_are_one_line(tmp_path, argv, message):
+    import subprocess
+    import sys
+
+    (tmp_path / "fw.elf").write_bytes(b"\x7fELF")
+    proc = subprocess.run([sys.executable, "-m", "trackd", "sim-mcu", "--course", "stationary",
+                           "--link", str(tmp_path / "mcu"), *argv], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], proc.stderr

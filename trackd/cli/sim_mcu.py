@@ -80,6 +80,11 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--imu-period-ms and --sonar-period-ms must lie in 1..1000")
     world = make_world(args.course, args.seed)
     link = args.link or default_link_path()
+    rig_only = {"--speed": args.speed != "real", "--step-us": args.step_us != 1000, "--until-outcome": args.until_outcome,
+                "--daemon": args.daemon is not None, "--rig": args.rig is not None}
+    if not args.firmware and any(rig_only.values()):
+        given = ", ".join(k for k, v in rig_only.items() if v)
+        raise UsageError(f"{given}: only with --firmware ELF (the emulation rig); the Python MCU runs in real time")
     if args.firmware:
         defaults = (0.0, 0.0, 0.0, 0.0, 0.0, "direct")
         given = (args.drop_rate, args.flip_rate, args.garbage_per_s, args.stall_every, args.disconnect_every, args.radio)
