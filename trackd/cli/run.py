@@ -26,6 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import asyncio
+    import sys
 
     from trackd.config import check_ready, load_config
     from trackd.errors import ConfigErrors, UsageError
@@ -49,10 +50,13 @@ def run(args: argparse.Namespace) -> int:
     duration = args.duration if args.duration is not None else (DEMO_LIMIT_S if args.demo else None)
     on_ready = None if args.demo else functools.partial(_announce_ready, args.config)
     daemon = Daemon(config, host, duration_s=duration, stop_when_done=args.demo, on_ready=on_ready)
-    result = asyncio.run(daemon.run())
     if args.demo:
+        progress = DemoProgress(daemon, sys.stdout)
+        result = asyncio.run(progress.run_daemon())
         print("\n".join(summary_lines(result)))
+        print("\n".join(next_steps(config, result, args.config)))
         return 0 if result.outcome == "delivered" else 1
+    result = asyncio.run(daemon.run())
     _announce_stopped(result)
     return 0 if not result.crashes else 1
 
@@ -66,6 +70,7 @@ def _announce_ready(config_path: str, daemon: Any) -> None:
         config=config_path,
         socket=daemon.config.control.socket or "none (no [control] socket)",
         log=(status.get("log") or {}).get("file") or "none (no frame sink)",
+        **({"web": _web_url(daemon)} if _web_url(daemon) else {}),
         after_s=round(daemon.result.ready_after_s or 0.0, 2),
     )
 
@@ -85,3 +90,135 @@ def _announce_stopped(result: Any) -> None:
         final_stop=acked,
         log=", ".join(result.log_paths) or "none",
     )
+
+
+# -- the demo's progress -------------------------------------------------------------------------
+
+#: Seconds between progress lines: redrawn in place on a terminal; a line of its own otherwise
+#: (a CI log, a pipe), where a line per tick would drown the summary.
+TTY_PERIOD_S = 0.5
+PIPE_PERIOD_S = 5.0
+
+
+class DemoProgress:
+    """What ``trackd run --demo`` shows while the robot drives: where it is on the course, the
+    mode, the last action, and the time so far against where this pace ends."""
+
+    def __init__(self, daemon: Any, stream: Any, *, tty: bool | None = None) -> None:
+        self.daemon = daemon
+        self.stream = stream
+        self.tty = stream.isatty() if tty is None else tty
+        self.period_s = TTY_PERIOD_S if self.tty else PIPE_PERIOD_S
+        self._drawn = False
+
+    async def run_daemon(self) -> Any:
+        """The daemon's run, with this progress beside it (its own task: it only reads)."""
+        import asyncio
+        import contextlib
+
+        shown = asyncio.create_task(self._show())
+        try:
+            return await self.daemon.run()
+        finally:
+            shown.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await shown
+            self._clear()
+
+    async def _show(self) -> None:
+        import asyncio
+
+        await self.daemon.ready.wait()
+        url = _web_url(self.daemon)
+        if url:
+            self._write_line(f"live view: {url} (while the daemon runs)")
+        while True:
+            try:
+                text = self.line()
+            except Exception as exc:  # a progress line must never end the demo
+                text = f"(progress unavailable: {type(exc).__name__}: {exc})"
+            if self.tty:
+                width = _columns(self.stream)
+                self.stream.write("\r\x1b[2K" + text[: width - 1])
+                self._drawn = True
+                self.stream.flush()
+            else:
+                self._write_line(text)
+            await asyncio.sleep(self.period_s)
+
+    def _write_line(self, text: str) -> None:
+        self._clear()
+        self.stream.write(text + "\n")
+        self.stream.flush()
+
+    def _clear(self) -> None:
+        if self._drawn:
+            self.stream.write("\r\x1b[2K")
+            self.stream.flush()
+            self._drawn = False
+
+    def line(self) -> str:
+        """One line: course position, mode, last action, elapsed against this pace's end."""
+        d = self.daemon
+        world = (d.context.shared if d.context is not None else {}).get("sim.world")
+        status = d.control.status()
+        parts = []
+        elapsed = getattr(world, "time_s", None)
+        if elapsed is None:
+            elapsed = status.get("uptime_s", 0.0)
+        robot, course = getattr(world, "robot", None), getattr(world, "course", None)
+        expected = ""
+        if robot is not None and course is not None:
+            from trackd.sim.course import START_X_M
+
+            done = max(0.0, min(1.0, (robot.x - START_X_M) / max(1e-6, course.length_m - START_X_M)))
+            parts.append(f"course {robot.x:4.1f}/{course.length_m:g} m {done:4.0%}")
+            pace = f"~{elapsed / done:.0f} s at this pace, " if done >= 0.05 else ""
+            expected = f" ({pace}limit {course.time_limit_s:g} s)"
+        mode = status.get("mission_mode") or "?"
+        if status.get("mode") not in (None, "auto"):
+            mode += f"/{status['mode']}"
+        if (status.get("estop") or {}).get("latched"):
+            mode += " E-STOP"
+        parts.append(f"mode {mode}")
+        action = status.get("action") or {}
+        if action.get("applied") is not None:
+            label = d.host.primitives().describe(action["applied"]) if d.host is not None else str(action["applied"])
+            parts.append(f"action {label} ({action.get('source')})")
+        parts.append(f"{elapsed:5.1f} s{expected}")
+        return "  ".join(parts)
+
+
+def _columns(stream: Any) -> int:
+    import os
+
+    try:
+        return os.get_terminal_size(stream.fileno()).columns
+    except (OSError, ValueError, AttributeError):
+        return 120
+
+
+def _web_url(daemon: Any) -> str | None:
+    for name, sink in (daemon.parts.sinks if daemon.parts is not None else []):
+        if name == "web":
+            return getattr(sink, "url", None)
+    return None
+
+
+def next_steps(config: Any, result: Any, config_path: str) -> list[str]:
+    """Where to look next, after the summary: the live view, the run's plot, the course."""
+    lines = ["where to look next:"]
+    if "web" in config.log.sinks:
+        web = config.log.options.get("web", {})
+        host, port = web.get("host", "127.0.0.1"), web.get("port", 8080)
+        lines.append(f"  live view   http://{'127.0.0.1' if host in ('0.0.0.0', '::') else host}:{port}/ while "
+                     f"trackd runs: trackd run --config {config_path} (docs/webview.md)")
+    else:
+        lines.append('  live view   off; add "web" to [log] sinks to watch the next run in a browser (docs/webview.md)')
+    if result.log_paths:
+        lines.append(f"  this run    trackd log plot -o run.png {' '.join(result.log_paths)}")
+    link = config.link.options if isinstance(config.link.options, dict) else {}
+    if config.link.transport == "sim":
+        course, seed = link.get("course", "paper-demo"), link.get("seed", 0)
+        lines.append(f"  the course  trackd sim show --config {config_path} --course {course} --seed {seed} -o course.png")
+    return lines
