@@ -185,3 +185,27 @@ def test_sim_mcu_firmware_usage_errors_are_one_line(tmp_path, argv, message):
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], proc.stderr
+
+
+def test_the_rig_counts_a_watchdog_reset(firmware_elf, rig_binary):  # noqa: F811
+    """The fuzz's "no reset" means something: the rig sees a watchdog reset when there is one."""
+    import subprocess
+
+    from .rig_helpers import RIG_DIR
+
+    # firmware_elf has checked avr-gcc; the rig's own test program hangs on 'W' with the WDT on.
+    subprocess.run(["make", "-C", str(RIG_DIR), "testfw"], check=True, capture_output=True)
+    rig = Rig(str(RIG_DIR / "build" / "testfw.elf"), rig=str(rig_binary))
+    try:
+        pins, out = rig.step(5000)
+        assert out == b"R\x01" and pins.resets == 0  # MCUSR: power-on
+        pins, out = rig.step(5000, uart=b"W")
+        for _ in range(10):
+            pins, more = rig.step(5000)
+            out += more
+        assert (pins.resets, pins.wdt_resets, pins.soft_resets) == (1, 1, 0)
+        assert out.endswith(b"R\x08")  # restarted, MCUSR.WDRF set
+        pins, out = rig.step(5000, uart=b"hi")
+        assert out == b"hi"
+    finally:
+        rig.close()

@@ -1,7 +1,10 @@
-/* The rig's own test program: echoes the UART, sets OCR0A from 'P' <duty>, and on 'S' triggers
- * the sonar once and answers 'E' <echo width in us, uint16 LE> (0xFFFF: no echo in 30 ms). */
+/* The rig's own test program: echoes the UART, sets OCR0A from 'P' <duty>, on 'S' triggers the
+ * sonar once and answers 'E' <echo width in us, uint16 LE> (0xFFFF: no echo in 30 ms), and on 'W'
+ * hangs with the watchdog on (so the rig's reset counters can be checked). It starts with 'R' and
+ * MCUSR. */
 #include <avr/interrupt.h>
 #include <avr/io.h>
+#include <avr/wdt.h>
 #include <util/delay.h>
 
 static volatile uint8_t rx[64];
@@ -52,6 +55,9 @@ static uint16_t sonar(void)
 
 int main(void)
 {
+	uint8_t cause = MCUSR;
+	MCUSR = 0;
+	wdt_disable();
 	UCSR0A = _BV(U2X0);
 	UBRR0 = 16;
 	UCSR0B = _BV(RXEN0) | _BV(TXEN0) | _BV(RXCIE0);
@@ -61,6 +67,8 @@ int main(void)
 	TCCR0A = _BV(COM0A1) | _BV(WGM01) | _BV(WGM00);
 	TCCR0B = _BV(CS01) | _BV(CS00);
 	sei();
+	putb('R');
+	putb(cause);
 	for (;;) {
 		int b = getb();
 		if (b < 0)
@@ -75,6 +83,10 @@ int main(void)
 			putb('E');
 			putb(us & 0xFF);
 			putb(us >> 8);
+		} else if (b == 'W') {
+			wdt_enable(WDTO_15MS);
+			for (;;)
+				;
 		} else {
 			putb((uint8_t)b);
 		}
