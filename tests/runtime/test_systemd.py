@@ -1,3 +1,4 @@
+import re
 import shutil
 import subprocess
 import sys
@@ -82,3 +83,25 @@ def test_systemd_analyze_verify_accepts_the_unit(tmp_path):
     )
     problems = [line for line in (proc.stdout + proc.stderr).splitlines() if "trackd.service" in line]
     assert proc.returncode == 0 and not problems, proc.stdout + proc.stderr
+
+
+def test_unit_allows_inet_sockets_for_the_web_view_and_only_loopback_traffic():
+    # The web view (docs/webview.md) needs a TCP listener; the IP filter keeps it to loopback,
+    # so the robot's controls are reached through an SSH tunnel, never straight off the network.
+    d = directives()
+    assert d["RestrictAddressFamilies"] == ["AF_UNIX AF_INET AF_INET6"]
+    assert d["IPAddressDeny"] == ["any"] and d["IPAddressAllow"] == ["localhost"]
+    assert d["RestrictRealtime"] == ["yes"] and d["RemoveIPC"] == ["yes"]
+    assert "PrivateNetwork" not in d  # it would hide loopback from the tunnel's sshd
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
+def test_the_units_hardening_score_stays_at_1_7_or_better():
+    # 1.7 with AF_UNIX alone; the inet families for the web view are paid for, not given away.
+    proc = subprocess.run(["systemd-analyze", "security", "--offline=yes", str(UNIT)],
+                          capture_output=True, text=True, timeout=60)
+    found = re.search(r"Overall exposure level for trackd\.service: (\d+\.\d+)", proc.stdout + proc.stderr)
+    if found is None and "--offline" in proc.stderr:
+        pytest.skip("this systemd-analyze has no --offline")
+    assert found is not None, proc.stdout + proc.stderr
+    assert float(found.group(1)) <= 1.7, proc.stdout
