@@ -16,7 +16,7 @@ from trackd.config import TeleopSection, load_config
 from trackd.inference.policyfile import load_policy_file
 from trackd.inference.sliding import window_logits
 from trackd.interfaces import TeleopCommand
-from trackd.learn.corrections import count_corrections
+from trackd.learn.corrections import accepted_windows, count_corrections
 from trackd.learn.dataset import build_windows, read_run
 from trackd.records import SOURCE_TELEOP
 
@@ -111,8 +111,11 @@ def test_correct_trains_from_the_policy_that_drove_toward_the_operators_labels(r
     assert lines[3] == (f"accuracy on the corrected windows: {100 * before:.1f}% before ({SHIPPED}), "
                         f"{100 * after:.1f}% after ({new})")
     assert lines[-1].startswith(f"{new}: exported (sha256 ")
-    assert err.splitlines() == ["trackd learn correct: untouched.tdlog: no operator ticks in mobility (201 driven by the "
-                                "policy); it adds no windows"]
+    assert err.splitlines() == [
+        "trackd learn correct: untouched.tdlog: no operator ticks in mobility (201 driven by the policy); it adds no windows",
+        f"trackd learn correct: only correction runs: the new policy learns only the corrected moments; give the demos "
+        f"{SHIPPED} learned from too, or --accepted",
+    ]
     new_policy, shipped = load_policy_file(new), load_policy_file(SHIPPED)
     assert (new_policy.mode, new_policy.window, new_policy.weights.hidden) == (shipped.mode, shipped.window, shipped.weights.hidden)
     provenance = new_policy.meta["provenance"]
@@ -139,3 +142,25 @@ def test_the_new_policy_keeps_the_size_of_the_one_it_corrects(runs, tmp_path, ca
     (line,) = capsys.readouterr().err.splitlines()
     assert line == ("trackd: error: --hidden 32: the new policy keeps --init's LSTM layers, 2 x 64 units; "
                     "leave the size out")
+
+
+def test_accepted_windows_are_the_ticks_the_policy_drove_labelled_with_its_own_action(runs):
+    run = read_run(runs["corrected"])
+    m = load_policy_file(SHIPPED).window
+    ws = accepted_windows([run], [0], mode="mobility", window=m, classes=45)
+    ticks = run.ticks
+    ends = [i for i, t in enumerate(ticks) if i >= m - 1 and t.source == "policy"]
+    assert len(ws) == len(ends) > 100  # one mobility stretch from the start: every policy tick after the first m - 1
+    assert ws.y.tolist() == [ticks[i].applied for i in ends]
+    assert np.array_equal(ws.x[-1], np.asarray([t.obs for t in ticks[ends[-1] - m + 1: ends[-1] + 1]], dtype=np.float32))
+
+
+def test_with_accepted_the_policys_own_ticks_train_too_and_the_report_says_how_many(runs, tmp_path, capsys):
+    new = tmp_path / "accepted.npz"
+    assert main(["learn", "correct", str(runs["corrected"]), "--init", str(SHIPPED), "--out", str(new), "--accepted",
+                 "--steps", "20", "--no-progress"]) == 0
+    out, err = capsys.readouterr()
+    windows = next(line for line in out.splitlines() if line.startswith("windows: "))
+    assert windows == ("windows: 40 corrected (each an operator tick with the m - 1 ticks before it), 137 accepted "
+                       "(the policy's own ticks), 177 trained on in all")
+    assert err == ""  # no warning: the accepted ticks carry what the policy did right

@@ -93,6 +93,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_train_options(p)
     p.add_argument("--val", action="append", default=[], metavar="RUN",
                    help="a validation run by file name (repeatable; default none: every run trains, for all --steps)")
+    p.add_argument("--accepted", action="store_true",
+                   help="also train on the ticks the policy drove in the correction runs, labelled with its own "
+                        "action (the operator let it drive): keeps what it did right when the demos are not given")
     p.add_argument("--no-progress", action="store_true", help="no progress on stderr")
 
     p = sub.add_parser("export", help="export a training checkpoint as a policy file")

@@ -11,7 +11,13 @@ window. That is the pipeline's correction round (reproduction/corrections.py), a
 
 The new policy is trained by the paper's transfer learning from ``--init`` (its LSTM layers
 restored, the final layer fresh) on every window of the runs given: the corrections, and the
-demos the policy was trained on if they are given too (they keep what it already did well).
+demos the policy was trained on if they are given too. The final layer starts afresh, so what
+the policy did well must be in the data: trained on correction runs alone it learns only the
+corrected moments (measured: 0 of 10 courses delivered, from a controller that delivered 28 of
+30). Give the demos, or ``--accepted``: the ticks the policy drove while the operator watched and
+let it are labels too, with the policy's own action (the operator accepted it by not taking
+over), so the runs themselves carry what it did right.
+
 The report counts the corrected ticks per action and the windows, and puts the accuracy of
 ``--init`` and of the new policy on the corrected windows side by side.
 """
@@ -85,6 +91,32 @@ def count_corrections(runs: Sequence[Run], mode: str) -> CorrectionRuns:
         actions: Counter[int] = Counter(int(t.applied) for t in operator) if policy else Counter()
         out.append(RunCorrections(run.name, policy, len(operator), takeovers, actions))
     return CorrectionRuns(out)
+
+
+def accepted_windows(runs: Sequence[Run], indices: Sequence[int], *, mode: str, window: int, classes: int) -> WindowSet:
+    """Windows ending at the ticks the policy drove in the runs ``indices`` of ``runs``, labelled
+    with the action it applied (``build_windows``' rules otherwise: one mode, no gap)."""
+    from trackd.learn.dataset import segments
+
+    xs, ys, owners = [], [], []
+    for index in indices:
+        for seg in segments(runs[index].ticks):
+            if seg[0].mode != mode or len(seg) < window:
+                continue
+            obs = np.asarray([t.obs for t in seg], dtype=np.float32)
+            for end in range(window - 1, len(seg)):
+                if seg[end].source == SOURCE_POLICY and 0 <= seg[end].applied < classes:
+                    xs.append(obs[end - window + 1 : end + 1])
+                    ys.append(int(seg[end].applied))
+                    owners.append(index)
+    width = len(runs[0].ticks[0].obs) if runs and runs[0].ticks else 4
+    x = np.stack(xs) if xs else np.zeros((0, window, width), dtype=np.float32)
+    return WindowSet(x, np.asarray(ys, dtype=np.int64), np.asarray(owners, dtype=np.int32), [r.name for r in runs],
+                     mode, window, classes, run_digests=[r.digest() for r in runs])
+
+
+def _joined(a: WindowSet, b: WindowSet) -> WindowSet:
+    return replace(a, x=np.concatenate([a.x, b.x]), y=np.concatenate([a.y, b.y]), run=np.concatenate([a.run, b.run]))
 
 
 def predict(net: Any, windows: WindowSet, batch: int = 1024) -> np.ndarray:
@@ -161,9 +193,18 @@ def correct_command(args: argparse.Namespace) -> int:
     if not corrected.any():
         raise TrackdError(f"{who.corrected_ticks} operator ticks, but none ends a window of m = {policy.window} "
                           f"{mode} ticks; take over later in the run, or for longer")
+    demos = [r.name for r in who.runs if r.operator_ticks and not r.policy_ticks]
+    if not demos and not args.accepted:
+        print("trackd learn correct: only correction runs: the new policy learns only the corrected moments; give the "
+              f"demos {args.init} learned from too, or --accepted", file=sys.stderr)
     train_idx, val_idx = split_runs(ws.runs, val_fraction=0.0, val_names=args.val)
-    tr, va = ws.subset(train_idx), (ws.subset(val_idx) if val_idx else None)
     fixes = ws.subset([i for i in who.correction_indices() if i in train_idx])
+    accepted = None
+    if args.accepted:
+        accepted = accepted_windows(runs, who.correction_indices(), mode=mode, window=policy.window,
+                                    classes=table.num_classes)
+        ws = _joined(ws, accepted)
+    tr, va = ws.subset(train_idx), (ws.subset(val_idx) if val_idx else None)
     settings = replace(train_settings(args), hidden=policy.weights.hidden, layers=policy.weights.layers)
     bar = ProgressBar(settings.steps) if not args.no_progress else None
     result = train(tr, va, settings, init_from=policy.weights, progress=bar.update if bar else None)
@@ -175,7 +216,8 @@ def correct_command(args: argparse.Namespace) -> int:
     report = {
         "corrected_ticks": who.corrected_ticks, "takeovers": who.takeovers,
         "actions": {table.describe(a): n for a, n in sorted(who.actions().items())},
-        "windows": {"corrected": int(len(fixes)), "train": len(tr), "val": len(va) if va is not None else 0},
+        "windows": {"corrected": int(len(fixes)), "train": len(tr), "val": len(va) if va is not None else 0,
+                    "accepted": 0 if accepted is None else len(accepted.subset(train_idx))},
         "accuracy_corrected": {"before": _accuracy(before, fixes.y), "after": _accuracy(after, fixes.y)},
         "accuracy_train": {"before": _accuracy(before_all, tr.y), "after": _accuracy(after_all, tr.y)},
         "steps": result.report["steps"], "best_step": result.report.get("best_step"),
@@ -200,7 +242,8 @@ def format_correction_report(report: dict[str, Any], init: str, out: str) -> str
     lines += [f"  {name:32s} {n}" for name, n in sorted(report["actions"].items(), key=lambda kv: -kv[1])]
     w = report["windows"]
     lines.append(f"windows: {corrected} corrected (each an operator tick with the m - 1 ticks before it), "
-                 f"{w['train']} trained on in all" + (f", {w['val']} validating" if w["val"] else ""))
+                 + (f"{w['accepted']} accepted (the policy's own ticks), " if w.get("accepted") else "")
+                 + f"{w['train']} trained on in all" + (f", {w['val']} validating" if w["val"] else ""))
     lines.append(f"accuracy on the corrected windows: {100 * acc['before']:.1f}% before ({init}), "
                  f"{100 * acc['after']:.1f}% after ({out})")
     whole = report["accuracy_train"]
