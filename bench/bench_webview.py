@@ -66,7 +66,7 @@ def figures(intervals: list[float], period: float) -> tuple[float, float, float]
     return pick(0.50), pick(0.99), errors[-1]
 
 
-async def measure(args: argparse.Namespace) -> dict[str, list[float]]:
+async def measure(args: argparse.Namespace) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
     from trackd.config import load_config
     from trackd.plugins import get_host
     from trackd.records import Tick
@@ -90,6 +90,16 @@ async def measure(args: argparse.Namespace) -> dict[str, list[float]]:
         write(record)
 
     view.write = recording
+    publish = view.publish
+    work: dict[str, list[float]] = {"none": [], "pages": []}
+
+    def timed_publish() -> None:  # the view's own task: what it takes from the loop per frame
+        started = time.perf_counter()
+        publish()
+        if phase["name"] in work:
+            work[phase["name"]].append(time.perf_counter() - started)
+
+    view.publish = timed_publish
     await asyncio.sleep(2.0)
     try:
         for r in range(args.rounds):
@@ -118,7 +128,8 @@ async def measure(args: argparse.Namespace) -> dict[str, list[float]]:
     stats = view.stats()
     if stats["dropped_slow"]:
         print(f"  note: {stats['dropped_slow']} page(s) dropped as too slow", file=sys.stderr)
-    return {k: [b - a for run in v for a, b in zip(run, run[1:])] for k, v in starts.items()}
+    intervals = {k: [b - a for run in v for a, b in zip(run, run[1:])] for k, v in starts.items()}
+    return intervals, work
 
 
 def main() -> None:
@@ -127,7 +138,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--clients", type=int, default=5)
     args = parser.parse_args()
-    intervals = asyncio.run(measure(args))
+    intervals, work = asyncio.run(measure(args))
     period = 0.1
     print(f"tick interval error |interval - 100 ms|, ms ({args.rounds} rounds x {args.seconds:g} s per phase)")
     print(f"  {'phase':<14} {'ticks':>6} {'p50':>7} {'p99':>7} {'max':>7}  p99 ratio")
@@ -136,6 +147,11 @@ def main() -> None:
         p50, p99, worst = figures(intervals[name], period)
         ratio = p99 / base[1] if base[1] > 0 else math.nan
         print(f"  {label:<14} {len(intervals[name]):>6} {p50:>7.2f} {p99:>7.2f} {worst:>7.2f}  {ratio:>5.2f}x")
+    print("the view's publisher, per frame (its own task, on the loop), ms")
+    for name, label in (("none", "no page"), ("pages", f"{args.clients} pages")):
+        spent = sorted(w * 1000 for w in work[name]) or [math.nan]
+        print(f"  {label:<14} {len(spent):>6} frames  mean {sum(spent) / len(spent):6.3f}  "
+              f"p99 {spent[min(len(spent) - 1, math.ceil(0.99 * len(spent)) - 1)]:6.3f}  max {spent[-1]:6.3f}")
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from trackd import hookimpl
 from trackd.errors import TrackdError
@@ -36,15 +36,6 @@ def token_path(options: WebOptions, context: PluginContext) -> Path:
     return Path(options.token_file) if options.token_file else Path(context.config.daemon.runtime_dir) / "web.token"
 
 
-def _control(context: PluginContext) -> Any:
-    """The daemon's control target (status, resume, mode): ``context.control``; a daemon that
-    does not fill that field yet still offers it beside its e-stop."""
-    control = getattr(context, "control", None)
-    if control is None:
-        control = getattr(getattr(context.estop, "__self__", None), "control", None)
-    return control
-
-
 async def make_web_view(options: WebOptions | None, context: PluginContext) -> WebView:
     _require_aiohttp()
     from trackd.ctl.access import resolve_group
@@ -58,7 +49,7 @@ async def make_web_view(options: WebOptions | None, context: PluginContext) -> W
     view = WebView(
         options,
         TokenFile(token_path(options, context), gid, group),
-        control=_control(context) if context.spawn is not None else None,
+        control=context.control if context.spawn is not None else None,
         estop=context.estop,
         world=context.shared.get("sim.world"),
         labels=labels,

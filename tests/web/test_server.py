@@ -189,6 +189,6 @@ async def test_a_port_in_use_is_one_line_naming_the_setting(tmp_path, view):
     from trackd.web.token import TokenFile
 
     other = WebView(WebOptions(port=view.port), TokenFile(tmp_path / "other.token", os.getegid(), ""), clock=time.monotonic)
-    with pytest.raises(TrackdError, match=rf"cannot listen on 127.0.0.1:{view.port}: .*\[log.options.web\] port"):
+    with pytest.raises(TrackdError, match=rf"cannot listen on 127.0.0.1:{view.port}: Address already in use; choose another \[log.options.web\] port"):
         await other.start()
     assert not (tmp_path / "other.token").exists()

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 from collections.abc import Awaitable, Callable
 from importlib import resources
 from typing import Any
@@ -113,8 +114,9 @@ class WebView:
             await site.start()
         except OSError as exc:
             await runner.cleanup()
+            why = os.strerror(exc.errno) if exc.errno else str(exc)
             raise TrackdError(
-                f"web view: cannot listen on {self.options.host}:{self.options.port}: {exc.strerror or exc}; "
+                f"web view: cannot listen on {self.options.host}:{self.options.port}: {why}; "
                 "choose another [log.options.web] port (or stop what holds it)"
             ) from None
         self._runner = runner
