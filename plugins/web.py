@@ -53,6 +53,7 @@ async def make_web_view(options: WebOptions | None, context: PluginContext) -> W
         estop=context.estop,
         world=context.shared.get("sim.world"),
         labels=labels,
+        tick_hz=context.config.tick.rate_hz,
         clock=time.monotonic,
     )
     if context.spawn is not None:  # outside the daemon (lockstep, checks) nothing listens

@@ -69,6 +69,7 @@ class WebView:
         estop: Callable[[str], None] | None = None,
         world: Any = None,
         labels: dict[int, str] | None = None,
+        tick_hz: float = 10.0,
         clock: Callable[[], float],
     ) -> None:
         self.options = options
@@ -77,7 +78,7 @@ class WebView:
         self.estop = estop
         self.world = world
         self.clock = clock
-        self.feed = Feed(max(1, int(options.history_s * 10)), clock)
+        self.feed = Feed(max(1, int(options.history_s * tick_hz)), clock)
         self.clients = Clients(options.max_clients, options.queue_frames)
         self.guard = Guard(options.hosts(), token.matches)
         self.counters: dict[str, int] = {"errors": 0, "estops": 0, "resumes": 0, "modes": 0}
