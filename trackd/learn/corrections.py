@@ -13,10 +13,13 @@ The new policy is trained by the paper's transfer learning from ``--init`` (its 
 restored, the final layer fresh) on every window of the runs given: the corrections, and the
 demos the policy was trained on if they are given too. The final layer starts afresh, so what
 the policy did well must be in the data: trained on correction runs alone it learns only the
-corrected moments (measured: 0 of 10 courses delivered, from a controller that delivered 28 of
-30). Give the demos, or ``--accepted``: the ticks the policy drove while the operator watched and
-let it are labels too, with the policy's own action (the operator accepted it by not taking
-over), so the runs themselves carry what it did right.
+corrected moments. Give the demos, or ``--accepted``: the ticks the policy drove while the
+operator watched and let it are labels too, with the policy's own action (the operator accepted
+it by not taking over), so the runs themselves carry what it did right. Measured on the shipped
+mobility controller, 6 correction runs by the simulator's demonstrator (``trackd sim record
+--correct``, courses random:61000…61005) and 30 unseen courses (random:80000…80029): the
+controller delivered on 28; corrected from the correction runs alone, on 0 of the first 10;
+with ``--accepted``, on 29.
 
 The report counts the corrected ticks per action and the windows, and puts the accuracy of
 ``--init`` and of the new policy on the corrected windows side by side.
