@@ -192,3 +192,12 @@ async def test_a_port_in_use_is_one_line_naming_the_setting(tmp_path, view):
     with pytest.raises(TrackdError, match=rf"cannot listen on 127.0.0.1:{view.port}: Address already in use; choose another \[log.options.web\] port"):
         await other.start()
     assert not (tmp_path / "other.token").exists()
+
+
+def test_a_status_with_nan_in_it_still_makes_a_frame_the_page_can_parse():
+    from trackd.web.server import status_snapshot
+
+    snapshot = status_snapshot({"tasks": {"imu": {"rate_hz": float("nan"), "target_hz": 30.0, "overruns": 0}},
+                                "policy": {"name": "lstm", "latency_ms": float("inf")}, "mode": "auto"})
+    text = json.dumps(snapshot, allow_nan=False)
+    assert json.loads(text)["tasks"]["imu"]["rate_hz"] is None and snapshot["policy"]["latency_ms"] is None

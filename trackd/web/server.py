@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import os
 from collections.abc import Awaitable, Callable
 from importlib import resources
@@ -44,6 +45,18 @@ _HEADERS = {
 OPERATOR_MODES = ("auto", "teleop", "hold")
 
 
+def _finite(value: Any) -> Any:
+    """``value`` with every NaN or infinity as None: JSON has no NaN, and the page's parser
+    would reject the whole frame over one."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
+
+
 def status_snapshot(status: dict[str, Any]) -> dict[str, Any]:
     """The part of the daemon's status the page shows (trackctl status has the rest)."""
     keep = ("ready", "uptime_s", "mode", "mission_mode", "health", "estop", "action", "override", "teleop")
@@ -54,7 +67,7 @@ def status_snapshot(status: dict[str, Any]) -> dict[str, Any]:
     out["policy"] = {"name": policy.get("name"), "latency_ms": policy.get("latency_ms")}
     out["tasks"] = {name: {"rate_hz": s.get("rate_hz"), "target_hz": s.get("target_hz"), "overruns": s.get("overruns")}
                     for name, s in (status.get("tasks") or {}).items()}
-    return out
+    return _finite(out)
 
 
 class WebView:
