@@ -69,7 +69,7 @@ def _announce_ready(config_path: str, daemon: Any) -> None:
         "trackd ready",
         config=config_path,
         socket=daemon.config.control.socket or "none (no [control] socket)",
-        log=(status.get("log") or {}).get("file") or "none (no frame sink)",
+        log=(status.get("log") or {}).get("file") or "none (no log sink: msgpack)",
         **({"web": _web_url(daemon)} if _web_url(daemon) else {}),
         after_s=round(daemon.result.ready_after_s or 0.0, 2),
     )
