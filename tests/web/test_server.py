@@ -201,3 +201,23 @@ def test_a_status_with_nan_in_it_still_makes_a_frame_the_page_can_parse():
                                 "policy": {"name": "lstm", "latency_ms": float("inf")}, "mode": "auto"})
     text = json.dumps(snapshot, allow_nan=False)
     assert json.loads(text)["tasks"]["imu"]["rate_hz"] is None and snapshot["policy"]["latency_ms"] is None
+
+
+async def test_a_page_whose_socket_stalls_is_dropped_after_the_send_timeout(view):
+    view.clients.queue_frames = 10_000  # its queue never fills: the send timeout must drop it
+    sock = socket.socket()
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    sock.connect(("127.0.0.1", view.port))
+    sock.sendall(f"GET /events HTTP/1.1\r\nHost: 127.0.0.1:{view.port}\r\n\r\n".encode())
+    for _ in range(100):
+        if len(view.clients):
+            break
+        await asyncio.sleep(0.01)
+    (client,) = view.clients.active
+    started = time.perf_counter()
+    while len(view.clients) and time.perf_counter() - started < 20:
+        view.clients.broadcast(b"data: " + b"y" * 262144 + b"\n\n")
+        await asyncio.sleep(0.05)
+    assert not len(view.clients) and client.reason == "a frame took over 0.5 s to send"
+    assert view.stats()["dropped_slow"] == 1
+    sock.close()

@@ -239,7 +239,7 @@ class WebView:
         def abort() -> None:
             if transport is not None:
                 transport.abort()
-            if task is not None:
+            if task is not None and task is not asyncio.current_task():  # else it is returning anyway
                 task.cancel()
 
         client = self.clients.add(request.remote or "?", abort)
