@@ -399,45 +399,22 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _closed_loop_setup(args: argparse.Namespace, ws: Any) -> Any:
-    """The config the checkpoints will drive under, checked before training: a bad --eval-config
-    or an overlap with the training courses is one line now, not after the training."""
-    from trackd.config import load_config
-    from trackd.errors import UsageError
-    from trackd.log.reader import read_log
-    from trackd.plugins import get_host
-    from trackd.sim.scoring import check_disjoint, default_eval_config, used_course_seeds
+    from trackd.sim.scoring import closed_loop_config
 
     if args.device != "cpu":
+        from trackd.errors import UsageError
+
         raise UsageError("--eval-courses drives on the CPU simulator; train with --device cpu, or evaluate the "
                          "exported policy afterwards with `trackd sim eval`")
-    host = get_host()
-    headers = [read_log(path)[0] for path in args.runs if not path.endswith(".npz")]
-    check_disjoint(used_course_seeds(headers, ws.runs), args.eval_seed, args.eval_courses)
-    return load_config(args.eval_config, host) if args.eval_config else default_eval_config(host)
+    paths = [path for path in args.runs if not path.endswith(".npz")]
+    return closed_loop_config(paths, ws.runs, args.eval_seed, args.eval_courses, args.eval_config)
 
 
 def _closed_loop(args: argparse.Namespace, result: Any, table: Any, config: Any) -> None:
-    """Score ``result``'s best checkpoints on --eval-courses courses; load the best by delivery
-    into ``result.net`` and record the scores in ``result.report["closed_loop"]``."""
-    from trackd.errors import UsageError
-    from trackd.sim.generator import DEFAULT_DIFFICULTY
-    from trackd.sim.scoring import best_by_delivery, score_candidates
+    from trackd.sim.scoring import select_by_delivery
 
-    if not result.candidates:
-        raise UsageError("--eval-courses needs validation runs to pick checkpoints by (give several runs or --val)")
-    print(f"closed loop: the {len(result.candidates)} best checkpoints by validation accuracy on {args.eval_courses} "
-          f"courses random:{args.eval_seed} … {args.eval_seed + args.eval_courses - 1}", flush=True)
-    scores = score_candidates(result.net, result.candidates, mode=args.mode, table=table, config=config,
-                              courses=args.eval_courses, seed=args.eval_seed, difficulty=DEFAULT_DIFFICULTY,
-                              say=lambda line: print(line, flush=True))
-    best = best_by_delivery(scores)
-    result.net.load_state_dict(result.candidates[best][2])
-    chosen = scores[best]
-    result.report["closed_loop"] = {"courses": args.eval_courses, "first_seed": args.eval_seed, "scores": scores,
-                                    "exported_step": chosen["step"]}
-    print(f"exported: the weights of step {chosen['step']}, the best delivery rate: {chosen['delivered']} of "
-          f"{chosen['courses']} courses ({100 * chosen['success_rate']:.0f}%), val accuracy "
-          f"{100 * chosen['val_accuracy']:.2f}%")
+    select_by_delivery(result, mode=args.mode, table=table, config=config, courses=args.eval_courses,
+                       seed=args.eval_seed, say=lambda line: print(line, flush=True))
 
 
 def _export(args: argparse.Namespace) -> int:

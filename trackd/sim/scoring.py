@@ -110,3 +110,42 @@ def score_candidates(net: Any, candidates: Sequence[tuple[int, float, dict[str, 
 def best_by_delivery(scores: Sequence[dict[str, Any]]) -> int:
     """Index of the score that delivered most; a tie goes to the better validation accuracy."""
     return max(range(len(scores)), key=lambda i: (scores[i]["success_rate"], scores[i]["val_accuracy"], -i))
+
+
+def closed_loop_config(paths: Sequence[str], names: Sequence[str], first: int, n: int, config_path: str | None,
+                       host: Any = None) -> Config:
+    """The config the checkpoints will drive under, checked before training: a bad ``--eval-config``
+    or an overlap with the courses of the runs at ``paths`` is one line now, not after the training."""
+    from trackd.config import load_config
+    from trackd.log.reader import read_log
+    from trackd.plugins import get_host
+
+    host = host or get_host()
+    check_disjoint(used_course_seeds([read_log(path)[0] for path in paths], names), first, n)
+    return load_config(config_path, host) if config_path else default_eval_config(host)
+
+
+def select_by_delivery(result: Any, *, mode: str, table: Any, config: Config, courses: int, seed: int,
+                       difficulty: float | None = None, host: Any = None,
+                       say: Callable[[str], None] = print) -> dict[str, Any]:
+    """Score ``result``'s candidates (a TrainResult) on ``courses`` courses from ``seed``; load the
+    best by delivery into ``result.net`` and record the scores in ``result.report["closed_loop"]``."""
+    from trackd.errors import UsageError
+    from trackd.sim.generator import DEFAULT_DIFFICULTY
+
+    if not result.candidates:
+        raise UsageError("--eval-courses needs validation runs to pick checkpoints by (give several runs or --val)")
+    say(f"closed loop: the {len(result.candidates)} best checkpoints by validation accuracy on {courses} "
+        f"courses random:{seed} … {seed + courses - 1}")
+    scores = score_candidates(result.net, result.candidates, mode=mode, table=table, config=config, courses=courses,
+                              seed=seed, difficulty=DEFAULT_DIFFICULTY if difficulty is None else difficulty,
+                              host=host, say=say)
+    best = best_by_delivery(scores)
+    result.net.load_state_dict(result.candidates[best][2])
+    chosen = scores[best]
+    closed = {"courses": courses, "first_seed": seed, "scores": scores, "exported_step": chosen["step"]}
+    result.report["closed_loop"] = closed
+    say(f"exported: the weights of step {chosen['step']}, the best delivery rate: {chosen['delivered']} of "
+        f"{chosen['courses']} courses ({100 * chosen['success_rate']:.0f}%), val accuracy "
+        f"{100 * chosen['val_accuracy']:.2f}%")
+    return closed
