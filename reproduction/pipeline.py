@@ -4,6 +4,12 @@
 and ``trackd learn``), writes its artefacts under ``settings.out`` and returns (and saves as
 ``results.json``) every number docs/results.md shows. Nothing in it is tuned per number: the
 settings below are the whole of the experiment.
+
+No hidden path: each stage calls the function behind a command of docs/learning.md —
+:func:`trackd.sim.record.record_demo` (``trackd sim record``), :mod:`trackd.learn.edit`
+(``trackd learn edit``), :func:`trackd.learn.train.train` with :class:`~trackd.learn.train.TrainSettings`'
+defaults, which are ``trackd learn train``'s (tests/learn/test_defaults.py), :func:`trackd.sim.evaluate.evaluate`
+(``trackd sim eval``) and :func:`trackd.sim.record.record_corrections` (``trackd sim record --correct``).
 """
 
 from __future__ import annotations
