@@ -101,3 +101,12 @@ def test_eval_judges_the_configs_policies_not_its_teleop(tmp_path, capsys):
     config.write_text('[policies.mobility]\nplugin = "idle"\n\n[teleop]\nsource = "expert"\n')
     assert main(["sim", "eval", "--config", str(config), "--course", "random:1:0", "-n", "1", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["failures"] == {"timeout": 1}
+
+
+def test_show_titles_the_picture_with_who_drove(tmp_path, monkeypatch):
+    import trackd.sim.show as show
+
+    titles = []
+    monkeypatch.setattr(show, "render", lambda course, result, path, *, title=None: titles.append(title) or path)
+    assert main(["sim", "show", "--course", "random:3", "-o", str(tmp_path / "a.png")]) == 0
+    assert titles[0].startswith("random-3-d0.5: driven by expert: ")
