@@ -153,3 +153,9 @@ def test_config_check_refuses_a_model_whose_actions_are_not_the_running_tables(t
     (line,) = _problems(path, installed_host)
     assert line.startswith(f"{path}: policies.mobility.options.model: {tmp_path / 'other.npz'}: uses arm primitive 'wave', "
                            "which the running primitive table [")
+
+
+def test_a_missing_device_is_only_a_note_and_the_robot_config_passes(installed_host, elsewhere):
+    notes = check_ready(load_config(ROOT / "etc" / "trackd.toml", installed_host), installed_host)
+    assert "link.options.device: /dev/rfcomm0 does not exist now; the device must be there when the daemon runs" in notes \
+        or Path("/dev/rfcomm0").exists()

@@ -109,17 +109,19 @@ def resolve_options(slots: list[tuple[str, str, str, Any]], folder: Path, host: 
 
 def path_problem(kind: str, value: str, source: str) -> tuple[str, str]:
     """(problem, note) for a path option of ``kind`` (already absolute when the config has a file)."""
-    folder = config_folder(source)
-    rule = f" (a relative path in a config resolves against its folder, {folder})" if folder else ""
     if kind == "dir":
         return directory_problem(value)
     exists = os.path.exists(value)
     if kind in ("file", "course") and not exists:
+        folder = config_folder(source)
+        # Said where it explains the path: one beside the config's folder (/dev/... is not).
+        near = folder is not None and os.path.commonpath([value, str(folder)]) != os.sep
+        rule = f" (a relative path in a config resolves against its folder, {folder})" if near else ""
         return f"{value} does not exist{rule}; fix the path, or put the file there", ""
     if kind in ("file", "course") and os.path.isdir(value):
         return f"{value} is a directory, not a file; name the file", ""
     if kind == "device" and not exists:
-        return "", f"{value} does not exist now{rule}; the device must be there when the daemon runs"
+        return "", f"{value} does not exist now; the device must be there when the daemon runs"
     return "", ""
 
 
