@@ -139,7 +139,10 @@ def test_pressing_estop_latches_it_within_200_ms(browser, daemon):
             time.sleep(0.005)
     # From the press (the click event's time stamp) to the daemon's answer, which it sends only
     # once the e-stop is latched; the WebDriver's own round trips are not part of a press.
-    pressed_to_latched_ms = browser.execute_script("return window.trackdView.lastEstopMs")
+    deadline = time.monotonic() + 5  # the daemon latches first, then answers the page
+    while (pressed_to_latched_ms := browser.execute_script("return window.trackdView.lastEstopMs")) is None:
+        assert time.monotonic() < deadline, browser.find_element("id", "message").text
+        time.sleep(0.01)
     assert pressed_to_latched_ms is not None and pressed_to_latched_ms <= 200, pressed_to_latched_ms
     out = subprocess.run([str(Path(sys.executable).with_name("trackctl")), "--socket", daemon["socket"], "status"],
                          capture_output=True, text=True, timeout=30).stdout
