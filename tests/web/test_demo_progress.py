@@ -79,3 +79,17 @@ def test_on_a_terminal_progress_is_one_line_redrawn_in_place(tmp_path):
     # The summary starts on a clean line, not after a half-erased progress line.
     assert re.search(r"\r\x1b\[2K(\r\n)?trackd run: NOT DELIVERED", out), out[-500:]
     assert "  live view   off; add \"web\" to [log] sinks" in out and "where to look next:" in out
+
+
+def test_on_a_terminal_a_log_line_starts_on_a_clean_line():
+    import io
+
+    from trackd.cli.run import DemoProgress, _ClearsProgress
+
+    out = io.StringIO()
+    progress = DemoProgress(object(), out, tty=True)
+    out.write("course 1.0/9 m")
+    progress._drawn = True
+    err = io.StringIO()
+    _ClearsProgress(err, progress).write("warning: safe-stop\n")
+    assert out.getvalue().endswith("\r\x1b[2K") and err.getvalue() == "warning: safe-stop\n" and not progress._drawn

@@ -116,10 +116,16 @@ class DemoProgress:
         import asyncio
         import contextlib
 
+        import sys
+
         shown = asyncio.create_task(self._show())
+        stderr = sys.stderr
+        if self.tty:  # a log line (a safe stop's warning) starts on a clean line, not after ours
+            sys.stderr = _ClearsProgress(stderr, self)  # type: ignore[assignment]
         try:
             return await self.daemon.run()
         finally:
+            sys.stderr = stderr
             shown.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await shown
@@ -187,6 +193,22 @@ class DemoProgress:
             parts.append(f"action {label} ({action.get('source')})")
         parts.append(f"{elapsed:5.1f} s{expected}")
         return "  ".join(parts)
+
+
+class _ClearsProgress:
+    """stderr, with the progress line erased before anything is written to it (it is redrawn at
+    the next period, below what was written)."""
+
+    def __init__(self, stream: Any, progress: DemoProgress) -> None:
+        self._stream = stream
+        self._progress = progress
+
+    def write(self, text: str) -> int:
+        self._progress._clear()
+        return self._stream.write(text)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
 
 
 def _columns(stream: Any) -> int:
