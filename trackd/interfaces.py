@@ -49,12 +49,6 @@ class PluginContext:
     #: ``set_mode(name)``): for a plugin that serves operators (the web view). None outside the daemon.
     control: Any = None
 
-    def __post_init__(self) -> None:
-        # A daemon that hands over its bound estop_now but not yet its control target: the
-        # target is the same daemon's, so take it from there rather than leave plugins without.
-        if self.control is None and self.estop is not None:
-            self.control = getattr(getattr(self.estop, "__self__", None), "control", None)
-
 
 class SampleSink(Protocol):
     """Where a link delivers what the MCU sends, and a :class:`Sensor` what it reads."""

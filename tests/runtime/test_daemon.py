@@ -308,3 +308,25 @@ async def test_a_plugin_failing_at_start_closes_the_link_already_built(tmp_path,
     with pytest.raises(TrackdError, match="policy 'broken' failed to start: RuntimeError: model file truncated"):
         await Daemon(config, host, install_signals=False).run()
     assert fake.link.closed
+
+
+async def test_status_names_the_log_file_of_the_sink_that_writes_one_and_plugins_get_the_control(tmp_path, host, fake):
+    # The web view listed first writes no file: status still names the msgpack log's.
+    import socket as _socket
+
+    with _socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    config = make_config(tmp_path, control={"socket": "", "group": ""}, log={"sinks": ["web", "msgpack"],
+                                        "options": {"web": {"port": port}, "msgpack": {"directory": str(tmp_path / "logs")}}})
+    daemon = Daemon(config, host, install_signals=False)
+    task = asyncio.create_task(daemon.run())
+    try:
+        while not (daemon.ready.is_set() and fake.link.moving):
+            await asyncio.sleep(0.02)
+        assert daemon.context.control is daemon.control
+        log = daemon.control.status()["log"]
+        assert log["file"] and str(log["file"]).endswith(".tdlog") and str(tmp_path / "logs") in str(log["file"])
+    finally:
+        daemon.request_stop("test over")
+        await asyncio.wait_for(task, 10)

@@ -125,7 +125,8 @@ class DaemonControl:
                 sinks[name] = dict(sink.stats())
             except Exception as exc:
                 sinks[name] = {"error": str(exc)}
-        first = next(iter(sinks.values()), {})
+        # The log file is the first sink's that writes one: a web view listed first has none.
+        first = next((v for v in sinks.values() if v.get("path")), next(iter(sinks.values()), {}))
         teleop = parts.teleop
         command = c.last_teleop  # never poll here: a poll may advance the source (the expert)
         link_reasons = d.link_health()

@@ -172,7 +172,8 @@ class Daemon:
         self.lock.acquire()
         self.cleanups.push("release lock", self.lock.release, stage=False)
         self.context = PluginContext(
-            config, self.host.primitives(), spawn=self.tasks.spawn, emit=self._emit, estop=self.estop_now
+            config, self.host.primitives(), spawn=self.tasks.spawn, emit=self._emit, estop=self.estop_now,
+            control=self.control,
         )
         self.notifier.status("starting")
         try:
