@@ -45,7 +45,10 @@ def one_run(python: str, seconds: float) -> float:
     """READY after s of one daemon run (its peak RSS lands in this process's RUSAGE_CHILDREN)."""
     with tempfile.TemporaryDirectory() as tmp:
         config = (ROOT / "etc" / "trackd-sim-learned.toml").read_text()
+        # Relative paths resolve against the config's folder: the models are the checkout's,
+        # the daemon's directories the temporary folder's.
         config = config.replace('"../trackd/data/policies/', f'"{ROOT}/trackd/data/policies/')
+        config = config.replace('"../runs', '"runs')
         Path(tmp, "learned.toml").write_text(config)
         out = subprocess.run(
             [python, "-m", "trackd", "run", "--config", "learned.toml", "--duration", str(seconds)],
