@@ -1,4 +1,5 @@
-"""What the web sink gets of the daemon through its plugin context."""
+"""What the web sink gets of the daemon through its plugin context (inside the daemon, the
+context carries its control target: tests/runtime/test_daemon.py)."""
 
 from __future__ import annotations
 
@@ -9,15 +10,6 @@ from trackd.interfaces import PluginContext
 from trackd.plugins import get_host
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def test_a_daemons_context_offers_its_control_target():
-    from trackd.runtime.daemon import Daemon
-
-    config = load_config(ROOT / "etc" / "trackd-sim.toml", get_host())
-    daemon = Daemon(config, get_host(), install_signals=False)
-    context = PluginContext(config, get_host().primitives(), estop=daemon.estop_now)
-    assert context.control is daemon.control
 
 
 def test_outside_the_daemon_there_is_no_control_target():
