@@ -33,6 +33,9 @@ def test_the_exported_step_is_the_best_by_delivery(demos, tmp_path, capsys):
     assert [s["val_accuracy"] for s in scores] == sorted((s["val_accuracy"] for s in scores), reverse=True)
     assert closed["exported_step"] == scores[best_by_delivery(scores)]["step"]
     assert f"exported: the weights of step {closed['exported_step']}, the best delivery rate" in text
+    # The report names the same step, never the best-by-validation one beside it.
+    (line,) = [ln for ln in text.splitlines() if ln.startswith("to export:")]
+    assert line.startswith(f"to export: the weights of step {closed['exported_step']}, the best delivery rate")
     assert load_policy_file(out).meta["provenance"]["closed_loop"]["exported_step"] == closed["exported_step"]
 
 

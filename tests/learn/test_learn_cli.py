@@ -39,6 +39,21 @@ def test_train_export_info_and_plot(logs, tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["spec"]["hidden"] == 12
     assert main(["learn", "plot", str(report), "-o", str(tmp_path / "curves.png")]) == 0
     assert (tmp_path / "curves.png").stat().st_size > 1000
+    # The majority-class floor is drawn beside the curve, at the report's own figure.
+    import matplotlib.pyplot as plt
+
+    import trackd.learn.report as report_module
+
+    drawn = []
+    real_draw = report_module.draw_curves
+    report_module.draw_curves = lambda h, baselines=None: drawn.append(baselines) or real_draw(h, baselines=baselines)
+    try:
+        assert main(["learn", "plot", str(report), "-o", str(tmp_path / "curves2.png")]) == 0
+    finally:
+        report_module.draw_curves = real_draw
+        plt.close("all")
+    majority = json.loads(report.read_text())["report"]["val"]["majority"]["accuracy"]
+    assert drawn == [{"r": majority}]
     assert main(["learn", "plot", "--run", logs[0], "-o", str(tmp_path / "run.png")]) == 0
     assert (tmp_path / "run.png").stat().st_size > 1000
 

@@ -366,9 +366,10 @@ def _train(args: argparse.Namespace) -> int:
         bar.close()
     if not main:
         return 0
-    print(format_report(result.report, table))
+    # Closed loop first, so the report names the step that is exported: the best by delivery.
     if eval_config is not None:
         _closed_loop(args, result, table, eval_config)
+    print(format_report(result.report, table))
     if args.compare_scratch:
         s = comparison["steps"]
         saving = comparison["saving"]
@@ -452,14 +453,17 @@ def _plot(args: argparse.Namespace) -> int:
         plot_records(run.header, run.records, args.out, title=run.name, table=_primitives())
     elif args.reports:
         histories: dict[str, Any] = {}
+        baselines: dict[str, float] = {}
         for path in args.reports:
             data = load_history(path)
             inner = data["report"].get("histories")
-            if inner:
-                histories.update({f"{Path(path).stem} {k}": v for k, v in inner.items()})
-            else:
-                histories[Path(path).stem] = data["history"]
-        plot_curves(histories, args.out)
+            labels = [f"{Path(path).stem} {k}" for k in inner] if inner else [Path(path).stem]
+            histories.update(dict(zip(labels, inner.values())) if inner else {labels[0]: data["history"]})
+            # Always answering the commonest action: the floor an accuracy curve is read against.
+            part = data["report"].get("val") or data["report"].get("train") or {}
+            if part.get("majority"):
+                baselines.update({label: part["majority"]["accuracy"] for label in labels})
+        plot_curves(histories, args.out, baselines=baselines)
     else:
         raise UsageError("give training reports to plot, or --run LOG")
     print(f"{args.out}: written")

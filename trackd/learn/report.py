@@ -59,7 +59,13 @@ def format_report(report: dict[str, Any], table: PrimitiveTable | None = None) -
             lines.append(line)
         elif split == "val":
             lines.append("val   none (a single run: every window trains, as in the paper)")
-    if report.get("best_step") is not None:
+    closed = report.get("closed_loop")
+    if closed:
+        chosen = next((c for c in closed["scores"] if c["step"] == closed["exported_step"]), None)
+        rate = f" ({chosen['delivered']} of {chosen['courses']} courses)" if chosen else ""
+        lines.append(f"to export: the weights of step {closed['exported_step']}, the best delivery rate{rate} of the "
+                     f"{len(closed['scores'])} best by validation accuracy (the best of all: step {report.get('best_step')})")
+    elif report.get("best_step") is not None:
         lines.append(f"to export: the weights of step {report['best_step']}, the best validation accuracy")
     else:
         lines.append(f"to export: the weights of the last step ({report.get('steps', 0)}; no validation to choose by)")
