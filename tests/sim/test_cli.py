@@ -110,3 +110,18 @@ def test_show_titles_the_picture_with_who_drove(tmp_path, monkeypatch):
     monkeypatch.setattr(show, "render", lambda course, result, path, *, title=None: titles.append(title) or path)
     assert main(["sim", "show", "--course", "random:3", "-o", str(tmp_path / "a.png")]) == 0
     assert titles[0].startswith("random-3-d0.5: driven by expert: ")
+
+
+def test_a_relative_option_path_is_the_command_lines_not_the_configs(tmp_path, monkeypatch, capsys):
+    # --option model=FILE names a file as the shell sees it, wherever --config lives.
+    import shutil
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    shutil.copy(root / "trackd" / "data" / "policies" / "mobility.npz", tmp_path / "mine.npz")
+    monkeypatch.chdir(tmp_path)
+    code = main(["sim", "eval", "--config", str(root / "etc" / "trackd-sim-learned.toml"), "--policy", "lstm",
+                 "--option", 'model="mine.npz"', "--option", 'mode="mobility"', "-n", "1", "--course", "paper-demo"])
+    out = capsys.readouterr()
+    assert code in (0, 1), out.err
+    assert "mine.npz" not in out.err

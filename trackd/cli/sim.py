@@ -96,6 +96,18 @@ def _parse_options(items: list[str]) -> dict[str, Any]:
     return options
 
 
+def _policy_options(policy: str, items: list[str], host: Any) -> dict[str, Any]:
+    """--option values for ``policy``; a relative path among them is the command line's, so it
+    resolves against the working directory, not against --config's folder."""
+    from pathlib import Path
+
+    from trackd.configpaths import resolve_options
+
+    options = _parse_options(items)
+    resolve_options([("policies", policy, "", options)], Path.cwd(), host)
+    return options
+
+
 def _load(args: argparse.Namespace) -> tuple[Any, Any]:
     from trackd.config import Config, load_config
     from trackd.plugins import get_host
@@ -196,7 +208,7 @@ def _eval(args: argparse.Namespace) -> int:
     # The policies are what is judged: a teleop source in the config would drive instead.
     config = sim_config(config, teleop="")
     if policy is not None:
-        config = sim_config(config, policy=policy, policy_options=_parse_options(args.option))
+        config = sim_config(config, policy=policy, policy_options=_policy_options(policy, args.option, host))
     if not config.policies:
         raise UsageError(f"{args.config}: no [policies.*] to evaluate; add them or give --policy")
     report = evaluate(config, args.courses, args.seed, difficulty, args.course, host=host)
@@ -226,7 +238,7 @@ def _show(args: argparse.Namespace) -> int:
         policy = args.policy or (None if args.config else "expert")
         config = sim_config(config, teleop="")
         if policy is not None:
-            config = sim_config(config, policy=policy, policy_options=_parse_options(args.option))
+            config = sim_config(config, policy=policy, policy_options=_policy_options(policy, args.option, host))
         if not config.policies:
             raise UsageError(f"{args.config}: no [policies.*] to drive the shown run; add them or give --policy")
         driver = policy or ", ".join(f"{m}={s.plugin}" for m, s in config.policies.items())
