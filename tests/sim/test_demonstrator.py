@@ -107,3 +107,10 @@ def test_demos_are_recorded_under_a_timer_that_fits_the_delivery(tmp_path, capsy
     main(["sim", "record", "--config", str(etc), "--course", "random", "--seed", "1001", "-o", str(tmp_path / "b")])
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "manipulation_s = 6 ends manipulation before the demonstrator has delivered" in err[0]
+
+
+def test_installed_a_config_can_name_it_as_its_teleop_source():
+    # Registered through the trackd entry point, as any plugin distribution does.
+    from trackd.plugins import get_host
+
+    assert "demonstrator" in get_host().teleops().names()
