@@ -9,41 +9,27 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 
 GUIDE = Path(__file__).resolve().parents[1] / "docs" / "learning.md"
 TINY = {"DEMOS": "2", "STEPS": "30", "COURSES": "2", "EVAL": "3"}
 FENCE = re.compile(r"^```sh guide(?P<opts>[^\n]*)\n(?P<body>.*?)^```", re.M | re.S)
-#: A block marked ``needs=NAME`` runs only where NAME is available (a command another change adds).
-NEEDS = {"learn-correct": ["trackd", "learn", "correct", "--help"]}
 
 
-def guide_blocks(text: str) -> list[tuple[dict[str, str], str]]:
-    blocks = []
-    for m in FENCE.finditer(text):
-        opts = dict(item.split("=", 1) for item in m.group("opts").split() if "=" in item)
-        blocks.append((opts, m.group("body")))
-    return blocks
+def guide_blocks(text: str) -> list[str]:
+    return [m.group("body") for m in FENCE.finditer(text)]
 
 
 def guide_script(text: str) -> str:
-    """The guide's blocks as one bash script; a ``needs=`` block is skipped, saying so, where its
-    command is missing."""
+    """The guide's blocks, in order, as one bash script that stops at the first failing command."""
     lines = ["set -euo pipefail"]
-    for i, (opts, body) in enumerate(guide_blocks(text)):
-        lines.append(f"echo '== guide block {i + 1}'")
-        need = opts.get("needs")
-        if need:
-            probe = " ".join(NEEDS[need])
-            lines += [f"if {probe} >/dev/null 2>&1; then", body, "else", f"echo 'SKIPPED {need}'", "fi"]
-        else:
-            lines.append(body)
+    for i, body in enumerate(guide_blocks(text)):
+        lines += [f"echo '== guide block {i + 1}'", body]
     return "\n".join(lines) + "\n"
 
 
 def test_the_guide_has_the_whole_loop():
     text = GUIDE.read_text()
-    commands = "\n".join(body for _, body in guide_blocks(text))
+    commands = "\n".join(guide_blocks(text))
     for step in ("trackd sim record", "trackd log info", "trackd log plot", "trackd learn edit", "--snap",
                  "trackd learn train", "--eval-courses", "trackd config check", "trackd sim eval",
                  "sim record --correct", "trackd learn correct", "--init-from"):
@@ -64,6 +50,4 @@ def test_the_guide_runs_at_its_tiny_size(tmp_path):
         assert (tmp_path / made).exists(), made
     assert "closed loop: step" in done.stdout and "success rate:" in done.stdout
     assert len(list((tmp_path / "corrections").glob("*.tdlog"))) == int(TINY["DEMOS"])
-    if "SKIPPED learn-correct" in done.stdout:
-        pytest.skip("every guide block ran except `trackd learn correct`, which this install lacks")
     assert (tmp_path / "policies/mobility-corrected.npz").exists()
