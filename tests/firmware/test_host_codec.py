@@ -1,28 +1,18 @@
 """The firmware's C codec against every test vector of docs/protocol.md section 5.
 
-The vectors are parsed from the spec itself, as tests/protocol/test_vectors.py does, so the
+The vectors are parsed from the spec itself, by tests/protocol/test_vectors.py's parser, so the
 firmware, trackd and the page cannot drift apart.
 """
 
 from __future__ import annotations
 
 import ctypes
-import re
-from pathlib import Path
 
 import pytest
 
 from trackd.mcu import wire as p
 
-SPEC = Path(__file__).resolve().parents[2] / "docs" / "protocol.md"
-
-
-def spec_vectors() -> dict[str, tuple[int, bytes]]:
-    text = SPEC.read_text(encoding="utf-8")
-    found = {}
-    for m in re.finditer(r"^(\S+)\s+seq=(\d+)\s+((?:[0-9a-f]{2} ?)+)$", text, re.M):
-        found[m.group(1)] = (int(m.group(2)), bytes.fromhex(m.group(3)))
-    return found
+from tests.protocol.test_vectors import SPEC, spec_vectors
 
 
 VECTORS = spec_vectors()
