@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo demo-firmware test venv bench bench-transfer reproduce clean
+.PHONY: demo demo-firmware test venv bench bench-transfer reproduce reproduce-transfer clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -44,6 +44,12 @@ test: $(STAMP)
 # shipping the controllers to trackd/data/policies and the page to docs/results.md of this checkout.
 reproduce: $(STAMP)
 	$(BIN)/trackd reproduce --out runs/reproduce --ship trackd/data/policies --docs docs $(REPRODUCE_FLAGS)
+
+# The paper's transfer-learning claim at 256 hidden units (trackd_reproduction.transfer_study): 27
+# trainings in one worker process per core, about an hour on 2 cores. Rewrites only the transfer
+# blocks of docs/results.md, and docs/results/transfer.json and transfer-256.png.
+reproduce-transfer: $(STAMP)
+	$(BIN)/trackd reproduce --transfer --out runs/reproduce-transfer --docs docs $(REPRODUCE_FLAGS)
 
 bench: $(STAMP)
 	@for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b; done

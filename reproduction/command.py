@@ -9,6 +9,10 @@ config ships in this package; what is written goes where the arguments say.
     trackd reproduce --ship trackd/data/policies --docs docs # what `make reproduce` runs in a checkout
     trackd reproduce --paper-size                            # 800 units, as the paper
     trackd reproduce --out /tmp/r --tiny                     # wiring check: tiny model, few steps, 3 courses
+    trackd reproduce --transfer --out runs/reproduce-transfer --docs docs
+                                                             # the transfer study at 256 units
+                                                             # (`make reproduce-transfer`): its blocks of
+                                                             # results.md and results/transfer*.
 
 This module is imported whenever the ``trackd`` command is (to build its parser), on installs
 without torch too: it imports nothing heavy; :func:`run` does.
@@ -28,15 +32,22 @@ HELP = "record demos, trim and merge, train, transfer, evaluate, ablate; write r
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", default="runs/reproduce",
+    parser.add_argument("--out", default=None,
                         help="folder for demos, policies, reports, results.json (default runs/reproduce, "
-                             "in the current directory)")
+                             "in the current directory; with --transfer runs/reproduce-transfer)")
     parser.add_argument("--config", default=None,
                         help="the daemon config evaluated (rates, filters, mission); default: the copy of "
                              "etc/trackd-sim-learned.toml shipped in this package")
     parser.add_argument("--paper-size", action="store_true", help="800 hidden units and the paper's step counts")
     parser.add_argument("--tiny", action="store_true", help="a wiring check: 8 units, 20 steps, 3 courses")
-    parser.add_argument("--hidden", type=int, default=None, help="hidden units per LSTM layer (default 64)")
+    parser.add_argument("--transfer", action="store_true",
+                        help="run only the transfer study (trackd_reproduction.transfer_study: every transfer-vs-scratch "
+                             "comparison at 256 units) and write its blocks of DOCS/results.md and DOCS/results/")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="with --transfer: training processes at once (default: one per core; the numbers "
+                             "do not depend on it)")
+    parser.add_argument("--hidden", type=int, default=None,
+                        help="hidden units per LSTM layer (default 64; with --transfer, the study's: 256)")
     parser.add_argument("--steps", type=int, default=None, help="most Adam steps of each mobility training")
     parser.add_argument("--courses", type=int, default=None, help="evaluation courses (default 100)")
     parser.add_argument("--ablation-courses", type=int, default=None, help="courses per ablation (default 30)")
@@ -54,6 +65,10 @@ def settings_from(args: argparse.Namespace) -> object:
     from trackd.errors import UsageError
     from trackd_reproduction.pipeline import DEFAULT_CONFIG, PipelineSettings
 
+    if args.out is None:
+        args.out = "runs/reproduce-transfer" if args.transfer else "runs/reproduce"
+    if args.transfer and args.ship:
+        raise UsageError("--ship copies the pipeline's controllers; --transfer trains none to ship")
     s = PipelineSettings(out=Path(args.out), config=Path(args.config) if args.config else DEFAULT_CONFIG)
     if args.threads is not None:
         s.threads = args.threads
@@ -66,6 +81,15 @@ def settings_from(args: argparse.Namespace) -> object:
         s.val_every, s.eval_courses, s.ablation_courses, s.train_seeds, s.demo_tries = 10, 3, 2, (1,), 1
         s.door_demos, s.correction_rounds, s.correction_courses, s.steps_correction, s.selection_courses = 1, 1, 1, 10, 1
         s.steps_held_out, s.transfer_seeds = 20, 2
+        s.study_hidden, s.study_steps = 8, 20
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers must be positive, got {args.workers}")
+    if args.workers is not None and not args.transfer:
+        raise UsageError("--workers applies to --transfer only")
+    if getattr(args, "transfer", False) and args.hidden is not None:
+        if args.hidden < 1:
+            raise UsageError(f"--hidden must be positive, got {args.hidden}")
+        s.study_hidden, args.hidden = args.hidden, None
     for name, value in (("hidden", args.hidden), ("steps_mobility", args.steps), ("eval_courses", args.courses),
                         ("ablation_courses", args.ablation_courses), ("eval_seed", args.eval_seed)):
         if value is not None:
@@ -86,6 +110,8 @@ def run(args: argparse.Namespace) -> int:
     from trackd_reproduction.pipeline import TARGETS, run_pipeline
 
     s = settings_from(args)
+    if args.transfer:
+        return run_transfer(s, args.workers)
     res = run_pipeline(s, say=lambda line: print(line, flush=True))  # type: ignore[arg-type]
     ev = res["evaluation"]
     tr = res["training"]
@@ -103,6 +129,27 @@ def run(args: argparse.Namespace) -> int:
           f"{steps(known.get('fraction'))} (target ≤ {100 * TARGETS['transfer_step_fraction']:.0f}%)")
     print(f"deliveries on {ev['courses']} unseen courses: {100 * ev['success_rate']:.1f}% "
           f"(target {100 * TARGETS['success_rate']:.0f}%); failures: {ev['failures'] or 'none'}")
+    return 0
+
+
+def run_transfer(s: object, workers: int | None) -> int:
+    from trackd_reproduction.transfer_study import run_study, write_study
+
+    study = run_study(s, say=lambda line: print(line, flush=True), workers=workers)  # type: ignore[arg-type]
+    for name, c in study["comparisons"].items():
+        p = c["plateau"]
+
+        def pct(f: float | None) -> str:
+            return "not reached" if f is None else f"{100 * f:.0f}%"
+
+        print(f"{name:>12}: converged {pct(c['fraction'])} of scratch's steps (seeds: "
+              f"{', '.join(pct(f) for f in c['per_seed'])}); plateau {pct(p['fraction'])} (seeds: "
+              f"{', '.join(pct(f) for f in p['per_seed'])})")
+    print(f"transfer study: {study['total_s'] / 60:.1f} min (target ≤ {study['budget_minutes']:g} min), "
+          f"{study['workers']} workers; results in {s.out / 'transfer.json'}")  # type: ignore[attr-defined]
+    docs = s.docs  # type: ignore[attr-defined]
+    if docs is not None:
+        print(write_study(study, docs))
     return 0
 
 

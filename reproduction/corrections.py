@@ -29,6 +29,25 @@ def selection_seeds(s: Any) -> list[int]:
     return list(range(s.selection_seed, s.selection_seed + s.selection_courses))
 
 
+def record_round(s: Any, cfg: Config, seeds: list[int], folder: Path, host: Any) -> tuple[list[Any], dict[str, Any]]:
+    """One round: ``cfg``'s controllers drive ``random:SEED`` for each of ``seeds`` while the
+    demonstrator corrects them; the runs as read back from their logs, and the round's counts."""
+    from trackd.learn.dataset import read_run
+    from trackd.sim.generator import random_course
+    from trackd_reproduction.record import record_corrections
+
+    runs = []
+    info: dict[str, Any] = {"takeovers": 0, "ticks": 0, "corrected_ticks": 0, "outcomes": {}}
+    for seed in seeds:
+        demo, teleop = record_corrections(random_course(seed, s.difficulty), seed, cfg, s.windows, folder, host=host)
+        runs.append(read_run(demo.path))
+        info["takeovers"] += teleop.takeovers
+        info["corrected_ticks"] += teleop.corrected_ticks
+        info["ticks"] += demo.result.ticks
+        info["outcomes"][demo.result.outcome] = info["outcomes"].get(demo.result.outcome, 0) + 1
+    return runs, info
+
+
 def run_corrections(s: Any, st: Any, config: Config, start: dict[str, Any], manipulation: Path, train_runs: list[Any],
                     val_set: Any, table: Any, host: Any) -> dict[str, Any]:
     """Rounds of corrections from the controller ``start`` (a :func:`~trackd_reproduction.pipeline.fit`
@@ -36,9 +55,6 @@ def run_corrections(s: Any, st: Any, config: Config, start: dict[str, Any], mani
     from trackd_reproduction.pipeline import (comparison_seeds, evaluation, exported, fit, learned_config, train_settings,
                                              windows_of)
     from trackd.learn.transfer import converged_steps, seeded_curves, seeded_runs, validation_curve
-    from trackd_reproduction.record import record_corrections
-    from trackd.learn.dataset import read_run
-    from trackd.sim.generator import random_course
 
     m = s.windows["mobility"]
     folder = s.out / "corrections"
@@ -61,17 +77,11 @@ def run_corrections(s: Any, st: Any, config: Config, start: dict[str, Any], mani
     for r in range(1, s.correction_rounds + 1):
         cfg = learned_config(config, {"mobility": Path(current["policy"]), "manipulation": manipulation})
 
-        def correct(cfg: Config = cfg) -> dict[str, Any]:
-            info: dict[str, Any] = {"takeovers": 0, "ticks": 0, "corrected_ticks": 0, "outcomes": {}}
-            for _ in range(s.correction_courses):
-                seed = next(courses)
-                demo, teleop = record_corrections(random_course(seed, s.difficulty), seed, cfg, s.windows, folder,
-                                                  host=host)
-                runs.append(read_run(demo.path))
-                info["takeovers"] += teleop.takeovers
-                info["corrected_ticks"] += teleop.corrected_ticks
-                info["ticks"] += demo.result.ticks
-                info["outcomes"][demo.result.outcome] = info["outcomes"].get(demo.result.outcome, 0) + 1
+        seeds = [next(courses) for _ in range(s.correction_courses)]
+
+        def correct(cfg: Config = cfg, seeds: list[int] = seeds) -> dict[str, Any]:
+            new, info = record_round(s, cfg, seeds, folder, host)
+            runs.extend(new)
             return info
 
         info = st.run(f"corrections round {r}: the operator corrects the controller on {s.correction_courses} courses",

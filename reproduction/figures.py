@@ -162,3 +162,70 @@ def transfer_figure(comparisons: list[tuple[str, dict[str, Any]]]) -> Any:
     axes[0][0].legend(fontsize=8)
     fig.tight_layout()
     return fig
+
+
+#: The transfer study's panels, in the page's order, with their titles.
+STUDY_TITLES = {"slip": "new skill: slip", "topples": "topples held out", "pushes": "pushes held out",
+                "one-track": "one-track held out", "corrections": "first corrections"}
+
+
+def study_curves(path: Path, study: dict[str, Any]) -> None:
+    """The transfer study (trackd_reproduction.transfer_study): one column per comparison, each
+    seed's validation curve thin and the mean thick, scratch and transfer learning in one colour
+    each; the two criteria's levels as lines and the step each mean curve first reaches them as
+    markers on those lines. The top row spans 0..100 %, the bottom row is the same zoomed in on
+    the criteria's levels."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from trackd.colors import BASELINE_COLOUR, run_colour
+
+    comps = study["comparisons"]
+    names = [n for n in STUDY_TITLES if n in comps]
+    fig, axes = plt.subplots(2, len(names), figsize=(3.4 * len(names), 6.4), squeeze=False,
+                             gridspec_kw={"height_ratios": [1, 1.3]})
+    for column, name in enumerate(names):
+        c = comps[name]
+        levels = [(c["target_accuracy"], (c["steps_scratch"], c["steps_transfer"]), ":",
+                   f"within {100 * c['converged_within']:g} pp of scratch's best"),
+                  (c["plateau"]["plateau"], (c["plateau"]["steps_scratch"], c["plateau"]["steps_transfer"]), "-.",
+                   "scratch's plateau")]
+        for row in (0, 1):
+            ax = axes[row][column]
+            for index, (label, key, mean_key) in enumerate((("from scratch", "scratch_curves", "scratch_history"),
+                                                            ("transfer learning", "transfer_curves", "transfer_history"))):
+                colour = run_colour(index)
+                for seed_curve in c[key]:
+                    ax.plot([h["step"] for h in seed_curve], [100 * h["val_accuracy"] for h in seed_curve],
+                            color=colour, lw=0.6, alpha=0.35)
+                mean = c[mean_key]
+                ax.plot([h["step"] for h in mean], [100 * h["val_accuracy"] for h in mean], color=colour, lw=1.8,
+                        label=f"{label} (mean of {len(c[key])} seeds)")
+            for level, steps, style, label in levels:
+                if level is None:
+                    continue
+                ax.axhline(100 * level, color=BASELINE_COLOUR, ls=style, lw=0.9, label=label)
+                for index, step in enumerate(steps):
+                    if step is not None:
+                        ax.plot([step], [100 * level], marker="o", ms=5, color=run_colour(index), mec="black", mew=0.5)
+            ax.grid(alpha=0.3)
+            if row == 0:
+                ax.set_ylim(0, 100)
+                ax.set_title(STUDY_TITLES[name])
+            else:
+                top = max(l[0] for l in levels if l[0] is not None)
+                ax.set_ylim(100 * top - 8, min(100, 100 * top + 3))
+                ax.set_xlabel("training step")
+    axes[0][0].set_ylabel("validation accuracy [%]")
+    axes[1][0].set_ylabel("zoomed [%]")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8)
+    model = study["model"]
+    fig.suptitle(f"transfer learning vs scratch at {model['hidden']} hidden units × {model['layers']} layers "
+                 f"({study['settings']['steps']} steps, seeds {', '.join(map(str, study['settings']['seeds']))})",
+                 fontsize=10)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -70,6 +70,10 @@ class PipelineSettings:
     #: Steps of each training when a short skill demo is held out (scratch levels off well within
     #: it: by step ~300 at 64 units, ~1400 at 256).
     steps_held_out: int = 2000
+    #: The transfer study (trackd_reproduction.transfer_study, ``make reproduce-transfer``): every
+    #: comparison's trainings at this size, each for this many steps.
+    study_hidden: int = 256
+    study_steps: int = 2000
     windows: dict[str, int] = field(default_factory=lambda: {"mobility": 25, "manipulation": 55})
     #: The single controller's window: long enough to hold the whole 5 s delivery.
     single_window: int = 55

@@ -1,7 +1,8 @@
 """docs/results.md from a pipeline's results (``results.json``): every number here comes from a run.
 
 ``python -m trackd_reproduction.results_doc runs/reproduce/results.json docs`` rewrites the page
-from a saved run without re-running it.
+from a saved run without re-running it. The transfer blocks come from the transfer study's
+docs/results/transfer.json (``make reproduce-transfer``, which replaces only those blocks).
 """
 
 from __future__ import annotations
@@ -29,17 +30,9 @@ def _by(value: float | None, target: float, higher: bool = True, unit: str = "pp
     return f" ({'short' if higher else 'over'} by {100 * gap:.1f} pp)"
 
 
-def _transfer_row(label: str, paper: str, frac: float | None, target: float) -> list[str]:
-    return [label, paper, "≤ " + _pct(target, 0),
-            "not reached" if frac is None else _pct(frac, 0) + _by(frac, target, higher=False),
-            "**missed**" if frac is None else _met(frac <= target)]
-
-
 def summary_rows(res: dict[str, Any]) -> list[list[str]]:
     p, t, tr, ev = res["paper"], res["targets"], res["training"], res["evaluation"]
     mob, man = tr["mobility"], tr["manipulation"]
-    frac = res["transfer"]["fraction"]
-    paper_tl = f"≤ {_pct(1 - p['transfer_saving'], 0)} (saves ≥ 60%)"
     minutes = res["total_s"] / 60
     rows = [
         ["mobility controller, validation accuracy", _pct(p["mobility_accuracy"], 2) + " (training)",
@@ -50,21 +43,7 @@ def summary_rows(res: dict[str, Any]) -> list[list[str]]:
          "≥ " + _pct(t["manipulation_accuracy"]), _pct(man["val_accuracy"], 2) + _by(man["val_accuracy"], t["manipulation_accuracy"]),
          _met(None if man["val_accuracy"] is None else man["val_accuracy"] >= t["manipulation_accuracy"])],
         ["manipulation controller, training accuracy", _pct(p["manipulation_accuracy"], 2), "", _pct(man["train_accuracy"], 2), ""],
-        _transfer_row(f"transfer learning of a new skill (slip): steps to converge (within "
-                      f"{100 * res['transfer'].get('converged_within', 0):g} pp of scratch's best validation accuracy; "
-                      f"mean curves of {res['transfer'].get('seeds', 1)} seeds), share of scratch's", paper_tl, frac,
-                      t["transfer_step_fraction"]),
     ]
-    hb = res.get("transfer_by_skill")
-    if hb:
-        rows.append(_transfer_row("transfer learning of a new skill, each of the paper's three short demos held out of the "
-                                  "base controller in turn: steps to converge, share of scratch's (the worst of "
-                                  + ", ".join(f"{k} {_pct(v['fraction'], 0)}" for k, v in hb["skills"].items()) + ")",
-                                  paper_tl, hb["worst_fraction"], t["transfer_step_fraction"]))
-    tc = (res.get("corrections") or {}).get("transfer_vs_scratch")
-    if tc:
-        rows.append(_transfer_row("transfer learning on a new demo of known skills (the operator's first corrections): "
-                                  "steps to converge, share of scratch's", paper_tl, tc["fraction"], t["transfer_step_fraction"]))
     rows += [
         [f"deliveries on {ev['courses']} unseen random courses (difficulty {res['settings']['difficulty']:g})", "not measured (real arena)",
          "≥ " + _pct(t["success_rate"], 0), _pct(ev["success_rate"]) + _by(ev["success_rate"], t["success_rate"]),
@@ -88,8 +67,10 @@ def _eval_row(name: str, ev: dict[str, Any], acc: float | None = None) -> list[s
             "—" if not t else f"{t['median']:.1f} s"]
 
 
-def render(res: dict[str, Any]) -> str:
-    s, tr, ev, ab, tl = res["settings"], res["training"], res["evaluation"], res["ablations"], res["transfer"]
+def render(res: dict[str, Any], study: dict[str, Any] | None = None) -> str:
+    """The page from a pipeline's results and, for its transfer blocks, the transfer study's
+    (trackd_reproduction.transfer_study; None: not run yet, and the blocks say so)."""
+    s, tr, ev, ab = res["settings"], res["training"], res["evaluation"], res["ablations"]
     co = res.get("corrections")
     size = "paper size" if s.get("paper_size") else "reduced size"
     lines = [
@@ -106,6 +87,7 @@ def render(res: dict[str, Any]) -> str:
         "",
     ]
     lines += _table(["", "paper", "target", "this run", ""], summary_rows(res))
+    lines += [""] + study_block(study, "summary")
     lines += ["", "The paper reports training accuracy on its single demo (it had no validation set); here the "
               "accuracy that counts is on held-out validation demos recorded on other seeds, without mistakes.", ""]
 
@@ -172,69 +154,7 @@ def render(res: dict[str, Any]) -> str:
               f"LSTM scored on the ticks a window of m = {s['windows']['mobility']} is scored on; the single controller on its own "
               "demos, recorded without the state machine, so its number also covers the delivery).", ""]
 
-    best = tl.get("best_scratch", tl["target_accuracy"])
-    strict = tl.get("strict", tl)
-
-    def _steps(n: Any) -> str:
-        return "never" if n is None else f"step {n}"
-
-    n = tl.get("seeds", 1)
-
-    def _spread(c: dict[str, Any]) -> str:
-        return ", ".join("not reached" if f is None else _pct(f, 0) for f in c.get("per_seed", []))
-
-    lines += ["## Transfer learning", "",
-              f"Validation accuracy swings by a few points from one evaluation to the next, so one training's first "
-              f"crossing of a level says more about luck than about speed. Each comparison below trains scratch and "
-              f"transfer learning {n} times (seeds {s['seed']}–{s['seed'] + n - 1}; LSTM layers restored from the source "
-              f"controller, fully connected layer re-initialised, as the paper; same data and settings, every step of "
-              f"the budget) and compares the mean curves: converged is within "
-              f"{100 * tl.get('converged_within', 0):g} pp of the best mean scratch reached. The last column is each "
-              "seed's own ratio, to show how much one run alone could mislead.", "",
-              f"New skill: slippery patches (`slip` demo), merged with the combined demo. From scratch, the mean "
-              f"validation accuracy peaked at {_pct(best, 2)}:", ""]
-    lines += _table(["reached", "scratch", "transfer", "transfer / scratch", "one seed alone"], [
-        [f"{_pct(tl['target_accuracy'], 2)} (converged)", _steps(tl["steps_scratch"]), _steps(tl["steps_transfer"]),
-         _pct(tl["fraction"], 0), _spread(tl)],
-        [f"{_pct(best, 2)} (scratch's very best)", _steps(strict["steps_scratch"]), _steps(strict["steps_transfer"]),
-         _pct(strict["fraction"], 0), ""],
-    ])
-    hb = res.get("transfer_by_skill")
-    if hb:
-        lines += ["", "The paper's setting: a controller trained on some demos learns a related skill from a new short "
-                  "demo. Each of the three short skill demos in turn is held out of a base controller (trained on the "
-                  "other demos), which then learns it by transfer learning on the whole combined demo, against the "
-                  f"combined demo from scratch ({s.get('steps_held_out')} steps each):", ""]
-        lines += _table(["held out", "base val. accuracy (without it)", "scratch's best (mean)", "scratch", "transfer",
-                         "transfer / scratch", "one seed alone"], [
-            [k, _pct(v["base_val_accuracy"], 2), _pct(v["best_scratch"], 2), _steps(v["steps_scratch"]),
-             _steps(v["steps_transfer"]), _pct(v["fraction"], 0), _spread(v)] for k, v in hb["skills"].items()])
-        first = next(iter(hb["skills"].values()))
-        sc, every = first["steps_scratch"], s.get("val_every")
-        if sc and every:
-            lines += ["", f"Scratch converges at step {sc} here: validated every {every} steps, transfer learning can at best "
-                      f"converge at its first validation, {_pct(every / sc, 0)} of scratch's steps."]
-        lines += ["", f"At {s['hidden']} units every curve is near its plateau within a few hundred steps, so there is little "
-                  "training time to save, and which curve first comes within the margin is decided by validation noise (the same "
-                  "windows in another batch order give very different ratios). `make bench-transfer` runs this same "
-                  "comparison at larger sizes, where scratch takes longer to converge."]
-        lines += ["", "Slip is a new dynamic rather than a related skill: on a slippery patch the heading drifts fast and "
-                  "the operator answers with short arcs about once a second, a timing no other demo holds, so the restored "
-                  "LSTM layers know little of it (the mean curves above meet where slip is learned, late in both)."]
-    tc = (co or {}).get("transfer_vs_scratch")
-    if tc:
-        budget = tc["steps_budget"]
-        lines += ["", "The paper's other use of transfer learning is a new, better demo of skills the controller already has. "
-                  "Here that is the first round of corrections (the operator's takeovers, added to the demos): transfer "
-                  f"from the demos-only controller ({budget['transfer']} steps, as the round trains) against the same "
-                  f"windows from scratch ({budget['scratch']} steps):", ""]
-        lines += _table(["reached", "scratch", "transfer", "transfer / scratch", "one seed alone"], [
-            [f"{_pct(tc['target_accuracy'], 2)} (converged: within {100 * tc['converged_within']:g} pp of scratch's best, "
-             f"{_pct(tc['best_scratch'], 2)})", _steps(tc["steps_scratch"]), _steps(tc["steps_transfer"]), _pct(tc["fraction"], 0),
-             _spread(tc)],
-        ])
-    lines += ["", "The mean curves of the new skill and of each held-out skill:", "",
-              "![transfer learning vs scratch](results/transfer.png)", ""]
+    lines += ["## Transfer learning", ""] + study_block(study, "section") + [""] + _shipped_size_transfer(res)
 
     lines += ["## Training", ""]
     rows = []
@@ -323,10 +243,199 @@ def render(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+
+def _steps(n: Any) -> str:
+    return "never" if n is None else f"step {n}"
+
+
+def _spread(fractions: list[float | None]) -> str:
+    return ", ".join("not reached" if f is None else _pct(f, 0) for f in fractions)
+
+
+def _shipped_size_transfer(res: dict[str, Any]) -> list[str]:
+    """The same comparisons as ``make reproduce`` runs them at the shipped size, for context."""
+    s, tl = res["settings"], res["transfer"]
+    co = res.get("corrections") or {}
+    rows = [["new skill (slip)", _pct(tl["best_scratch"], 2), _steps(tl["steps_scratch"]), _steps(tl["steps_transfer"]),
+             _pct(tl["fraction"], 0), _spread(tl.get("per_seed", []))]]
+    for k, v in ((res.get("transfer_by_skill") or {}).get("skills") or {}).items():
+        rows.append([f"{k} held out", _pct(v["best_scratch"], 2), _steps(v["steps_scratch"]), _steps(v["steps_transfer"]),
+                     _pct(v["fraction"], 0), _spread(v.get("per_seed", []))])
+    tc = co.get("transfer_vs_scratch")
+    if tc:
+        rows.append(["first corrections", _pct(tc["best_scratch"], 2), _steps(tc["steps_scratch"]),
+                     _steps(tc["steps_transfer"]), _pct(tc["fraction"], 0), _spread(tc.get("per_seed", []))])
+    lines = [f"### At the shipped size ({s['hidden']} units)", "",
+             f"`make reproduce` still runs these comparisons at {s['hidden']} units, the size of the shipped controllers "
+             f"(the first seed's slip transfer is the controller the corrections start from), with the converged "
+             f"criterion only ({tl.get('seeds', 1)} seeds; slip and the corrections' scratch {s['steps_mobility']} steps, "
+             f"the held-out skills {s.get('steps_held_out')}, the corrections' transfer {s.get('steps_correction')}). "
+             "Here every curve is near its plateau within a few hundred steps, so there is little training for "
+             "transfer learning to save and the ratio is decided by validation noise: these rows are not the claim's "
+             "measurement.", ""]
+    lines += _table(["comparison", "scratch's best (mean)", "scratch converged", "transfer converged",
+                     "transfer / scratch", "one seed alone"], rows)
+    return lines + ["", f"![transfer learning vs scratch at {s['hidden']} units](results/transfer.png)", ""]
+
+
+BLOCKS = ("summary", "section")
+
+
+def _marks(name: str) -> tuple[str, str]:
+    return f"<!-- transfer-study:{name}:begin (make reproduce-transfer) -->", f"<!-- transfer-study:{name}:end -->"
+
+
+def _criteria(c: dict[str, Any]) -> tuple[float | None, float | None]:
+    return c["fraction"], c["plateau"]["fraction"]
+
+
+def _ratio(frac: float | None, a: Any, b: Any) -> str:
+    return ("not reached" if frac is None else _pct(frac, 0)) + f" ({_steps(b)} vs {_steps(a)})"
+
+
+def study_block(study: dict[str, Any] | None, name: str) -> list[str]:
+    """Block ``name`` of the page (``summary``: rows beside the paper's figures; ``section``: the
+    transfer section), between the marks :func:`splice_study` replaces."""
+    begin, end = _marks(name)
+    if study is None:
+        return [begin, "The transfer study has not been run for this page: `make reproduce-transfer` writes this block.",
+                end]
+    body = _study_summary(study) if name == "summary" else _study_section(study)
+    return [begin, *body, end]
+
+
+def _study_summary(study: dict[str, Any]) -> list[str]:
+    from trackd_reproduction.figures import STUDY_TITLES
+
+    target = study["target_fraction"]
+    st, model = study["settings"], study["model"]
+    rows = []
+    for key, c in study["comparisons"].items():
+        conv, plat = _criteria(c)
+        met = [f is not None and f <= target for f in (conv, plat)]
+        verdict = "met under both" if all(met) else ("**missed** under both" if not any(met) else
+                                                     "met converged, **missed** plateau" if met[0] else
+                                                     "**missed** converged, met plateau")
+        rows.append([f"transfer learning, {STUDY_TITLES.get(key, key)}: steps, share of scratch's", "≤ 40% (saves ≥ 60%)",
+                     "≤ " + _pct(target, 0), _ratio(conv, c["steps_scratch"], c["steps_transfer"]),
+                     _ratio(plat, c["plateau"]["steps_scratch"], c["plateau"]["steps_transfer"]), verdict])
+    minutes = study["total_s"] / 60
+    rows.append(["transfer study, wall clock on this machine", "—", f"≤ {study['budget_minutes']:g} min",
+                 f"{minutes:.1f} min", "", _met(minutes <= study["budget_minutes"])])
+    return ["", f"Transfer learning, measured at {model['hidden']} hidden units × {model['layers']} layers "
+            f"({st['steps']} steps, mean curves of {len(st['seeds'])} seeds; `make reproduce-transfer`, below). "
+            f"*Converged*: within {100 * st['converged_within']:g} pp of scratch's best mean; *plateau*: scratch's "
+            "plateau, the mean of the later half of its mean curve.", "",
+            *_table(["", "paper", "target", "converged (transfer vs scratch)", "plateau (transfer vs scratch)", ""], rows),
+            ""]
+
+
+def _study_section(study: dict[str, Any]) -> list[str]:
+    from trackd_reproduction.figures import STUDY_TITLES
+
+    st, model, comps = study["settings"], study["model"], study["comparisons"]
+    seeds = st["seeds"]
+    target = study["target_fraction"]
+    within = 100 * st["converged_within"]
+    co = study.get("corrections") or {}
+    lines = ["", f"`make reproduce-transfer` (`trackd reproduce --transfer`, trackd_reproduction.transfer_study) writes "
+             f"this section and the rows beside the paper's figures. Every training of it: {model['hidden']} hidden "
+             f"units × {model['layers']} layers ({model['parameters']:,} parameters over a window of {model['window']} "
+             f"× {model['features']} observations, {model['classes']} classes), {st['steps']} Adam steps, all of them "
+             f"(the best validation weights kept), batch {st['batch']}, lr {st['lr']:g}, gradient norm clipped to "
+             f"{st['clip_grad_norm']:g}, validated every {st['val_every']} steps; seeds "
+             f"{', '.join(map(str, seeds))}. Transfer learning restores the LSTM layers of the source controller (seed "
+             f"{seeds[0]} of the same training on the source data) and re-initialises the fully connected layer, as the "
+             "paper; scratch trains the same data from a fresh network. These settings and both criteria were fixed "
+             "before the study was first run; nothing was tuned after.", "",
+             f"- **Converged**: the first validated step at which each mean curve comes within {within:g} pp of the best "
+             "mean scratch reached.",
+             "- **Plateau**: the first validated step at which each mean curve reaches scratch's plateau, the mean of "
+             "the later half of scratch's mean curve (the middle point included when their number is odd).",
+             f"- **One seed alone**: the same ratio for each seed's own pair of curves (seed i's transfer against seed "
+             f"i's scratch, levels from seed i's scratch), seeds {', '.join(map(str, seeds))} in order: how much one "
+             "run could mislead.", ""]
+    setup = []
+    for key, c in comps.items():
+        source = {"slip": "the combined demo", "corrections": f"the slip comparison's seed {seeds[0]} transfer"}.get(
+            key, f"the combined demo without {key}")
+        data = {"slip": "combined demo + slip", "corrections": "combined demo + slip + the first corrections"}.get(
+            key, "the whole combined demo")
+        setup.append([STUDY_TITLES.get(key, key), source, _pct(c["source_val_accuracy"], 2), data, f"{c['windows']:,}",
+                      f"{c['val_windows']:,}"])
+    lines += _table(["comparison", "source controller, trained on", "its val. accuracy", "data of both trainings",
+                     "train windows", "val windows"], setup)
+    if co:
+        lines += ["", f"The first corrections are `make reproduce`'s first round: its demos-only controller at "
+                  f"{st['pipeline_hidden']} units drives `random:{co['seeds'][0]}` … `random:{co['seeds'][-1]}` while "
+                  f"the demonstrator corrects it ({co['takeovers']} takeovers, {co['corrected_ticks']} of {co['ticks']} "
+                  "ticks driven by the operator); the same runs, recorded afresh by this command."]
+    conv_rows, plat_rows = [], []
+    for key, c in comps.items():
+        label = STUDY_TITLES.get(key, key)
+        conv_rows.append([label, _pct(c["best_scratch"], 2), _pct(c["target_accuracy"], 2), _steps(c["steps_scratch"]),
+                          _steps(c["steps_transfer"]), _pct(c["fraction"], 0), _spread(c["per_seed"])])
+        p = c["plateau"]
+        plat_rows.append([label, _pct(p["plateau"], 2), _steps(p["steps_scratch"]), _steps(p["steps_transfer"]),
+                          _pct(p["fraction"], 0), _spread(p["per_seed"])])
+    lines += ["", f"**Converged** (within {within:g} pp of scratch's best mean); target ≤ {_pct(target, 0)}:", ""]
+    lines += _table(["comparison", "scratch's best (mean)", "level", "scratch", "transfer", "transfer / scratch",
+                     "one seed alone"], conv_rows)
+    lines += ["", f"**Plateau** (the mean of the later half of scratch's mean curve); target ≤ {_pct(target, 0)}:", ""]
+    lines += _table(["comparison", "plateau", "scratch", "transfer", "transfer / scratch", "one seed alone"], plat_rows)
+    slip = comps.get("slip")
+    if slip:
+        conv, plat = _criteria(slip)
+        missed = [n for n, f in (("converged", conv), ("plateau", plat)) if f is None or f > target]
+        if missed:
+            lines += ["", f"Slip is a new dynamic rather than a related skill, and at {model['hidden']} units transfer "
+                      f"learning still misses the target for it under {' and '.join(missed)}: on a slippery patch the "
+                      "heading drifts fast and the operator answers with short arcs about once a second, a timing no "
+                      "other demo holds. Its curves are the first column of the figure."]
+        else:
+            lines += ["", f"Slip, a new dynamic rather than a related skill, meets the target under both criteria at "
+                      f"{model['hidden']} units."]
+    jobs = study["jobs"]
+    mean_job = sum(j["wall_s"] for j in jobs.values()) / max(1, len(jobs))
+    lines += ["", f"Wall clock: {study['total_s'] / 60:.1f} min for the whole command on this machine "
+              f"({study['machine']['cores']} cores, {study['workers']} worker processes, torch "
+              f"{study['machine']['torch']}), of which {study['training_s'] / 60:.1f} min for the {len(jobs)} trainings "
+              f"({mean_job:.0f} s each on average, one thread each) and the first corrections recorded beside them. "
+              "The numbers above do not depend on the number of workers: each training is seeded and single-threaded.",
+              "", f"![transfer learning vs scratch at {model['hidden']} units](results/transfer-256.png)", ""]
+    return lines
+
+
+def splice_study(page: Path, study: dict[str, Any]) -> Path:
+    """Replace the study's blocks of ``page`` (written by :func:`render`) with ``study``'s; every
+    other line stays as the pipeline's run wrote it. With no page yet, one of the study alone."""
+    from trackd.errors import InputError
+
+    if not page.exists():
+        # No pipeline page here yet: one of the study alone, which `make reproduce` later completes.
+        page.write_text("\n".join(["# Results: transfer learning", "", *study_block(None, "summary"), "",
+                                   "## Transfer learning", "", *study_block(None, "section"), ""]))
+    text = page.read_text()
+    for name in BLOCKS:
+        begin, end = _marks(name)
+        a, b = text.find(begin), text.find(end)
+        if a < 0 or b < a:
+            raise InputError(f"{page}: no {begin!r} … {end!r} block; regenerate the page with `make reproduce` "
+                             "(or python -m trackd_reproduction.results_doc RESULTS.json DOCS_DIR)")
+        text = text[:a] + "\n".join(study_block(study, name)) + text[b + len(end):]
+    page.write_text(text)
+    return page
+
+
+def load_study(docs: Path) -> dict[str, Any] | None:
+    """docs/results/transfer.json, the study the page's transfer blocks show, if it was run."""
+    path = docs / "results" / "transfer.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
 def write_results(res: dict[str, Any], docs: Path) -> Path:
     docs.mkdir(parents=True, exist_ok=True)
     path = docs / "results.md"
-    path.write_text(render(res))
+    path.write_text(render(res, load_study(docs)))
     return path
 
 

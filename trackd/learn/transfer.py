@@ -8,6 +8,8 @@ Validation accuracy of one training swings by a few points from one evaluation t
 step at which one run first reaches a level is mostly luck. :func:`seeded_curves` trains once per
 seed (each for all its steps), :func:`converged_steps` compares the seeds' mean curves: the first
 step at which each mean comes within ``within`` of the best mean scratch reached.
+:func:`plateau_steps` is the second criterion beside it: the first step at which each mean curve
+reaches scratch's plateau, the mean of the later half of scratch's own mean curve.
 """
 
 from __future__ import annotations
@@ -113,3 +115,26 @@ def converged_steps(scratch: Sequence[Curve], transfer: Sequence[Curve], within:
     return {**steps_to_reach(a, b, best - within), "best_scratch": best, "converged_within": within,
             "strict": steps_to_reach(a, b, best), "seeds": len(scratch), "per_seed": per_seed,
             "scratch_history": a, "transfer_history": b}
+
+
+def plateau(curve: Sequence[dict[str, Any]]) -> float | None:
+    """The mean validation accuracy over the later half of ``curve``'s validated points (the middle
+    one included when their number is odd): where a training has levelled off."""
+    values = [float(h["val_accuracy"]) for h in curve if h.get("val_accuracy") is not None]
+    if not values:
+        return None
+    return float(np.mean(values[len(values) // 2:]))
+
+
+def plateau_steps(scratch: Sequence[Curve], transfer: Sequence[Curve]) -> dict[str, Any]:
+    """Steps until the mean curve of each reaches scratch's plateau (:func:`plateau` of scratch's
+    mean curve), their ratio, and each seed's own ratio (seed i's curves against seed i's plateau)."""
+    a, b = mean_curve(scratch), mean_curve(transfer)
+    level = plateau(a)
+    per_seed = []
+    for sc, tl in zip(scratch, transfer):
+        own = plateau(sc)
+        per_seed.append(None if own is None else steps_to_reach(sc, tl, own)["fraction"])
+    reached = steps_to_reach(a, b, level) if level is not None else {
+        "target_accuracy": None, "steps_scratch": None, "steps_transfer": None, "fraction": None}
+    return {**reached, "plateau": level, "seeds": len(scratch), "per_seed": per_seed}
