@@ -2,7 +2,9 @@
 
 ``python -m trackd_reproduction.results_doc runs/reproduce/results.json docs`` rewrites the page
 from a saved run without re-running it. The transfer blocks come from the transfer study's
-docs/results/transfer.json (``make reproduce-transfer``, which replaces only those blocks).
+docs/results/transfer.json (``make reproduce-transfer``, which replaces only those blocks;
+``python -m trackd_reproduction.results_doc --study runs/reproduce-transfer/transfer.json docs``
+does the same from a saved study).
 """
 
 from __future__ import annotations
@@ -441,8 +443,15 @@ def write_results(res: dict[str, Any], docs: Path) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if len(argv) == 3 and argv[0] == "--study":
+        # The transfer study's blocks (and DOCS_DIR/results/transfer*) from a saved transfer.json.
+        from trackd_reproduction.transfer_study import write_study
+
+        print(write_study(json.loads(Path(argv[1]).read_text()), Path(argv[2])))
+        return 0
     if len(argv) != 2:
-        print("usage: python -m trackd_reproduction.results_doc RESULTS.json DOCS_DIR", file=sys.stderr)
+        print("usage: python -m trackd_reproduction.results_doc RESULTS.json DOCS_DIR\n"
+              "       python -m trackd_reproduction.results_doc --study TRANSFER.json DOCS_DIR", file=sys.stderr)
         return 2
     res = json.loads(Path(argv[0]).read_text())
     print(write_results(res, Path(argv[1])))
