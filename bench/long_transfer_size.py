@@ -11,6 +11,10 @@ from scratch, once per seed, compared on the mean validation curves
 pipeline's own size the numbers equal its results.json). The demos are recorded afresh into
 --out with the pipeline's settings (deterministic, a few seconds).
 
+The claim itself, every comparison at 256 units under both of its criteria, is measured by
+`make reproduce-transfer` (trackd_reproduction.transfer_study); this bench shows how the held-out
+ratio moves with the size.
+
 Why: at 64 units scratch converges within a few hundred steps, so there is little training time
 for transfer learning to save and the ratio is decided by validation noise; the paper's network
 (800 units) took 3500 steps from scratch.
