@@ -216,7 +216,7 @@ def study_curves(path: Path, study: dict[str, Any]) -> None:
                 ax.set_title(STUDY_TITLES[name])
             else:
                 top = max(l[0] for l in levels if l[0] is not None)
-                ax.set_ylim(100 * top - 8, min(100, 100 * top + 3))
+                ax.set_ylim(max(0, 100 * top - 8), min(100, 100 * top + 3))
                 ax.set_xlabel("training step")
     axes[0][0].set_ylabel("validation accuracy [%]")
     axes[1][0].set_ylabel("zoomed [%]")

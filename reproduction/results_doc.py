@@ -376,10 +376,10 @@ def _study_section(study: dict[str, Any]) -> list[str]:
     for key, c in comps.items():
         label = STUDY_TITLES.get(key, key)
         conv_rows.append([label, _pct(c["best_scratch"], 2), _pct(c["target_accuracy"], 2), _steps(c["steps_scratch"]),
-                          _steps(c["steps_transfer"]), _pct(c["fraction"], 0), _spread(c["per_seed"])])
+                          _steps(c["steps_transfer"]), _spread([c["fraction"]]), _spread(c["per_seed"])])
         p = c["plateau"]
         plat_rows.append([label, _pct(p["plateau"], 2), _steps(p["steps_scratch"]), _steps(p["steps_transfer"]),
-                          _pct(p["fraction"], 0), _spread(p["per_seed"])])
+                          _spread([p["fraction"]]), _spread(p["per_seed"])])
     lines += ["", f"**Converged** (within {within:g} pp of scratch's best mean); target ≤ {_pct(target, 0)}:", ""]
     lines += _table(["comparison", "scratch's best (mean)", "level", "scratch", "transfer", "transfer / scratch",
                      "one seed alone"], conv_rows)
@@ -390,10 +390,10 @@ def _study_section(study: dict[str, Any]) -> list[str]:
         conv, plat = _criteria(slip)
         missed = [n for n, f in (("converged", conv), ("plateau", plat)) if f is None or f > target]
         if missed:
-            lines += ["", f"Slip is a new dynamic rather than a related skill, and at {model['hidden']} units transfer "
-                      f"learning still misses the target for it under {' and '.join(missed)}: on a slippery patch the "
-                      "heading drifts fast and the operator answers with short arcs about once a second, a timing no "
-                      "other demo holds. Its curves are the first column of the figure."]
+            lines += ["", f"At {model['hidden']} units transfer learning misses the target for slip under "
+                      f"{' and '.join(missed)}. Slip is a new dynamic rather than a related skill: on a slippery patch "
+                      "the heading drifts fast and the operator answers with short arcs about once a second, a timing "
+                      "no other demo holds. Its curves are the first column of the figure."]
         else:
             lines += ["", f"Slip, a new dynamic rather than a related skill, meets the target under both criteria at "
                       f"{model['hidden']} units."]
@@ -404,8 +404,13 @@ def _study_section(study: dict[str, Any]) -> list[str]:
               f"{study['machine']['torch']}), of which {study['training_s'] / 60:.1f} min for the {len(jobs)} trainings "
               f"({mean_job:.0f} s each on average, one thread each) and the first corrections recorded beside them. "
               "The numbers above do not depend on the number of workers: each training is seeded and single-threaded.",
-              "", f"![transfer learning vs scratch at {model['hidden']} units](results/transfer-256.png)", ""]
+              "", f"![transfer learning vs scratch at {model['hidden']} units](results/{study_figure(study)})", ""]
     return lines
+
+
+def study_figure(study: dict[str, Any]) -> str:
+    """The file name of the study's figure in docs/results/."""
+    return f"transfer-{study['model']['hidden']}.png"
 
 
 def splice_study(page: Path, study: dict[str, Any]) -> Path:

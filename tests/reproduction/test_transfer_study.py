@@ -93,7 +93,7 @@ def test_the_page_gets_the_study_in_its_blocks_and_keeps_every_other_line(runs, 
     write_study(runs["one"], docs)
     after = page.read_text()
     assert "has not been run" not in after and "Plateau" in after
-    assert (docs / "results" / "transfer-256.png").stat().st_size > 0 and "results/transfer-256.png" in after
+    assert (docs / "results" / "transfer-4.png").stat().st_size > 0 and "results/transfer-4.png" in after
     assert without_blocks(after) == without_blocks(before)
     # The pipeline's own page, written afterwards, shows the same blocks from docs/results/transfer.json.
     assert write_results(runs["pipeline"], docs).read_text() == after
