@@ -316,7 +316,7 @@ def run_study(s: Any, say: Callable[[str], None] = print, workers: int | None = 
 def write_study(study: dict[str, Any], docs: Path) -> Path:
     """docs/results/transfer.json, the figure, and the study's blocks of docs/results.md."""
     from trackd_reproduction.figures import study_curves
-    from trackd_reproduction.results_doc import splice_study, study_figure
+    from trackd_reproduction.study_doc import splice_study, study_figure
 
     folder = docs / "results"
     folder.mkdir(parents=True, exist_ok=True)

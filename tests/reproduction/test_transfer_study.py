@@ -14,7 +14,8 @@ from trackd.cli import main as trackd_main
 from trackd.errors import InputError
 from trackd.learn.dataset import read_run
 from trackd_reproduction.pipeline import run_pipeline
-from trackd_reproduction.results_doc import splice_study, write_results
+from trackd_reproduction.results_doc import write_results
+from trackd_reproduction.study_doc import splice_study
 from trackd_reproduction.transfer_study import COMPARISONS, plan, run_study, write_study
 
 from .test_pipeline_tiny import tiny
