@@ -199,5 +199,6 @@ def test_an_estop_is_carried_out_whatever_its_version_or_reason(raw: bytes) -> N
     target = FakeDaemon()
     body, keep = answer(target, raw)
     assert body["ok"] and keep and target.estopped
+    assert body["result"] == {"latched": True}  # the same answer as the datagram path's
     (_, reason), = target.calls
     assert reason and len(reason) <= 200 and reason.isprintable()

@@ -184,11 +184,17 @@ class Command:
     run: Callable[[ControlTarget, dict[str, Any]], Mapping[str, Any] | None]
 
 
+def _estop(target: ControlTarget, reason: str) -> dict[str, Any]:
+    """Latch the e-stop; the answer is the same on every path (stream, unparsed, datagram)."""
+    target.estop(reason)
+    return {"latched": True}
+
+
 #: The allow-list, its validation and its dispatch in one table: nothing else reaches the daemon.
 COMMANDS: dict[str, Command] = {
     "hello": Command(_no_args, lambda target, args: hello()),
     "status": Command(_no_args, lambda target, args: target.status()),
-    "estop": Command(_estop_args, lambda target, args: target.estop(args["reason"])),
+    "estop": Command(_estop_args, lambda target, args: _estop(target, args["reason"])),
     "resume": Command(_no_args, lambda target, args: target.resume()),
     "override": Command(_override_args, lambda target, args: target.override(args["action_id"], args["seconds"])),
     "mode": Command(_mode_args, lambda target, args: target.set_mode(args["name"])),
