@@ -48,7 +48,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "do not depend on it)")
     parser.add_argument("--hidden", type=int, default=None,
                         help="hidden units per LSTM layer (default 64; with --transfer, the study's: 256)")
-    parser.add_argument("--steps", type=int, default=None, help="most Adam steps of each mobility training")
+    parser.add_argument("--steps", type=int, default=None,
+                        help="most Adam steps of each mobility training (with --transfer, of each of the study's: 2000)")
     parser.add_argument("--courses", type=int, default=None, help="evaluation courses (default 100)")
     parser.add_argument("--ablation-courses", type=int, default=None, help="courses per ablation (default 30)")
     parser.add_argument("--eval-seed", type=int, default=None, help="first evaluation course random:SEED (default 10000)")
@@ -86,10 +87,17 @@ def settings_from(args: argparse.Namespace) -> object:
         raise UsageError(f"--workers must be positive, got {args.workers}")
     if args.workers is not None and not args.transfer:
         raise UsageError("--workers applies to --transfer only")
-    if getattr(args, "transfer", False) and args.hidden is not None:
-        if args.hidden < 1:
-            raise UsageError(f"--hidden must be positive, got {args.hidden}")
-        s.study_hidden, args.hidden = args.hidden, None
+    if args.transfer:
+        if args.paper_size:
+            raise UsageError("--paper-size and --transfer exclude each other: the study's size is --hidden (default 256)")
+        # --hidden and --steps are the study's own with --transfer; the pipeline's stay as they are,
+        # so the first corrections it records are make reproduce's.
+        for name, value in (("study_hidden", args.hidden), ("study_steps", args.steps)):
+            if value is not None:
+                if value < 1:
+                    raise UsageError(f"--{'hidden' if name == 'study_hidden' else 'steps'} must be positive, got {value}")
+                setattr(s, name, value)
+        args.hidden = args.steps = None
     for name, value in (("hidden", args.hidden), ("steps_mobility", args.steps), ("eval_courses", args.courses),
                         ("ablation_courses", args.ablation_courses), ("eval_seed", args.eval_seed)):
         if value is not None:
@@ -135,13 +143,12 @@ def run(args: argparse.Namespace) -> int:
 def run_transfer(s: object, workers: int | None) -> int:
     from trackd_reproduction.transfer_study import run_study, write_study
 
+    def pct(f: float | None) -> str:
+        return "not reached" if f is None else f"{100 * f:.0f}%"
+
     study = run_study(s, say=lambda line: print(line, flush=True), workers=workers)  # type: ignore[arg-type]
     for name, c in study["comparisons"].items():
         p = c["plateau"]
-
-        def pct(f: float | None) -> str:
-            return "not reached" if f is None else f"{100 * f:.0f}%"
-
         print(f"{name:>12}: converged {pct(c['fraction'])} of scratch's steps (seeds: "
               f"{', '.join(pct(f) for f in c['per_seed'])}); plateau {pct(p['fraction'])} (seeds: "
               f"{', '.join(pct(f) for f in p['per_seed'])})")

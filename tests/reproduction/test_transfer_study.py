@@ -123,9 +123,12 @@ def test_with_no_page_yet_the_study_writes_one_of_its_own(runs, tmp_path):
     (["--workers", "2"], "--workers applies to --transfer only"),
     (["--transfer", "--workers", "0"], "--workers must be positive"),
     (["--transfer", "--ship", "x"], "--transfer trains none to ship"),
+    (["--transfer", "--steps", "0"], "--steps must be positive"),
+    (["--transfer", "--paper-size"], "--paper-size and --transfer exclude each other"),
 ])
 def test_cli_refuses_bad_study_options(argv, message, capsys, tmp_path):
-    assert trackd_main(["reproduce", "--tiny", "--out", str(tmp_path), *argv]) != 0
+    tiny = [] if "--paper-size" in argv else ["--tiny"]
+    assert trackd_main(["reproduce", *tiny, "--out", str(tmp_path), *argv]) != 0
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
 
@@ -137,3 +140,16 @@ def test_the_blocks_can_be_rewritten_from_a_saved_study(runs, tmp_path):
     assert main(["--study", str(runs["root"] / "study-2" / "transfer.json"), str(tmp_path)]) == 0
     assert json.loads((tmp_path / "results" / "transfer.json").read_text())["workers"] == 2
     assert "2 worker processes" in (tmp_path / "results.md").read_text()
+
+
+def test_with_transfer_hidden_and_steps_are_the_studys(tmp_path):
+    import argparse
+
+    from trackd_reproduction.command import add_arguments, settings_from
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    s = settings_from(parser.parse_args(["--transfer", "--hidden", "128", "--steps", "500"]))
+    assert (s.study_hidden, s.study_steps) == (128, 500)
+    assert (s.hidden, s.steps_mobility) == (64, 3000)  # the first corrections stay make reproduce's
+    assert str(s.out) == "runs/reproduce-transfer"
