@@ -117,6 +117,16 @@ def _study_section(study: dict[str, Any]) -> list[str]:
                      "one seed alone"], conv_rows)
     lines += ["", f"**Plateau** (the mean of the later half of scratch's mean curve); target ≤ {_pct(target, 0)}:", ""]
     lines += _table(["comparison", "plateau", "scratch", "transfer", "transfer / scratch", "one seed alone"], plat_rows)
+    every = st["val_every"]
+    floored = sum(1 for c in comps.values() for n in (c["steps_transfer"], c["plateau"]["steps_transfer"]) if n == every)
+    if floored:
+        below = all(c["plateau"]["plateau"] is not None and c["plateau"]["plateau"] < c["target_accuracy"]
+                    for c in comps.values())
+        lines += ["", f"Validated every {every} steps, a training can reach a level no earlier than step {every}: "
+                  f"{floored} of the {2 * len(comps)} mean-curve ratios above are at that floor ({every} / scratch's "
+                  "step), so they bound transfer learning's share from above rather than measure it."
+                  + (" Scratch's plateau lies below the converged level in every comparison, so both curves reach it "
+                     "sooner." if below else "")]
     slip = comps.get("slip")
     if slip:
         conv, plat = _criteria(slip)
