@@ -132,9 +132,9 @@ def run(args: argparse.Namespace) -> int:
 
     known = (res.get("corrections") or {}).get("transfer_vs_scratch") or {}
     held = res.get("transfer_by_skill") or {}
-    print(f"transfer learning: new skill (slip) {steps(res['transfer']['fraction'])}, each short skill demo held out "
-          f"(worst) {steps(held.get('worst_fraction'))}, new demo of known skills "
-          f"{steps(known.get('fraction'))} (target ≤ {100 * TARGETS['transfer_step_fraction']:.0f}%)")
+    print(f"transfer learning at {s.hidden} units (context only: `make reproduce-transfer` measures the claim at "  # type: ignore[attr-defined]
+          f"256): new skill (slip) {steps(res['transfer']['fraction'])}, each short skill demo held out "
+          f"(worst) {steps(held.get('worst_fraction'))}, new demo of known skills {steps(known.get('fraction'))}")
     print(f"deliveries on {ev['courses']} unseen courses: {100 * ev['success_rate']:.1f}% "
           f"(target {100 * TARGETS['success_rate']:.0f}%); failures: {ev['failures'] or 'none'}")
     return 0
