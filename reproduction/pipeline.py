@@ -229,10 +229,22 @@ def evaluation(config: Config, n: int, seed: int, difficulty: float, host: Any, 
     return d
 
 
-def run_pipeline(s: PipelineSettings, say: Callable[[str], None] = print) -> dict[str, Any]:
+@dataclass
+class Demos:
+    """The demonstrations the trainings start from: recorded, trimmed and merged."""
+
+    two: Any  #: every recorded demo (trackd_reproduction.demos.DemoSet)
+    combined: list[Any]  #: the combined mobility demos (one per training seed)
+    with_new: list[Any]  #: the same, with the new skill (slip) merged in
+    doors: list[Any]  #: the door demos' runs
+    val_runs: list[Any]  #: the mobility validation runs
+    val_new: list[Any]  #: the same and the slip validation runs
+
+
+def start(s: PipelineSettings, say: Callable[[str], None]) -> tuple[Any, Any, Config, Stages]:
+    """(plugin host, primitive table, the evaluated config, the stage clock) of a run under ``s``;
+    torch's threads set and ``s.out`` made."""
     from trackd.config import load_config
-    from trackd_reproduction import ablations, demos as demo_stage
-    from trackd_reproduction.courses import SKILLS
     from trackd.plugins import get_host
 
     if s.threads:
@@ -240,33 +252,49 @@ def run_pipeline(s: PipelineSettings, say: Callable[[str], None] = print) -> dic
 
         torch.set_num_threads(s.threads)
     host = get_host()
-    table = host.primitives()
-    config = load_config(s.config, host)
-    out = s.out
-    out.mkdir(parents=True, exist_ok=True)
-    st = Stages(say)
-    res: dict[str, Any] = {"settings": s.to_dict(), "paper": PAPER, "targets": TARGETS}
+    s.out.mkdir(parents=True, exist_ok=True)
+    return host, host.primitives(), load_config(s.config, host), Stages(say)
 
+
+def record_demos(s: PipelineSettings, st: Stages, config: Config, table: Any, host: Any) -> Demos:
+    """Record the demonstrations (two controllers + state machine) into ``s.out``/demos, trim and
+    merge the combined demos with and without the new skill into ``s.out``/edited."""
+    from trackd.learn.dataset import read_run
+    from trackd_reproduction import demos as demo_stage
+    from trackd_reproduction.courses import SKILLS
+
+    out = s.out
     kinds = ("mobility", *SKILLS, "manipulation", "slip")
     two = st.run("record the demonstrations (two controllers + state machine)", lambda: demo_stage.record_set(
         config, s.windows, out / "demos", kinds, train_seeds=s.train_seeds, val_seeds=s.val_seeds,
         mistakes=s.mistakes, host=host, doors=s.door_demos))
-    res["demos"] = {"train": [d.summary() for d in two.train], "val": [d.summary() for d in two.val]}
-    demo_seeds = two.seeds()
-
     combined = st.run("trim and merge: the combined mobility demo", lambda: demo_stage.merge_each(
         two, demo_stage.mobility_order, table, out / "edited", "combined"))
     with_new = st.run("trim and merge: combined + the new skill (slip)", lambda: demo_stage.merge_each(
         two, lambda g: g.of(["slip"]) + demo_stage.mobility_order(g), table, out / "edited", "combined+slip"))
+    val_runs = [read_run(d.path) for d in two.of(("mobility", *SKILLS), "val")]
+    val_new = val_runs + [read_run(d.path) for d in two.of(["slip"], "val")]
+    return Demos(two, combined, with_new, demo_stage.door_runs(two), val_runs, val_new)
+
+
+def run_pipeline(s: PipelineSettings, say: Callable[[str], None] = print) -> dict[str, Any]:
+    from trackd_reproduction import ablations
+
+    host, table, config, st = start(s, say)
+    out = s.out
+    res: dict[str, Any] = {"settings": s.to_dict(), "paper": PAPER, "targets": TARGETS}
+
+    demos = record_demos(s, st, config, table, host)
+    two, combined, with_new, doors = demos.two, demos.combined, demos.with_new, demos.doors
+    val_runs, val_new = demos.val_runs, demos.val_new
+    res["demos"] = {"train": [d.summary() for d in two.train], "val": [d.summary() for d in two.val]}
+    demo_seeds = two.seeds()
     res["edits"] = {**{e.path.name: e.operations for e in combined}, **{e.path.name: e.operations for e in with_new}}
 
     from trackd.learn.dataset import read_run
 
-    val_runs = [read_run(d.path) for d in two.of(("mobility", *SKILLS), "val")]
-    val_new = val_runs + [read_run(d.path) for d in two.of(["slip"], "val")]
     m_mob, m_man = s.windows["mobility"], s.windows["manipulation"]
     man_runs = [read_run(d.path) for d in two.of(["manipulation"])]
-    doors = demo_stage.door_runs(two)
     res["mobility_runs"] = [e.path.name for e in with_new] + [r.name for r in doors]
     mob_train = windows_of([e.run for e in combined] + doors, "mobility", m_mob, table)
     new_train = windows_of([e.run for e in with_new] + doors, "mobility", m_mob, table)

@@ -269,19 +269,29 @@ def write_results(res: dict[str, Any], docs: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if len(argv) == 3 and argv[0] == "--study":
-        # The transfer study's blocks (and DOCS_DIR/results/transfer*) from a saved transfer.json.
-        from trackd_reproduction.transfer_study import write_study
+    from trackd.errors import InputError
 
-        print(write_study(json.loads(Path(argv[1]).read_text()), Path(argv[2])))
-        return 0
-    if len(argv) != 2:
-        print("usage: python -m trackd_reproduction.results_doc RESULTS.json DOCS_DIR\n"
-              "       python -m trackd_reproduction.results_doc --study TRANSFER.json DOCS_DIR", file=sys.stderr)
-        return 2
-    res = json.loads(Path(argv[0]).read_text())
-    print(write_results(res, Path(argv[1])))
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        if len(argv) == 3 and argv[0] == "--study":
+            # The transfer study's blocks (and DOCS_DIR/results/transfer*) from a saved transfer.json.
+            from trackd_reproduction.study_doc import read_study
+            from trackd_reproduction.transfer_study import write_study
+
+            print(write_study(read_study(Path(argv[1])), Path(argv[2])))
+            return 0
+        if len(argv) != 2:
+            print("usage: python -m trackd_reproduction.results_doc RESULTS.json DOCS_DIR\n"
+                  "       python -m trackd_reproduction.results_doc --study TRANSFER.json DOCS_DIR", file=sys.stderr)
+            return 2
+        try:
+            res = json.loads(Path(argv[0]).read_text())
+        except (OSError, UnicodeDecodeError, ValueError) as exc:
+            raise InputError(f"{argv[0]}: not a results.json ({str(exc)[:80]}); rerun make reproduce") from None
+        print(write_results(res, Path(argv[1])))
+    except InputError as exc:
+        print(f"results_doc: {exc}", file=sys.stderr)
+        return 1
     return 0
 
 

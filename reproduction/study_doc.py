@@ -176,7 +176,25 @@ def splice_study(page: Path, study: dict[str, Any]) -> Path:
     return page
 
 
+FORMAT = "trackd-transfer-study/1"
+
+
+def read_study(path: Path) -> dict[str, Any]:
+    """A saved study (transfer.json); InputError, one line, for a file that is not one."""
+    from trackd.errors import InputError
+
+    try:
+        study = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise InputError(f"{path}: not a transfer study's JSON ({str(exc)[:80]}); rerun make reproduce-transfer") from None
+    if not isinstance(study, dict) or study.get("format") != FORMAT:
+        raise InputError(f"{path}: not a transfer study (its \"format\" is not {FORMAT!r}); rerun make reproduce-transfer")
+    return study
+
+
 def load_study(docs: Path) -> dict[str, Any] | None:
     """docs/results/transfer.json, the study the page's transfer blocks show, if it was run."""
     path = docs / "results" / "transfer.json"
-    return json.loads(path.read_text()) if path.exists() else None
+    return read_study(path) if path.exists() else None

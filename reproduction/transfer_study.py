@@ -99,9 +99,11 @@ def run_jobs(jobs: list[Job], data: Callable[[str], tuple[Any, Any]], settings_f
     pending = list(jobs)
     started = time.perf_counter()
 
+    order = {j.key: i for i, j in enumerate(jobs)}
+
     def ready() -> list[Job]:
         return sorted((j for j in pending if j.source is None or j.source in results),
-                      key=lambda j: (j.priority, jobs.index(j)))
+                      key=lambda j: (j.priority, order[j.key]))
 
     def args(job: Job) -> tuple[Any, ...]:
         train_set, val_set = data(job.data)
@@ -168,40 +170,23 @@ def run_study(s: Any, say: Callable[[str], None] = print, workers: int | None = 
     everything else); writes ``s.out``/transfer.json and returns it."""
     import torch
 
-    from trackd.config import load_config
     from trackd.learn.dataset import read_run
-    from trackd.learn.transfer import converged_steps, plateau_steps
-    from trackd.plugins import get_host
+    from trackd.learn.transfer import converged_steps, plateau_steps, seeded_runs
     from trackd_reproduction import demos as demo_stage
     from trackd_reproduction.corrections import correction_seeds, record_round
     from trackd_reproduction.courses import SKILLS
-    from trackd_reproduction.pipeline import (Stages, comparison_seeds, exported, fit, learned_config, train_settings,
-                                             windows_of)
-    from trackd.learn.transfer import seeded_runs
+    from trackd_reproduction.study_doc import FORMAT
+    from trackd_reproduction.pipeline import (comparison_seeds, exported, fit, learned_config, record_demos, start,
+                                             train_settings, windows_of)
 
-    if s.threads:
-        torch.set_num_threads(s.threads)
     workers = workers or default_workers()
-    host = get_host()
-    table = host.primitives()
-    config = load_config(s.config, host)
+    host, table, config, st = start(s, say)
     out = s.out
-    out.mkdir(parents=True, exist_ok=True)
-    st = Stages(say)
     m = s.windows["mobility"]
     seeds = comparison_seeds(s)
-
-    kinds = ("mobility", *SKILLS, "manipulation", "slip")
-    two = st.run("record the demonstrations (as make reproduce)", lambda: demo_stage.record_set(
-        config, s.windows, out / "demos", kinds, train_seeds=s.train_seeds, val_seeds=s.val_seeds,
-        mistakes=s.mistakes, host=host, doors=s.door_demos))
-    doors = demo_stage.door_runs(two)
-    combined = st.run("trim and merge: the combined mobility demo", lambda: demo_stage.merge_each(
-        two, demo_stage.mobility_order, table, out / "edited", "combined"))
-    with_new = st.run("trim and merge: combined + the new skill (slip)", lambda: demo_stage.merge_each(
-        two, lambda g: g.of(["slip"]) + demo_stage.mobility_order(g), table, out / "edited", "combined+slip"))
-    val_runs = [read_run(d.path) for d in two.of(("mobility", *SKILLS), "val")]
-    val_new = val_runs + [read_run(d.path) for d in two.of(["slip"], "val")]
+    demos = record_demos(s, st, config, table, host)
+    two, combined, with_new, doors = demos.two, demos.combined, demos.with_new, demos.doors
+    val_runs, val_new = demos.val_runs, demos.val_new
 
     sets: dict[str, tuple[Any, Any]] = {}
     builders: dict[str, Callable[[], tuple[Any, Any]]] = {
@@ -250,8 +235,7 @@ def run_study(s: Any, say: Callable[[str], None] = print, workers: int | None = 
         runs, info = st.run(f"corrections round 1 on {len(round_seeds)} courses, as make reproduce", lambda: record_round(
             s, cfg, round_seeds, folder, host))
         sets["corrections"] = (windows_of([e.run for e in with_new] + doors + runs, "mobility", m, table), new_val)
-        corrections.update(seeds=round_seeds, demos_only_val_accuracy=transfer["val_accuracy"],
-                           **{k: v for k, v in info.items()})
+        corrections.update(seeds=round_seeds, demos_only_val_accuracy=transfer["val_accuracy"], **info)
 
     def settings_for(job: Job) -> Any:
         base = train_settings(s, s.study_steps, s.study_hidden)
@@ -287,7 +271,7 @@ def run_study(s: Any, say: Callable[[str], None] = print, workers: int | None = 
     net = PolicyNet(ModelSpec(classes=probe.classes, window=probe.window, hidden=s.study_hidden, layers=s.layers,
                               features=probe.features))
     study = {
-        "format": "trackd-transfer-study/1",
+        "format": FORMAT,
         "settings": {"hidden": s.study_hidden, "layers": s.layers, "steps": s.study_steps, "seeds": seeds,
                      "batch": s.batch, "lr": s.lr, "clip_grad_norm": s.clip_grad_norm, "val_every": s.val_every,
                      "class_weight_power": s.class_weight_power, "converged_within": s.converged_within,

@@ -153,3 +153,33 @@ def test_with_transfer_hidden_and_steps_are_the_studys(tmp_path):
     assert (s.study_hidden, s.study_steps) == (128, 500)
     assert (s.hidden, s.steps_mobility) == (64, 3000)  # the first corrections stay make reproduce's
     assert str(s.out) == "runs/reproduce-transfer"
+
+
+@pytest.mark.parametrize("content", [b"{not json", b'{"format": "something else"}', b"\xff\xfe", b"[1, 2]"])
+def test_a_damaged_study_file_is_one_line_and_the_page_is_kept(content, tmp_path, capsys):
+    from trackd_reproduction.results_doc import main
+    from trackd_reproduction.study_doc import load_study
+
+    bad = tmp_path / "results" / "transfer.json"
+    bad.parent.mkdir()
+    bad.write_bytes(content)
+    page = tmp_path / "results.md"
+    page.write_text("kept\n")
+    with pytest.raises(InputError, match="transfer.json: not a transfer study") as err:
+        load_study(tmp_path)
+    assert "\n" not in str(err.value) and "make reproduce-transfer" in str(err.value)
+    assert main(["--study", str(bad), str(tmp_path)]) == 1
+    out = capsys.readouterr().err
+    assert len(out.strip().splitlines()) == 1 and "transfer.json" in out
+    assert page.read_text() == "kept\n"
+
+
+def test_a_damaged_results_file_is_one_line(tmp_path, capsys):
+    from trackd_reproduction.results_doc import main
+
+    bad = tmp_path / "results.json"
+    bad.write_text('{"settings": ')
+    assert main([str(bad), str(tmp_path)]) == 1
+    out = capsys.readouterr().err
+    assert len(out.strip().splitlines()) == 1 and "results.json: not a results.json" in out
+    assert not (tmp_path / "results.md").exists()
