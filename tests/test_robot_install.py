@@ -62,3 +62,31 @@ def test_a_training_command_without_torch_says_which_extra_to_install(tmp_path):
     assert out.stderr.strip().splitlines() == [
         "trackd: error: this command needs torch, which this install lacks: pip install 'trackd[learn]'"
     ]
+
+
+def test_the_mcap_writer_is_an_extra_and_an_export_without_it_says_so(tmp_path):
+    base = [Requirement(r) for r in importlib.metadata.requires("trackd") or []]
+    unconditional = {r.name for r in base if r.marker is None or "extra" not in str(r.marker)}
+    assert "mcap" not in unconditional
+    assert any(r.name == "mcap" and 'extra == "mcap"' in str(r.marker) for r in base)
+    script = WITHOUT_EXTRAS.replace("'matplotlib')", "'matplotlib', 'mcap')")
+    from trackd.log.header import make_header
+    from trackd.log.writer import LogWriter
+
+    run = tmp_path / "run.tdlog"
+    with LogWriter(run, make_header(None)):
+        pass
+    out = subprocess.run([sys.executable, "-c", script, "log", "export", "--format", "mcap", str(run),
+                          "-o", str(tmp_path / "run.mcap")], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2, out.stderr[-2000:]
+    assert out.stderr.strip().splitlines() == [
+        "trackd: error: this command needs mcap, which this install lacks: pip install 'trackd[mcap]'"
+    ]
+    assert not (tmp_path / "run.mcap").exists()
+
+
+def test_pyserial_is_declared_and_no_requirement_has_a_marker_that_never_matches():
+    base = [Requirement(r) for r in importlib.metadata.requires("trackd") or []]
+    assert "pyserial" in {r.name for r in base if r.marker is None}
+    # requires-python is >= 3.11: a python_version < '3.11' marker could never be true
+    assert not [str(r) for r in base if r.marker is not None and "python_version" in str(r.marker)]

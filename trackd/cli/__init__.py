@@ -23,7 +23,7 @@ from trackd.errors import TrackdError
 
 #: Modules of the optional extras -> the extra that installs them. The robot's install has none of
 #: them; a command that needs one says which extra to install instead of a traceback.
-OPTIONAL_MODULES = {"torch": "learn", "matplotlib": "plot", "evdev": "ps4", "scipy": "test"}
+OPTIONAL_MODULES = {"torch": "learn", "matplotlib": "plot", "mcap": "mcap", "evdev": "ps4", "scipy": "test"}
 
 
 def builtin_command_modules() -> list[ModuleType]:
@@ -112,11 +112,12 @@ def run_cli(
             print(f"{prog}: error: {line}", file=sys.stderr)
         return exc.exit_code
     except ModuleNotFoundError as exc:
-        extra = OPTIONAL_MODULES.get((exc.name or "").split(".")[0])
+        package = (exc.name or "").split(".")[0]
+        extra = OPTIONAL_MODULES.get(package)
         if extra is None:
             raise
         print(
-            f"{prog}: error: this command needs {exc.name}, which this install lacks: "
+            f"{prog}: error: this command needs {package}, which this install lacks: "
             f"pip install 'trackd[{extra}]'",
             file=sys.stderr,
         )

@@ -80,10 +80,7 @@ def run(args: argparse.Namespace) -> int:
 def _parse_options(items: list[str]) -> dict[str, Any]:
     from trackd.errors import UsageError
 
-    if sys.version_info >= (3, 11):
-        import tomllib
-    else:  # pragma: no cover
-        import tomli as tomllib
+    import tomllib
     options: dict[str, Any] = {}
     for item in items:
         key, sep, value = item.partition("=")
