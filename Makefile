@@ -37,7 +37,10 @@ demo-firmware: $(STAMP)
 	$(BIN)/trackd sim-mcu --firmware firmware/build/trackd-fw.elf --course random:90001 --seed 90001 \
 		--link runs/firmware-mcu --daemon etc/trackd-firmware-learned.toml || [ $$? -eq 1 ]
 
+# The firmware, rig, unit and browser tests need Debian packages: .ci/system-packages installs the
+# missing ones when it may (root, or sudo without a password), or names the apt-get command.
 test: $(STAMP)
+	@bash .ci/system-packages
 	$(BIN)/python -m pytest -q
 
 # The paper end to end on the simulator (reduced model size; REPRODUCE_FLAGS=--paper-size for the full one),
