@@ -52,16 +52,33 @@ def remove_stale(path: Path, kind: int) -> None:
         return
     if not stat.S_ISSOCK(st.st_mode):
         raise TrackdError(f"{path} exists and is not a socket; remove it or change [control] socket")
+    if not is_served(path, kind):
+        path.unlink(missing_ok=True)  # nobody listens: left behind by a crash
+        return
+    raise TrackdError(f"another process already serves {path}; stop it first (is trackd running twice?)")
+
+
+def is_served(path: Path, kind: int) -> bool:
+    """Some process has a socket of ``kind`` bound at ``path`` now (a connect() succeeds)."""
     probe = socket.socket(socket.AF_UNIX, kind)
     probe.settimeout(0.5)
     try:
         probe.connect(str(path))
     except OSError:
-        path.unlink(missing_ok=True)  # nobody listens: left behind by a crash
-        return
+        return False
     finally:
         probe.close()
-    raise TrackdError(f"another process already serves {path}; stop it first (is trackd running twice?)")
+    return True
+
+
+def owner_uid(path: str | os.PathLike[str]) -> int | None:
+    """The uid owning the socket file at ``path`` (None when it is not a socket), for a client
+    to check that the process answering there is the one that made it (or root)."""
+    try:
+        st = os.lstat(path)
+    except OSError:
+        return None
+    return st.st_uid if stat.S_ISSOCK(st.st_mode) else None
 
 
 def unlink_own(path: Path, inode: tuple[int, int] | None) -> None:

@@ -224,6 +224,9 @@ class Daemon:
         self.cleanups.push("cancel tasks", self._cancel_tasks, timeout_s=config.daemon.shutdown_stage_s + 0.5)
         if self.control_enabled:
             await self._start_control_server()
+        from trackd.runtime.runtime_watch import watch_runtime  # lock and sockets restored if removed
+
+        watch_runtime(self)
         # Everything long-lived exists now: keep the collector from ever walking it (a full
         # collection over torch-sized heaps took 64–214 ms here, longer than a tick).
         gc.collect()
