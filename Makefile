@@ -11,9 +11,10 @@ $(BIN)/python:
 	$(BIN)/pip install --quiet --upgrade pip
 
 # torch first, pinned: the CPU build on this machine's disk, so no multi-GB CUDA build is pulled.
-$(STAMP): $(BIN)/python pyproject.toml
+# reproduction/ is a distribution of its own (trackd-reproduction: `trackd reproduce`).
+$(STAMP): $(BIN)/python pyproject.toml reproduction/pyproject.toml
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[learn,test]'
+	$(BIN)/pip install --quiet -e '.[learn,test]' -e ./reproduction
 	touch $(STAMP)
 
 venv: $(STAMP)

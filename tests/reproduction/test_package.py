@@ -37,7 +37,20 @@ def test_reproduce_comes_from_the_reproduction_plugin_not_from_trackd_cli(instal
     assert "reproduce" not in {m.COMMAND for m in builtin_command_modules()}
     assert [c.name for c in installed_host.commands("trackd")].count("reproduce") == 1
     info = next(i for i in installed_host.describe() if i.name == "reproduction")
-    assert info.hooks == ("trackd_register_commands",) and info.distribution == "trackd"
+    assert info.hooks == ("trackd_register_commands",) and info.distribution == "trackd-reproduction"
+
+
+def test_the_robots_wheel_does_not_ship_the_reproduction():
+    import tomllib
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    setuptools = project["tool"]["setuptools"]
+    assert not [p for p in setuptools["packages"] if p.startswith("trackd_reproduction")]
+    assert "trackd_reproduction" not in setuptools["package-dir"]
+    assert "reproduction" not in project["project"]["entry-points"]["trackd"]
+    own = tomllib.loads((ROOT / "reproduction" / "pyproject.toml").read_text())
+    assert own["project"]["entry-points"]["trackd"] == {"reproduction": "trackd_reproduction.command"}
+    assert own["project"]["dependencies"] == ["trackd[learn,plot]"]
 
 
 def test_the_runtime_package_never_imports_the_reproduction():
