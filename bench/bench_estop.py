@@ -42,6 +42,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import estop_users as eu
+
 DAEMON_SOFT_NOFILE = 1024
 
 
@@ -272,14 +274,16 @@ def latency_run(path: str, wire: Wire, cycles: int, timeout_s: float) -> tuple[l
     return motors, safestops, missed
 
 
-def latch_run(path: str, wire: Wire, cycles: int, timeout_s: float) -> dict[str, Any]:
+def latch_run(path: str, wire: Wire, cycles: int, timeout_s: float,
+              send: Callable[[str, float], tuple[bool, str]] = estop) -> dict[str, Any]:
+    """``send`` e-stops (by default from this process, as root): an operator elsewhere."""
     confirmed = stopped = resumed = 0
     failures: dict[str, int] = {}
     for _ in range(cycles):
         was_resumed = request(path, "resume", timeout_s=timeout_s) is not None
         resumed += was_resumed
         t0 = time.monotonic()
-        ok, why = estop(path, timeout_s)
+        ok, why = send(path, timeout_s)
         if ok:
             confirmed += 1
             if was_resumed and wire.first(t0, is_safestop, 0.5) is not None:
@@ -289,7 +293,7 @@ def latch_run(path: str, wire: Wire, cycles: int, timeout_s: float) -> dict[str,
     return {"confirmed": confirmed, "stopped": stopped, "resumed": resumed, "failures": failures}
 
 
-def write_config(directory: Path, link: str) -> Path:
+def write_config(directory: Path, link: str, group: str = "", web_port: int = 0) -> Path:
     config = directory / "trackd.toml"
     config.write_text(f"""
 [daemon]
@@ -314,11 +318,11 @@ plugin = "idle"
 
 [control]
 socket = "{directory}/run/ctl.sock"
-group = ""
+group = "{group}"
 
 [log]
-sinks = ["msgpack"]
-""")
+sinks = ["msgpack"{', "web"' if web_port else ""}]
+""" + (f"\n[log.options.web]\nport = {web_port}\n" if web_port else ""))
     return config
 
 
@@ -355,7 +359,14 @@ def main() -> int:
     parser.add_argument("--idle", type=int, default=1100)
     parser.add_argument("--show-log", action="store_true", help="print the daemon's output")
     parser.add_argument("--label", default="", help="printed in the header (BEFORE, AFTER)")
+    parser.add_argument("--only-users", action="store_true",
+                        help="only the scenarios with real users (the daemon as its own user; needs root)")
     args = parser.parse_args()
+    if args.only_users:
+        rows = eu.scenarios(args)
+        print(f"# {args.label + ': ' if args.label else ''}{' '.join(sys.argv)}   ({os.cpu_count()} CPUs)")
+        eu.report(args, rows)
+        return 0
 
     ctx = multiprocessing.get_context("fork")
     directory = Path(tempfile.mkdtemp(prefix="bench-estop-", dir="/tmp"))
@@ -433,6 +444,7 @@ def main() -> int:
         check_alive("the status flood")
         elapsed = time.monotonic() - started
         status = request(path, "status", timeout_s=3.0) or {}
+        rows["users"] = eu.scenarios(args)
     finally:
         daemon.send_signal(signal.SIGTERM)
         try:
@@ -478,6 +490,8 @@ def report(args: argparse.Namespace, rows: dict[str, Any], status: dict[str, Any
     emfile = log_text.count("Too many open files") + log_text.count("out of system resource")
     print(f"daemon output: {len(log_text.splitlines())} lines, {tracebacks} tracebacks, {emfile} mention EMFILE")
     print(f"daemon control counters: {status.get('control')}")
+    print()
+    eu.report(args, rows["users"])
 
 
 if __name__ == "__main__":
