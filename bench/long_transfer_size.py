@@ -47,7 +47,7 @@ def main() -> int:
     from trackd.plugins import get_host
     from trackd_reproduction import ablations, demos as demo_stage
     from trackd_reproduction.courses import SKILLS
-    from trackd_reproduction.pipeline import PipelineSettings, Stages, windows_of
+    from trackd_reproduction.stages import PipelineSettings, Stages, windows_of
 
     import torch
 

@@ -29,7 +29,7 @@ def run_ablations(s: Any, st: Any, config: Config, main_config: Config, two: Any
     from trackd_reproduction import demos as demo_stage
     from trackd_reproduction.courses import SKILLS
     from trackd_reproduction.implicit import StatefulLstmPolicy, sequences, train_implicit
-    from trackd_reproduction.pipeline import evaluation, fit, learned_config, train_settings, windows_of
+    from trackd_reproduction.stages import evaluation, fit, learned_config, train_settings, windows_of
     from trackd.learn.dataset import read_run
 
     n, seed, d = s.ablation_courses, s.eval_seed, s.difficulty
@@ -102,7 +102,7 @@ def held_out_transfer(s: Any, st: Any, two: Any, train_set: Any, val_set: Any, d
     on them from scratch; both once per comparison seed, for ``steps_held_out`` steps."""
     from trackd_reproduction import demos as demo_stage
     from trackd_reproduction.courses import SKILLS
-    from trackd_reproduction.pipeline import comparison_seeds, fit, train_settings, windows_of
+    from trackd_reproduction.stages import comparison_seeds, fit, train_settings, windows_of
     from trackd.learn.dataset import read_run
     from trackd.learn.transfer import converged_steps, seeded_curves
 

@@ -64,7 +64,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def settings_from(args: argparse.Namespace) -> object:
     from trackd.errors import UsageError
-    from trackd_reproduction.pipeline import DEFAULT_CONFIG, PipelineSettings
+    from trackd_reproduction.stages import DEFAULT_CONFIG, PipelineSettings
 
     if args.out is None:
         args.out = "runs/reproduce-transfer" if args.transfer else "runs/reproduce"
@@ -115,7 +115,8 @@ def run(args: argparse.Namespace) -> int:
     import torch  # noqa: F401  (learn: every training)
     import matplotlib  # noqa: F401  (plot: the figures)
 
-    from trackd_reproduction.pipeline import TARGETS, run_pipeline
+    from trackd_reproduction.pipeline import run_pipeline
+    from trackd_reproduction.stages import TARGETS
 
     s = settings_from(args)
     if args.transfer:

@@ -50,9 +50,9 @@ def record_round(s: Any, cfg: Config, seeds: list[int], folder: Path, host: Any)
 
 def run_corrections(s: Any, st: Any, config: Config, start: dict[str, Any], manipulation: Path, train_runs: list[Any],
                     val_set: Any, table: Any, host: Any) -> dict[str, Any]:
-    """Rounds of corrections from the controller ``start`` (a :func:`~trackd_reproduction.pipeline.fit`
+    """Rounds of corrections from the controller ``start`` (a :func:`~trackd_reproduction.stages.fit`
     result); returns every round's numbers and, under ``"best"``, the fit result that ships."""
-    from trackd_reproduction.pipeline import (comparison_seeds, evaluation, exported, fit, learned_config, train_settings,
+    from trackd_reproduction.stages import (comparison_seeds, evaluation, exported, fit, learned_config, train_settings,
                                              windows_of)
     from trackd.learn.transfer import converged_steps, seeded_curves, seeded_runs, validation_curve
 

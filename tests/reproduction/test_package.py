@@ -17,7 +17,7 @@ from trackd.cli import builtin_command_modules
 from trackd.config import load_config
 from trackd.plugins import get_host
 from trackd_reproduction.command import add_arguments, settings_from
-from trackd_reproduction.pipeline import DEFAULT_CONFIG
+from trackd_reproduction.stages import DEFAULT_CONFIG
 
 ROOT = Path(__file__).resolve().parents[2]
 TRACKD_CLI = str(Path(sys.executable).parent / "trackd")

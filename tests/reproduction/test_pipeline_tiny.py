@@ -13,7 +13,8 @@ from trackd.config import load_config
 from trackd.errors import UsageError
 from trackd.inference.policyfile import load_policy_file
 from trackd.plugins import get_host
-from trackd_reproduction.pipeline import PipelineSettings, run_pipeline
+from trackd_reproduction.pipeline import run_pipeline
+from trackd_reproduction.stages import PipelineSettings
 
 
 def tiny(tmp_path: Path, **extra) -> PipelineSettings:

@@ -13,7 +13,7 @@ from trackd.config import load_config
 from trackd.inference.policyfile import load_policy_file
 from trackd.plugins import get_host
 from trackd.sim.course_files import load_course
-from trackd_reproduction.pipeline import PipelineSettings
+from trackd_reproduction.stages import PipelineSettings
 from trackd_reproduction.record import run_policies
 
 CONFIG = Path("etc/trackd-sim-learned.toml")
