@@ -9,17 +9,13 @@ from __future__ import annotations
 
 import errno
 import os
-import selectors
 import socket
-import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from trackd.ctl.protocol import (
     E_BAD_ARGS,
-    E_BUSY,
-    E_FORBIDDEN,
     E_REFUSED,
     E_UNKNOWN,
     ProtocolError,
@@ -29,6 +25,7 @@ from trackd.ctl.protocol import (
     encode_request,
     estop_path_for,
 )
+from trackd.ctl.socket_file import owner_uid, peer_uid, trusted
 from trackd.errors import TrackdError, UsageError
 
 DEFAULT_SOCKET = "/run/trackd/ctl.sock"
@@ -107,12 +104,17 @@ class ControlClient:
             sock.close()
             group = _group_of(self.path)
             raise Refused(f"permission denied on {self.path}: only root, the daemon's user and group {group!r} may use it") from None
-        except socket.timeout:
+        except TimeoutError:
             sock.close()
             raise _unreachable(self.path, f"no connection within {self.timeout_s:g} s") from None
         except OSError as exc:
             sock.close()
             raise _unreachable(self.path, exc.strerror or str(exc)) from None
+        owner, uid = owner_uid(self.path), peer_uid(sock)
+        if not trusted(uid, owner):
+            sock.close()
+            raise _unreachable(self.path, f"it is served by uid {uid}, not by the socket file's owner (uid {owner}), "
+                               "so not by trackd")
         self._sock = sock
         self._buffer = b""
 
@@ -133,7 +135,7 @@ class ControlClient:
             except (BrokenPipeError, ConnectionResetError):
                 pass  # a server that refuses us answers first and closes: read why
             line = self._read_line()
-        except socket.timeout:
+        except TimeoutError:
             self.close()
             raise _unreachable(self.path, f"no answer within {self.timeout_s:g} s (daemon stuck?)") from None
         except OSError as exc:
@@ -180,172 +182,18 @@ def _group_of(path: str) -> str:
 # ---------------------------------------------------------------------------------------------
 # The e-stop: both sockets, retried until the daemon confirms or the time is up
 
-#: Seconds between datagrams while no answer comes (the last repeats).
-DATAGRAM_RETRY_S = (0.02, 0.05, 0.1, 0.2, 0.25)
-#: The stream socket is tried too once the datagram has had this long to be answered.
-STREAM_AFTER_S = 0.1
-STREAM_RETRY_S = (0.05, 0.1, 0.25)
-_WHY = {errno.ENOENT: "no such socket", errno.ECONNREFUSED: "nothing is listening", errno.EAGAIN: "queue full (EAGAIN)",
-        errno.EACCES: "permission denied", errno.EPERM: "permission denied", errno.ECONNRESET: "connection reset",
-        errno.EPIPE: "connection closed"}
-
 
 def send_estop(socket_path: str, reason: str, *, timeout_s: float = 3.0, estop_socket: str | None = None) -> dict[str, Any]:
     """Latch the daemon's e-stop and return its confirmation (what ``trackctl estop`` does).
 
     A datagram goes to the e-stop socket first (it needs no accept(): a full backlog or a daemon
-    out of file descriptors cannot stop it); if no answer comes within :data:`STREAM_AFTER_S`,
-    the stream socket is tried too. Both are retried until one confirms or ``timeout_s`` is up:
-    :class:`DaemonUnreachable` (exit 3), one line saying what each socket answered.
-    :class:`~trackd.ctl.protocol.Refused` (exit 1) when the daemon refuses this user.
+    out of file descriptors cannot stop it); if no answer comes within
+    :data:`~trackd.ctl.estop_client.STREAM_AFTER_S`, the stream socket is tried too. Both are
+    retried until the daemon itself confirms (its socket's owner, this request's id:
+    :mod:`trackd.ctl.estop_client`) or ``timeout_s`` is up: :class:`DaemonUnreachable` (exit 3),
+    one line saying what each socket answered. :class:`~trackd.ctl.protocol.Refused` (exit 1)
+    when the daemon refuses this user.
     """
-    return _Estop(socket_path, estop_socket or estop_path_for(socket_path), clean_reason(reason), timeout_s).run()
+    from trackd.ctl.estop_client import EstopSender
 
-
-class _Estop:
-    def __init__(self, path: str, estop_path: str, reason: str, timeout_s: float) -> None:
-        self.path, self.estop_path, self.timeout_s = path, estop_path, timeout_s
-        self.request = encode_request("estop", {"reason": reason}, f"estop-{os.getpid()}")
-        self.selector = selectors.DefaultSelector()
-        self.start = time.monotonic()
-        self.deadline = self.start + timeout_s
-        self.dgram: socket.socket | None = None
-        self.dgram_next, self.dgram_tries = self.start, 0
-        self.stream: socket.socket | None = None
-        self.stream_next, self.stream_tries = self.start + STREAM_AFTER_S, 0
-        self.stream_buffer = b""
-        self.notes = {"datagram": "not sent", "stream": "not tried"}
-
-    def run(self) -> dict[str, Any]:
-        try:
-            self._open_datagram()
-            while True:
-                now = time.monotonic()
-                if now >= self.deadline:
-                    raise _unreachable(self.path, f"the e-stop was not confirmed within {self.timeout_s:g} s "
-                                       f"({self.estop_path}: {self.notes['datagram']}; stream: {self.notes['stream']})")
-                if self.dgram is not None and now >= self.dgram_next:
-                    self._send_datagram(now)
-                if self.stream is None and now >= self.stream_next:
-                    self._connect_stream(now)
-                wake = [self.deadline, self.dgram_next if self.dgram is not None else self.deadline,
-                        self.stream_next if self.stream is None else self.deadline]
-                for key, mask in self.selector.select(max(0.0, min(wake) - time.monotonic())):
-                    result = self._datagram_answer() if key.fileobj is self.dgram else self._stream_event(mask)
-                    if result is not None:
-                        return result
-        finally:
-            for sock in (self.dgram, self.stream):
-                if sock is not None:
-                    sock.close()
-            self.selector.close()
-
-    # -- the datagram ----------------------------------------------------------------------------
-
-    def _open_datagram(self) -> None:
-        sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        try:
-            sock.bind("")  # an abstract address of our own, so the daemon can answer
-        except OSError as exc:
-            sock.close()
-            self.notes["datagram"] = f"cannot bind a reply address: {exc.strerror}"
-            self.stream_next = self.start
-            return
-        sock.setblocking(False)
-        self.dgram = sock
-        self.selector.register(sock, selectors.EVENT_READ)
-
-    def _send_datagram(self, now: float) -> None:
-        assert self.dgram is not None
-        self.dgram_next = now + DATAGRAM_RETRY_S[min(self.dgram_tries, len(DATAGRAM_RETRY_S) - 1)]
-        self.dgram_tries += 1
-        try:
-            self.dgram.sendto(self.request, self.estop_path)
-            self.notes["datagram"] = f"no answer to {self.dgram_tries} datagrams"
-        except OSError as exc:
-            self.notes["datagram"] = f"{_WHY.get(exc.errno or 0, exc.strerror or str(exc))} ({self.dgram_tries} tries)"
-            if exc.errno in (errno.ENOENT, errno.ECONNREFUSED, errno.EACCES, errno.EPERM):
-                self.stream_next = min(self.stream_next, now)  # no point waiting for an answer
-            if exc.errno == errno.EAGAIN:
-                self.dgram_next = now + 0.005
-
-    def _datagram_answer(self) -> dict[str, Any] | None:
-        assert self.dgram is not None
-        try:
-            data = self.dgram.recv(MAX_RESPONSE_BYTES)
-        except OSError:
-            return None
-        try:
-            response = decode_response(data.strip())
-        except ProtocolError:
-            self.notes["datagram"] = "an answer that is not JSON"
-            return None
-        if response.ok:
-            return response.result
-        if response.code == E_FORBIDDEN:
-            raise Refused(f"the daemon refused estop: {response.message}")
-        self.notes["datagram"] = f"{response.code}: {response.message}"
-        return None
-
-    # -- the stream socket -----------------------------------------------------------------------
-
-    def _connect_stream(self, now: float) -> None:
-        self.stream_next = now + STREAM_RETRY_S[min(self.stream_tries, len(STREAM_RETRY_S) - 1)]
-        self.stream_tries += 1
-        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        sock.setblocking(False)
-        code = sock.connect_ex(self.path)
-        if code in (errno.EACCES, errno.EPERM):
-            sock.close()
-            raise Refused(f"permission denied on {self.path}: only root, the daemon's user and group "
-                          f"{_group_of(self.path)!r} may use it")
-        if code not in (0, errno.EINPROGRESS):
-            sock.close()
-            self.notes["stream"] = f"{_WHY.get(code, os.strerror(code))} ({self.stream_tries} tries)"
-            return
-        self.stream, self.stream_buffer = sock, b""
-        self.selector.register(sock, selectors.EVENT_WRITE)
-
-    def _stream_event(self, mask: int) -> dict[str, Any] | None:
-        sock = self.stream
-        assert sock is not None
-        try:
-            if mask & selectors.EVENT_WRITE:
-                error = sock.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR)
-                if error:
-                    raise OSError(error, os.strerror(error))
-                sock.send(self.request)  # a few hundred bytes: one send on a fresh socket
-                self.selector.modify(sock, selectors.EVENT_READ)
-                self.notes["stream"] = "sent, no answer yet"
-                return None
-            chunk = sock.recv(65536)
-            if not chunk:
-                raise OSError(errno.EPIPE, "closed")
-        except OSError as exc:
-            self.notes["stream"] = f"{_WHY.get(exc.errno or 0, exc.strerror or str(exc))} ({self.stream_tries} tries)"
-            self._drop_stream()
-            return None
-        self.stream_buffer += chunk
-        if b"\n" not in self.stream_buffer:
-            return None
-        line = self.stream_buffer.split(b"\n", 1)[0]
-        self._drop_stream()
-        try:
-            response = decode_response(line)
-        except ProtocolError:
-            self.notes["stream"] = "an answer that is not JSON"
-            return None
-        if response.ok:
-            return response.result
-        if response.code == E_FORBIDDEN:
-            raise Refused(f"the daemon refused estop: {response.message}")
-        self.notes["stream"] = f"{response.code}: {response.message}"
-        if response.code != E_BUSY:
-            self.stream_next = time.monotonic() + STREAM_RETRY_S[-1]
-        return None
-
-    def _drop_stream(self) -> None:
-        if self.stream is not None:
-            self.selector.unregister(self.stream)
-            self.stream.close()
-            self.stream = None
+    return EstopSender(socket_path, estop_socket or estop_path_for(socket_path), clean_reason(reason), timeout_s).run()

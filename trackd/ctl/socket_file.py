@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import socket
 import stat
+import struct
 from pathlib import Path
 
 from trackd.errors import TrackdError
@@ -91,3 +92,17 @@ def unlink_own(path: Path, inode: tuple[int, int] | None) -> None:
         return
     if (st.st_dev, st.st_ino) == inode:
         path.unlink(missing_ok=True)
+
+
+def peer_uid(sock: socket.socket) -> int | None:
+    """The uid of a connected stream socket's peer (SO_PEERCRED)."""
+    try:
+        creds = sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, struct.calcsize("3i"))
+    except OSError:
+        return None
+    return struct.unpack("3i", creds)[1]
+
+
+def trusted(uid: int | None, owner: int | None) -> bool:
+    """The peer is the socket file's owner, or root: the daemon, not a socket planted at its path."""
+    return uid is not None and (uid == 0 or uid == owner)
