@@ -63,6 +63,18 @@ async def make_web_view(options: WebOptions | None, context: PluginContext) -> W
 
 def check_web_view(options: WebOptions | None, context: PluginContext) -> None:
     _require_aiohttp()
+    from trackd.ctl.access import resolve_group
+    from trackd.registry import OptionError
+    from trackd.web.token import check_token_path
+
+    options = options or WebOptions()
+    try:
+        gid: int | None = resolve_group(context.config.control.group)[0]
+    except TrackdError:
+        gid = None  # [control] group is reported where it is checked
+    problem = check_token_path(token_path(options, context), gid)
+    if problem:
+        raise OptionError("token_file", problem)
 
 
 @hookimpl

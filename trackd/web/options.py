@@ -29,7 +29,8 @@ class WebOptions:
     queue_frames: int = setting(20, ge=2, le=1000)
     #: A page whose socket takes longer than this to accept one frame is dropped.
     send_timeout_s: float = setting(2.0, gt=0.0, le=60.0)
-    #: The control token's file; "" is web.token in [daemon] runtime_dir.
+    #: The control token's file; "" is web.token in [daemon] runtime_dir. Its folder must be
+    #: the daemon's (or root's) and writable by no one else, so never /tmp (trackd.web.token).
     token_file: str = path_setting("", kind="new")
     #: Extra names the page may be reached under (the Host header), e.g. "robot.local" when
     #: host is a LAN address; loopback names and host itself are always accepted.
