@@ -21,7 +21,7 @@ from trackd.configpaths import (config_folder, directory_problem, is_path, path_
 from trackd.errors import ConfigError, ConfigErrors, InputError, TrackdError, UnknownNameError
 from trackd.registry import ACTUATOR_CHANNELS, LINK_CHANNEL, SENSOR_CHANNELS
 from trackd.records import MODES
-from trackd.settings import Parser, decode_toml, parse_options, setting, to_plain
+from trackd.settings import Parser, parse_options, setting, to_plain
 
 if TYPE_CHECKING:
     from trackd.plugins import PluginHost
@@ -284,14 +284,10 @@ def parse_config(data: dict[str, Any], file: str = "<config>", host: PluginHost 
 
 
 def load_config(path: str | Path, host: PluginHost | None = None) -> Config:
+    from trackd.inputfiles import CONFIG, read_toml
+
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such config file; copy etc/trackd-sim.toml or etc/trackd.toml") from None
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read config: {exc.strerror}") from None
-    data = decode_toml(raw, str(path))
+    data = read_toml(path, CONFIG)  # a regular file, bounded in size and nesting
     if not data:  # else the daemon would run on the robot's defaults, creating /var/lib/trackd
         raise ConfigErrors([ConfigError(str(path), "", (
             "the config is empty; start from etc/trackd-sim.toml (the simulator) or etc/trackd.toml (the robot)"

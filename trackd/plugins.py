@@ -296,15 +296,14 @@ def get_host_for_argv(argv: Sequence[str] | None = None) -> PluginHost:
     """
     import sys
 
-    from trackd.settings import decode_toml
+    from trackd.inputfiles import CONFIG, read_toml
 
     path = config_path_in(sys.argv[1:] if argv is None else argv)
     allow: list[str] = []
     deny: list[str] = []
     if path:
         try:
-            with open(path, "rb") as f:
-                section = decode_toml(f.read(), path).get("plugins", {})
+            section = read_toml(path, CONFIG).get("plugins", {})  # a FIFO or device must not hang here
         except (OSError, TrackdError):
             section = {}
         if isinstance(section, dict):

@@ -27,7 +27,6 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,6 +35,8 @@ import numpy as np
 
 from trackd.errors import InputError
 from trackd.inference.sliding import LstmWeights, UnfitWeights
+from trackd.inputfiles import POLICY, nesting_depth, open_regular
+from trackd.npzinput import read_npz
 
 FORMAT = "trackd-policy"
 FORMAT_VERSION = 1
@@ -123,37 +124,33 @@ def write_policy_file(
 
 
 def load_policy_file(path: str | Path) -> PolicyFile:
-    """Read and verify a policy file; any problem is one :class:`InputError` line."""
+    """Read and verify a policy file; any problem is one :class:`InputError` line.
+
+    The file is opened once, as a regular file within :data:`trackd.inputfiles.POLICY`'s bound, and
+    its archive read with every member bounded before it is inflated (:mod:`trackd.npzinput`)."""
     path = Path(path)
     file_digest = hashlib.sha256()
-    try:
-        with path.open("rb") as f:  # streamed: the daemon should not hold the file twice
-            for chunk in iter(lambda: f.read(1 << 20), b""):
+    with open_regular(path, POLICY) as f:
+        try:
+            for chunk in iter(lambda: f.read(1 << 20), b""):  # streamed: the daemon should not hold the file twice
                 file_digest.update(chunk)
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such policy file; export one with `trackd learn export`") from None
-    except IsADirectoryError:
-        raise InputError(f"{path}: is a directory, not a policy file") from None
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read policy file: {exc.strerror}") from None
-    try:
-        with np.load(path, allow_pickle=False) as archive:
-            arrays = {name: archive[name] for name in archive.files}
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as exc:
-        raise InputError(f"{path}: not a readable policy file (corrupt or not .npz: {exc}); re-export it") from None
+            f.seek(0)
+        except OSError as exc:
+            raise InputError(f"{path}: cannot read policy file: {exc.strerror}") from None
+        arrays = read_npz(f, path, "policy file", max_members=MAX_MEMBERS, max_bytes=POLICY.limit)
     if META_KEY not in arrays:
         raise InputError(f"{path}: not a trackd policy file (no {META_KEY} entry); export one with `trackd learn export`")
-    try:
-        meta = json.loads(arrays.pop(META_KEY).tobytes().decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"{path}: policy metadata is damaged ({exc}); re-export it") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise InputError(f"{path}: not a trackd policy file (format {meta.get('format') if isinstance(meta, dict) else None!r})")
+    meta = _read_meta(path, arrays.pop(META_KEY))
+    if meta.get("format") != FORMAT:
+        raise InputError(f"{path}: not a trackd policy file (format {_clip(meta.get('format'))})")
     if meta.get("format_version") != FORMAT_VERSION:
         raise InputError(
-            f"{path}: policy format version {meta.get('format_version')!r}, this trackd reads {FORMAT_VERSION}; "
+            f"{path}: policy format version {_clip(meta.get('format_version'))}, this trackd reads {FORMAT_VERSION}; "
             "re-export it with this version"
         )
+    problem = _meta_problem(meta)
+    if problem:
+        raise InputError(f"{path}: malformed policy file: {problem}; re-export it with `trackd learn export` or retrain")
     if content_hash(meta, arrays) != meta.get("sha256"):
         raise InputError(f"{path}: content hash mismatch: the file was damaged or modified after export; re-export it")
     try:
@@ -174,7 +171,7 @@ def load_policy_file(path: str | Path) -> PolicyFile:
         raise InputError(f"{path}: malformed policy file: no array or key {exc.args[0]!r}; re-export it") from None
     except UnfitWeights as exc:
         raise InputError(f"{path}: unfit policy file: {exc}; re-export it with `trackd learn export` or retrain") from None
-    except (ValueError, TypeError) as exc:
+    except (ValueError, TypeError, OverflowError) as exc:
         raise InputError(f"{path}: malformed policy file: {exc}; re-export it with `trackd learn export` or retrain") from None
     problem = probe(weights, int(spec["window"]), tuple(spec["features"]))
     if problem:
@@ -185,6 +182,72 @@ def load_policy_file(path: str | Path) -> PolicyFile:
 #: The longest window a file may declare: the runtime keeps m windows in flight (m x hidden
 #: floats per layer), and the config's own `window` option stops at the same bound.
 MAX_WINDOW = 10_000
+#: Bounds on what a file's spec may declare, checked before any array is shaped by it.
+MAX_HIDDEN = 4096
+MAX_LAYERS = 8
+MAX_FEATURES = 64
+MAX_PRIMITIVES = 64
+#: Each tick advances m windows through every layer: about window x layers x hidden^2 multiply-adds
+#: x 8. Four times the paper-size network's (m = 25, 2 layers, 800 units) is as much as a 10 Hz
+#: tick can hold on the robot's CPU; beyond it the load-time probe alone would take minutes.
+MAX_TICK_WORK = 4 * 25 * 2 * 800 * 800
+#: The archive: 4 arrays per layer, 5 others and the metadata.
+MAX_MEMBERS = 4 * MAX_LAYERS + 6
+#: The metadata (JSON): its size and how deep its lists and objects nest.
+MAX_META_BYTES = 4 << 20
+MAX_META_DEPTH = 32
+
+
+def _clip(value: Any, n: int = 40) -> str:
+    text = repr(value)
+    return text if len(text) <= n else text[: n - 3] + "..."
+
+
+def _read_meta(path: Path, raw: np.ndarray) -> dict[str, Any]:
+    """The ``__meta__`` array as a JSON object, bounded in size and nesting; else one line."""
+    if raw.dtype != np.uint8 or raw.ndim != 1 or raw.size > MAX_META_BYTES:
+        raise InputError(f"{path}: policy metadata is damaged ({META_KEY} is {raw.dtype} of shape {raw.shape}, "
+                         f"expected at most {MAX_META_BYTES} bytes of UTF-8 JSON); re-export it")
+    try:
+        meta = json.loads(raw.tobytes().decode("utf-8"))
+    except RecursionError:
+        raise InputError(f"{path}: policy metadata nests deeper than {MAX_META_DEPTH} levels; re-export it") from None
+    except (UnicodeDecodeError, ValueError) as exc:  # JSONDecodeError, and ints past Python's digit limit
+        raise InputError(f"{path}: policy metadata is damaged ({_clip(str(exc), 80)}); re-export it") from None
+    if nesting_depth(meta, MAX_META_DEPTH) > MAX_META_DEPTH:
+        raise InputError(f"{path}: policy metadata nests deeper than {MAX_META_DEPTH} levels; re-export it")
+    if not isinstance(meta, dict):
+        raise InputError(f"{path}: not a trackd policy file (its metadata is a {type(meta).__name__}, not an object)")
+    return meta
+
+
+def _meta_problem(meta: dict[str, Any]) -> str:
+    """What in the metadata's structure or numbers no export writes ("" when all is in range):
+    checked before a number of it shapes an array or a loop."""
+    spec = meta.get("spec")
+    if not isinstance(spec, dict):
+        return f"spec is {_clip(spec)}, expected an object"
+    bounds = {"classes": 9 * MAX_PRIMITIVES, "window": MAX_WINDOW, "hidden": MAX_HIDDEN, "layers": MAX_LAYERS}
+    for key, high in bounds.items():
+        value = spec.get(key)
+        if type(value) is not int or not 1 <= value <= high:
+            return f"spec {key} = {_clip(value)}, expected 1..{high}"
+    features = spec.get("features")
+    if (not isinstance(features, list) or not 1 <= len(features) <= MAX_FEATURES
+            or not all(isinstance(f, str) and 0 < len(f) <= 64 for f in features)):
+        return f"spec features = {_clip(features)}, expected 1..{MAX_FEATURES} names"
+    work = spec["window"] * spec["layers"] * spec["hidden"] ** 2
+    if work > MAX_TICK_WORK:
+        return (f"spec window x layers x hidden^2 = {work:.3g}, over the {MAX_TICK_WORK:.3g} a 10 Hz tick holds "
+                "(4x the paper-size network's); train a smaller network")
+    primitives = meta.get("primitives")
+    if (not isinstance(primitives, list) or len(primitives) > MAX_PRIMITIVES
+            or not all(isinstance(p, dict) and isinstance(p.get("name"), str) for p in primitives)):
+        return f"primitives = {_clip(primitives)}, expected up to {MAX_PRIMITIVES} objects with a name"
+    for key, kind in (("mode", str), ("provenance", dict), ("sha256", str)):
+        if key in meta and not isinstance(meta[key], kind):
+            return f"{key} = {_clip(meta[key])}, expected {'a string' if kind is str else 'an object'}"
+    return ""
 
 #: Each observation feature's physical range: the probe drives the policy at both ends of it.
 FEATURE_RANGES: dict[str, tuple[float, float]] = {

@@ -111,14 +111,16 @@ class WindowSet:
 
     @classmethod
     def load(cls, path: str | Path) -> WindowSet:
+        from trackd.inputfiles import DATASET, open_regular
+        from trackd.npzinput import read_npz
+
+        with open_regular(path, DATASET) as f:  # regular, bounded, every member bounded before it is read
+            z = read_npz(f, path, "dataset file", max_members=8, max_bytes=DATASET.limit)
         try:
-            with np.load(path, allow_pickle=False) as z:
-                meta = json.loads(z["meta"].tobytes().decode())
-                return cls(z["x"], z["y"], z["run"], meta["runs"], meta["mode"], int(meta["window"]), int(meta["classes"]),
-                           tuple(meta["features"]), meta.get("run_digests", []))
-        except FileNotFoundError:
-            raise InputError(f"{path}: no such dataset file; build one with `trackd learn dataset`") from None
-        except (OSError, ValueError, KeyError, EOFError) as exc:
+            meta = json.loads(z["meta"].tobytes().decode())
+            return cls(z["x"], z["y"], z["run"], meta["runs"], meta["mode"], int(meta["window"]), int(meta["classes"]),
+                       tuple(meta["features"]), meta.get("run_digests", []))
+        except (ValueError, KeyError, TypeError, OverflowError, RecursionError) as exc:
             raise InputError(f"{path}: not a readable dataset file ({exc}); rebuild it with `trackd learn dataset`") from None
 
 

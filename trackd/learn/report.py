@@ -170,13 +170,15 @@ def save_history(path: str | Path, history: Sequence[dict[str, Any]], report: di
 
 def load_history(path: str | Path) -> dict[str, Any]:
     from trackd.errors import InputError
+    from trackd.inputfiles import REPORT, read_regular
 
+    raw = read_regular(path, REPORT)  # a FIFO or /dev/zero is one line, not a hang
     try:
-        data = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such training report; `trackd learn train --report PATH` writes one") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: not a training report ({exc})") from None
+        data = json.loads(raw.decode("utf-8"))
+    except RecursionError:
+        raise InputError(f"{path}: not a training report (nested too deep)") from None
+    except (ValueError, UnicodeDecodeError) as exc:  # JSONDecodeError is a ValueError
+        raise InputError(f"{path}: not a training report ({str(exc)[:120]})") from None
     if not isinstance(data, dict) or "history" not in data:
         raise InputError(f"{path}: not a training report (no 'history')")
     return data

@@ -292,10 +292,13 @@ def save_checkpoint(path: Path, net: PolicyNet, optim: torch.optim.Optimizer, ge
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    from trackd.inputfiles import CHECKPOINT, open_regular
+
     try:
-        saved = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such checkpoint") from None
+        with open_regular(path, CHECKPOINT) as f:  # a FIFO or device would hang torch.load
+            saved = torch.load(f, map_location="cpu", weights_only=True)
+    except InputError:
+        raise
     except Exception as exc:  # torch raises many kinds for a damaged file
         raise InputError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {str(exc)[:120]})") from None
     if not isinstance(saved, dict) or saved.get("format") != CHECKPOINT_FORMAT:

@@ -97,11 +97,24 @@ def model_hashes(config: Config | None) -> dict[str, dict[str, Any]]:
 
 
 def file_digest(path: Path) -> dict[str, Any]:
+    """sha256 and size of a model file; a FIFO or device is not read (it would hang the run's start)."""
+    from trackd.errors import InputError
+    from trackd.inputfiles import POLICY, open_regular
+
     try:
         digest = hashlib.sha256()
-        with path.open("rb") as f:
-            for chunk in iter(lambda: f.read(1 << 20), b""):
+        size = 0
+        with open_regular(path, POLICY) as f:
+            while size <= POLICY.limit:
+                chunk = f.read(1 << 20)
+                if not chunk:
+                    break
+                size += len(chunk)
                 digest.update(chunk)
-        return {"sha256": digest.hexdigest(), "bytes": path.stat().st_size}
+        if size > POLICY.limit:
+            return {"sha256": None, "error": f"over the {POLICY.limit} bytes a policy file may have"}
+        return {"sha256": digest.hexdigest(), "bytes": size}
+    except InputError as exc:
+        return {"sha256": None, "error": str(exc).removeprefix(f"{path}: ")}
     except OSError as exc:
         return {"sha256": None, "error": exc.strerror or str(exc)}

@@ -19,6 +19,7 @@ from typing import Any
 import msgpack
 
 from trackd.errors import InputError
+from trackd.inputfiles import LOG, read_regular
 from trackd.log.format import (
     FORMAT_VERSION,
     FRAME_HEADER,
@@ -167,15 +168,8 @@ class LogReader:
 
     def __init__(self, path: str | Path, *, data: bytes | None = None) -> None:
         self.path = Path(path)
-        if data is None:
-            try:
-                data = self.path.read_bytes()
-            except FileNotFoundError:
-                raise InputError(f"{self.path}: no such log file") from None
-            except IsADirectoryError:
-                raise InputError(f"{self.path}: is a directory, not a log file") from None
-            except OSError as exc:
-                raise InputError(f"{self.path}: cannot read log: {exc.strerror}") from None
+        if data is None:  # a regular file within the log bound: a FIFO or /dev/zero is one line
+            data = read_regular(self.path, LOG)
         self._data = data
         self.size = len(data)
         self.header: dict[str, Any] = {}

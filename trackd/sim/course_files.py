@@ -13,6 +13,7 @@ from importlib import resources
 from pathlib import Path
 
 from trackd.errors import InputError
+from trackd.inputfiles import COURSE, read_toml
 from trackd.settings import decode_toml
 from trackd.sim.course import Course, parse_course
 from trackd.sim.generator import parse_random_spec
@@ -36,11 +37,7 @@ def load_course(name_or_path: str | Path) -> Course:
     text = str(name_or_path)
     if is_course_file(name_or_path):
         path = Path(text)
-        try:
-            raw = path.read_bytes()
-        except OSError as exc:
-            raise InputError(f"{path}: cannot read course: {exc.strerror}") from None
-        return parse_course(decode_toml(raw, str(path)), str(path))
+        return parse_course(read_toml(path, COURSE), str(path))  # a regular file, bounded in size and nesting
     if text.startswith("random:"):
         return parse_random_spec(text)
     resource = resources.files("trackd.sim") / "courses" / f"{text}.toml"
