@@ -74,7 +74,7 @@ class RuntimeWatch:
         try:
             await self._restore()
         except TrackdError as exc:
-            self._unreachable(damage, exc.message)
+            self._unreachable(damage, str(exc))
             return
         except OSError as exc:
             self._unreachable(damage, exc.strerror or str(exc))
