@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 from trackd.cli import build_parser
-from trackd.cli.learn import DEFAULT_EVAL_SEED, TOP_K, TRAIN_DEFAULTS, train_settings
+from trackd.cli.learn_options import DEFAULT_EVAL_SEED, TOP_K, TRAIN_DEFAULTS, train_settings
 from trackd.learn.train import TrainSettings
 from trackd.sim import scoring
 from trackd_reproduction.pipeline import PipelineSettings

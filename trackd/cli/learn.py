@@ -24,6 +24,15 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from trackd.cli.learn_options import (
+    DEFAULT_EVAL_SEED,
+    TOP_K,
+    add_train_options,
+    primitives,
+    say_skipped,
+    train_settings,
+)
+
 COMMAND = "learn"
 HELP = "build datasets from logged runs, edit demos, train, export and plot LSTM policies"
 
@@ -112,43 +121,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--out", required=True, help="image file (.png, .svg, .pdf)")
 
 
-#: trackd.learn.train.TrainSettings' defaults (not imported: building the parser must not import torch;
-#: tests/learn/test_defaults.py holds them equal).
-TRAIN_DEFAULTS = {"steps": 3000, "batch": 64, "lr": 1e-3, "seed": 0, "layers": 2, "val_every": 100, "patience": 15,
-                  "class_weight_power": 0.5, "clip_grad_norm": 5.0, "threads": 1}
-#: trackd.sim.scoring.TOP_K and DEFAULT_EVAL_SEED, for the same reason.
-TOP_K, DEFAULT_EVAL_SEED = 3, 70_000
-
-
-def add_train_options(p: argparse.ArgumentParser) -> None:
-    """The options of one training (model, optimiser, validation, class weights, device), shared by
-    every command that trains; :func:`train_settings` turns them into TrainSettings."""
-    d = TRAIN_DEFAULTS
-    p.add_argument("--hidden", type=int, default=None, help="hidden units per LSTM layer (default 64)")
-    p.add_argument("--layers", type=int, default=d["layers"], help="stacked LSTM layers (default 2, the paper's)")
-    p.add_argument("--paper-size", action="store_true", help="800 hidden units, as in the paper (~0.5 s/step on 2 cores)")
-    p.add_argument("--steps", type=int, default=d["steps"], help=f"most Adam steps (default {d['steps']})")
-    p.add_argument("--batch", type=int, default=d["batch"], help=f"windows per Adam step (default {d['batch']})")
-    p.add_argument("--lr", type=float, default=d["lr"], help="Adam learning rate (default 1e-3, the paper's)")
-    p.add_argument("--seed", type=int, default=d["seed"], help="seed of the initial weights and the batch order (default 0)")
-    p.add_argument("--val-every", type=int, default=d["val_every"],
-                   help=f"steps between validations (default {d['val_every']})")
-    p.add_argument("--patience", type=int, default=d["patience"],
-                   help=f"validations without improvement before stopping (default {d['patience']})")
-    p.add_argument("--bf16", action="store_true", help="bf16 autocast for training (about 2.4x faster at paper size on AMX CPUs)")
-    p.add_argument("--no-class-weights", action="store_true", help="plain cross-entropy instead of the paper's class weighting")
-    p.add_argument("--class-weight-power", type=float, default=d["class_weight_power"], metavar="P",
-                   help="class weights = inverse frequency ** P (default 0.5: tempered; 1 balanced; 0 none)")
-    p.add_argument("--schedule", choices=("constant", "cosine"), default="constant",
-                   help="learning rate over the run: constant (the paper's, default) or cosine down to zero")
-    p.add_argument("--clip-grad-norm", type=float, default=d["clip_grad_norm"], metavar="N",
-                   help="scale a step's gradient down to total norm N when it is larger (default 5; 0: never)")
-    p.add_argument("--threads", type=int, default=d["threads"],
-                   help="torch threads (default 1: on a shared machine one thread is often several times faster; "
-                        "0: torch's own, all cores)")
-    p.add_argument("--device", default="cpu", help="cpu or cuda (under torchrun: one GPU per rank)")
-
-
 def _mode_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", default="mobility", choices=("mobility", "manipulation"),
                    help="which mode's ticks make the windows (default mobility)")
@@ -162,15 +134,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _correct(args: argparse.Namespace) -> int:
-    from trackd.learn.corrections import correct_command
+    from trackd.cli.learn_correct import correct_command
 
     return correct_command(args)
-
-
-def _primitives() -> Any:
-    from trackd.plugins import get_host
-
-    return get_host().primitives()
 
 
 def _window(args: argparse.Namespace) -> int:
@@ -183,18 +149,16 @@ def _window(args: argparse.Namespace) -> int:
     return window
 
 
-def _say_skipped(verb: str, runs: Any) -> None:
-    """One stderr line per run whose log had bytes or records that could not be used."""
-    for run in runs:
-        if run.skip_summary:
-            print(f"trackd learn {verb}: {run.name}: {run.skip_summary}", file=sys.stderr)
-
-
 def _windows(args: argparse.Namespace) -> Any:
     from trackd.errors import InputError
-    from trackd.learn.dataset import WindowSet, build_windows, read_runs, require_windows
+    from trackd.learn.dataset import (
+        WindowSet,
+        build_windows,
+        read_runs,
+        require_windows,
+    )
 
-    table = _primitives()
+    table = primitives()
     if len(args.runs) == 1 and args.runs[0].endswith(".npz"):
         ws = WindowSet.load(args.runs[0])
         if ws.mode != args.mode or (args.window and ws.window != args.window) or ws.classes != table.num_classes:
@@ -204,7 +168,7 @@ def _windows(args: argparse.Namespace) -> Any:
             raise InputError(f"{args.runs[0]}: the dataset holds no windows; rebuild it from runs with teleop ticks")
         return ws, table
     runs = read_runs(args.runs)
-    _say_skipped(args.learn_command, runs)
+    say_skipped(args.learn_command, runs)
     ws = build_windows(runs, mode=args.mode, window=_window(args), classes=table.num_classes)
     return require_windows(ws, runs), table
 
@@ -222,11 +186,19 @@ def _dataset(args: argparse.Namespace) -> int:
 def _edit(args: argparse.Namespace) -> int:
     from trackd.errors import UsageError
     from trackd.learn.dataset import read_runs
-    from trackd.learn.edit import keep_span, merge_runs, parse_span, remove_spans, snap_joint_ends, snap_span, write_run
+    from trackd.learn.edit import (
+        keep_span,
+        merge_runs,
+        parse_span,
+        remove_spans,
+        snap_joint_ends,
+        snap_span,
+        write_run,
+    )
 
-    table = _primitives()
+    table = primitives()
     runs = read_runs(args.runs)
-    _say_skipped("edit", runs)
+    say_skipped("edit", runs)
     names = [Path(p).name for p in args.runs]
 
     def specs_for(options: list[str], name: str) -> list[str]:
@@ -274,19 +246,6 @@ def _edit(args: argparse.Namespace) -> int:
     ops = "; ".join((result.header.get("edit") or {}).get("operations") or ["nothing cut: unchanged"])
     print(f"{args.out}: {len(result.ticks)} ticks ({ops})")
     return 0
-
-
-def train_settings(args: argparse.Namespace, **extra: Any) -> Any:
-    """TrainSettings from :func:`add_train_options`' options (``extra``: other fields)."""
-    from trackd.learn.model import DEFAULT_HIDDEN, PAPER_HIDDEN
-    from trackd.learn.train import TrainSettings
-
-    hidden = args.hidden or (PAPER_HIDDEN if args.paper_size else DEFAULT_HIDDEN)
-    return TrainSettings(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed, hidden=hidden, layers=args.layers,
-                         val_every=args.val_every, patience=args.patience, threads=args.threads or None,
-                         device=args.device, class_weighted=not args.no_class_weights,
-                         class_weight_power=args.class_weight_power, schedule=args.schedule, bf16=args.bf16,
-                         clip_grad_norm=args.clip_grad_norm or None, **extra)
 
 
 def marked_spans(run: Any, labels: str) -> list[tuple[float, float]]:
@@ -423,7 +382,7 @@ def _export(args: argparse.Namespace) -> int:
     from trackd.learn.train import net_from_checkpoint
 
     net = net_from_checkpoint(args.checkpoint)
-    digest = export_policy(net, args.out, mode=args.mode, primitives=_primitives(), provenance={"checkpoint": args.checkpoint})
+    digest = export_policy(net, args.out, mode=args.mode, primitives=primitives(), provenance={"checkpoint": args.checkpoint})
     print(f"{args.out}: exported (sha256 {digest[:16]}…)")
     return 0
 
@@ -449,8 +408,8 @@ def _plot(args: argparse.Namespace) -> int:
         from trackd.log.plot import plot_records
 
         run = read_run(args.run)
-        _say_skipped("plot", [run])
-        plot_records(run.header, run.records, args.out, title=run.name, table=_primitives())
+        say_skipped("plot", [run])
+        plot_records(run.header, run.records, args.out, title=run.name, table=primitives())
     elif args.reports:
         histories: dict[str, Any] = {}
         baselines: dict[str, float] = {}

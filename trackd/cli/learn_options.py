@@ -1,0 +1,73 @@
+"""The options every ``trackd learn`` command that trains shares, and what they become: the
+TrainSettings of one training, the action table, and the line per run whose log had damage.
+
+Nothing here imports torch: building the parser must not.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+#: trackd.learn.train.TrainSettings' defaults (not imported: building the parser must not import torch;
+#: tests/learn/test_defaults.py holds them equal).
+TRAIN_DEFAULTS = {"steps": 3000, "batch": 64, "lr": 1e-3, "seed": 0, "layers": 2, "val_every": 100, "patience": 15,
+                  "class_weight_power": 0.5, "clip_grad_norm": 5.0, "threads": 1}
+#: trackd.sim.scoring.TOP_K and DEFAULT_EVAL_SEED, for the same reason.
+TOP_K, DEFAULT_EVAL_SEED = 3, 70_000
+
+
+def add_train_options(p: argparse.ArgumentParser) -> None:
+    """The options of one training (model, optimiser, validation, class weights, device), shared by
+    every command that trains; :func:`train_settings` turns them into TrainSettings."""
+    d = TRAIN_DEFAULTS
+    p.add_argument("--hidden", type=int, default=None, help="hidden units per LSTM layer (default 64)")
+    p.add_argument("--layers", type=int, default=d["layers"], help="stacked LSTM layers (default 2, the paper's)")
+    p.add_argument("--paper-size", action="store_true", help="800 hidden units, as in the paper (~0.5 s/step on 2 cores)")
+    p.add_argument("--steps", type=int, default=d["steps"], help=f"most Adam steps (default {d['steps']})")
+    p.add_argument("--batch", type=int, default=d["batch"], help=f"windows per Adam step (default {d['batch']})")
+    p.add_argument("--lr", type=float, default=d["lr"], help="Adam learning rate (default 1e-3, the paper's)")
+    p.add_argument("--seed", type=int, default=d["seed"], help="seed of the initial weights and the batch order (default 0)")
+    p.add_argument("--val-every", type=int, default=d["val_every"],
+                   help=f"steps between validations (default {d['val_every']})")
+    p.add_argument("--patience", type=int, default=d["patience"],
+                   help=f"validations without improvement before stopping (default {d['patience']})")
+    p.add_argument("--bf16", action="store_true", help="bf16 autocast for training (about 2.4x faster at paper size on AMX CPUs)")
+    p.add_argument("--no-class-weights", action="store_true", help="plain cross-entropy instead of the paper's class weighting")
+    p.add_argument("--class-weight-power", type=float, default=d["class_weight_power"], metavar="P",
+                   help="class weights = inverse frequency ** P (default 0.5: tempered; 1 balanced; 0 none)")
+    p.add_argument("--schedule", choices=("constant", "cosine"), default="constant",
+                   help="learning rate over the run: constant (the paper's, default) or cosine down to zero")
+    p.add_argument("--clip-grad-norm", type=float, default=d["clip_grad_norm"], metavar="N",
+                   help="scale a step's gradient down to total norm N when it is larger (default 5; 0: never)")
+    p.add_argument("--threads", type=int, default=d["threads"],
+                   help="torch threads (default 1: on a shared machine one thread is often several times faster; "
+                        "0: torch's own, all cores)")
+    p.add_argument("--device", default="cpu", help="cpu or cuda (under torchrun: one GPU per rank)")
+
+
+def train_settings(args: argparse.Namespace, **extra: Any) -> Any:
+    """TrainSettings from :func:`add_train_options`' options (``extra``: other fields)."""
+    from trackd.learn.model import DEFAULT_HIDDEN, PAPER_HIDDEN
+    from trackd.learn.train import TrainSettings
+
+    hidden = args.hidden or (PAPER_HIDDEN if args.paper_size else DEFAULT_HIDDEN)
+    return TrainSettings(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed, hidden=hidden, layers=args.layers,
+                         val_every=args.val_every, patience=args.patience, threads=args.threads or None,
+                         device=args.device, class_weighted=not args.no_class_weights,
+                         class_weight_power=args.class_weight_power, schedule=args.schedule, bf16=args.bf16,
+                         clip_grad_norm=args.clip_grad_norm or None, **extra)
+
+
+def primitives() -> Any:
+    from trackd.plugins import get_host
+
+    return get_host().primitives()
+
+
+def say_skipped(verb: str, runs: Any) -> None:
+    """One stderr line per run whose log had bytes or records that could not be used."""
+    for run in runs:
+        if run.skip_summary:
+            print(f"trackd learn {verb}: {run.name}: {run.skip_summary}", file=sys.stderr)
