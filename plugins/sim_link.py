@@ -20,7 +20,7 @@ from trackd import hookimpl
 from trackd.mcu.faults import FaultSettings
 from trackd.mcu.radio import RadioSettings
 from trackd.settings import setting
-from trackd_plugins.serial_link import SerialLink, SerialOptions
+from trackd_plugins.serial_link import SerialLink, SerialOptions, refuse_if_held
 
 if TYPE_CHECKING:
     from trackd.interfaces import PluginContext, SampleSink
@@ -105,6 +105,8 @@ def make_sim_link(options: SimLinkOptions | None, context: PluginContext) -> Sim
     context.shared["sim.world"] = world
     cleanup = None
     link_path = options.link_path
+    if link_path and os.path.islink(link_path):
+        refuse_if_held(link_path)  # another daemon's simulated MCU is there: do not take its link
     if not link_path:
         cleanup = tempfile.mkdtemp(prefix="trackd-sim-")
         link_path = os.path.join(cleanup, "mcu")
