@@ -280,7 +280,7 @@ async def realtime_run(config_path: Path, duration: float, standin: bool, meter:
     for _hz, task in baselines.values():
         task.cancel()
     rows = [loop_figures(f"trackd {n}", daemon.keepers[n].rate_hz, keeper_wakes[n], keeper_late[n])
-            for n in ("imu", "sonar", "tick")]
+            for n in ("tick",)]  # samples have no loop of their own: they reach the controller on arrival
     rows += [loop_figures(name, hz, wakes[name]) for name, (hz, _t) in baselines.items()]
     return {"rows": rows, "result": result, "latency_ms": list(latencies), "rss": rss_mb()}
 

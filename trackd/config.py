@@ -312,12 +312,15 @@ def _slots(config: Config) -> list[tuple[str, str, str, dict[str, Any]]]:
     return slots
 
 
-def check_plugins(config: Config, host: PluginHost) -> dict[str, Any]:
-    """Check every plugin name and options table; returns the parsed options by key path."""
+def check_plugins(config: Config, host: PluginHost, *, skip: tuple[str, ...] = ()) -> dict[str, Any]:
+    """Check every plugin name and options table; returns the parsed options by key path.
+    ``skip``: key prefixes of slots the caller does not build (lockstep: "link.", "log.")."""
     file = config.source or "<config>"
     errors: list[ConfigError] = []
     parsed: dict[str, Any] = {}
     for registry_name, name, key, options in _slots(config):
+        if key.startswith(skip):
+            continue
         registry = getattr(host, registry_name)()
         try:
             entry = registry.get(name)

@@ -10,6 +10,7 @@ base class, only these methods.
 from __future__ import annotations
 
 import enum
+import time
 from collections.abc import Awaitable, Callable, Coroutine, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
@@ -42,6 +43,9 @@ class PluginContext:
     #: Latch the daemon's e-stop now, from any task on the loop (a teleop source's e-stop
     #: button calls it as the press arrives, not at the next tick). Never refuses, never raises.
     estop: Callable[[str], None] | None = None
+    #: The run's clock, in seconds: stamp samples with it (``time.monotonic`` in the daemon,
+    #: virtual time in lockstep, where the running loop's ``time()`` is the same clock).
+    clock: Callable[[], float] = time.monotonic
     #: Shared objects between plugins of one process, e.g. the simulated world ("sim.world").
     shared: dict[str, Any] = field(default_factory=dict)
     #: The daemon's control target, what the control socket drives

@@ -48,18 +48,19 @@ def _drive(path: Path, takeover: Takeover | None) -> Path:
     from trackd.plugins import get_host
     from trackd.sim import build_world
     from trackd.sim.course_files import load_course
-    from trackd.sim.lockstep import LockstepRunner
-    from trackd.sim.session import build_controller
+    from trackd.sim.session import assemble
 
     host = get_host()
     config = replace(load_config(ROOT / "etc" / "trackd-sim-learned.toml", host), teleop=TeleopSection(""))
     course = load_course("random:90001")
     world = build_world(course, 90001, primitives=host.primitives())
     with LogWriter(path, make_header(config, course=course.to_dict(), seed=90001, recorder="test")) as writer:
-        controller = build_controller(world, config, emit=writer.write, host=host)
-        controller.teleop = takeover
-        LockstepRunner(world, controller, imu_hz=config.imu.rate_hz, sonar_hz=config.sonar.rate_hz,
-                       tick_hz=config.tick.rate_hz).run(max_time_s=20.0)
+        run = assemble(world, config, emit=writer.write, host=host)
+        run.controller.teleop = takeover
+        try:
+            run.run(max_time_s=20.0)
+        finally:
+            run.close()
     return path
 
 

@@ -61,7 +61,7 @@ async def test_the_daemon_drives_on_the_i2c_imu_with_the_sonar_from_the_link(tmp
     await run_daemon(daemon, driving_on_the_plugins_imu)
     # The fake link reports pitch 0; the chip is tilted 5° nose up: o_t follows the chip alone.
     assert seen["pitch"] == pytest.approx(TILT_DEG, abs=0.3)
-    assert daemon.router.dropped["link.imu"] > 0 and "link.sonar" not in daemon.router.dropped
+    assert daemon.driver.dropped["link.imu"] > 0 and "link.sonar" not in daemon.driver.dropped
     assert daemon.parts.sensors["imu"].counters()["samples"] > 10
     assert bus.closed and fake.link.closed
     (event,) = [r for r in records if isinstance(r, Event) and r.kind == "channels"]

@@ -81,7 +81,7 @@ async def test_daemon_drives_then_shuts_down_with_the_mcu_stopped(tmp_path, host
     names = [s.name for s in result.stages]
     assert names == ["halt loops", "safe stop", "cancel tasks", "close link"]
     assert all(s.ok for s in result.stages), result.stages
-    assert set(result.tasks) == {"imu", "sonar", "tick", "watchdog"}
+    assert set(result.tasks) == {"tick", "watchdog"}  # samples reach the controller on arrival
     assert result.tasks["tick"]["ticks"] >= 8
     driving = [t for t in ticks(daemon) if t.source == "policy"]
     assert driving and driving[-1].applied == 5 and len(driving[-1].obs) == 4

@@ -80,9 +80,13 @@ def test_show_with_a_config_draws_that_configs_policies_not_the_expert(tmp_path,
     (["sim", "eval", "--config", "/nonexistent.toml"], "no such config file"),
 ])
 def test_errors_are_one_line(argv, message, capsys):
+    """One line per error, no traceback (a bad ``--policy`` or ``--option`` is wrong in both mode
+    slots, and the assembly the daemon shares names each, as ``trackd config check`` does)."""
     assert main(argv) == 2
-    err = capsys.readouterr().err
-    assert message in err and err.count("\n") == 1
+    lines = capsys.readouterr().err.splitlines()
+    assert any(message in line for line in lines)
+    assert lines and all(line.startswith("trackd: error: ") for line in lines)
+    assert len(lines) == (2 if "--policy" in argv and "novalue" not in argv else 1)
 
 
 def test_expert_outside_the_simulator_says_what_to_do():

@@ -1,9 +1,16 @@
 """Builds a run's parts from the config: plugin options checked, factories called, in order.
 
-The link comes first (the ``sim`` transport puts the simulated world in ``context.shared``, which
-the scripted expert reads), then the sensor and actuator plugins ``[channels]`` names, the mission
-controller, the policies, the teleop source and the frame sinks. A start-up that fails half-way
-closes the link and the channel plugins already built. A factory may be a coroutine function (an :data:`trackd.interfaces.AsyncFactory`).
+The one assembly of the daemon and the lockstep runner. The link comes first (the ``sim``
+transport puts the simulated world in ``context.shared``, which the scripted expert reads), then
+the sensor and actuator plugins ``[channels]`` names, the mission controller (shared as
+``context.shared["mission"]`` for a teleop source that must know the mode), the policies, the
+teleop source and the frame sinks. A start-up that fails half-way closes the link and the channel
+plugins already built. A factory may be a coroutine function (an
+:data:`trackd.interfaces.AsyncFactory`): it is awaited.
+
+Lockstep passes its own link (the simulated world, on virtual time) and builds no frame sinks
+(its records go to its caller's ``emit``): those two slots are neither checked nor built; every
+other part is built here exactly as the daemon builds it.
 """
 
 from __future__ import annotations
@@ -11,9 +18,10 @@ from __future__ import annotations
 import inspect
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from trackd.config import Config, check_plugins
+from trackd.core.tick import Channels, CommandGate
 from trackd.errors import TrackdError
 from trackd.interfaces import (
     Arm,
@@ -33,7 +41,14 @@ from trackd.plugins import PluginHost
 from trackd.records import ImuSample, SonarSample
 from trackd.registry import LINK_CHANNEL, SENSOR_CHANNELS
 
+if TYPE_CHECKING:
+    from trackd.core.controller import Controller
+
 log = get_logger("trackd.assembly")
+
+#: The mission controller in :attr:`PluginContext.shared`, put there before the policies and the
+#: teleop source are built (the demonstrator holds idle while a fresh policy window fills).
+SHARED_MISSION = "mission"
 
 
 @dataclass
@@ -52,6 +67,24 @@ class Parts:
     arm: Arm | None = None
     #: channel -> plugin name, for every channel not left to the link
     channel_names: dict[str, str] = field(default_factory=dict)
+    #: the transport's name, for the count of what its ``health()`` raises
+    link_name: str = ""
+
+    def command_gate(self, on_error: Callable[[str, BaseException], None] | None = None) -> CommandGate:
+        """The one gate commands leave through: the link, or :class:`Channels` when a plugin
+        provides the tracks or the arm (``on_error(channel, exc)``: a provider raised while stopping)."""
+        if self.tracks is None and self.arm is None:
+            return CommandGate(self.link)
+        return CommandGate(Channels(self.link, self.tracks, self.arm, on_error=on_error))
+
+    def health(self, record: Callable[[str, str, BaseException], None]) -> list[str]:
+        """What the link, and each channel plugin ("imu i2c-imu: ..."), says is wrong (never raises)."""
+        try:
+            reasons = [str(why) for why in self.link.health()]
+        except Exception as exc:
+            record("transport", self.link_name, exc)
+            reasons = [f"health() raised {type(exc).__name__}"]
+        return reasons + self.channel_health(record)
 
     def channel_plugins(self) -> list[tuple[str, Any]]:
         """(channel, plugin object) for every channel a plugin provides, in config order."""
@@ -88,16 +121,23 @@ async def _make(host_registry: Any, name: str, options: Any, context: PluginCont
     return made
 
 
-async def build_parts(config: Config, host: PluginHost, context: PluginContext) -> Parts:
-    """Check every plugin choice and build the parts; raises TrackdError with a one-line reason."""
-    options = check_plugins(config, host)
-    link = await _make(host.transports(), config.link.transport, options["link.transport"], context, "transport")
+async def build_parts(config: Config, host: PluginHost, context: PluginContext, *,
+                      link: Link | None = None, sinks: bool = True) -> Parts:
+    """Check every plugin choice and build the parts; raises TrackdError with a one-line reason.
+
+    ``link``: the link to use instead of building ``[link] transport`` (lockstep's world);
+    ``sinks`` False: build no ``[log] sinks``. A slot not built is not checked either."""
+    skip = ("link.",) if link is not None else ()
+    skip += () if sinks else ("log.",)
+    options = check_plugins(config, host, skip=skip)
+    if link is None:
+        link = await _make(host.transports(), config.link.transport, options["link.transport"], context, "transport")
     built: dict[str, Any] = {}
     try:
         for channel, name in config.channels.chosen().items():
             registry, what = (host.sensors(), "sensor") if channel in SENSOR_CHANNELS else (host.actuators(), "actuator")
             built[channel] = await _make(registry, name, options[f"channels.{channel}"], context, f"{channel} {what}")
-        return await _build_rest(config, host, context, options, link, built)
+        return await _build_rest(config, host, context, options, link, built, sinks)
     except BaseException:
         for channel, made in reversed(list(built.items())):
             close = getattr(made, "close", None)
@@ -118,11 +158,13 @@ async def _quietly(close: Any, name: str) -> None:
 
 
 async def _build_rest(
-    config: Config, host: PluginHost, context: PluginContext, options: dict[str, Any], link: Link, built: dict[str, Any]
+    config: Config, host: PluginHost, context: PluginContext, options: dict[str, Any], link: Link, built: dict[str, Any],
+    sinks: bool,
 ) -> Parts:
     mission = await _make(
         host.missions(), config.mission.controller, options["mission.controller"], context, "mission controller"
     )
+    context.shared[SHARED_MISSION] = mission
     policies: dict[str, Policy] = {}
     names: dict[str, str] = {}
     for mode, slot in config.policies.items():
@@ -131,14 +173,24 @@ async def _build_rest(
     teleop = None
     if config.teleop.source:
         teleop = await _make(host.teleops(), config.teleop.source, options["teleop.source"], context, "teleop source")
-    parts = Parts(link, mission, policies, names, teleop, config.teleop.source)
+    parts = Parts(link, mission, policies, names, teleop, config.teleop.source, link_name=config.link.transport)
     parts.sensors = {c: p for c, p in built.items() if c in SENSOR_CHANNELS}
     parts.tracks, parts.arm = built.get("tracks"), built.get("arm")
     parts.channel_names = config.channels.chosen()
-    for i, sink_name in enumerate(config.log.sinks):
+    for i, sink_name in enumerate(config.log.sinks if sinks else ()):
         sink = await _make(host.sinks(), sink_name, options[f"log.sinks[{i}]"], context, "frame sink")
         parts.sinks.append((sink_name, sink))
     return parts
+
+
+def make_controller(config: Config, parts: Parts, context: PluginContext, **kwargs: Any) -> Controller:
+    """The :class:`~trackd.core.controller.Controller` over ``parts``, its records to
+    ``context.emit``; ``kwargs`` are the controller's clocks and error counter."""
+    from trackd.core.controller import Controller
+
+    names = {"mission": config.mission.controller, "teleop": config.teleop.source, **parts.policy_names}
+    return Controller(config, context.primitives, parts.mission, parts.policies, parts.teleop, context.emit,
+                      names=names, **kwargs)
 
 
 class SampleRouter:

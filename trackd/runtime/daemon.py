@@ -1,4 +1,4 @@
-"""The daemon: the controller fed by fixed-rate tasks on the wall clock, and a staged shutdown.
+"""The daemon: the parts and the tick driver on the wall clock, and a staged shutdown.
 
 A run goes through one lifecycle, :class:`Lifecycle`: starting → running (the link is up and the
 first tick has acted: READY=1) → stopping → stopped. Each part registers its undo step in
@@ -6,12 +6,16 @@ first tick has acted: READY=1) → stopping → stopped. Each part registers its
 undoes exactly what it did. The control socket drives :class:`DaemonControl`, which sees the
 daemon only through its public surface.
 
+The parts come from :func:`~trackd.runtime.assembly.build_parts` and meet the controller in a
+:class:`~trackd.runtime.tick_driver.TickDriver`, as in the lockstep simulator; the daemon differs
+only in its clock and in what it waits on (the wire, the timer, the policy thread).
+
 Tasks (all owned by :class:`~trackd.runtime.tasks.TaskSupervisor`): ``link`` (the transport
-streams samples into inboxes), ``sensor:<channel>`` for each channel ``[channels]`` takes from a
-sensor plugin (its samples go to the same inboxes; the link's for that channel are dropped and
-counted), ``imu`` 30 Hz and ``sonar`` 20 Hz (drain the inboxes through the
-filters), ``tick`` 10 Hz (one policy tick, inference on the policy thread), ``watchdog`` (task
-heartbeats, systemd's WATCHDOG=1, STATUS= lines), plus whatever the plugins spawn.
+streams samples through the driver's routed sink into the controller's filters as they arrive),
+``sensor:<channel>`` for each channel ``[channels]`` takes from a sensor plugin (likewise; the
+link's samples for that channel are dropped and counted), ``tick`` 10 Hz (one policy tick,
+inference on the policy thread), ``watchdog`` (the tick's heartbeat, systemd's WATCHDOG=1,
+STATUS= lines), plus whatever the plugins spawn.
 
 SIGTERM/SIGINT start the shutdown once; a second signal is logged and ignored, so shutdown cannot
 re-enter. SIGHUP is ignored (logged): the config is read at start only; restart to reload.
@@ -34,13 +38,13 @@ from trackd.config import Config
 from trackd.core.controller import Controller
 from trackd.core.plugin_errors import PluginErrors
 from trackd.core.ratekeeper import RateKeeper
-from trackd.core.tick import Channels, CommandGate, PolicyCall
+from trackd.core.tick import CommandGate, PolicyCall
 from trackd.errors import TrackdError
 from trackd.interfaces import LinkState, PluginContext
 from trackd.logsetup import get_logger
 from trackd.plugins import PluginHost
-from trackd.records import Event, ImuSample, Record, SonarSample, Tick
-from trackd.runtime.assembly import Parts, SampleRouter, build_parts
+from trackd.records import Event, Record
+from trackd.runtime.assembly import Parts, build_parts, make_controller
 from trackd.runtime.control_target import DaemonControl
 from trackd.runtime.heartbeat import SystemdHeartbeat, stalled_loops, status_text
 from trackd.runtime.lock import RuntimeLock
@@ -49,11 +53,13 @@ from trackd.runtime.policy_worker import PolicyWorker
 from trackd.runtime.shutdown import Cleanups, StageRunner, note_log_paths, push_policy_closes
 from trackd.runtime.summary import RunResult, finish_result
 from trackd.runtime.tasks import TaskSupervisor
+from trackd.runtime.tick_driver import TickDriver
 from trackd.runtime.timer import run_every
 
 log = get_logger("trackd.daemon")
 
-LOOP_TASKS = ("imu", "sonar", "tick", "watchdog")
+#: The daemon's own fixed-rate loops. Samples have none: they reach the controller on arrival.
+LOOP_TASKS = ("tick", "watchdog")
 #: Events also written to the daemon's own log (the journal), besides the run's log.
 JOURNALED_EVENTS = frozenset({"safe-stop", "estop", "resume", "auto-resume"})
 
@@ -109,10 +115,8 @@ class Daemon:
         self._stop_requested = asyncio.Event()
         self.cleanups = Cleanups()
         self.control = DaemonControl(self)
-        self._imu_inbox: deque[ImuSample] = deque(maxlen=256)
-        self._sonar_inbox: deque[SonarSample] = deque(maxlen=256)
         self.gate: CommandGate | None = None
-        self.router = SampleRouter(self, config.channels.chosen())
+        self.driver: TickDriver | None = None
         self.sink_errors = 0
         self._closed_sinks: set[int] = set()
         self.policy_latency_ms: deque[float] = deque(maxlen=600)
@@ -173,7 +177,7 @@ class Daemon:
         self.cleanups.push("release lock", self.lock.release, stage=False)
         self.context = PluginContext(
             config, self.host.primitives(), spawn=self.tasks.spawn, emit=self._emit, estop=self.estop_now,
-            control=self.control,
+            clock=self.clock, control=self.control,
         )
         self.notifier.status("starting")
         try:
@@ -189,36 +193,29 @@ class Daemon:
         self.cleanups.push("close link", self.parts.link.close)
         for channel, plugin in self.parts.channel_plugins():
             self.cleanups.push(f"close {channel} {config.channels.chosen()[channel]}", plugin.close)
-        link = self.parts.link
-        if self.parts.tracks is None and self.parts.arm is None:
-            self.gate = CommandGate(link)
-        else:
-            self.gate = CommandGate(Channels(link, self.parts.tracks, self.parts.arm, on_error=self._actuator_error))
+        self.gate = self.parts.command_gate(self._actuator_error)
         self._open_sinks()
         self.cleanups.push("close sinks", self._close_sinks, stage=False)
-        names = {"mission": config.mission.controller, "teleop": config.teleop.source, **self.parts.policy_names}
-        self.controller = Controller(
-            config, self.context.primitives, self.parts.mission, self.parts.policies, self.parts.teleop,
-            emit=self._emit, event_clock=self.clock, names=names, plugin_errors=self.plugin_errors,
+        self.controller = make_controller(
+            config, self.parts, self.context, event_clock=self.clock, plugin_errors=self.plugin_errors
         )
+        self.driver = TickDriver(self.controller, self.gate, config.channels.chosen(), health=self.link_health,
+                                 acting=lambda: self._looping)
+        self.driver.sources = self.result.sources
         import numpy  # noqa: F401  (o_t becomes an array each tick: import it now, not in the first tick)
 
         self.worker = PolicyWorker()
         self.cleanups.push("stop the policy thread", self.worker.close, stage=False)
         now = self.clock()
-        rates = {"imu": config.imu.rate_hz, "sonar": config.sonar.rate_hz, "tick": config.tick.rate_hz, "watchdog": config.watchdog.rate_hz}
+        rates = {"tick": config.tick.rate_hz, "watchdog": config.watchdog.rate_hz}
         self.keepers = {name: RateKeeper(name, hz, now) for name, hz in rates.items()}
-        self.tasks.spawn("link", self.parts.link.run(self.router.for_link()))
+        self.tasks.spawn("link", self.parts.link.run(_LoggedLinkState(self.driver.for_link())))
         for channel, sensor in self.parts.sensors.items():
-            self.tasks.spawn(f"sensor:{channel}", sensor.run(self.router.for_sensor(channel)))
+            self.tasks.spawn(f"sensor:{channel}", sensor.run(self.driver.for_sensor(channel)))
         if self.parts.teleop is not None:
             self.tasks.spawn("teleop", self.parts.teleop.run())
         for name, sink in self.parts.sinks:
             self.tasks.spawn(f"sink:{name}", sink.run())
-        drain_imu = functools.partial(self._drain, self._imu_inbox, self.controller.on_imu)
-        drain_sonar = functools.partial(self._drain, self._sonar_inbox, self.controller.on_sonar)
-        self.tasks.spawn("imu", self._every(self.keepers["imu"], lambda now: drain_imu()))
-        self.tasks.spawn("sonar", self._every(self.keepers["sonar"], lambda now: drain_sonar()))
         self.tasks.spawn("tick", self._every(self.keepers["tick"], self._policy_tick))
         self.tasks.spawn("watchdog", self._every(self.keepers["watchdog"], self._watchdog))
         self.cleanups.push("cancel tasks", self._cancel_tasks, timeout_s=config.daemon.shutdown_stage_s + 0.5)
@@ -255,23 +252,6 @@ class Daemon:
         for _name, sink in self.parts.sinks:
             sink.open(header)
 
-    # -- the link's sample sink (called on the loop by the link's reader) ---------------------
-
-    def on_imu(self, sample: ImuSample) -> None:
-        self._imu_inbox.append(sample)
-
-    def on_sonar(self, sample: SonarSample) -> None:
-        self._sonar_inbox.append(sample)
-
-    def _drain(self, inbox: deque[Any], into: Callable[[Any], None]) -> None:
-        while inbox:
-            into(inbox.popleft())
-
-    def on_link_state(self, state: LinkState, reason: str) -> None:
-        if self.controller is not None:
-            self.controller.on_link_state(state, reason)
-        log.debug("link", state=state.value, reason=reason)
-
     # -- fixed-rate tasks ----------------------------------------------------------------------
 
     async def _every(self, keeper: RateKeeper, work: Callable[[float], Any]) -> None:
@@ -279,28 +259,21 @@ class Daemon:
         await run_every(keeper, work, clock=self.clock, running=lambda: self._looping, spin_s=spin_s)
 
     async def _policy_tick(self, now: float) -> None:
-        controller, worker = self.controller, self.worker
-        assert controller is not None and worker is not None
-        request = controller.begin_tick(now)
+        driver, worker = self.driver, self.worker
+        assert driver is not None and worker is not None
+        request = driver.begin(now)
         call: PolicyCall | None = None
         hung_ms: float | None = None
         if request.policy is not None or worker.busy_since is not None:
             budget_s = self.config.watchdog.tick_budget / self.config.tick.rate_hz
             call, hung_ms = await worker.call_within(request.policy, request.array(), budget_s)
             self.policy_latency_ms.append(call.latency_ms if call is not None else hung_ms)
-        controller.link_health = self.link_health()
-        self._apply(controller.complete_tick(now, request, call, hung_ms=hung_ms))
+        driver.complete(now, request, call, hung_ms=hung_ms)
+        self._after_tick()
 
     def link_health(self) -> list[str]:
         """What the link, and each channel plugin ("imu i2c-imu: ..."), says is wrong (never raises)."""
-        if self.parts is None:
-            return []
-        try:
-            reasons = [str(why) for why in self.parts.link.health()]
-        except Exception as exc:
-            self.plugin_errors.record("transport", self.config.link.transport, exc)
-            reasons = [f"health() raised {type(exc).__name__}"]
-        return reasons + self.parts.channel_health(self.plugin_errors.record)
+        return [] if self.parts is None else self.parts.health(self.plugin_errors.record)
 
     def _actuator_error(self, channel: str, exc: BaseException) -> None:
         """A provider raised while stopping: counted under its plugin (the stop went on)."""
@@ -335,12 +308,9 @@ class Daemon:
             except Exception:
                 pass  # counted above; the MCU's dead-man stops the tracks within 300 ms
 
-    def _apply(self, tick: Tick) -> None:
-        assert self.controller is not None and self.gate is not None
-        if not self._looping:
-            return  # shutting down: the safe stop is the last command the MCU gets
-        self.gate.apply(self.controller.actuation(tick))
-        self.result.sources[tick.source] = self.result.sources.get(tick.source, 0) + 1
+    def _after_tick(self) -> None:
+        """READY once the link is up and the first tick has acted."""
+        assert self.controller is not None
         if self.state is Lifecycle.STARTING and self.controller.link_state == LinkState.UP:
             self.result.ready_after_s = self.clock() - self.result.started
             self._trips_at_ready = dict(self.controller.watchdog.trips)
@@ -357,7 +327,7 @@ class Daemon:
     def _watchdog(self, now: float) -> None:
         """Heartbeats of the loops themselves: the tick task stalled means no safe stop could
         come from it, so this task stops the motors directly."""
-        stalled = stalled_loops(self.keepers, now)
+        stalled = stalled_loops(self.keepers, now, ("tick",))
         if "tick" in stalled and self.gate is not None and not self.gate.holding:
             self.hold_stop()
         worker = self.worker
@@ -434,8 +404,9 @@ class Daemon:
         """Schedules each sink's close as a stage of its own, after the one shutdown event."""
         assert self.parts is not None
         if self.parts.channel_names:
+            dropped = {} if self.driver is None else dict(self.driver.dropped)
             self._emit(Event(self.clock(), "channels", "samples dropped per source", {
-                "providers": dict(self.parts.channel_names), "dropped": dict(self.router.dropped)}))
+                "providers": dict(self.parts.channel_names), "dropped": dropped}))
         self._emit(Event(self.clock(), "shutdown", self.result.reason, {"ticks": self.result.ticks}))
         # Pushed in reverse, so they run in config order: each sink's close, then its paths.
         for name, sink in reversed(self.parts.sinks):
@@ -447,3 +418,16 @@ class Daemon:
         finish_result(self.result, self.clock(), self.keepers, self.tasks.crashes, self.controller, self._trips_at_ready)
         if self.result.outcome is None and self.parts is not None:
             self.result.outcome = self.parts.link.ended()
+
+
+class _LoggedLinkState:
+    """The link's sink: the driver's, with each link state change in the daemon's debug log."""
+
+    def __init__(self, sink: Any) -> None:
+        self._sink = sink
+        self.on_imu = sink.on_imu
+        self.on_sonar = sink.on_sonar
+
+    def on_link_state(self, state: LinkState, reason: str) -> None:
+        self._sink.on_link_state(state, reason)
+        log.debug("link", state=state.value, reason=reason)

@@ -15,14 +15,14 @@ from trackd.config import Config
 from trackd.sim.course import Course
 from trackd.sim.course_files import load_course
 from trackd.sim.generator import DEFAULT_DIFFICULTY, random_course
-from trackd.sim.lockstep import RunResult
+from trackd.sim.lockstep import CourseResult
 from trackd.sim.session import run_course
 from trackd.sim.world import FAILURES
 
 
 @dataclass
 class EvalReport:
-    runs: list[RunResult] = field(default_factory=list)
+    runs: list[CourseResult] = field(default_factory=list)
 
     @property
     def success_rate(self) -> float:
@@ -80,7 +80,7 @@ def eval_courses(n: int, seed: int, difficulty: float = DEFAULT_DIFFICULTY,
 
 def evaluate(config: Config, n: int, seed: int = 0, difficulty: float = DEFAULT_DIFFICULTY,
              names: Sequence[str] = (), *, host: Any = None,
-             progress: Callable[[int, RunResult], None] | None = None) -> EvalReport:
+             progress: Callable[[int, CourseResult], None] | None = None) -> EvalReport:
     report = EvalReport()
     for i, (course, run_seed) in enumerate(eval_courses(n, seed, difficulty, names)):
         result = run_course(course, run_seed, config, host=host)

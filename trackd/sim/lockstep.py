@@ -1,24 +1,39 @@
-"""Lockstep runs: the daemon's own controller driven on virtual time, skipping the wire bytes.
+"""Lockstep runs: the daemon's parts and tick driver on virtual time, skipping the wire bytes.
 
-The IMU, sonar and policy tick streams are merged in time order at their configured rates; at
-each event the world is advanced to that instant, then the sample is read (and handed to the
-controller) or the tick is run and its actuation applied to the world. Nothing here sleeps or
-reads a clock, so a run is a pure function of its course, seed and configuration.
+The world stands in for the MCU link (:class:`WorldLink`): its IMU and sonar are the link's
+channels, its tracks and arm take the link's commands. The link's IMU and sonar streams, the
+policy ticks and the plugins' own tasks (a sensor plugin's ``run``, on a
+:class:`~trackd.sim.virtual_time.VirtualTimeLoop`) are merged in time order; at each event the
+world is advanced to that instant, then the link's sample is read and delivered, the tasks due
+run, or the tick is run — all through the daemon's :class:`~trackd.runtime.tick_driver.TickDriver`,
+so ``[channels]`` routes the samples and the command gate sends the actuation as in the daemon.
+At one instant the link's IMU sample comes first, then its sonar sample, then the tasks due, then
+the tick. Nothing here sleeps or reads a clock, so a run is a pure function of its course, seed
+and configuration.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from trackd.core.tick import CommandGate
-from trackd.interfaces import LinkState
+from trackd.errors import TrackdError
+from trackd.interfaces import LinkState, SampleSink
 from trackd.records import Event, ImuSample, SonarSample, Tick
+from trackd.runtime.tick_driver import TickDriver
 from trackd.sim.world import SimWorld
+
+if TYPE_CHECKING:
+    from trackd.runtime.assembly import Parts
+    from trackd.sim.virtual_time import VirtualTimeLoop
 
 
 class LockstepController(Protocol):
-    """What the runner needs of :class:`trackd.core.controller.Controller`."""
+    """What the runner needs of :class:`trackd.core.controller.Controller` (a log's replay
+    passes a stand-in that re-applies logged ticks)."""
 
     def on_imu(self, sample: ImuSample) -> None: ...
     def on_sonar(self, sample: SonarSample) -> None: ...
@@ -44,7 +59,10 @@ class TracePoint:
 
 
 @dataclass
-class RunResult:
+class CourseResult:
+    """How one lockstep run on one course ended (the daemon's process run is
+    :class:`trackd.runtime.summary.RunResult`)."""
+
     course: str
     seed: int
     outcome: str
@@ -68,48 +86,108 @@ class RunResult:
         }
 
 
-class WorldActuators:
-    """The world's tracks and arm as the tick's actuators. A held stop is motors 0 with the arm
-    holding its pose, as the MCU's SafeStop does."""
+class WorldLink:
+    """The simulated world as the run's MCU link (:class:`trackd.interfaces.Link`): the runner
+    reads its IMU and sonar at their instants, and commands drive its tracks and arm. A held stop
+    is motors 0 with the arm holding its pose, as the MCU's SafeStop does."""
 
     def __init__(self, world: SimWorld) -> None:
         self.world = world
+        self.held = False
+
+    @property
+    def state(self) -> LinkState:
+        return LinkState.UP
+
+    def counters(self) -> Mapping[str, int]:
+        return {}
+
+    async def run(self, sink: SampleSink) -> None:  # pragma: no cover - the runner reads the world
+        raise RuntimeError("the lockstep runner reads the world's sensors itself")
 
     def send_motors(self, v_left: float, v_right: float) -> None:
-        self.world.set_motors(v_left, v_right)
+        if not self.held:
+            self.world.set_motors(v_left, v_right)
 
     def send_arm(self, primitive_index: int) -> None:
-        self.world.set_arm(primitive_index)
+        if not self.held:
+            self.world.set_arm(primitive_index)
 
     def stop_now(self) -> None:
+        self.held = True
         self.world.set_motors(0.0, 0.0)
 
     def release_stop(self) -> None:
-        pass  # the next tick's commands drive again
+        self.held = False  # the next tick's commands drive again
+
+    async def safe_stop(self, timeout_s: float) -> bool:
+        self.stop_now()
+        return True
+
+    def health(self) -> list[str]:
+        return []
+
+    def ended(self) -> str | None:
+        return self.world.outcome
+
+    async def close(self) -> None:
+        pass
 
 
 class LockstepRunner:
     def __init__(self, world: SimWorld, controller: LockstepController, *, imu_hz: float = 30.0,
-                 sonar_hz: float = 20.0, tick_hz: float = 10.0, trace: bool = False) -> None:
+                 sonar_hz: float = 20.0, tick_hz: float = 10.0, trace: bool = False,
+                 parts: Parts | None = None, loop: VirtualTimeLoop | None = None) -> None:
+        """``parts`` (from :func:`trackd.runtime.assembly.build_parts`, its link a
+        :class:`WorldLink`) and ``loop`` (where they were built): the run's sensor and actuator
+        plugins; without them the world is every channel."""
         self.world = world
         self.controller = controller
         self.rates = (imu_hz, sonar_hz, tick_hz)
         self.keep_trace = trace
+        self.parts = parts
+        self.loop = loop
+        #: The run's tick driver, once :meth:`run` has started.
+        self.driver: TickDriver | None = None
 
-    def run(self, max_time_s: float | None = None) -> RunResult:
+    def _driver(self) -> TickDriver:
+        parts, ctl = self.parts, self.controller
+        if parts is None:
+            return TickDriver(ctl, CommandGate(WorldLink(self.world)))
+        errors = getattr(ctl, "plugin_errors", None)
+        record = errors.record if errors is not None else (lambda kind, name, exc: None)
+
+        def on_error(channel: str, exc: BaseException) -> None:
+            record("actuator", parts.channel_names.get(channel, parts.link_name), exc)
+
+        return TickDriver(ctl, parts.command_gate(on_error), parts.channel_names, health=lambda: parts.health(record))
+
+    def _start_tasks(self, driver: TickDriver) -> None:
+        """What the daemon spawns besides its own loops: each sensor plugin's ``run`` into its
+        routed sink and the teleop source's ``run``."""
+        if self.parts is None or self.loop is None:
+            return
+        for channel, sensor in self.parts.sensors.items():
+            self.loop.spawn(f"sensor:{channel}", sensor.run(driver.for_sensor(channel)))
+        if self.parts.teleop is not None:
+            self.loop.spawn("teleop", self.parts.teleop.run())
+
+    def run(self, max_time_s: float | None = None) -> CourseResult:
         """Run until the world has an outcome (or ``max_time_s`` of virtual time has passed)."""
-        world, ctl = self.world, self.controller
+        world, ctl, loop = self.world, self.controller, self.loop
         limit = world.course.time_limit_s + 1.0 if max_time_s is None else max_time_s
         counts = [0, 0, 0]  # events of each stream so far; event n of a stream is at n / rate
         imu_hz, sonar_hz, tick_hz = self.rates
-        sources: dict[str, int] = {}
         trace: list[TracePoint] = []
         ticks = 0
-        gate = CommandGate(WorldActuators(world))
-        ctl.on_link_state(LinkState.UP, "lockstep simulation")
+        driver = self.driver = self._driver()
+        link = driver.for_link()
+        link.on_link_state(LinkState.UP, "lockstep simulation")
+        self._start_tasks(driver)
         while world.outcome is None:
             t_imu, t_sonar, t_tick = counts[0] / imu_hz, counts[1] / sonar_hz, counts[2] / tick_hz
-            now = min(t_imu, t_sonar, t_tick)
+            t_tasks = loop.next_due() if loop is not None else math.inf
+            now = min(t_imu, t_sonar, t_tick, t_tasks)
             if now > limit:
                 break
             if now > world.time_s:
@@ -117,21 +195,25 @@ class LockstepRunner:
                 if world.outcome is not None:
                     break
             ms = int(round(now * 1000))
-            # Samples of an instant come before the tick of that instant, IMU first.
             if now == t_imu:
                 counts[0] += 1
                 reading = world.read_imu()
                 if reading is not None:
-                    ctl.on_imu(ImuSample(now, ms, *reading))
+                    link.on_imu(ImuSample(now, ms, *reading))
             elif now == t_sonar:
                 counts[1] += 1
-                ctl.on_sonar(SonarSample(now, ms, world.read_sonar()))
+                link.on_sonar(SonarSample(now, ms, world.read_sonar()))
+            elif now == t_tasks and loop is not None:
+                loop.run_until(now)
+                if loop.crashes:
+                    driver.gate.hold()
+                    name, exc = loop.crashes[0]
+                    raise TrackdError(f"lockstep on {world.course.name}: task {name} crashed at {now:.2f} s: "
+                                      f"{type(exc).__name__}: {exc}") from exc
             else:
                 counts[2] += 1
-                tick = ctl.tick(now)
+                tick = driver.tick(now)
                 ticks += 1
-                sources[tick.source] = sources.get(tick.source, 0) + 1
-                gate.apply(ctl.actuation(tick))
                 if self.keep_trace:
                     r = world.robot
                     trace.append(TracePoint(now, r.x, r.y, r.z, r.yaw_deg, r.pitch_deg, r.roll_deg,
@@ -143,4 +225,5 @@ class LockstepRunner:
             "outcome": outcome, "course": world.course.name, "seed": world.seed,
             "delivered_at_s": world.delivered_at_s,
         }))
-        return RunResult(world.course.name, world.seed, outcome, reason, end, world.delivered_at_s, ticks, sources, trace)
+        return CourseResult(world.course.name, world.seed, outcome, reason, end, world.delivered_at_s, ticks,
+                            dict(driver.sources), trace)

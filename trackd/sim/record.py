@@ -22,8 +22,7 @@ from trackd.config import Config, TeleopSection
 from trackd.sim.course import Course
 from trackd.sim.demonstrator import (DEFAULT_WINDOWS, BracedExpert, CorrectingTeleop, DemoTeleop,
                                      demonstrator_options)
-from trackd.sim.lockstep import LockstepRunner, RunResult
-from trackd.sim.session import close_policies
+from trackd.sim.lockstep import CourseResult
 
 #: ``trackd sim record --driver``: who holds the sticks.
 DRIVERS = ("demonstrator", "expert")
@@ -32,7 +31,7 @@ DRIVERS = ("demonstrator", "expert")
 @dataclass
 class Recorded:
     path: Path
-    result: RunResult
+    result: CourseResult
     #: Over-steered corrections, (start, end) in seconds on the run's clock, idle at both ends.
     mistake_spans: list[tuple[float, float]] = field(default_factory=list)
     #: Correction runs: how often the operator took over, and how many ticks it drove.
@@ -40,33 +39,29 @@ class Recorded:
     corrected_ticks: int = 0
 
 
-def runner(world: Any, controller: Any, config: Config, trace: bool = False) -> LockstepRunner:
-    return LockstepRunner(world, controller, imu_hz=config.imu.rate_hz, sonar_hz=config.sonar.rate_hz,
-                          tick_hz=config.tick.rate_hz, trace=trace)
-
-
 def _logged_run(course: Course, seed: int, config: Config, path: Path, expert: dict[str, Any], host: Any,
-                make_teleop: Any, recorder: str) -> tuple[RunResult, Any]:
+                make_teleop: Any, recorder: str) -> tuple[CourseResult, Any]:
     """A lockstep run of ``config`` on ``course`` written to ``path``, the teleop source built by
     ``make_teleop(world, controller, emit)``; its policies are closed afterwards."""
     from trackd.log.header import make_header
     from trackd.log.writer import LogWriter
     from trackd.plugins import get_host
     from trackd.sim import build_world
-    from trackd.sim.session import build_controller
+    from trackd.sim.session import assemble
 
     host = host or get_host()
     config = replace(config, teleop=TeleopSection(""))
     world = build_world(course, seed, primitives=host.primitives())
     header = make_header(config, course=course.to_dict(), seed=seed, recorder=recorder, expert=expert)
     with LogWriter(path, header) as writer:
-        controller = build_controller(world, config, emit=writer.write, host=host)
+        run = assemble(world, config, emit=writer.write, host=host)
+        controller = run.controller
         teleop = controller.teleop = make_teleop(world, controller, writer.write)
         controller.names["teleop"] = expert.get("driver", "demonstrator")
         try:
-            result = runner(world, controller, config).run()
+            result = run.run()
         finally:
-            close_policies(controller)
+            run.close()
     return result, teleop
 
 
@@ -117,7 +112,7 @@ def record_corrections(course: Course, seed: int, config: Config, path: str | Pa
 
 
 def run_policies(course: Course, seed: int, config: Config, policies: Mapping[str, Any] | None = None, *,
-                 host: Any = None, trace: bool = False, emit: Any = None) -> RunResult:
+                 host: Any = None, trace: bool = False, emit: Any = None) -> CourseResult:
     """A lockstep run of ``config`` with no teleop; ``policies`` replaces the config's (by mode).
 
     Policies built in code (the ablations' stateful LSTM) run under the same controller, mission
@@ -125,15 +120,15 @@ def run_policies(course: Course, seed: int, config: Config, policies: Mapping[st
     """
     from trackd.plugins import get_host
     from trackd.sim import build_world
-    from trackd.sim.session import build_controller
+    from trackd.sim.session import assemble
 
     host = host or get_host()
     config = replace(config, teleop=TeleopSection(""))
     world = build_world(course, seed, primitives=host.primitives())
-    controller = build_controller(world, config, emit=emit, host=host)
+    run = assemble(world, config, emit=emit, host=host)
     if policies is not None:
-        controller.policies = dict(policies)
+        run.controller.policies = dict(policies)
     try:
-        return runner(world, controller, config, trace).run()
+        return run.run(trace=trace)
     finally:
-        close_policies(controller)
+        run.close()

@@ -1,30 +1,35 @@
-"""One simulated run, assembled the way the daemon assembles one: config → plugins → controller.
+"""One simulated run, assembled the way the daemon assembles one: config → parts → controller.
 
-The mission controller, the policies and the teleop source come from the plugin registries by
-the names in the config, so a policy evaluated here is built exactly as the daemon builds it.
+:func:`assemble` builds the run's parts with the daemon's own assembly
+(:func:`trackd.runtime.assembly.build_parts`: every choice checked, async factories awaited,
+``[channels]`` honoured), on a virtual-time loop, with the world as the link. So a policy, a
+mission controller, a teleop source, a sensor or an actuator plugin evaluated here is built
+exactly as the daemon builds it, and drives the same controller through the same tick driver.
 """
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
-from dataclasses import replace
-from typing import Any
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Any
 
 from trackd.config import Config, PolicySlot, TeleopSection
-from trackd.errors import ConfigErrors, InputError
 from trackd.interfaces import PluginContext
 from trackd.records import MODES, Record
-from trackd.settings import parse_options
+from trackd.runtime.assembly import SHARED_MISSION as SHARED_MISSION
 from trackd.sim.course import Course
-from trackd.sim.lockstep import LockstepRunner, RunResult
+from trackd.sim.lockstep import CourseResult, LockstepRunner, WorldLink
+from trackd.sim.virtual_time import VirtualTimeLoop
 from trackd.sim.world import SimWorld
+
+if TYPE_CHECKING:
+    from trackd.core.controller import Controller
+    from trackd.runtime.assembly import Parts
 
 #: Shared-object keys of the simulator in :attr:`PluginContext.shared`.
 SHARED_WORLD = "sim.world"
 SHARED_EXPERT = "sim.expert"
-#: The mission controller, for a teleop source that must know the mode (the demonstrator holds
-#: idle while a fresh policy window fills). Lockstep runs share it; the daemon does not.
-SHARED_MISSION = "sim.mission"
 
 
 def sim_config(config: Config | None = None, *, policy: str | None = None,
@@ -41,40 +46,74 @@ def sim_config(config: Config | None = None, *, policy: str | None = None,
     return config
 
 
-def _build(registry: Any, name: str, options: dict[str, Any], where: str, context: PluginContext, file: str) -> Any:
-    entry = registry.get(name)
-    try:
-        parsed = parse_options(entry.options, options, where, file)
-    except ConfigErrors as exc:
-        raise InputError(str(exc)) from None
-    return entry.factory(parsed, context)
+@dataclass
+class SimRun:
+    """An assembled lockstep run: its world, parts, controller and the loop they were built on."""
+
+    world: SimWorld
+    config: Config
+    parts: Parts
+    controller: Controller
+    loop: VirtualTimeLoop
+    context: PluginContext
+    _runner: LockstepRunner | None = field(default=None, init=False, repr=False)
+
+    def runner(self, trace: bool = False) -> LockstepRunner:
+        c = self.config
+        self._runner = LockstepRunner(self.world, self.controller, imu_hz=c.imu.rate_hz, sonar_hz=c.sonar.rate_hz,
+                                      tick_hz=c.tick.rate_hz, trace=trace, parts=self.parts, loop=self.loop)
+        return self._runner
+
+    def estop(self, reason: str) -> None:
+        """``PluginContext.estop`` in lockstep, as in the daemon: latched, and the stop held at once."""
+        self.controller.estop(reason or "e-stop")
+        runner = self._runner
+        if runner is not None and runner.driver is not None:
+            runner.driver.gate.hold()
+
+    def run(self, max_time_s: float | None = None, *, trace: bool = False) -> CourseResult:
+        return self.runner(trace).run(max_time_s)
+
+    def close(self) -> None:
+        """As the daemon's shutdown: the tasks cancelled, the channel plugins closed, then each
+        policy once (the lstm plugin's worker thread ends with it: an evaluation of many courses
+        would otherwise leave one behind per course)."""
+        loop = self.loop
+        try:
+            loop.cancel_all()
+            for _channel, plugin in self.parts.channel_plugins():
+                closed = plugin.close()
+                if inspect.isawaitable(closed):
+                    loop.run_until_complete(closed)
+        finally:
+            close_policies(self.controller)
+            loop.close()
 
 
-def build_controller(world: SimWorld, config: Config, *, emit: Callable[[Record], None] | None = None,
-                     host: Any = None) -> Any:
-    """The daemon's :class:`~trackd.core.controller.Controller` over ``world``, its plugins built
-    from ``config`` with the world in ``context.shared["sim.world"]``."""
-    from trackd.core.controller import Controller
+def assemble(world: SimWorld, config: Config, *, emit: Callable[[Record], None] | None = None,
+             host: Any = None) -> SimRun:
+    """The daemon's parts and :class:`~trackd.core.controller.Controller` over ``world``, with
+    the world in ``context.shared["sim.world"]`` and as the link; records go to ``emit``.
+    Raises :class:`~trackd.errors.TrackdError` with one line for a bad plugin choice."""
     from trackd.plugins import get_host
+    from trackd.runtime.assembly import build_parts, make_controller
 
     host = host or get_host()
-    primitives = host.primitives()
-    file = config.source or "<config>"
-    context = PluginContext(config, primitives, emit=emit, shared={SHARED_WORLD: world})
-    mission = _build(host.missions(), config.mission.controller, config.mission.options, "mission.options", context, file)
-    context.shared[SHARED_MISSION] = mission
-    policies = {
-        mode: _build(host.policies(), slot.plugin, slot.options, f"policies.{mode}.options", context, file)
-        for mode, slot in config.policies.items()
-    }
-    teleop = None
-    if config.teleop.source:
-        teleop = _build(host.teleops(), config.teleop.source, config.teleop.options, "teleop.options", context, file)
-    return Controller(config, primitives, mission, policies, teleop, emit)
+    loop = VirtualTimeLoop()
+    context = PluginContext(config, host.primitives(), spawn=loop.spawn, emit=emit, clock=loop.time,
+                            shared={SHARED_WORLD: world})
+    try:
+        parts = loop.run_until_complete(build_parts(config, host, context, link=WorldLink(world), sinks=False))
+    except BaseException:
+        loop.close()
+        raise
+    run = SimRun(world, config, parts, make_controller(config, parts, context), loop, context)
+    context.estop = run.estop
+    return run
 
 
 def run_course(course: str | Course, seed: int, config: Config, *, emit: Callable[[Record], None] | None = None,
-               trace: bool = False, host: Any = None, world: SimWorld | None = None) -> RunResult:
+               trace: bool = False, host: Any = None, world: SimWorld | None = None) -> CourseResult:
     """One lockstep run of ``config`` on ``course`` with sensor noise from ``seed``."""
     from trackd.plugins import get_host
     from trackd.sim import build_world
@@ -82,18 +121,15 @@ def run_course(course: str | Course, seed: int, config: Config, *, emit: Callabl
     host = host or get_host()
     if world is None:
         world = build_world(course, seed, primitives=host.primitives())
-    controller = build_controller(world, config, emit=emit, host=host)
-    runner = LockstepRunner(world, controller, imu_hz=config.imu.rate_hz, sonar_hz=config.sonar.rate_hz,
-                            tick_hz=config.tick.rate_hz, trace=trace)
+    run = assemble(world, config, emit=emit, host=host)
     try:
-        return runner.run()
+        return run.run(trace=trace)
     finally:
-        close_policies(controller)
+        run.close()
 
 
 def close_policies(controller: Any) -> None:
-    """Close each policy of ``controller`` once (the lstm plugin's worker thread ends with it):
-    an evaluation of many courses would otherwise leave one behind per course."""
+    """Close each policy of ``controller`` once."""
     for policy in {id(p): p for p in controller.policies.values()}.values():
         close = getattr(policy, "close", None)
         if close is not None:

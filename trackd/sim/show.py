@@ -21,7 +21,7 @@ from trackd.colors import (
     action_colour,
 )
 from trackd.sim.course import Course, build_blocks, stair_end_m
-from trackd.sim.lockstep import RunResult
+from trackd.sim.lockstep import CourseResult
 
 
 def terrain_profile(course: Course, y: float = 0.0, step_m: float = 0.005) -> tuple[list[float], list[float]]:
@@ -39,7 +39,7 @@ def terrain_profile(course: Course, y: float = 0.0, step_m: float = 0.005) -> tu
     return xs, zs
 
 
-def render(course: Course, result: RunResult | None, path: str | Path, *, title: str | None = None) -> Path:
+def render(course: Course, result: CourseResult | None, path: str | Path, *, title: str | None = None) -> Path:
     fig = draw(course, result, title=title)
     import matplotlib.pyplot as plt
 
@@ -50,7 +50,7 @@ def render(course: Course, result: RunResult | None, path: str | Path, *, title:
     return path
 
 
-def draw(course: Course, result: RunResult | None, *, title: str | None = None) -> Any:
+def draw(course: Course, result: CourseResult | None, *, title: str | None = None) -> Any:
     """The figure of :func:`render`, not yet saved."""
     try:
         import matplotlib
@@ -127,7 +127,7 @@ def draw(course: Course, result: RunResult | None, *, title: str | None = None) 
     return fig
 
 
-def _trajectory(ax: Any, result: RunResult) -> None:
+def _trajectory(ax: Any, result: CourseResult) -> None:
     xs = [p.x for p in result.trace]
     ys = [p.y for p in result.trace]
     from matplotlib.collections import LineCollection
@@ -153,7 +153,7 @@ def _trajectory(ax: Any, result: RunResult) -> None:
     ax.legend(handles=handles, loc="upper left", fontsize=7, ncol=5, title="applied action", title_fontsize=7)
 
 
-def _action_name(result: RunResult, ident: int) -> str:
+def _action_name(result: CourseResult, ident: int) -> str:
     from trackd.actions import PrimitiveTable
 
     try:
