@@ -83,15 +83,15 @@ def _check_member(info: zipfile.ZipInfo, bad: str, what: str, budget: int, names
     if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
         raise InputError(f"{bad}: member {name!r} uses compression method {info.compress_type}, "
                          "not stored or deflate as numpy writes")
+    if info.file_size > _RATIO_FREE_BYTES and info.file_size > MAX_RATIO * max(info.compress_size, 1):
+        raise InputError(f"{bad}: member {name!r} would inflate {info.compress_size} bytes to "
+                         f"{info.file_size} (over {MAX_RATIO}:1): refused unread, as a zip bomb")
     if info.file_size > budget:
         raise InputError(f"{bad}: member {name!r} declares {info.file_size} bytes, over the "
                          f"{budget} left of what a {what} may hold")
     if info.compress_type == zipfile.ZIP_STORED and info.file_size != info.compress_size:
         raise InputError(f"{bad}: member {name!r} is stored but declares {info.file_size} bytes "
                          f"in {info.compress_size}")
-    if info.file_size > _RATIO_FREE_BYTES and info.file_size > MAX_RATIO * max(info.compress_size, 1):
-        raise InputError(f"{bad}: member {name!r} would inflate {info.compress_size} bytes to "
-                         f"{info.file_size} (over {MAX_RATIO}:1): refused unread, as a zip bomb")
 
 
 def _read_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo, bad: str) -> np.ndarray:
