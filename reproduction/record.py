@@ -16,7 +16,7 @@ from typing import Any
 
 from trackd.config import Config
 from trackd.sim.course import Course
-from trackd.sim.lockstep import RunResult
+from trackd.sim.lockstep import CourseResult
 from trackd.sim.record import run_policies  # noqa: F401  (the reproduction's closed-loop runs)
 
 
@@ -25,7 +25,7 @@ class Demo:
     kind: str
     seed: int
     path: Path
-    result: RunResult
+    result: CourseResult
     mistakes: float
     #: Over-steered corrections, (start, end) in seconds from the run's start, idle at both ends.
     mistake_spans: list[tuple[float, float]] = field(default_factory=list)

@@ -61,11 +61,11 @@ def test_log_plot_writes_a_marks_label_at_it():
 
 
 def _sim_result(course):
-    from trackd.sim.lockstep import RunResult, TracePoint
+    from trackd.sim.lockstep import CourseResult, TracePoint
 
     trace = [TracePoint(0.1 * i, 0.05 * i, 0.0, 0.0, 0.0, 0.0, 0.0, 5 if i < 20 else 14, "policy", "mobility", False)
              for i in range(40)]
-    return RunResult(course.name, 1, "timeout", "test", 4.0, None, 40, {"policy": 40}, trace)
+    return CourseResult(course.name, 1, "timeout", "test", 4.0, None, 40, {"policy": 40}, trace)
 
 
 def test_sim_show_has_a_legend_of_the_course_features_and_draws_the_path_in_the_action_colours():
