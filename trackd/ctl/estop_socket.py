@@ -3,8 +3,10 @@
 A stream socket can be kept from serving: a connect() loop fills its listen backlog, idle
 connections use up the daemon's file descriptors. A datagram needs neither: the kernel queues it
 on the one socket the daemon already holds. So ``estop.sock`` (beside ``ctl.sock``, same mode and
-group) latches the e-stop on ANY datagram from an authorised peer (SCM_CREDENTIALS, checked as
-the stream socket checks SO_PEERCRED); its content is only the reason. The daemon answers the
+group) latches the e-stop on ANY datagram from a peer that is not positively refused
+(SCM_CREDENTIALS, checked as the stream socket checks SO_PEERCRED; a peer whose groups no lookup
+could tell is latched all the same, logged once and counted in ``estop_lookup_failed``: stopping
+is the safe side); its content is only the reason. The daemon answers the
 sender's address, when it has one, with one JSON response line, so a sender can confirm.
 """
 
@@ -19,8 +21,15 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from trackd.ctl.access import AccessPolicy, GroupCache, PeerCredentials, process_groups
-from trackd.ctl.protocol import E_FORBIDDEN, E_INTERNAL, Request, clean_reason, encode_error, encode_ok
+from trackd.ctl.access import AccessPolicy, Decision, GroupCache, GroupMembers, PeerCredentials, process_groups
+from trackd.ctl.protocol import (
+    E_FORBIDDEN,
+    E_INTERNAL,
+    Request,
+    clean_reason,
+    encode_error,
+    encode_ok,
+)
 from trackd.ctl.socket_file import bind_socket_file, unlink_own
 from trackd.logsetup import get_logger
 
@@ -78,8 +87,9 @@ class EstopDatagramServer:
     each wake-up (the rest of that batch are answered too: the e-stop is already latched)."""
 
     def __init__(self, path: Path, estop: Callable[[str], None], access: AccessPolicy, counters: dict[str, int],
-                 on_crash: Callable[[Request, BaseException], None]) -> None:
+                 on_crash: Callable[[Request, BaseException], None], members: GroupMembers | None = None) -> None:
         self.path = path
+        self._members = members
         self._estop = estop
         self._access = access
         self._counters = counters
@@ -90,7 +100,8 @@ class EstopDatagramServer:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._warned_uids: set[int] = set()
         self._warned_errors: set[str] = set()
-        for key in ("estop_datagrams", "estop_refused_peers", "estop_replies_dropped", "estop_errors"):
+        self._warned_lookup = False
+        for key in ("estop_datagrams", "estop_refused_peers", "estop_lookup_failed", "estop_replies_dropped", "estop_errors"):
             counters.setdefault(key, 0)
 
     def start(self, mode: int, gid: int, group: str) -> None:
@@ -129,11 +140,13 @@ class EstopDatagramServer:
                 self._error("receive failed", exc)
                 return
             peer = parse_ancillary(ancdata)
-            refusal = self._refusal(peer)
-            if refusal is not None:
+            decision = self._decide(peer)
+            if decision.admitted is False:
                 self._counters["estop_refused_peers"] += 1
-                self._reply(address, encode_error(E_FORBIDDEN, refusal))
+                self._reply(address, encode_error(E_FORBIDDEN, decision.why))
                 continue
+            if decision.admitted is None:
+                self._lookup_failed(peer, decision.why)
             reason, ident = datagram_request(data)
             self._counters["estop_datagrams"] += 1
             if not latched:
@@ -147,18 +160,29 @@ class EstopDatagramServer:
                 latched = True
             self._reply(address, encode_ok({"latched": True}, ident))
 
-    def _refusal(self, peer: PeerCredentials | None) -> str | None:
+    def _decide(self, peer: PeerCredentials | None) -> Decision:
         if peer is None:
-            return "no sender credentials came with the datagram"
-        if self._access.admits_without_groups(peer):
-            return None
-        groups = process_groups(peer.pid, peer.uid)
-        refusal = self._access.refusal(peer, groups if groups is not None else self._groups.get(peer.uid))
-        if refusal is not None and peer.uid not in self._warned_uids and len(self._warned_uids) < 64:
+            return Decision(None, "no sender credentials came with the datagram")
+        members = self._members.uids if self._members is not None else frozenset()
+        decision = self._access.decide(peer, members, self._groups_of)
+        if decision.admitted is False and peer.uid not in self._warned_uids and len(self._warned_uids) < 64:
             self._warned_uids.add(peer.uid)
             log.warning("e-stop datagram refused (further ones from this uid are only counted)",
                         uid=peer.uid, gid=peer.gid, pid=peer.pid)
-        return refusal
+        return decision
+
+    def _groups_of(self, peer: PeerCredentials) -> tuple[int, ...] | None:
+        groups = process_groups(peer.pid, peer.uid)
+        return groups if groups is not None else self._groups.get(peer.uid)
+
+    def _lookup_failed(self, peer: PeerCredentials | None, why: str) -> None:
+        """An e-stop nobody could authorise is latched: logged once, counted."""
+        self._counters["estop_lookup_failed"] += 1
+        if not self._warned_lookup:
+            self._warned_lookup = True
+            log.warning("e-stop datagram latched although its sender could not be authorised "
+                        "(further ones are only counted in estop_lookup_failed)", why=why,
+                        uid=peer.uid if peer else None, pid=peer.pid if peer else None)
 
     def _reply(self, address: Any, data: bytes) -> None:
         if not address or self._sock is None:

@@ -9,8 +9,13 @@ the daemon's own user and members of the configured group (supplementary groups 
 Each connection is its own task and every target method is a quick, synchronous call on the loop,
 so an e-stop never waits behind another client's request; past ``max_clients`` connections a new
 one may still send an e-stop and nothing else, and past ``max_connections`` it is closed at once,
-so that connections alone never exhaust the daemon's file descriptors. The stream socket can
+so that connections alone never exhaust the daemon's file descriptors (``max_connections`` is
+claimed from :data:`trackd.runtime.fds.BUDGET`, which the web view shares). The stream socket can
 still be crowded out (a connect() loop keeps its backlog full); the datagram socket cannot.
+
+A peer whose groups could not be looked up (SO_PEERGROUPS failed, not a known member of the
+group, the databases unreadable) is served like one past ``max_clients``: an e-stop and nothing
+else, logged once and counted in ``lookup_failed``. Only a known non-member is refused outright.
 """
 
 from __future__ import annotations
@@ -19,14 +24,16 @@ import asyncio
 import contextlib
 import errno
 import os
-import resource
 import socket
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from trackd.ctl.access import (  # noqa: F401  (re-exported: the server's public names)
     SO_PEERGROUPS,
+    MEMBERS_REFRESH_S,
     AccessPolicy,
+    GroupCache,
+    GroupMembers,
     PeerCredentials,
     account_groups,
     read_peer_credentials,
@@ -50,6 +57,7 @@ from trackd.ctl.protocol import (
 )
 from trackd.ctl.socket_file import bind_socket_file, unlink_own
 from trackd.logsetup import get_logger
+from trackd.runtime.fds import BUDGET, FD_RESERVE, raise_fd_limit  # noqa: F401  (re-exported)
 
 if TYPE_CHECKING:
     from trackd.config import ControlSection
@@ -60,23 +68,7 @@ log = get_logger("trackd.control")
 OVERLONG_SCAN_BYTES = 1 << 16
 #: accept() failing for want of descriptors: stop accepting for this long, then try again.
 ACCEPT_PAUSE_S = 0.1
-#: Descriptors kept free for everything else the daemon opens (logs, devices, plugins).
-FD_RESERVE = 128
 _OUT_OF_FDS = (errno.EMFILE, errno.ENFILE, errno.ENOBUFS, errno.ENOMEM)
-
-
-def raise_fd_limit(cap: int = 1 << 20) -> int:
-    """Raise the soft RLIMIT_NOFILE to the hard limit (at most ``cap``); returns the soft limit.
-    The daemon uses epoll, never select(), so it has no use for systemd's 1024 default."""
-    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
-    target = cap if hard == resource.RLIM_INFINITY else min(hard, cap)
-    if soft != resource.RLIM_INFINITY and soft < target:
-        try:
-            resource.setrlimit(resource.RLIMIT_NOFILE, (target, hard))
-            soft = target
-        except (ValueError, OSError):
-            pass
-    return soft
 
 
 class LineFramer:
@@ -133,10 +125,13 @@ class ControlServer:
         #: local user cannot flood the journal.
         self._warned_uids: set[int] = set()
         self.access: AccessPolicy | None = None
+        self.members: GroupMembers | None = None
+        self._groups = GroupCache()
+        self._refresher: asyncio.Task[None] | None = None
         #: Shown in the daemon's status: connections, refused peers, requests, errors, connections
         #: closed at once over ``max_connections``, accept() failures, and the datagram socket's.
         self.counters = {"connections": 0, "refused_peers": 0, "errors": 0, "requests": 0,
-                         "over_limit": 0, "accept_errors": 0}
+                         "over_limit": 0, "accept_errors": 0, "lookup_failed": 0, "member_refresh_errors": 0}
         self._view = _WithServerCounters(target, self)
 
     # -- lifecycle -----------------------------------------------------------------------------
@@ -144,24 +139,31 @@ class ControlServer:
     async def start(self) -> None:
         gid, group_name = resolve_group(self.config.group)
         self.access = AccessPolicy(os.geteuid(), gid, group_name)
-        soft = raise_fd_limit()
-        room = soft - FD_RESERVE if soft > 2 * FD_RESERVE else soft // 2
-        self.max_connections = max(1, min(self.max_connections, room))
+        self.members = GroupMembers(gid)
+        self._refreshed(self.members.refresh())
+        self.max_connections = BUDGET.claim(self, "control socket", self.max_connections)
+        soft = BUDGET.soft_limit
         self._loop = asyncio.get_running_loop()
         self._listener, self._inode = bind_socket_file(self.path, socket.SOCK_STREAM, self.config.mode, gid, group_name, "control socket")
         self._listener.listen(min(socket.SOMAXCONN, 4096))
-        datagrams = EstopDatagramServer(self.estop_path, self.target.estop, self.access, self.counters, self._on_crash)
+        datagrams = EstopDatagramServer(self.estop_path, self.target.estop, self.access, self.counters, self._on_crash,
+                                        self.members)
         try:
             datagrams.start(self.config.mode, gid, group_name)
         except BaseException:
             self._close_listener()
             raise
         self._datagrams = datagrams
+        self._refresher = self._loop.create_task(self._refresh_members())
         self._loop.add_reader(self._listener.fileno(), self._accept)
         log.info("control socket listening", path=str(self.path), estop=str(self.estop_path), mode=oct(self.config.mode),
                  group=group_name, max_connections=self.max_connections, fd_limit=soft)
 
     async def close(self) -> None:
+        if self._refresher is not None:
+            self._refresher.cancel()
+            self._refresher = None
+        BUDGET.release(self)
         self._close_listener()
         if self._datagrams is not None:
             self._datagrams.close()
@@ -219,6 +221,23 @@ class ControlServer:
             self._clients.add(task)
             task.add_done_callback(self._clients.discard)
 
+    async def _refresh_members(self) -> None:
+        """The group's members again, every MEMBERS_REFRESH_S, in a thread: a slow NSS source
+        never holds the loop, and an e-stop never waits for a lookup."""
+        while self.members is not None:
+            await asyncio.sleep(MEMBERS_REFRESH_S)
+            try:
+                failure = await asyncio.to_thread(self.members.refresh)
+            except RuntimeError as exc:  # no thread could be started (out of resources)
+                failure = f"no thread for the lookup: {exc}"
+            self._refreshed(failure)
+
+    def _refreshed(self, failure: str | None) -> None:
+        if failure is not None:
+            self.counters["member_refresh_errors"] += 1
+            self._warn_once("members", "control group: its members could not all be resolved; the e-stop still "
+                            "latches for anyone it cannot check (further failures are only counted)", why=failure)
+
     def _accept_again(self) -> None:
         self._resume_accepting = None
         if self._listener is not None and self._loop is not None:
@@ -233,7 +252,7 @@ class ControlServer:
 
     async def _serve_socket(self, conn: socket.socket) -> None:
         self.counters["connections"] += 1
-        estop_only = len(self._clients) > self.max_clients
+        estop_only = f"{self.max_clients} clients connected; only estop is served" if len(self._clients) > self.max_clients else ""
         try:
             reader, writer = await asyncio.open_unix_connection(sock=conn)
         except (OSError, asyncio.CancelledError):
@@ -253,18 +272,25 @@ class ControlServer:
                     await writer.wait_closed()
 
     async def _converse(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, conn: socket.socket, *,
-                        estop_only: bool) -> None:
+                        estop_only: str) -> None:
+        """``estop_only``: why this connection may only e-stop ("" when it may do anything)."""
         peer = read_peer_credentials(conn)
         assert self.access is not None
-        refusal = self.access.refusal(peer, account_groups(peer.uid) if peer.groups is None else ())
-        if refusal is not None:
+        decision = self.access.decide(peer, self.members.uids if self.members else frozenset(),
+                                      lambda p: self._groups.get(p.uid))
+        if decision.admitted is False:
             self.counters["refused_peers"] += 1
             if peer.uid not in self._warned_uids and len(self._warned_uids) < 64:
                 self._warned_uids.add(peer.uid)
                 log.warning("control connection refused (further ones from this uid are only counted)",
                             uid=peer.uid, gid=peer.gid, pid=peer.pid)
-            await self._send(writer, encode_error(E_FORBIDDEN, refusal))
+            await self._send(writer, encode_error(E_FORBIDDEN, decision.why))
             return
+        if decision.admitted is None:  # fail safe: an e-stop from it latches, nothing else is served
+            self.counters["lookup_failed"] += 1
+            self._warn_once("lookup", "control connection from a peer whose groups could not be looked up: "
+                            "it may only e-stop (further ones are only counted)", why=decision.why, uid=peer.uid)
+            estop_only = f"{decision.why}; only estop is served"
         framer = LineFramer(self.config.max_request_bytes)
         # Past max_clients a connection gets only as long as one request may take.
         idle_s = self.request_timeout_s if estop_only else self.idle_timeout_s
@@ -280,7 +306,7 @@ class ControlServer:
             self.counters["requests"] += 1
             if estop_only and not _is_estop(line):
                 self.counters["errors"] += 1
-                await self._send(writer, encode_error(E_BUSY, f"{self.max_clients} clients connected; only estop is served"))
+                await self._send(writer, encode_error(E_BUSY if decision.admitted else E_FORBIDDEN, estop_only))
                 return
             if self._datagrams is not None:
                 self._datagrams.poll()  # a waiting e-stop datagram goes before this request, never after it
