@@ -55,9 +55,9 @@ class Guard:
         elsewhere may not subscribe to the stream."""
         name = host_name(host)
         if name is None or name not in self.hosts:
-            return Refusal(403, "host", f"Host {host!r} is not this view's; use http://127.0.0.1:PORT/ (docs/webview.md)")
+            return Refusal(403, "host", f"Host {host if host is None else host[:100]!r} is not this view's; use http://127.0.0.1:PORT/ (docs/webview.md)")
         if origin is not None and origin.lower() not in _own_origins(host or ""):
-            return Refusal(403, "origin", f"requests from {origin} are refused; open the page itself")
+            return Refusal(403, "origin", f"requests from {origin[:100]!r} are refused; open the page itself")
         return None
 
     def check_control(self, host: str | None, origin: str | None, fetch_site: str | None, token: str | None) -> Refusal | None:
@@ -66,6 +66,11 @@ class Guard:
             return refusal
         if fetch_site is not None and fetch_site not in ("same-origin", "none"):
             return Refusal(403, "origin", f"a {fetch_site} request may not control the robot")
+        # The token is ASCII: anything else (a header's bytes above 127 arrive as surrogates)
+        # is a wrong one, refused before it reaches a comparison that needs ASCII.
+        if token is not None and not (token.isascii() and token.isprintable()):
+            return Refusal(401, "token", f"a wrong {TOKEN_HEADER} header (not printable ASCII); the token is in the "
+                           "daemon's web.token file (docs/webview.md)")
         if not self.token_matches(token):
             what = "no" if token is None else "a wrong"
             return Refusal(401, "token", f"{what} {TOKEN_HEADER} header; the token is in the daemon's web.token file (docs/webview.md)")

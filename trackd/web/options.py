@@ -29,6 +29,17 @@ class WebOptions:
     queue_frames: int = setting(20, ge=2, le=1000)
     #: A page whose socket takes longer than this to accept one frame is dropped.
     send_timeout_s: float = setting(2.0, gt=0.0, le=60.0)
+    #: TCP connections held at once (pages, their assets and buttons); one more is answered 503
+    #: and closed. Claimed from the daemon's descriptors beside the control socket's.
+    max_connections: int = setting(64, ge=2, le=4096)
+    #: Connections from one address; on loopback every local user shares 127.0.0.1.
+    max_connections_per_peer: int = setting(32, ge=1, le=4096)
+    #: A connection whose first request has not arrived whole by then is closed.
+    header_timeout_s: float = setting(10.0, gt=0.0, le=300.0)
+    #: A connection idle this long between requests is closed (a page's stream is never idle).
+    idle_timeout_s: float = setting(15.0, gt=0.0, le=3600.0)
+    #: A request (its body, its answer read by the client) may take this long; then it is closed.
+    request_timeout_s: float = setting(10.0, gt=0.0, le=300.0)
     #: The control token's file; "" is web.token in [daemon] runtime_dir. Its folder must be
     #: the daemon's (or root's) and writable by no one else, so never /tmp (trackd.web.token).
     token_file: str = path_setting("", kind="new")
@@ -40,6 +51,12 @@ class WebOptions:
         problems: list[tuple[str, str]] = []
         if host_problem(self.host):
             problems.append(("host", host_problem(self.host) or ""))
+        if self.max_connections_per_peer > self.max_connections:
+            problems.append(("max_connections_per_peer",
+                             f"must be at most max_connections ({self.max_connections}); got {self.max_connections_per_peer}"))
+        if self.max_connections <= self.max_clients:
+            problems.append(("max_connections", f"must be more than max_clients ({self.max_clients}): each page's "
+                             f"stream holds one and its buttons need another; got {self.max_connections}"))
         for i, name in enumerate(self.allowed_hosts):
             if not name or (any(c in name for c in " /:@?#[]") and not _is_ip(name)):
                 problems.append((f"allowed_hosts[{i}]", f"expected a host name or IP address, got {name!r}"))

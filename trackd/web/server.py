@@ -6,6 +6,10 @@ one ``init`` message with the course, the action labels and the recent history, 
 ``/api/resume``, ``/api/mode`` (the control socket's rights: see :mod:`trackd.web.guard`).
 The e-stop goes through the daemon's own ``estop_now`` — the path ``trackctl estop`` takes — and
 is latched, motors stopped on the wire, before the answer is written.
+
+Every connection passes :class:`trackd.web.limits.Gate` (a connection limit in all and per peer,
+claimed from the daemon's descriptor budget) and is timed by :class:`trackd.web.limits.Connections`;
+a malformed request is a 4xx answer, logged once per kind and counted, never a traceback.
 """
 
 from __future__ import annotations
@@ -25,7 +29,9 @@ from trackd.errors import TrackdError
 from trackd.logsetup import get_logger
 from trackd.records import Record
 from trackd.web.feed import Clients, Feed, course_of, pose_of
+from trackd.runtime.fds import BUDGET
 from trackd.web.guard import Guard, Refusal
+from trackd.web.limits import Connections, Gate, Limits, RequestErrors
 from trackd.web.options import WebOptions
 from trackd.web.token import TOKEN_HEADER, TokenFile
 
@@ -34,6 +40,9 @@ log = get_logger("trackd.web")
 #: Seconds between two status snapshots in the stream (task rates, health); a control request
 #: makes the next frame carry one at once.
 STATUS_PERIOD_S = 0.5
+#: The listen backlog, which is also how many connections asyncio accepts in one go before any
+#: can be refused: counted in the descriptor claim.
+BACKLOG = 32
 _ASSETS = {"/": ("index.html", "text/html"), "/app.js": ("app.js", "text/javascript"), "/style.css": ("style.css", "text/css")}
 _HEADERS = {
     "Cache-Control": "no-store",
@@ -94,7 +103,13 @@ class WebView:
         self.feed = Feed(max(1, int(options.history_s * tick_hz)), clock)
         self.clients = Clients(options.max_clients, options.queue_frames)
         self.guard = Guard(options.hosts(), token.matches)
-        self.counters: dict[str, int] = {"errors": 0, "estops": 0, "resumes": 0, "modes": 0}
+        self.counters: dict[str, int] = {"errors": 0, "estops": 0, "resumes": 0, "modes": 0, "handler_errors": 0}
+        self.connections = Connections(Limits(options.max_connections, options.max_connections_per_peer,
+                                              options.header_timeout_s, options.idle_timeout_s, options.request_timeout_s))
+        self.request_errors = RequestErrors()
+        self._listener: asyncio.AbstractServer | None = None
+        self._sweeper: asyncio.Task[None] | None = None
+        self._logged_errors: set[str] = set()
         self._labels = json.dumps({str(k): v for k, v in (labels or {}).items()})
         self._course = json.dumps(course_of(world))
         self._status_due = 0.0
@@ -121,27 +136,36 @@ class WebView:
         app.router.add_post("/api/estop", self._estop)
         app.router.add_post("/api/resume", self._resume)
         app.router.add_post("/api/mode", self._mode)
-        runner = web.AppRunner(app, access_log=None, handle_signals=False, shutdown_timeout=1.0)
+        # keepalive_timeout only backs up the sweep's idle timeout; logger: malformed requests are
+        # logged once per kind (aiohttp would log a traceback for each).
+        runner = web.AppRunner(app, access_log=None, handle_signals=False, shutdown_timeout=1.0,
+                               logger=self.request_errors, keepalive_timeout=self.options.idle_timeout_s + 1.0)
         await runner.setup()
-        site = web.TCPSite(runner, self.options.host, self.options.port, reuse_address=True)
+        granted = BUDGET.claim(self, "web view", self.options.max_connections + BACKLOG)
+        self.connections.limits.max_connections = max(1, min(self.options.max_connections, granted - BACKLOG))
+        handler = runner.server
+        assert handler is not None
         try:
-            await site.start()
+            self._listener = await asyncio.get_running_loop().create_server(
+                lambda: Gate(self.connections, handler), self.options.host, self.options.port,
+                backlog=BACKLOG, reuse_address=True)
         except OSError as exc:
             await runner.cleanup()
+            BUDGET.release(self)
             why = os.strerror(exc.errno) if exc.errno else str(exc)
             raise TrackdError(
                 f"web view: cannot listen on {self.options.host}:{self.options.port}: {why}; "
                 "choose another [log.options.web] port (or stop what holds it)"
             ) from None
         self._runner = runner
-        server = getattr(site, "_server", None)
-        if server is not None and server.sockets:
-            self.port = server.sockets[0].getsockname()[1]
+        if self._listener.sockets:
+            self.port = self._listener.sockets[0].getsockname()[1]
         try:
             self.token.write()
         except BaseException:
-            await runner.cleanup()
+            await self.close()
             raise
+        self._sweeper = asyncio.get_running_loop().create_task(self._sweep())
         if self.options.bind_all():
             log.warning("web view listens on every interface: anyone on this network can watch the robot; "
                         "use 127.0.0.1 and an SSH tunnel on an untrusted network", host=self.options.host)
@@ -155,7 +179,18 @@ class WebView:
 
     def stats(self) -> dict[str, Any]:
         return {"url": self.url, "clients": len(self.clients), **self.clients.counters, **self.guard.counters,
-                **self.counters, "overflowed": self.feed.overflowed}
+                **self.counters, "overflowed": self.feed.overflowed, "connections_open": len(self.connections.open),
+                **self.connections.counters, **self.request_errors.counters}
+
+    async def _sweep(self) -> None:
+        lim = self.connections.limits
+        period = min(1.0, max(0.05, min(lim.header_timeout_s, lim.idle_timeout_s, lim.request_timeout_s) / 4))
+        while True:
+            await asyncio.sleep(period)
+            try:
+                self.connections.sweep()
+            except Exception as exc:  # the view must never take the daemon down; logged once, counted
+                self._handler_error("sweep", exc)
 
     async def run(self) -> None:
         """The publisher: drains what the loop wrote, encodes a frame once, queues it to each page."""
@@ -193,12 +228,20 @@ class WebView:
         return json.dumps(status, allow_nan=False, default=str)
 
     async def close(self) -> None:
+        if self._sweeper is not None:
+            self._sweeper.cancel()
+            self._sweeper = None
+        if self._listener is not None:
+            self._listener.close()
+            self._listener = None
         for client in list(self.clients.active):
             self.clients.remove(client)
             client.abort()
         if self._runner is not None:
             await self._runner.cleanup()
             self._runner = None
+        self.connections.close_all()
+        BUDGET.release(self)
         self.token.remove()
 
     # -- requests ----------------------------------------------------------------------------
@@ -215,10 +258,27 @@ class WebView:
         if refusal is not None:
             self.guard.refused(request.remote or "?", refusal)
             return _json({"ok": False, "error": refusal.message}, refusal.status)
-        response = await handler(request)
+        self.connections.begin(request.transport)
+        try:
+            response = await handler(request)
+        except web.HTTPException:
+            raise
+        except Exception as exc:  # a bug costs this request (500), logged once per kind, counted
+            self._handler_error(request.path, exc)
+            return _json({"ok": False, "error": f"the view failed on this request ({type(exc).__name__}); see the daemon's log"}, 500)
+        finally:
+            self.connections.end(request.transport)
         if not response.prepared:  # the stream set its own before its first byte
             response.headers.update(_HEADERS)
         return response
+
+    def _handler_error(self, where: str, exc: Exception) -> None:
+        self.counters["handler_errors"] += 1
+        kind = type(exc).__name__
+        if kind not in self._logged_errors and len(self._logged_errors) < 64:
+            self._logged_errors.add(kind)
+            log.error("web view: a request failed (further ones like it are only counted)", where=repr(where[:60]),
+                      error=f"{kind}: {exc}", exc_info=exc)
 
     async def _asset(self, request: web.Request) -> web.Response:
         body, kind = self.assets[request.path]
@@ -235,6 +295,7 @@ class WebView:
         response.headers.update(_HEADERS)
         await response.prepare(request)
         task, transport = asyncio.current_task(), request.transport
+        self.connections.stream(transport)  # its own send timeout times it, not the sweep
 
         def abort() -> None:
             if transport is not None:
