@@ -141,24 +141,40 @@ def start_daemon_as_user(config: Path, log_file: Path, users: Users) -> subproce
     def limit() -> None:
         resource.setrlimit(resource.RLIMIT_NOFILE, (DAEMON_NOFILE, DAEMON_NOFILE))
 
-    script = ('mount -t proc -o hidepid=invisible proc /proc && exec setpriv --reuid="$0" --regid="$1" '
+    # Python may live where only root can go (a pyenv under /root): inside the namespace that
+    # folder is put where the daemon's user can reach it, nothing outside changes.
+    prefix, hidden = os.path.realpath(sys.base_prefix), _hidden_parent(os.path.realpath(sys.base_prefix))
+    reach = ('d=$(mktemp -d) && mount --bind "$5" "$d" && mount -t tmpfs -o mode=0755 tmpfs "$4" && '
+             'mkdir -p "$5" && mount --move "$d" "$5" && ') if hidden else ""
+    script = (f'mount -t proc -o hidepid=invisible proc /proc && {reach}exec setpriv --reuid="$0" --regid="$1" '
               '--init-groups "$2" -m trackd run --config "$3"')
     out = open(log_file, "wb")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p and os.path.isdir(p))}
     return subprocess.Popen(["unshare", "-m", "--propagation", "private", "sh", "-c", script, str(uid), str(gid),
-                             sys.executable, str(config)], stdout=out, stderr=subprocess.STDOUT,
+                             sys.executable, str(config), hidden or "", prefix], stdout=out, stderr=subprocess.STDOUT,
                             preexec_fn=limit, env=env, cwd=str(config.parent))
+
+
+def _hidden_parent(path: str) -> str | None:
+    """The first folder above ``path`` that others may not search (it is not theirs), or None."""
+    parts = Path(path).parts
+    for i in range(2, len(parts)):
+        folder = os.path.join(*parts[:i])
+        if not os.stat(folder).st_mode & 0o001:
+            return folder
+    return None
 
 
 # ---------------------------------------------------------------------------------------------
 # The operator: e-stops on request, as its own user
 
 
-def operator(path: str, uid: int, gid: int, groups: list[int], conn: Any, timeout_s: float) -> None:
-    """Serves ``conn``: each message is one e-stop, answered (confirmed, why not)."""
+def operator(path: str, uid: int, gid: int, groups: list[int], conn: Any, timeout_s: float, estop: Any) -> None:
+    """Serves ``conn``: each message is one e-stop, answered (confirmed, why not). It imports
+    nothing after it has become ``uid`` (Python's own files may be out of its reach): one e-stop
+    to a socket that is not there first, as root, imports what the client imports lazily."""
+    estop(f"{path}.absent", 0.05)
     become(uid, gid, groups)
-    from bench_estop import estop
-
     while True:
         try:
             if conn.recv() is None:
@@ -171,9 +187,11 @@ def operator(path: str, uid: int, gid: int, groups: list[int], conn: Any, timeou
 class Operator:
     """An e-stop function that e-stops as another user (a child process)."""
 
-    def __init__(self, ctx: Any, path: str, uid: int, gid: int, groups: list[int], timeout_s: float) -> None:
+    def __init__(self, ctx: Any, path: str, uid: int, gid: int, groups: list[int], timeout_s: float, estop: Any) -> None:
+        import trackd.ctl.client  # noqa: F401  (imported here, before the child drops root)
+
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=operator, args=(path, uid, gid, groups, child, timeout_s), daemon=True)
+        self._proc = ctx.Process(target=operator, args=(path, uid, gid, groups, child, timeout_s, estop), daemon=True)
         self._proc.start()
         child.close()
 
@@ -252,7 +270,7 @@ def scenarios(args: argparse.Namespace) -> dict[str, Any]:
     the group holds what web and control connections it can, and from a member no database knows."""
     import multiprocessing
 
-    from bench_estop import Wire, latch_run, request, serve_mcu, wait_ready, write_config
+    from bench_estop import Wire, estop, latch_run, request, serve_mcu, wait_ready, write_config
 
     why = why_not()
     if why is not None:
@@ -279,8 +297,8 @@ def scenarios(args: argparse.Namespace) -> dict[str, Any]:
         daemon = start_daemon_as_user(write_config(directory, link, GROUP, port), log_file, users)
         wait_ready(path, daemon)
         op_uid, op_gid = users.ids(OPERATOR)
-        member = Operator(ctx, path, op_uid, op_gid, [op_gid, users.gid], args.timeout)
-        ghost = Operator(ctx, path, GHOST_UID, GHOST_UID, [users.gid], args.timeout)
+        member = Operator(ctx, path, op_uid, op_gid, [op_gid, users.gid], args.timeout, estop)
+        ghost = Operator(ctx, path, GHOST_UID, GHOST_UID, [users.gid], args.timeout, estop)
         operators += [member, ghost]
         rows["quiet"] = latch_run(path, wire, args.cycles, args.timeout, member)
         x_uid, x_gid = users.ids(OUTSIDER)
