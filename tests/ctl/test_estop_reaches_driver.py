@@ -72,7 +72,7 @@ def test_after_rm_rf_trackctl_estop_latches_the_daemon_that_drives(driving: tupl
 
     # A second daemon on the same config is refused by the re-taken lock, before it opens anything.
     second = subprocess.run([sys.executable, "-m", "trackd", "run", "--config", str(config), "--duration", "5"],
-                            cwd=REPO, capture_output=True, text=True, timeout=60)
+                            cwd=REPO, capture_output=True, text=True, timeout=60, check=False)
     assert second.returncode == 1 and f"another trackd (pid {first.pid})" in second.stderr, second.stderr
     assert first.poll() is None and status(config)["pid"] == first.pid
 

@@ -16,9 +16,14 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
+from trackd_plugins.serial_link import (
+    SerialOptions,
+    _open_failure,
+    device_holder,
+    make_serial_link,
+)
 
 from trackd.errors import TrackdError
-from trackd_plugins.serial_link import SerialOptions, _open_failure, device_holder, make_serial_link
 
 REPO = Path(__file__).resolve().parents[2]
 HOLDER = r"""
@@ -81,8 +86,9 @@ def test_a_busy_open_names_the_holder(held: tuple[str, int]) -> None:
 
 
 def test_a_sim_link_path_whose_pty_another_process_holds_is_refused(held: tuple[str, int], tmp_path: Path) -> None:
-    from trackd.plugins import get_host
     from trackd_plugins.sim_link import SimLinkOptions, make_sim_link
+
+    from trackd.plugins import get_host
 
     device, pid = held
     link_path = tmp_path / "mcu"
@@ -104,7 +110,7 @@ def test_trackd_run_on_a_held_port_exits_with_one_line_and_serves_nothing(held: 
     config = tmp_path / "trackd.toml"
     config.write_text(text)
     result = subprocess.run([sys.executable, "-m", "trackd", "run", "--config", str(config), "--duration", "5"],
-                            capture_output=True, text=True, timeout=60, cwd=REPO)
+                            capture_output=True, text=True, timeout=60, cwd=REPO, check=False)
     errors = [line for line in result.stderr.splitlines() if "device busy" in line]
     assert result.returncode == 1, (result.stdout, result.stderr)  # as for a lock another trackd holds
     assert len(errors) == 1 and f"held by pid {pid}" in errors[0], result.stderr

@@ -99,6 +99,9 @@ class WatchedDaemon:
         self.lock = RuntimeLock(str(run_dir))
         self.control_server: Any = None
         self.controller = SimpleNamespace(arbiter=SimpleNamespace(estopped=False))
+        self.state = SimpleNamespace(value="running")
+        self.cleanups = SimpleNamespace(push=lambda name, undo: self.closes.append(undo))
+        self.closes: list[Any] = []
         self.stops: list[str] = []
 
     def estop_now(self, reason: str) -> None:
@@ -113,6 +116,8 @@ class WatchedDaemon:
         return RuntimeWatch(self)  # type: ignore[arg-type]
 
     async def stop(self) -> None:
+        for close in reversed(self.closes):
+            await close()
         await self.control_server.close()
         self.lock.release()
 
@@ -137,6 +142,7 @@ def test_rm_rf_is_restored_and_trackctl_estop_reaches_this_daemon_again(run_dir:
         await watch.check()
         assert watch.damage() == [] and watch.counters["restores"] == 1
         assert daemon.control_server is not first_server and daemon.stops == []
+        assert daemon.closes == [daemon.control_server.close]  # the new server is closed at shutdown
         assert oct(run_dir.stat().st_mode & 0o777) == oct(0o750)  # re-created as it was
         result = await asyncio.to_thread(send_estop, daemon.config.control.socket, "after rm -rf", timeout_s=3)
         assert result["latched"] and ("estop", "after rm -rf") in daemon.control.calls
@@ -151,6 +157,14 @@ def test_nothing_is_touched_while_everything_is_in_place(run_dir: Path) -> None:
         server = daemon.control_server
         await watch.check()
         assert daemon.control_server is server and watch.counters == {"restores": 0, "failures": 0, "errors": 0}
+
+
+def test_nothing_is_restored_once_the_daemon_is_stopping(run_dir: Path) -> None:
+    async def scenario(daemon: WatchedDaemon, watch: RuntimeWatch) -> None:
+        daemon.state.value = "stopping"
+        shutil.rmtree(run_dir)  # as if its own shutdown had removed the sockets
+        await watch.check()
+        assert not run_dir.exists() and watch.counters["restores"] == 0 and daemon.stops == []
 
     watched(run_dir, scenario)
 
@@ -215,7 +229,7 @@ def test_a_socket_path_served_by_another_process_latches_the_estop(run_dir: Path
 
 def test_control_client_refuses_a_socket_served_by_a_user_who_does_not_own_it(run_dir: Path, monkeypatch: Any) -> None:
     async def scenario(daemon: WatchedDaemon, watch: RuntimeWatch) -> None:
-        import trackd.ctl.client as client
+        from trackd.ctl import client
 
         monkeypatch.setattr(client, "owner_uid", lambda path: 4321)  # the file's owner is someone else
         monkeypatch.setattr(client, "peer_uid", lambda sock: 4322)

@@ -68,6 +68,8 @@ class RuntimeWatch:
         return gone
 
     async def check(self) -> None:
+        if self.daemon.state.value not in ("starting", "running"):
+            return  # stopping: the daemon removes its own files now
         damage = self.damage()
         if not damage:
             return
@@ -109,6 +111,7 @@ class RuntimeWatch:
         except OSError as exc:
             raise TrackdError(f"cannot serve {server.path}: {exc.strerror or exc}") from None
         daemon.control_server = server
+        daemon.cleanups.push("control socket", server.close)  # closed at shutdown like the first
         self.inodes = {path: _inode(path) for path in self.sockets}
 
     def _unreachable(self, damage: list[str], why: str) -> None:
@@ -140,24 +143,12 @@ class RuntimeWatch:
                     log.error("runtime watch failed (further failures are only counted)",
                               error=f"{type(exc).__name__}: {exc}", exc_info=exc)
 
-    async def close(self) -> None:
-        """At shutdown: the control server the watch started is closed like the first one."""
-        server = self.daemon.control_server
-        if server is not None:
-            await server.close()
 
 
 def watch_runtime(daemon: Daemon) -> RuntimeWatch:
-    """Start the watch as a daemon task; its cleanup cancels it and closes the current server."""
+    """Start the watch as a daemon task (cancelled with the others at shutdown)."""
     watch = RuntimeWatch(daemon)
-    task = daemon.tasks.spawn("runtime-watch", watch.run())
-
-    async def stop() -> None:
-        task.cancel()
-        await asyncio.gather(task, return_exceptions=True)
-        await watch.close()
-
-    daemon.cleanups.push("runtime watch", stop)
+    daemon.tasks.spawn("runtime-watch", watch.run())
     return watch
 
 
