@@ -51,7 +51,8 @@ class RateKeeper:
 
     def deadline(self, index: int) -> float:
         # From the start each time, never by repeated addition: no floating-point drift either.
-        return self.start + index * self.period
+        # index / rate, not index * period: the very instants lockstep ticks at (3 * 0.1 is not 0.3).
+        return self.start + index / self.rate_hz
 
     @property
     def next_deadline(self) -> float:

@@ -8,6 +8,8 @@ source's ``run()``, whatever a plugin spawns) on this loop. Its clock is the run
   moves it, to each timer's own instant in turn, so ``asyncio.sleep(period)`` wakes exactly a
   period later and a sample stamped with ``loop.time()`` (or ``context.clock()``) carries the
   virtual instant it was taken at;
+- callbacks due at one instant run in the order they were scheduled (asyncio's own heap leaves
+  that order open), so a run never depends on how a heap breaks ties;
 - what a plugin hands to ``run_in_executor`` (blocking device I/O, on the daemon's threads) runs
   inline: the virtual clock stands still while it runs, so a run stays a pure function of its
   course, seed and configuration.
@@ -45,6 +47,22 @@ class _TimeSelector:
         pass
 
 
+class _OrderedTimer(asyncio.TimerHandle):
+    """A timer that sorts by (time, order scheduled)."""
+
+    __slots__ = ("_order",)
+
+    def __init__(self, order: int, when: float, callback: Callable[..., object], args: tuple[Any, ...],
+                 loop: asyncio.AbstractEventLoop, context: Any = None) -> None:
+        super().__init__(when, callback, args, loop, context)
+        self._order = order
+
+    def __lt__(self, other: object) -> bool:
+        if isinstance(other, _OrderedTimer):
+            return (self._when, self._order) < (other._when, other._order)
+        return super().__lt__(other)
+
+
 class VirtualTimeLoop(asyncio.BaseEventLoop):
     def __init__(self, start: float = 0.0) -> None:
         super().__init__()
@@ -52,9 +70,19 @@ class VirtualTimeLoop(asyncio.BaseEventLoop):
         self._selector = _TimeSelector(self)
         self._clock_resolution = 1e-9
         self.crashes: list[tuple[str, BaseException]] = []
+        self._scheduled_count = 0
 
     def time(self) -> float:
         return self._now
+
+    def call_at(self, when: float, callback: Callable[..., object], *args: Any,
+                context: Any = None) -> asyncio.TimerHandle:
+        self._check_closed()
+        self._scheduled_count += 1
+        timer = _OrderedTimer(self._scheduled_count, when, callback, args, self, context)
+        heapq.heappush(self._scheduled, timer)
+        timer._scheduled = True
+        return timer
 
     def _process_events(self, event_list: list[Any]) -> None:
         pass
