@@ -16,6 +16,9 @@ without a traceback; every one is counted.
 from __future__ import annotations
 
 import asyncio
+import fcntl
+import struct
+import termios
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -125,10 +128,20 @@ class Connections:
 
 
 def _buffered(transport: Any) -> int:
+    """Bytes written to the connection that its client has not taken: in the transport's buffer
+    and in the kernel's send queue (which on loopback holds megabytes: a client that never reads
+    would otherwise look idle)."""
     try:
-        return int(transport.get_write_buffer_size())
+        pending = int(transport.get_write_buffer_size())
     except (AttributeError, RuntimeError):
-        return 0
+        pending = 0
+    sock = transport.get_extra_info("socket")
+    if sock is not None:
+        try:
+            pending += struct.unpack("i", fcntl.ioctl(sock.fileno(), termios.TIOCOUTQ, b"\0\0\0\0"))[0]
+        except (OSError, ValueError):
+            pass
+    return pending
 
 
 class Gate(asyncio.Protocol):
