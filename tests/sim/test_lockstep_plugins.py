@@ -4,6 +4,9 @@
 from __future__ import annotations
 
 import asyncio
+import sys
+import types
+from pathlib import Path
 
 import pytest
 
@@ -170,3 +173,12 @@ def test_virtual_time_runs_timers_of_one_instant_in_order_and_blocking_calls_inl
     with pytest.raises(RuntimeError, match="nothing is scheduled"):
         loop.run_until_complete(asyncio.Event().wait())
     loop.close()
+
+
+def test_the_guides_sensor_example_runs_as_written(monkeypatch):
+    guide = (Path(__file__).resolve().parents[2] / "docs" / "plugins.md").read_text()
+    block = guide.split("Any kind fits in a few lines — a sensor:\n\n```python\n", 1)[1].split("```", 1)[0]
+    module = types.ModuleType("trackd_guide_example")
+    monkeypatch.setitem(sys.modules, module.__name__, module)
+    exec(compile(block, "docs/plugins.md", "exec"), module.__dict__)
+    module.test_the_observation_rolls()
