@@ -211,3 +211,37 @@ def test_channel_options_for_a_link_channel_or_an_unknown_channel_are_refused(tm
     lines = messages(exc)
     assert f"{path}: channels.options.imu: options for a channel the link provides; set [channels] imu to a plugin, or put the link's options in [link.options]" in lines
     assert f"{path}: channels.options.gps: unknown channel; expected one of: imu, sonar, tracks, arm" in lines
+
+
+@pytest.mark.parametrize("section, key", [("daemon", "runtime_dir"), ("daemon", "state_dir"),
+                                          ("control", "socket"), ("control", "estop_socket")])
+def test_a_nul_byte_in_a_path_setting_is_one_line_naming_the_key(tmp_path, section, key):
+    path = write(tmp_path, f'[{section}]\n{key} = "/run/trackd/a\\u0000b"\n[log]\nsinks = ["msgpack"]\n')
+    with pytest.raises(ConfigErrors) as exc:
+        load_config(path)
+    assert messages(exc) == [f"{path}: {section}.{key}: contains a NUL byte at offset 13; no path can hold one"]
+
+
+def test_a_sink_listed_twice_is_refused(tmp_path):
+    with pytest.raises(ConfigErrors) as exc:
+        load_config(write(tmp_path, '[log]\nsinks = ["msgpack", "web", "msgpack"]\n'))
+    assert [e.key for e in exc.value.errors] == ["log.sinks[2]"] and "listed twice" in messages(exc)[0]
+
+
+@pytest.mark.parametrize("options, key, words", [
+    ("rotate_bytes = 1", "rotate_bytes", "0 (never) or at least 1048576"),
+    ("rotate_bytes = 65536", "rotate_bytes", "0 (never) or at least 1048576"),
+    ("rotate_s = 0.5", "rotate_s", "0 (never) or at least 60 s"),
+    ('prefix = "logs/run"', "prefix", "holds no '/' or NUL byte"),
+    (f'prefix = "{"x" * 230}"', "prefix", "at most 219 bytes"),
+])
+def test_msgpack_rotation_below_its_floor_and_a_prefix_that_is_no_file_name_are_refused(tmp_path, installed_host, options, key, words):
+    path = write(tmp_path, f'[log]\nsinks = ["msgpack"]\n[log.options.msgpack]\n{options}\n')
+    with pytest.raises(ConfigErrors) as exc:
+        load_config(path, installed_host)
+    assert [e.key for e in exc.value.errors] == [f"log.options.msgpack.{key}"] and words in messages(exc)[0]
+
+
+def test_rotation_at_its_floor_or_off_is_accepted(tmp_path, installed_host):
+    for options in ("rotate_bytes = 1048576\nrotate_s = 60", "rotate_bytes = 0\nrotate_s = 0"):
+        load_config(write(tmp_path, f'[log]\nsinks = ["msgpack"]\n[log.options.msgpack]\n{options}\n'), installed_host)

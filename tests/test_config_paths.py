@@ -159,3 +159,76 @@ def test_a_missing_device_is_only_a_note_and_the_robot_config_passes(installed_h
     notes = check_ready(load_config(ROOT / "etc" / "trackd.toml", installed_host), installed_host)
     assert "link.options.device: /dev/rfcomm0 does not exist now; the device must be there when the daemon runs" in notes \
         or Path("/dev/rfcomm0").exists()
+
+
+def _sim_config(tmp_path, sinks='["msgpack"]', extra=""):
+    """etc/trackd-sim.toml with its files under tmp_path, its sinks and extra tables replaced."""
+    import re
+
+    text = (ROOT / "etc" / "trackd-sim.toml").read_text()
+    text = re.sub(r'(?m)^runtime_dir = .*$', f'runtime_dir = "{tmp_path}/run"', text)
+    text = re.sub(r'(?m)^state_dir = .*$', f'state_dir = "{tmp_path}"', text)
+    text = re.sub(r'(?m)^socket = .*$', f'socket = "{tmp_path}/run/ctl.sock"', text)
+    text = re.sub(r'(?m)^sinks = .*$', f"sinks = {sinks}", text)
+    path = tmp_path / "sim.toml"
+    path.write_text(text + "\n" + extra + "\n")
+    return path
+
+
+def _ready_problems(path, host):
+    try:
+        check_ready(load_config(path, host), host)
+    except ConfigErrors as exc:
+        return [(e.key, str(e)) for e in exc.errors]
+    return []
+
+
+@pytest.mark.parametrize("table, key", [
+    ("[log.options.msgpack]", "directory"),
+    ("[link.options]", "link_path"),
+    ("[log.options.web]\nport = 18766", "token_file"),
+])
+def test_a_nul_byte_in_a_plugins_path_option_is_one_line_naming_the_key(tmp_path, installed_host, table, key):
+    sinks = '["msgpack", "web"]' if "web" in table else '["msgpack"]'
+    path = _sim_config(tmp_path, sinks)
+    text = path.read_text()
+    if table == "[link.options]":
+        path.write_text(text.replace("[link.options]\n", f'[link.options]\n{key} = "{tmp_path}/a\\u0000b"\n', 1))
+    else:
+        path.write_text(text + f'\n{table}\n{key} = "{tmp_path}/a\\u0000b"\n')
+    problems = _ready_problems(path, installed_host)
+    assert len(problems) == 1 and problems[0][0].endswith(f".{key}") and "contains a NUL byte" in problems[0][1]
+
+
+def test_a_socket_under_a_regular_file_is_refused_at_check_and_at_run(tmp_path, installed_host):
+    (tmp_path / "afile").write_text("not a folder")
+    path = _sim_config(tmp_path)
+    path.write_text(path.read_text().replace(f'socket = "{tmp_path}/run/ctl.sock"', f'socket = "{tmp_path}/afile/ctl.sock"'))
+    problems = _ready_problems(path, installed_host)
+    assert [key for key, _ in problems] == ["control.socket"] and "afile is not a directory" in problems[0][1]
+    out = trackd("run", "--config", str(path), "--duration", "3", cwd=tmp_path)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert out.stderr.strip().splitlines()[-1].endswith("is not a directory; choose another path")
+
+
+@pytest.mark.parametrize("sinks, extra, key", [
+    ("[]", "", "log.sinks"),
+    ('["web"]', "[log.options.web]\nport = 18767", "log.sinks"),
+    ('["msgpack", "msgpack"]', "", "log.sinks[1]"),
+    ('["msgpack"]', '[log.options.msgpack]\nprefix = "a/b"', "log.options.msgpack.prefix"),
+    ('["msgpack"]', '[log.options.msgpack]\ndirectory = "{tmp}/afile/logs"', "log.options.msgpack.directory"),
+])
+def test_a_config_whose_run_would_keep_no_log_is_refused_by_config_check(tmp_path, installed_host, sinks, extra, key):
+    (tmp_path / "afile").write_text("not a folder")
+    problems = _ready_problems(_sim_config(tmp_path, sinks, extra.format(tmp=tmp_path)), installed_host)
+    assert [k for k, _ in problems] == [key], problems
+
+
+def test_a_run_that_could_keep_no_log_is_refused_before_it_drives(tmp_path):
+    """The check refuses what it can see; what only opening the file shows, the sink refuses at start."""
+    no_sinks = trackd("run", "--config", str(_sim_config(tmp_path, "[]")), "--duration", "3", cwd=tmp_path)
+    assert no_sinks.returncode == 2 and "no sink keeps a log of the run" in no_sinks.stderr
+    unmakeable = _sim_config(tmp_path, extra='[log.options.msgpack]\ndirectory = "/proc/trackd-test-logs"')
+    out = trackd("run", "--config", str(unmakeable), "--duration", "3", cwd=tmp_path)
+    assert out.returncode != 0 and "Traceback" not in out.stderr and "ready" not in out.stderr
+    assert out.stderr.strip().splitlines()[-1].startswith("trackd: error: cannot start the run's log in /proc/trackd-test-logs")

@@ -11,13 +11,14 @@ directory: ``parse_config`` makes them absolute as the file is read (:mod:`track
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from trackd.configpaths import (config_folder, directory_problem, is_path, path_options, path_problem, resolve_core,
-                                resolve_options)
+from trackd.configpaths import (config_folder, directory_problem, is_path, nul_problem, path_options, path_problem,
+                                resolve_core, resolve_options, socket_parent_problem)
 from trackd.errors import ConfigError, ConfigErrors, InputError, TrackdError, UnknownNameError
 from trackd.registry import ACTUATOR_CHANNELS, LINK_CHANNEL, SENSOR_CHANNELS
 from trackd.records import MODES
@@ -28,6 +29,8 @@ if TYPE_CHECKING:
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
 CHANNELS = SENSOR_CHANNELS + ACTUATOR_CHANNELS
+#: Sinks that show a run but keep no record of it: a config must name another (``check_ready``).
+LOGLESS_SINKS = frozenset({"web"})
 #: The longest path an AF_UNIX socket can be bound at: sun_path is 108 bytes with its NUL.
 SUN_PATH_MAX = 107
 
@@ -47,6 +50,9 @@ class DaemonSection:
     #: their deadlines to ~0.1 ms despite the kernel's wake-up tail (0: no busy-wait; costs
     #: about half of it in CPU per wake-up, ~2 % of one core at 0.6 ms).
     wake_spin_ms: float = setting(0.6, ge=0, le=5)
+
+    def check(self) -> list[tuple[str, str]]:
+        return [(key, problem) for key in ("runtime_dir", "state_dir") if (problem := nul_problem(getattr(self, key)))]
 
 
 @dataclass
@@ -190,6 +196,9 @@ class ControlSection:
         problems = []
         if self.max_connections < self.max_clients:
             problems.append(("max_connections", f"must be at least max_clients ({self.max_clients}); got {self.max_connections}"))
+        nul = [(key, problem) for key in ("socket", "estop_socket") if (problem := nul_problem(getattr(self, key)))]
+        if nul:  # a path that cannot exist: nothing more to say of it
+            return problems + nul
         if self.socket:
             estop = self.estop_path()
             if estop == self.socket:
@@ -203,6 +212,11 @@ class ControlSection:
 class LogSection:
     sinks: list[str] = setting(["msgpack"])
     options: dict[str, dict[str, Any]] = setting({})
+
+    def check(self) -> list[tuple[str, str]]:
+        # A sink listed twice gets the same run id twice: its second copy finds its file taken.
+        return [(f"sinks[{i}]", f"{name!r} is listed twice; name each sink once")
+                for i, name in enumerate(self.sinks) if name in self.sinks[:i]]
 
 
 @dataclass
@@ -414,6 +428,16 @@ def check_ready(config: Config, host: PluginHost) -> list[str]:
             errors.append(ConfigError(file, f"daemon.{key}", problem))
         elif note:
             notes.append(f"daemon.{key}: {note}")
+    if config.control.socket:
+        sockets = [("socket", config.control.socket)] + ([("estop_socket", config.control.estop_socket)] if config.control.estop_socket else [])
+        for key, path in sockets:  # the default e-stop socket lies beside the control socket: one line
+            if problem := socket_parent_problem(path):
+                errors.append(ConfigError(file, f"control.{key}", problem))
+    if not [name for name in config.log.sinks if name not in LOGLESS_SINKS]:
+        errors.append(ConfigError(file, "log.sinks", (
+            f"no sink keeps a log of the run ([{', '.join(map(json.dumps, config.log.sinks))}]); add \"msgpack\": "
+            "a run is never driven without its log"
+        )))
     if errors:
         raise ConfigErrors(errors)
     return notes

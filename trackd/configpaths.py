@@ -107,8 +107,27 @@ def resolve_options(slots: list[tuple[str, str, str, Any]], folder: Path, host: 
                 options[option] = under(folder, options[option])
 
 
+def nul_problem(value: object) -> str:
+    """Why a path setting cannot name a file because of a NUL byte, or ""."""
+    if isinstance(value, str) and "\0" in value:
+        return f"contains a NUL byte at offset {value.index(chr(0))}; no path can hold one"
+    return ""
+
+
+def socket_parent_problem(value: str) -> str:
+    """Why a Unix socket cannot be bound at ``value`` because of its folder, or ""."""
+    path = Path(value).absolute().parent
+    while not os.path.lexists(path) and path != path.parent:
+        path = path.parent
+    if os.path.lexists(path) and not path.is_dir():
+        return f"{value} cannot be made: {path} is not a directory; choose another path"
+    return ""
+
+
 def path_problem(kind: str, value: str, source: str) -> tuple[str, str]:
     """(problem, note) for a path option of ``kind`` (already absolute when the config has a file)."""
+    if nul_problem(value):
+        return nul_problem(value), ""
     if kind == "dir":
         return directory_problem(value)
     exists = os.path.exists(value)

@@ -229,14 +229,25 @@ def test_a_full_disk_degrades_logging_and_recovers_while_control_goes_on(tmp_pat
     assert stats["log_errors"] == 1 and stats["held_events"] == 0
 
 
-def test_a_directory_that_cannot_be_created_degrades_instead_of_raising(tmp_path):
+def test_a_directory_that_cannot_be_created_refuses_the_run_at_open_in_one_line(tmp_path):
+    """A run that could keep no log is not driven: the first file is made at open, before READY."""
+    from trackd.errors import TrackdError
+
     blocker = tmp_path / "file"
     blocker.write_text("not a directory")
     events = []
     sink = MsgpackLogSink(MsgpackLogOptions(directory=str(blocker / "logs")), emit=events.append, threaded=False)
-    sink.open({})
-    sink.write(ImuSample(0.0, 0, 0, 0, 0))
-    sink.pump()
+    with pytest.raises(TrackdError, match=r"cannot start the run's log in .*file/logs: .*\[log.options.msgpack\] directory") as caught:
+        sink.open({})
+    assert "\n" not in str(caught.value) and blocker.read_text() == "not a directory"
+
+
+def test_a_full_disk_at_open_degrades_and_the_run_goes_on(tmp_path):
+    events, disk = [], FailingDisk()
+    disk.full = True
+    sink = MsgpackLogSink(MsgpackLogOptions(directory=str(tmp_path / "logs")), emit=events.append,
+                          open_file=disk.open, threaded=False)
+    sink.open({})  # ENOSPC is the disk, not the config: retried, as it is later in a run
     sink.report()
     assert sink.stats()["degraded"] and [e.kind for e in events] == ["log-error"]
     sink.close_sync()

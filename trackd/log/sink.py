@@ -14,6 +14,7 @@ succeeds, into the log itself.
 from __future__ import annotations
 
 import asyncio
+import errno
 import secrets
 import threading
 import time
@@ -23,31 +24,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from trackd.errors import TrackdError
 from trackd.log.format import RecordEncoder
+from trackd.log.sink_options import FILE_SUFFIX, MsgpackLogOptions
 from trackd.log.writer import LogWriter, OpenFile, open_new_file
 from trackd.logsetup import get_logger
 from trackd.records import Event, Record
-from trackd.settings import setting
 
-FILE_SUFFIX = ".tdlog"
+#: Errors creating the first file that a config causes (a path, a name, a permission): the run
+#: is refused rather than run with no log. A full or failing disk (ENOSPC, EIO) is not one of
+#: them: logging degrades and retries, as it does later in a run.
+_CONFIG_ERRNOS = frozenset({errno.ENOENT, errno.ENOTDIR, errno.EISDIR, errno.EACCES, errno.EPERM, errno.EROFS,
+                            errno.ENAMETOOLONG, errno.EEXIST, errno.ELOOP})
 log = get_logger(__name__)
-
-
-@dataclass
-class MsgpackLogOptions:
-    #: Where log files go; "" for ``<daemon.state_dir>/logs``.
-    directory: str = ""
-    #: File names are ``<prefix>-<UTC start>-<run id>-<segment>.tdlog``.
-    prefix: str = "run"
-    fsync_interval_s: float = setting(1.0, gt=0, le=60)
-    #: Start a new file past this size (0: never).
-    rotate_bytes: int = setting(256 * 1024 * 1024, ge=0)
-    #: Start a new file after this long (0: never).
-    rotate_s: float = setting(3600.0, ge=0)
-    #: Records waiting for the writer thread before new ones are dropped.
-    queue_records: int = setting(50_000, ge=16, le=10_000_000)
-    #: After a write error, how long to drop records before trying the disk again.
-    retry_s: float = setting(5.0, gt=0, le=3600)
 
 
 def _say(level: str, message: str, **fields: Any) -> None:
@@ -137,8 +126,25 @@ class MsgpackLogSink:
     # -- on the loop ---------------------------------------------------------------------------
 
     def open(self, header: Mapping[str, Any]) -> None:
+        """Start the run's first file now, so that a run that could keep no log is refused here
+        (one line) rather than driving with none; then the writer thread."""
         self._header = dict(header)
         self._header.setdefault("run_id", secrets.token_hex(8))
+        with self._lock:
+            try:
+                self._open_segment()
+            except (OSError, ValueError) as exc:
+                self._writer = None
+                if isinstance(exc, OSError) and exc.errno not in _CONFIG_ERRNOS:
+                    self._degrade(exc, self._clock())  # a full disk: degraded and retried, as later on
+                else:
+                    why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+                    raise TrackdError(
+                        f"cannot start the run's log in {self.directory}: {why}"
+                        f"{f' ({exc.filename})' if getattr(exc, 'filename', None) else ''}; "
+                        "fix [log.options.msgpack] directory or prefix, or the folder's permissions "
+                        "(a run is never driven without its log)"
+                    ) from None
         if self._threaded and self._thread is None:
             self._thread = threading.Thread(target=self._writer_main, name="trackd-log-writer", daemon=True)
             self._thread.start()
