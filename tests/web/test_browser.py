@@ -40,7 +40,7 @@ def daemon(tmp_path_factory):
     text = re.sub(r'(?m)^runtime_dir = .*$', f'runtime_dir = "{tmp}/run"', text)
     text = re.sub(r'(?m)^state_dir = .*$', f'state_dir = "{tmp}"', text)
     text = re.sub(r'(?m)^socket = .*$', f'socket = "{tmp}/run/ctl.sock"', text)
-    text = re.sub(r'(?m)^sinks = .*$', 'sinks = ["web"]', text) + f"\n[log.options.web]\nport = {port}\n"
+    text = re.sub(r'(?m)^sinks = .*$', 'sinks = ["msgpack", "web"]', text) + f"\n[log.options.web]\nport = {port}\n"
     config = tmp / "web.toml"
     config.write_text(text)
     trackd = Path(sys.executable).with_name("trackd")
