@@ -55,7 +55,7 @@ def test_demo_summary_says_not_delivered_on_a_course_without_one(tmp_path, capsy
     assert main(["run", "--config", str(path), "--demo", "--duration", "1.0"]) == 1
     out = capsys.readouterr().out
     assert "NOT DELIVERED" in out and "deadlines" in out and "log" in out
-    assert "tick" in out and "imu" in out
+    assert "tick" in out and "watchdog" in out  # the deadlines of the fixed-rate loops
 
 
 def test_bad_config_is_one_line(tmp_path, capsys):
