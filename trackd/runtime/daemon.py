@@ -327,7 +327,7 @@ class Daemon:
     def _watchdog(self, now: float) -> None:
         """Heartbeats of the loops themselves: the tick task stalled means no safe stop could
         come from it, so this task stops the motors directly."""
-        stalled = stalled_loops(self.keepers, now, ("tick",))
+        stalled = stalled_loops(self.keepers, now)
         if "tick" in stalled and self.gate is not None and not self.gate.holding:
             self.hold_stop()
         worker = self.worker

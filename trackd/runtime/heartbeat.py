@@ -17,7 +17,7 @@ from trackd.runtime.notify import Notifier
 STALL_PERIODS = 3
 
 
-def stalled_loops(keepers: Mapping[str, RateKeeper], now: float, names: tuple[str, ...] = ("imu", "sonar", "tick")) -> list[str]:
+def stalled_loops(keepers: Mapping[str, RateKeeper], now: float, names: tuple[str, ...] = ("tick",)) -> list[str]:
     return [
         name
         for name in names
