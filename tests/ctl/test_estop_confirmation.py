@@ -19,7 +19,7 @@ import pytest
 
 from trackd.ctl.client import DaemonUnreachable, send_estop
 from trackd.ctl.estop_client import EstopSender
-from trackd.ctl.protocol import Response
+from trackd.ctl.protocol import Refused, Response
 from trackd.ctl.socket_file import trusted
 
 from .conftest import ServedDaemon
@@ -214,3 +214,46 @@ def test_an_impostor_of_another_uid_answering_from_the_socket_path_is_not_a_conf
         impostor.wait(10)
         dgram.close()
         stream.close()
+
+
+def estop_as(path: str, uid: int, groups: list[int] | None = None) -> str:
+    """Fork a child that drops to ``uid`` (in ``groups``) and runs trackctl's e-stop; what it saw."""
+    read_end, write_end = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: never return into pytest
+        outcome = "crashed"
+        try:
+            os.setgroups(groups or [])
+            os.setgid(uid)
+            os.setuid(uid)
+            try:
+                outcome = f"latched: {send_estop(path, 'as another user', timeout_s=2)}"
+            except Refused as exc:
+                outcome = f"refused: {exc}"
+            except DaemonUnreachable as exc:
+                outcome = f"unreachable: {exc}"
+        finally:
+            os.write(write_end, outcome.encode())
+            os._exit(0)
+    os.close(write_end)
+    os.waitpid(pid, 0)
+    with os.fdopen(read_end, "rb") as pipe:
+        return pipe.read().decode()
+
+
+@needs_root
+def test_the_daemons_refusal_which_carries_no_id_is_still_reported_as_refused(socket_dir: Path) -> None:
+    """A user the daemon refuses hears so (exit 1), not a silence: the daemon refuses before it
+    reads the request, so its answer has no id; it is believed on the daemon's credentials."""
+    with ServedDaemon(socket_dir, mode=0o666) as daemon:
+        outcome = estop_as(daemon.path, NOBODY)
+        assert outcome.startswith("refused: the daemon refused estop"), outcome
+        assert [c for c, _ in daemon.target.calls] == []
+
+
+@needs_root
+def test_an_operator_in_the_group_gets_the_root_daemons_confirmation(socket_dir: Path) -> None:
+    with ServedDaemon(socket_dir, mode=0o660) as daemon:  # group "": the daemon's own, root's gid 0
+        outcome = estop_as(daemon.path, NOBODY, [0])
+        assert outcome.startswith("latched: {'latched': True}"), outcome
+        assert daemon.target.calls == [("estop", "as another user")]
