@@ -24,6 +24,18 @@ from trackd.records import Event, ImuSample, Record, SonarSample, Tick
 OBSERVATION_LABELS = {"yaw_rel_deg": "yaw − ref (°)", "pitch_deg": "pitch (°)", "roll_deg": "roll (°)",
                       "distance_cm": "distance (cm)"}
 MARKED_EVENTS = ("estop", "mark", "fault", "override", "safe-stop")
+#: What a figure (or the viewer's page) writes of any text a log holds: an event's message, an
+#: action's or mode's name. A record may carry megabytes of it, which no axis can show; the cut
+#: says how long the text was.
+LABEL_CHARS = 60
+#: Events drawn as lines across the axes: a log of a million marks would be a million artists.
+MAX_DRAWN_EVENTS = 200
+
+
+def clip_label(text: Any, limit: int = LABEL_CHARS) -> str:
+    """``text`` as drawn: whole when short, else its start and how long it was."""
+    text = str(text)
+    return text if len(text) <= limit else f"{text[:limit]}… ({len(text)} characters)"
 
 
 def action_names(header: dict[str, Any]) -> PrimitiveTable:
@@ -42,7 +54,7 @@ def action_names(header: dict[str, Any]) -> PrimitiveTable:
 
 def describe(table: PrimitiveTable, ident: int) -> str:
     try:
-        return table.describe(ident)
+        return clip_label(table.describe(ident))  # the header names the primitives: any length
     except (ValueError, IndexError):
         return f"{ident}"
 
@@ -51,8 +63,8 @@ def event_label(event: Event) -> str:
     """What a figure writes at an event: a mark's own label, else the event's kind."""
     if event.kind == "mark":
         label = event.message or str((event.data or {}).get("label", "") if isinstance(event.data, dict) else "")
-        return f"mark: {label}" if label else "mark"
-    return event.kind
+        return f"mark: {clip_label(label)}" if label else "mark"
+    return clip_label(event.kind)
 
 
 def runs(times: list[float], values: list[Any], end: float) -> list[tuple[float, float, Any]]:
@@ -151,14 +163,14 @@ def draw_records(header: dict[str, Any], records: Sequence[Record], *, title: st
     for a, b, mode in mode_runs:
         mode_ax.broken_barh([(a, b - a)], (0, 1), color=MODE_COLOURS.get(mode, UNKNOWN_MODE))
         if b - a > 0.04 * max(t_end, 1e-9):
-            mode_ax.text((a + b) / 2, 0.5, mode, ha="center", va="center", color="white", fontsize=8)
+            mode_ax.text((a + b) / 2, 0.5, clip_label(mode, 20), ha="center", va="center", color="white", fontsize=8)
     for a, _, _ in mode_runs[1:]:
         for ax in sensor_axes:
             ax.axvline(a, color="black", linestyle="--", linewidth=0.8)
     mode_ax.set_yticks([])
     mode_ax.set_ylabel("mode", rotation=0, ha="right", va="center")
     mode_ax.tick_params(labelbottom=False)
-    for event in events:
+    for event in events[:MAX_DRAWN_EVENTS]:
         x = event.t - t0
         ink = EVENT_COLOURS.get(event.kind, "red")
         for ax in sensor_axes:
@@ -202,6 +214,9 @@ def draw_records(header: dict[str, Any], records: Sequence[Record], *, title: st
     if isinstance(course, dict):  # the simulator logs the whole course description
         course = course.get("name")
     if course:
-        what.append(f"course {course}")
+        what.append(f"course {clip_label(course)}")
+    if len(events) > MAX_DRAWN_EVENTS:
+        what.append(f"the first {MAX_DRAWN_EVENTS} of {len(events)} events drawn")
     fig.suptitle(f"{name} ({', '.join(what)})", fontsize=10)
-    return fig, {"ticks": len(ticks), "imu": len(imu), "sonar": len(sonar), "differ": len(differ), "actions": used}
+    return fig, {"ticks": len(ticks), "imu": len(imu), "sonar": len(sonar), "differ": len(differ), "actions": used,
+                 "events": len(events), "events_drawn": min(len(events), MAX_DRAWN_EVENTS)}

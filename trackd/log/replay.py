@@ -76,9 +76,32 @@ class _LoggedTicks:
         return Actuation(v_left, v_right, action.arm, False)
 
 
-def _rate(config: dict[str, Any], section: str, default: float) -> float:
-    value = (config.get(section) or {}).get("rate_hz", default) if isinstance(config.get(section), dict) else default
-    return float(value) if isinstance(value, (int, float)) and value > 0 else default
+#: (default, highest) rate_hz of each stream, as trackd.config's [imu], [sonar] and [tick] take them:
+#: a header's rate beyond them is not one a run of this trackd had, and is not replayed.
+RATES = {"imu": (30.0, 1000.0), "sonar": (20.0, 100.0), "tick": (10.0, 100.0)}
+#: A replay steps the world once per sample and tick it makes, about as many as the log holds:
+#: more than this many per logged record (plus :data:`SPARE_STEPS`) and the header's rates or the
+#: records' times are not this run's. So a replay costs at most a multiple of reading the log.
+STEPS_PER_RECORD = 4
+SPARE_STEPS = 10_000
+
+
+class _NotReplayable(Exception):
+    pass
+
+
+def _rate(config: dict[str, Any], section: str) -> float:
+    default, highest = RATES[section]
+    table = config.get(section)
+    value = table.get("rate_hz", default) if isinstance(table, dict) else default
+    if type(value) not in (int, float) or not 0 < value <= highest:
+        raise _NotReplayable(f"the header's {section} rate_hz {_short(value)} is outside (0, {highest:g}] Hz")
+    return float(value)
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 24 else text[:21] + "..."
 
 
 def replay_path(header: dict[str, Any], records: list[Record], primitives: Any) -> ReplayedPath | None:
@@ -97,12 +120,20 @@ def replay_path(header: dict[str, Any], records: list[Record], primitives: Any) 
         return ReplayedPath(note=f"no path: the header's course does not load ({exc})")
     config = header.get("config") if isinstance(header.get("config"), dict) else {}
     ticks = [r for r in records if isinstance(r, Tick)]
+    try:
+        imu_hz, sonar_hz, tick_hz = _rate(config, "imu"), _rate(config, "sonar"), _rate(config, "tick")
+        # Up to the log's last record (its sim-outcome event, which may come after the last tick).
+        limit = max(r.t for r in records) + 0.5 / tick_hz if ticks else 0.0
+        steps = max(limit, 0.0) * (imu_hz + sonar_hz + tick_hz)
+        if steps > STEPS_PER_RECORD * len(records) + SPARE_STEPS:
+            raise _NotReplayable(f"replaying to {limit:.3g} s at these rates takes {steps:.3g} steps, far more than "
+                                 f"the log's {len(records)} records: its times or rates are not one run's")
+    except _NotReplayable as exc:
+        return ReplayedPath(note=f"no path: {exc}")
     world = SimWorld(course, seed, primitives=primitives)
     controller = _LoggedTicks(ticks, primitives)
-    runner = LockstepRunner(world, controller, imu_hz=_rate(config, "imu", 30.0),  # type: ignore[arg-type]
-                            sonar_hz=_rate(config, "sonar", 20.0), tick_hz=_rate(config, "tick", 10.0), trace=True)
-    # Up to the log's last record (its sim-outcome event, which may come after the last tick).
-    limit = max(r.t for r in records) + 0.5 / _rate(config, "tick", 10.0) if ticks else 0.0
+    runner = LockstepRunner(world, controller, imu_hz=imu_hz,  # type: ignore[arg-type]
+                            sonar_hz=sonar_hz, tick_hz=tick_hz, trace=True)
     try:
         result = runner.run(max_time_s=limit)
     except Exception as exc:  # a course or world this version cannot drive: say so, show the rest

@@ -187,10 +187,12 @@ def format_summary(s: LogSummary, max_gaps: int = 10) -> str:
         lines.append("  sources   " + ", ".join(f"{k} {v}" for k, v in sorted(s.sources.items())))
     if s.events:
         lines.append("  events    " + ", ".join(f"{k} {v}" for k, v in sorted(s.events.items())))
+    from trackd.log.plot import clip_label  # a record's text may be megabytes: printed cut, with its length
+
     if s.outcome is not None:
-        lines.append(f"  outcome   {s.outcome[0]} ({s.outcome[1]})")
+        lines.append(f"  outcome   {clip_label(s.outcome[0])} ({clip_label(s.outcome[1], 200)})")
     if s.marks:
-        lines.append("  marks     " + ", ".join(f"{t:.2f} s {label!r}" for t, label in s.marks))
+        lines.append("  marks     " + ", ".join(f"{t:.2f} s {clip_label(repr(label), 200)}" for t, label in s.marks))
     lines.append(f"  idle      {len(s.idle_spans)} spans where `trackd learn edit` may cut or join")
     for a, b in s.idle_spans[:max_gaps * 2]:
         lines.append(f"    {a:9.2f} s .. {b:9.2f} s  ({b - a + (s.median_interval_s.get('tick') or 0):.2f} s)")

@@ -24,6 +24,11 @@ from trackd.log.reader import LogReader
 from trackd.records import OBSERVATION_FEATURES, Event, Record, Tick
 
 
+#: An event's message or a mark's label as the page shows it (trackd.log.plot.clip_label says how
+#: long it was): a record may hold megabytes of text, which no row of the page can show.
+MESSAGE_CHARS = 200
+
+
 def _num(value: float | None, digits: int = 4) -> float | None:
     if value is None or not math.isfinite(value):
         return None
@@ -76,6 +81,7 @@ def _bands(times: list[float], values: list[int], end: float) -> list[list[Any]]
 
 def _course_shape(header: dict[str, Any]) -> dict[str, Any] | None:
     from trackd.errors import TrackdError
+    from trackd.log.plot import clip_label
     from trackd.sim.course import build_blocks, parse_course, stair_end_m
 
     description = header.get("course")
@@ -100,7 +106,7 @@ def _course_shape(header: dict[str, Any]) -> dict[str, Any] | None:
                 u, v = du * b.length / 2, dv * min(b.width, 2 * half) / 2
                 corners.append([round(b.cx + u * b.cos - v * b.sin, 4), round(b.cy + u * b.sin + v * b.cos, 4)])
             shapes.append({"kind": f.kind, "polygon": corners})
-    return {"name": course.name, "length_m": course.length_m, "half_width_m": half, "wall_x": course.wall_x,
+    return {"name": clip_label(course.name), "length_m": course.length_m, "half_width_m": half, "wall_x": course.wall_x,
             "features": shapes}
 
 
@@ -108,7 +114,7 @@ def run_data(path: str | Path, report: Callable[[LogReader], None] | None = None
     """What the page shows of one run's log file."""
     from trackd.colors import action_colour
     from trackd.learn.dataset import Run
-    from trackd.log.plot import action_names, describe
+    from trackd.log.plot import action_names, clip_label, describe
     from trackd.log.replay import replay_path
     from trackd.log.summary import skip_summary, summarise
 
@@ -125,7 +131,7 @@ def run_data(path: str | Path, report: Callable[[LogReader], None] | None = None
     duration = summary.duration_s
     tick_t = [round(t.t - origin, 4) for t in ticks]
     used = sorted({t.applied for t in ticks} | {t.proposed for t in ticks if t.proposed is not None})
-    events = [{"t_s": round(e.t - origin, 4), "kind": e.kind, "message": e.message}
+    events = [{"t_s": round(e.t - origin, 4), "kind": e.kind, "message": clip_label(e.message, MESSAGE_CHARS)}
               for e in records if isinstance(e, Event) and e.kind in ("mark", "estop", "safe-stop", "fault",
                                                                        "override", "mode", "sim-outcome")]
     data: dict[str, Any] = {
@@ -134,10 +140,11 @@ def run_data(path: str | Path, report: Callable[[LogReader], None] | None = None
         "run_id": header.get("run_id"),
         "created_utc": (header.get("provenance") or {}).get("created_utc")
         if isinstance(header.get("provenance"), dict) else None,
-        "outcome": None if summary.outcome is None else {"outcome": summary.outcome[0], "reason": summary.outcome[1]},
+        "outcome": None if summary.outcome is None else {"outcome": clip_label(summary.outcome[0]),
+                                                         "reason": clip_label(summary.outcome[1], MESSAGE_CHARS)},
         "duration_s": round(duration, 4),
         "counts": summary.counts,
-        "marks": [{"t_s": round(t, 4), "label": label} for t, label in summary.marks],
+        "marks": [{"t_s": round(t, 4), "label": clip_label(label, MESSAGE_CHARS)} for t, label in summary.marks],
         "idle_spans": [[round(a, 4), round(b, 4)] for a, b in summary.idle_spans],
         "cuts": [[round(a, 4), round(b, 4)] for a, b in (cut_windows(run, table) if ticks else [])],
         "events": events,
