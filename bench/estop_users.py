@@ -309,6 +309,8 @@ def scenarios(args: argparse.Namespace) -> dict[str, Any]:
         rows["held"] = list(held)
         rows["web flood"] = latch_run(path, wire, args.cycles, args.timeout, member)
         rows["held after"] = list(held)
+        during = request(path, "status", timeout_s=3.0) or {}
+        rows["web open"] = ((during.get("sinks") or {}).get("web") or {}).get("connections_open")
         stop.set()
         holder.join(10)
         if holder.is_alive():
@@ -354,8 +356,8 @@ def report(args: argparse.Namespace, rows: dict[str, Any]) -> None:
         failures = ", ".join(f"{why} x{n}" for why, n in sorted(row["failures"].items())) or "-"
         print(f"{name:<38} {row['confirmed']:>5}/{args.cycles:<3}  {row['stopped']:>9}/{row['resumed']:<6}  {failures}")
     (w0, c0, _), (w1, c1, lost) = rows["held"], rows["held after"]
-    print(f"  the outsider held {w0} web and {c0} control connections at the start, {w1} and {c1} at the end "
-          f"({lost} web connections answered or closed by the daemon)")
+    print(f"  the outsider had {w0} web connections open or pending and {c0} control ones at the start, {w1} and "
+          f"{c1} at the end; {lost} were answered or closed by the daemon, which had {rows['web open']} open")
     lines, tracebacks, emfile = rows["log"]
     print(f"daemon output: {lines} lines, {tracebacks} tracebacks, {emfile} mention EMFILE")
     print(f"daemon control counters: {rows['control']}")

@@ -201,3 +201,38 @@ def test_a_supplementary_member_no_database_knows_gets_its_estop_latched(socket_
             answer = json.loads(pipe.read())
         assert answer["ok"] and answer["result"] == {"latched": True}
         assert estops(daemon) == ["from a ghost"] and daemon.server.counters["estop_lookup_failed"] == 1
+
+
+async def test_the_members_are_kept_fresh_off_the_loop_and_each_failure_is_reported(monkeypatch) -> None:
+    import asyncio
+    import threading
+
+    db = _Databases(["ann"], {"ann": (1001, 1001), "bob": (1002, 1002)})
+    threads: list[str] = []
+    real_getgrgid = db.getgrgid
+
+    def getgrgid(gid: int):
+        threads.append(threading.current_thread().name)
+        return real_getgrgid(gid)
+
+    db.getgrgid = getgrgid  # type: ignore[method-assign]
+    monkeypatch.setattr(access, "grp", db)
+    monkeypatch.setattr(access, "pwd", db)
+    monkeypatch.setattr(access, "MEMBERS_REFRESH_S", 0.01)
+    members = GroupMembers(991)
+    members.refresh()
+    outcomes: list[str | None] = []
+    task = asyncio.get_running_loop().create_task(members.keep_fresh(outcomes.append))
+    db.members = ["ann", "bob"]
+    for _ in range(1000):
+        if 1002 in members.uids:
+            break
+        await asyncio.sleep(0.01)
+    db.down = True
+    for _ in range(1000):
+        if any(outcomes):
+            break
+        await asyncio.sleep(0.01)
+    task.cancel()
+    assert members.uids == {1001, 1002} and "kept the 2 members known" in next(o for o in outcomes if o)
+    assert threads[0] == threading.current_thread().name and threading.current_thread().name not in threads[1:]

@@ -13,6 +13,7 @@ that can move the robot needs "admitted".
 
 from __future__ import annotations
 
+import asyncio
 import grp
 import os
 import pwd
@@ -185,6 +186,17 @@ class GroupMembers:
         if failed:
             return f"group {self.gid}: no passwd entry could be read for {', '.join(failed[:5])}"
         return None
+
+    async def keep_fresh(self, on_result: Callable[[str | None], None]) -> None:
+        """:meth:`refresh` every :data:`MEMBERS_REFRESH_S` in a thread (a slow NSS source never
+        holds the loop, and an e-stop never waits for a lookup); ``on_result`` gets each outcome."""
+        while True:
+            await asyncio.sleep(MEMBERS_REFRESH_S)
+            try:
+                failure = await asyncio.to_thread(self.refresh)
+            except RuntimeError as exc:  # no thread could be started (out of resources)
+                failure = f"no thread for the lookup: {exc}"
+            on_result(failure)
 
 
 def resolve_group(name: str) -> tuple[int, str]:

@@ -30,7 +30,6 @@ from typing import TYPE_CHECKING, Any
 
 from trackd.ctl.access import (  # noqa: F401  (re-exported: the server's public names)
     SO_PEERGROUPS,
-    MEMBERS_REFRESH_S,
     AccessPolicy,
     GroupCache,
     GroupMembers,
@@ -154,7 +153,7 @@ class ControlServer:
             self._close_listener()
             raise
         self._datagrams = datagrams
-        self._refresher = self._loop.create_task(self._refresh_members())
+        self._refresher = self._loop.create_task(self.members.keep_fresh(self._refreshed))
         self._loop.add_reader(self._listener.fileno(), self._accept)
         log.info("control socket listening", path=str(self.path), estop=str(self.estop_path), mode=oct(self.config.mode),
                  group=group_name, max_connections=self.max_connections, fd_limit=soft)
@@ -220,17 +219,6 @@ class ControlServer:
             task = loop.create_task(self._serve_socket(conn))
             self._clients.add(task)
             task.add_done_callback(self._clients.discard)
-
-    async def _refresh_members(self) -> None:
-        """The group's members again, every MEMBERS_REFRESH_S, in a thread: a slow NSS source
-        never holds the loop, and an e-stop never waits for a lookup."""
-        while self.members is not None:
-            await asyncio.sleep(MEMBERS_REFRESH_S)
-            try:
-                failure = await asyncio.to_thread(self.members.refresh)
-            except RuntimeError as exc:  # no thread could be started (out of resources)
-                failure = f"no thread for the lookup: {exc}"
-            self._refreshed(failure)
 
     def _refreshed(self, failure: str | None) -> None:
         if failure is not None:
