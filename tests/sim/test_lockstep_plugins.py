@@ -14,7 +14,7 @@ from trackd import hookimpl
 from trackd.errors import TrackdError
 from trackd.records import ImuSample
 from trackd.sim import build_world
-from trackd.sim.virtual_time import VirtualTimeLoop
+from trackd.sim.virtual_time import NothingToWaitFor, VirtualTimeLoop
 from trackd.testing import run_on_course
 
 FORWARD = 5  # arm middle, no steer, forward
@@ -113,6 +113,20 @@ class CrashingPlugin:
         register("crashing", lambda options, context: CrashingSensor(context), provides=("imu",), description="test")
 
 
+class WaitingPlugin:
+    @hookimpl
+    def trackd_register_policies(self, register):
+        async def make(options, context):
+            await asyncio.Event().wait()  # a device that never answers
+
+        register("waiting", make, description="test")
+
+
+def test_a_factory_that_waits_on_a_device_is_one_line_in_lockstep():
+    with pytest.raises(TrackdError, match="waits on a device or a socket"):
+        run_on_course([WaitingPlugin()], {"policies": {"mobility": {"plugin": "waiting"}}}, seconds=1.0)
+
+
 def test_a_sensor_that_crashes_ends_the_run_with_one_line():
     with pytest.raises(TrackdError, match=r"task sensor:imu crashed at 0\.50 s: OSError: bus gone"):
         run_on_course([CrashingPlugin()], {"channels": {"imu": "crashing"}}, seconds=2.0)
@@ -170,7 +184,7 @@ def test_virtual_time_runs_timers_of_one_instant_in_order_and_blocking_calls_inl
     assert seen == [0.5] and loop.time() == 0.9
     loop.run_until(1.0)
     assert seen == [0.5, *range(20)]
-    with pytest.raises(RuntimeError, match="nothing is scheduled"):
+    with pytest.raises(NothingToWaitFor, match="nothing is scheduled"):
         loop.run_until_complete(asyncio.Event().wait())
     loop.close()
 

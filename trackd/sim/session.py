@@ -20,7 +20,8 @@ from trackd.records import MODES, Record
 from trackd.runtime.assembly import SHARED_MISSION as SHARED_MISSION
 from trackd.sim.course import Course
 from trackd.sim.lockstep import CourseResult, LockstepRunner, WorldLink
-from trackd.sim.virtual_time import VirtualTimeLoop
+from trackd.errors import TrackdError
+from trackd.sim.virtual_time import NothingToWaitFor, VirtualTimeLoop
 from trackd.sim.world import SimWorld
 
 if TYPE_CHECKING:
@@ -104,6 +105,10 @@ def assemble(world: SimWorld, config: Config, *, emit: Callable[[Record], None] 
                             shared={SHARED_WORLD: world})
     try:
         parts = loop.run_until_complete(build_parts(config, host, context, link=WorldLink(world), sinks=False))
+    except NothingToWaitFor:
+        loop.close()
+        raise TrackdError("lockstep: a plugin factory of this config waits on a device or a socket, which never "
+                          "answers on virtual time; choose plugins the simulator can run (docs/plugins.md)") from None
     except BaseException:
         loop.close()
         raise

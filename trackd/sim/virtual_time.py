@@ -31,6 +31,10 @@ from typing import Any, TypeVar
 T = TypeVar("T")
 
 
+class NothingToWaitFor(RuntimeError):
+    """Every coroutine on the loop waits on something other than time: nothing can wake them."""
+
+
 class _TimeSelector:
     """The selector of a loop with nothing to poll: waiting ``timeout`` is moving the clock."""
 
@@ -39,7 +43,7 @@ class _TimeSelector:
 
     def select(self, timeout: float | None) -> list[Any]:
         if timeout is None:
-            raise RuntimeError("virtual-time loop: nothing is scheduled and nothing can wake it")
+            raise NothingToWaitFor("virtual-time loop: nothing is scheduled and nothing can wake it")
         self.loop._now += timeout
         return []
 
