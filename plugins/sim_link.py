@@ -18,9 +18,10 @@ from typing import TYPE_CHECKING, Any
 
 from trackd import hookimpl
 from trackd.mcu.faults import FaultSettings
+from trackd.mcu.port_holder import refuse_if_held
 from trackd.mcu.radio import RadioSettings
 from trackd.settings import setting
-from trackd_plugins.serial_link import SerialLink, SerialOptions, refuse_if_held
+from trackd_plugins.serial_link import SerialLink, SerialOptions
 
 if TYPE_CHECKING:
     from trackd.interfaces import PluginContext, SampleSink

@@ -16,14 +16,10 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
-from trackd_plugins.serial_link import (
-    SerialOptions,
-    _open_failure,
-    device_holder,
-    make_serial_link,
-)
+from trackd_plugins.serial_link import SerialOptions, _open_failure, make_serial_link
 
 from trackd.errors import TrackdError
+from trackd.mcu.port_holder import device_holder
 
 REPO = Path(__file__).resolve().parents[2]
 HOLDER = r"""
