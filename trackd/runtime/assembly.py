@@ -70,11 +70,19 @@ class Parts:
     #: the transport's name, for the count of what its ``health()`` raises
     link_name: str = ""
 
-    def command_gate(self, on_error: Callable[[str, BaseException], None] | None = None) -> CommandGate:
+    def command_gate(self, record: Callable[[str, str, BaseException], None]) -> CommandGate:
         """The one gate commands leave through: the link, or :class:`Channels` when a plugin
-        provides the tracks or the arm (``on_error(channel, exc)``: a provider raised while stopping)."""
+        provides the tracks or the arm. A provider that raises while stopping is
+        ``record(kind, name, exc)`` under its plugin, and the stop goes on."""
         if self.tracks is None and self.arm is None:
             return CommandGate(self.link)
+
+        def on_error(channel: str, exc: BaseException) -> None:
+            if channel == "link":
+                record("transport", self.link_name, exc)
+            else:
+                record("actuator", self.channel_names[channel], exc)
+
         return CommandGate(Channels(self.link, self.tracks, self.arm, on_error=on_error))
 
     def health(self, record: Callable[[str, str, BaseException], None]) -> list[str]:

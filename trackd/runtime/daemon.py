@@ -193,7 +193,7 @@ class Daemon:
         self.cleanups.push("close link", self.parts.link.close)
         for channel, plugin in self.parts.channel_plugins():
             self.cleanups.push(f"close {channel} {config.channels.chosen()[channel]}", plugin.close)
-        self.gate = self.parts.command_gate(self._actuator_error)
+        self.gate = self.parts.command_gate(self.plugin_errors.record)
         self._open_sinks()
         self.cleanups.push("close sinks", self._close_sinks, stage=False)
         self.controller = make_controller(
@@ -274,13 +274,6 @@ class Daemon:
     def link_health(self) -> list[str]:
         """What the link, and each channel plugin ("imu i2c-imu: ..."), says is wrong (never raises)."""
         return [] if self.parts is None else self.parts.health(self.plugin_errors.record)
-
-    def _actuator_error(self, channel: str, exc: BaseException) -> None:
-        """A provider raised while stopping: counted under its plugin (the stop went on)."""
-        if channel == "link":
-            self.plugin_errors.record("transport", self.config.link.transport, exc)
-        else:
-            self.plugin_errors.record("actuator", self.config.channels.chosen()[channel], exc)
 
     # -- stopping: the one path every stop takes -----------------------------------------------
 

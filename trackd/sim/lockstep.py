@@ -156,11 +156,7 @@ class LockstepRunner:
             return TickDriver(ctl, CommandGate(WorldLink(self.world)))
         errors = getattr(ctl, "plugin_errors", None)
         record = errors.record if errors is not None else (lambda kind, name, exc: None)
-
-        def on_error(channel: str, exc: BaseException) -> None:
-            record("actuator", parts.channel_names.get(channel, parts.link_name), exc)
-
-        return TickDriver(ctl, parts.command_gate(on_error), parts.channel_names, health=lambda: parts.health(record))
+        return TickDriver(ctl, parts.command_gate(record), parts.channel_names, health=lambda: parts.health(record))
 
     def _start_tasks(self, driver: TickDriver) -> None:
         """What the daemon spawns besides its own loops: each sensor plugin's ``run`` into its
