@@ -78,7 +78,8 @@ class Guard:
 
     def refused(self, peer: str, refusal: Refusal) -> None:
         self.counters[f"refused_{refusal.reason}"] += 1
-        if (peer, refusal.reason) not in self._logged:
+        # Bounded: a local user can send from any of 127/8's addresses; past that many, only counted.
+        if (peer, refusal.reason) not in self._logged and len(self._logged) < 256:
             self._logged.add((peer, refusal.reason))
             log.warning("web request refused (further ones from this peer are counted)",
                         peer=peer, reason=refusal.reason, detail=refusal.message)
