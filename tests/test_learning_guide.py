@@ -50,4 +50,8 @@ def test_the_guide_runs_at_its_tiny_size(tmp_path):
         assert (tmp_path / made).exists(), made
     assert "closed loop: step" in done.stdout and "success rate:" in done.stdout
     assert len(list((tmp_path / "corrections").glob("*.tdlog"))) == int(TINY["DEMOS"])
-    assert (tmp_path / "policies/mobility-corrected.npz").exists()
+    # At the tiny size neither controller drives: the corrected one is written only if it beat --init.
+    written = (tmp_path / "policies/mobility-corrected.npz").exists()
+    refused = "no corrected checkpoint beat policies/mobility.npz in closed loop" in done.stderr
+    assert written != refused, tail
+    assert "closed loop: policies/mobility.npz delivered on" in done.stdout

@@ -23,7 +23,8 @@ from trackd.records import SOURCE_TELEOP
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = ROOT / "trackd" / "data" / "policies" / "mobility.npz"
 TURN_RIGHT = action_id(0, 1, 0)  # arm middle, steer right, no forward motion: turn in place
-QUICK = ["--steps", "60", "--no-progress"]
+# No closed-loop gate here (tests/learn/test_correct_gate.py has it): these are about the windows.
+QUICK = ["--steps", "60", "--no-progress", "--eval-courses", "0", "--val-fraction", "0"]
 
 
 @dataclass
@@ -116,6 +117,8 @@ def test_correct_trains_from_the_policy_that_drove_toward_the_operators_labels(r
         "trackd learn correct: untouched.tdlog: no operator ticks in mobility (201 driven by the policy); it adds no windows",
         f"trackd learn correct: only correction runs: the new policy learns only the corrected moments; give the demos "
         f"{SHIPPED} learned from too, or --accepted",
+        f"trackd learn correct: not compared with {SHIPPED} in closed loop (--eval-courses 0): evaluate {new} beside "
+        "it with `trackd sim eval` before you deploy it",
     ]
     new_policy, shipped = load_policy_file(new), load_policy_file(SHIPPED)
     assert (new_policy.mode, new_policy.window, new_policy.weights.hidden) == (shipped.mode, shipped.window, shipped.weights.hidden)
@@ -159,9 +162,11 @@ def test_accepted_windows_are_the_ticks_the_policy_drove_labelled_with_its_own_a
 def test_with_accepted_the_policys_own_ticks_train_too_and_the_report_says_how_many(runs, tmp_path, capsys):
     new = tmp_path / "accepted.npz"
     assert main(["learn", "correct", str(runs["corrected"]), "--init", str(SHIPPED), "--out", str(new), "--accepted",
-                 "--steps", "20", "--no-progress"]) == 0
+                 "--steps", "20", "--no-progress", "--eval-courses", "0", "--val-fraction", "0"]) == 0
     out, err = capsys.readouterr()
     windows = next(line for line in out.splitlines() if line.startswith("windows: "))
     assert windows == ("windows: 40 corrected (each an operator tick with the m - 1 ticks before it), 137 accepted "
                        "(the policy's own ticks), 177 trained on in all")
-    assert err == ""  # no warning: the accepted ticks carry what the policy did right
+    # no warning that only corrections train: the accepted ticks carry what the policy did right
+    assert err.splitlines() == [f"trackd learn correct: not compared with {SHIPPED} in closed loop (--eval-courses 0): "
+                                f"evaluate {new} beside it with `trackd sim eval` before you deploy it"]

@@ -25,9 +25,11 @@ from pathlib import Path
 from typing import Any
 
 from trackd.cli.learn_options import (
-    DEFAULT_EVAL_SEED,
     TOP_K,
+    add_selection_options,
     add_train_options,
+    check_selection,
+    closed_loop_setup,
     primitives,
     say_skipped,
     train_settings,
@@ -62,8 +64,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("runs", nargs="+", metavar="RUN", help="log files, or one dataset file from `learn dataset`")
     _mode_args(p)
     add_train_options(p)
-    p.add_argument("--val", action="append", default=[], metavar="RUN", help="a validation run by file name (repeatable)")
-    p.add_argument("--val-fraction", type=float, default=0.25, help="share of runs held out when --val is not given")
+    add_selection_options(p, eval_courses=0, val_fraction=0.25)
     p.add_argument("--checkpoint", help="checkpoint file, written as training goes")
     p.add_argument("--resume", action="store_true", help="continue from --checkpoint")
     p.add_argument("--init-from", metavar="POLICY", help="transfer learning: restore LSTM layers from a policy or checkpoint")
@@ -73,16 +74,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="with --compare-scratch: train both N times (seeds SEED…SEED+N-1, every step) and compare "
                         "their mean validation curves; one run's first crossing is mostly luck; -o keeps seed SEED's "
                         "transfer run (default 1)")
-    p.add_argument("--eval-courses", type=int, default=0, metavar="N",
-                   help=f"drive the {TOP_K} best checkpoints by validation accuracy on N random simulator courses "
-                        "no training run used, report each one's delivery rate and export the one that delivers "
-                        "most (default 0: export the best by validation accuracy)")
-    p.add_argument("--eval-seed", type=int, default=DEFAULT_EVAL_SEED, metavar="SEED",
-                   help=f"with --eval-courses: the courses are random:SEED … SEED+N-1 (default {DEFAULT_EVAL_SEED}); "
-                        "refused if a training run drove one of them")
-    p.add_argument("--eval-config", metavar="FILE",
-                   help="with --eval-courses: the config whose mission and other mode's policy the checkpoints drive "
-                        "under (default: the delivery state machine with the controllers shipped with trackd)")
     p.add_argument("--report", help="write history and report (JSON) here, for `learn plot`")
     p.add_argument("--no-progress", action="store_true",
                    help="no progress on stderr (otherwise: a bar with ETA on a terminal, a line every 5 s in a log; rank 0 only)")
@@ -100,8 +91,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--init", required=True, metavar="POLICY", help="the policy file (.npz) that drove the correction runs")
     p.add_argument("--out", "-o", required=True, metavar="NEW", help="export the corrected policy here (.npz)")
     add_train_options(p)
-    p.add_argument("--val", action="append", default=[], metavar="RUN",
-                   help="a validation run by file name (repeatable; default none: every run trains, for all --steps)")
+    add_selection_options(p, eval_courses=20, val_fraction=0.25)
     p.add_argument("--accepted", action="store_true",
                    help="also train on the ticks the policy drove in the correction runs, labelled with its own "
                         "action (the operator let it drive): keeps what it did right when the demos are not given")
@@ -282,11 +272,11 @@ def _settings(args: argparse.Namespace) -> Any:
 
 def _train(args: argparse.Namespace) -> int:
     from trackd.errors import UsageError
-    from trackd.learn.dataset import split_runs
+    from trackd.learn.validation import choose_validation
     from trackd.learn.distributed import init_from_environment, is_main_process
     from trackd.learn.export import export_policy, load_init_weights
     from trackd.learn.report import ProgressBar, format_report, save_history
-    from trackd.learn.train import train
+    from trackd.learn.train import rescore, train
     from trackd.learn.transfer import compare_transfer, seeded_comparison
 
     if args.resume and not args.checkpoint:
@@ -295,15 +285,15 @@ def _train(args: argparse.Namespace) -> int:
         raise UsageError("--compare-scratch needs --init-from and --target-accuracy")
     if args.compare_seeds < 1 or (args.compare_seeds > 1 and not args.compare_scratch):
         raise UsageError(f"--compare-seeds must be 1 or more and needs --compare-scratch, got {args.compare_seeds}")
-    if args.eval_courses < 0:
-        raise UsageError(f"--eval-courses must be 0 or more, got {args.eval_courses}")
+    check_selection(args)
     if args.eval_courses and args.compare_scratch:
         raise UsageError("--eval-courses and --compare-scratch exclude each other: compare first, then evaluate")
     init_from_environment(args.device)
     ws, table = _windows(args)
-    train_idx, val_idx = split_runs(ws.runs, val_fraction=args.val_fraction, seed=args.seed, val_names=args.val)
+    split = choose_validation(ws, val_fraction=args.val_fraction, seed=args.seed, val_names=args.val)
+    train_idx, val_idx = split.train, split.val
     tr, va = ws.subset(train_idx), (ws.subset(val_idx) if val_idx else None)
-    eval_config = _closed_loop_setup(args, ws) if args.eval_courses else None
+    eval_config = closed_loop_setup(args, ws.runs) if args.eval_courses else None
     settings = _settings(args)
     init = load_init_weights(args.init_from) if args.init_from else None
     main = is_main_process()
@@ -325,9 +315,13 @@ def _train(args: argparse.Namespace) -> int:
         bar.close()
     if not main:
         return 0
+    result.report["val_runs"] = [ws.runs[i] for i in val_idx]
+    if split.missing:
+        result.report["val_missing_actions"] = split.missing
     # Closed loop first, so the report names the step that is exported: the best by delivery.
     if eval_config is not None:
         _closed_loop(args, result, table, eval_config)
+        rescore(result, tr, va)
     print(format_report(result.report, table))
     if args.compare_scratch:
         s = comparison["steps"]
@@ -356,18 +350,6 @@ def _train(args: argparse.Namespace) -> int:
         digest = export_policy(result.net, args.out, mode=args.mode, primitives=table, provenance=provenance)
         print(f"{args.out}: exported (sha256 {digest[:16]}…)")
     return 0
-
-
-def _closed_loop_setup(args: argparse.Namespace, ws: Any) -> Any:
-    from trackd.sim.scoring import closed_loop_config
-
-    if args.device != "cpu":
-        from trackd.errors import UsageError
-
-        raise UsageError("--eval-courses drives on the CPU simulator; train with --device cpu, or evaluate the "
-                         "exported policy afterwards with `trackd sim eval`")
-    paths = [path for path in args.runs if not path.endswith(".npz")]
-    return closed_loop_config(paths, ws.runs, args.eval_seed, args.eval_courses, args.eval_config)
 
 
 def _closed_loop(args: argparse.Namespace, result: Any, table: Any, config: Any) -> None:

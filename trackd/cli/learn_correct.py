@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from trackd.cli.learn_options import primitives, say_skipped, train_settings
+from trackd.cli.learn_options import TOP_K, check_selection, closed_loop_setup, primitives, say_skipped, train_settings
 from trackd.errors import TrackdError, UsageError
 from trackd.learn.corrections import (
     accepted_windows,
@@ -19,23 +19,26 @@ from trackd.learn.corrections import (
     joined,
     load_init,
     predict,
+    split_by_kind,
 )
 from trackd.learn.dataset import build_windows
 
 
 def correct_command(args: argparse.Namespace) -> int:
     """``trackd learn correct``."""
-    from trackd.learn.dataset import read_runs, split_runs
+    from trackd.learn.dataset import read_runs
     from trackd.learn.export import export_policy
     from trackd.learn.report import ProgressBar
-    from trackd.learn.train import train
+    from trackd.learn.train import rescore, train
 
+    check_selection(args)
     table = primitives()
     policy, before_net, class_map = load_init(args.init, table)
     mode = policy.mode or "mobility"
     check_shape(args, policy.weights)
     runs = read_runs(args.runs)
     say_skipped("correct", runs)
+    eval_config = closed_loop_setup(args, [r.name for r in runs]) if args.eval_courses else None
     who = count_corrections(runs, mode)
     if who.corrected_ticks == 0:
         names = ", ".join(r.name for r in who.runs)
@@ -56,7 +59,7 @@ def correct_command(args: argparse.Namespace) -> int:
     if not demos and not args.accepted:
         print("trackd learn correct: only correction runs: the new policy learns only the corrected moments; give the "
               f"demos {args.init} learned from too, or --accepted", file=sys.stderr)
-    train_idx, val_idx = split_runs(ws.runs, val_fraction=0.0, val_names=args.val)
+    train_idx, val_idx = split_by_kind(who, val_fraction=args.val_fraction, seed=args.seed, val_names=args.val)
     fixes = ws.subset([i for i in who.correction_indices() if i in train_idx])
     accepted = None
     if args.accepted:
@@ -64,11 +67,16 @@ def correct_command(args: argparse.Namespace) -> int:
                                     classes=table.num_classes)
         ws = joined(ws, accepted)
     tr, va = ws.subset(train_idx), (ws.subset(val_idx) if val_idx else None)
-    settings = replace(train_settings(args), hidden=policy.weights.hidden, layers=policy.weights.layers)
+    settings = replace(train_settings(args, keep_best=TOP_K if eval_config is not None else 1),
+                       hidden=policy.weights.hidden, layers=policy.weights.layers)
     bar = ProgressBar(settings.steps) if not args.no_progress else None
     result = train(tr, va, settings, init_from=policy.weights, progress=bar.update if bar else None)
     if bar:
         bar.close()
+    closed = None
+    if eval_config is not None:
+        closed = closed_loop_gate(args, result, mode, table, eval_config)
+        rescore(result, tr, va)
     before = class_map[predict(before_net, fixes)] if len(fixes) else np.zeros(0, dtype=np.int64)
     after = predict(result.net, fixes)
     before_all, after_all = class_map[predict(before_net, tr)], predict(result.net, tr)
@@ -80,18 +88,50 @@ def correct_command(args: argparse.Namespace) -> int:
         "accuracy_corrected": {"before": accuracy(before, fixes.y), "after": accuracy(after, fixes.y)},
         "accuracy_train": {"before": accuracy(before_all, tr.y), "after": accuracy(after_all, tr.y)},
         "steps": result.report["steps"], "best_step": result.report.get("best_step"),
+        **({"closed_loop": closed} if closed is not None else {}),
     }
     print(format_correction_report(report, args.init, args.out))
+    if closed is not None and not closed["beats_init"]:
+        best, init = closed["chosen"], closed["init"]
+        print(f"trackd learn correct: no corrected checkpoint beat {args.init} in closed loop: the best delivered on "
+              f"{best['delivered']} of {best['courses']} courses random:{closed['first_seed']}…, {args.init} on "
+              f"{init['delivered']}; {args.out} was not written, keep {args.init}", file=sys.stderr)
+        return 1
+    if closed is None:
+        print(f"trackd learn correct: not compared with {args.init} in closed loop (--eval-courses 0): evaluate "
+              f"{args.out} beside it with `trackd sim eval` before you deploy it", file=sys.stderr)
     provenance = {
         "runs": [ws.runs[i] for i in train_idx], "val_runs": [ws.runs[i] for i in val_idx],
         "run_digests": dict(zip(ws.runs, ws.run_digests)), "init_from": args.init, "corrections": report,
         "steps": result.report["steps"], "seed": settings.seed, "hidden": settings.hidden, "lr": settings.lr,
         "batch": settings.batch, "train_accuracy": result.report["train"]["accuracy"],
         "val_accuracy": (result.report.get("val") or {}).get("accuracy"),
+        **({"closed_loop": closed} if closed is not None else {}),
     }
     digest = export_policy(result.net, args.out, mode=mode, primitives=table, provenance=provenance)
     print(f"{args.out}: exported (sha256 {digest[:16]}…)")
     return 0
+
+
+def closed_loop_gate(args: argparse.Namespace, result: Any, mode: str, table: Any, config: Any) -> dict[str, Any]:
+    """Drive ``--init`` and then the best checkpoints on the same ``--eval-courses`` courses; load
+    the one that delivers most into ``result.net``. Beating ``--init`` means delivering on more of
+    them: a tie is no evidence that the round helped."""
+    from trackd.sim.generator import DEFAULT_DIFFICULTY
+    from trackd.sim.scoring import score_policy_file, select_by_delivery
+
+    say = lambda line: print(line, flush=True)  # noqa: E731
+    if not result.candidates:  # no validation run to rank checkpoints by: the last weights are the one
+        val = (result.report.get("val") or {}).get("accuracy") or 0.0
+        result.candidates = [(result.report["steps"], val, {k: v.clone() for k, v in result.net.state_dict().items()})]
+    init = score_policy_file(args.init, mode=mode, config=config, courses=args.eval_courses, seed=args.eval_seed,
+                             difficulty=DEFAULT_DIFFICULTY)
+    say(f"closed loop: {args.init} delivered on {init['delivered']} of {args.eval_courses} courses "
+        f"random:{args.eval_seed} … {args.eval_seed + args.eval_courses - 1}")
+    closed = select_by_delivery(result, mode=mode, table=table, config=config, courses=args.eval_courses,
+                                seed=args.eval_seed, say=say, chosen_as="best corrected checkpoint")
+    chosen = next(s for s in closed["scores"] if s["step"] == closed["exported_step"])
+    return {**closed, "init": init, "chosen": chosen, "beats_init": chosen["delivered"] > init["delivered"]}
 
 
 def format_correction_report(report: dict[str, Any], init: str, out: str) -> str:

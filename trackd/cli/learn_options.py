@@ -60,6 +60,46 @@ def train_settings(args: argparse.Namespace, **extra: Any) -> Any:
                          clip_grad_norm=args.clip_grad_norm or None, **extra)
 
 
+def add_selection_options(p: argparse.ArgumentParser, *, eval_courses: int, val_fraction: float) -> None:
+    """How a training picks the weights it exports: held-out validation runs (early stopping and
+    the best checkpoints) and, with ``--eval-courses``, the checkpoint that delivers most in
+    closed loop. ``learn train`` and ``learn correct`` share them."""
+    p.add_argument("--val", action="append", default=[], metavar="RUN", help="a validation run by file name (repeatable)")
+    p.add_argument("--val-fraction", type=float, default=val_fraction,
+                   help=f"share of runs held out for validation when --val is not given (default {val_fraction:g})")
+    p.add_argument("--eval-courses", type=int, default=eval_courses, metavar="N",
+                   help=f"drive the {TOP_K} best checkpoints by validation accuracy on N random simulator courses "
+                        "no training run used, report each one's delivery rate and export the one that delivers "
+                        f"most (default {eval_courses}" + (": export the best by validation accuracy)" if not eval_courses else ")"))
+    p.add_argument("--eval-seed", type=int, default=DEFAULT_EVAL_SEED, metavar="SEED",
+                   help=f"with --eval-courses: the courses are random:SEED … SEED+N-1 (default {DEFAULT_EVAL_SEED}); "
+                        "refused if a training run drove one of them")
+    p.add_argument("--eval-config", metavar="FILE",
+                   help="with --eval-courses: the config whose mission and other mode's policy the checkpoints drive "
+                        "under (default: the delivery state machine with the controllers shipped with trackd)")
+
+
+def check_selection(args: argparse.Namespace) -> None:
+    from trackd.errors import UsageError
+
+    if args.eval_courses < 0:
+        raise UsageError(f"--eval-courses must be 0 or more, got {args.eval_courses}")
+    if not 0.0 <= args.val_fraction < 1.0:
+        raise UsageError(f"--val-fraction must be at least 0 and below 1, got {args.val_fraction:g}")
+    if args.eval_courses and args.device != "cpu":
+        raise UsageError("--eval-courses drives on the CPU simulator; train with --device cpu, or evaluate the "
+                         "exported policy afterwards with `trackd sim eval`")
+
+
+def closed_loop_setup(args: argparse.Namespace, run_names: Any) -> Any:
+    """The config ``--eval-courses`` drives under, checked before any training: a bad
+    ``--eval-config`` or scoring courses the runs drove on are one line now."""
+    from trackd.sim.scoring import closed_loop_config
+
+    paths = [path for path in args.runs if not path.endswith(".npz")]
+    return closed_loop_config(paths, run_names, args.eval_seed, args.eval_courses, args.eval_config)
+
+
 def primitives() -> Any:
     from trackd.plugins import get_host
 

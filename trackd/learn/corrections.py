@@ -38,7 +38,8 @@ from trackd.errors import UsageError
 from trackd.learn.dataset import Run, WindowSet
 from trackd.records import SOURCE_POLICY, SOURCE_TELEOP
 
-__all__ = ["CorrectionRuns", "accepted_windows", "accuracy", "count_corrections", "joined", "load_init", "predict"]
+__all__ = ["CorrectionRuns", "accepted_windows", "accuracy", "count_corrections", "joined", "load_init", "predict",
+           "split_by_kind"]
 
 
 @dataclass
@@ -79,6 +80,29 @@ class CorrectionRuns:
 
     def correction_indices(self) -> list[int]:
         return [i for i, r in enumerate(self.runs) if r.is_correction]
+
+
+def split_by_kind(who: CorrectionRuns, *, val_fraction: float, seed: int,
+                  val_names: Sequence[str] = ()) -> tuple[list[int], list[int]]:
+    """(train, validation) run indices, held out within each kind of run on its own: correction
+    runs, demos (the operator drove alone) and the rest. Validation then measures the corrected
+    moments and the demos alike, and no kind is held out whole: one correction run always trains."""
+    from trackd.learn.dataset import split_runs
+
+    names = [r.name for r in who.runs]
+    if val_names:
+        return split_runs(names, val_names=val_names)
+    kinds: dict[str, list[int]] = {}
+    for i, r in enumerate(who.runs):
+        kind = "correction" if r.is_correction else "demo" if r.operator_ticks else "other"
+        kinds.setdefault(kind, []).append(i)
+    train: list[int] = []
+    val: list[int] = []
+    for members in kinds.values():
+        t, v = split_runs([names[i] for i in members], val_fraction=val_fraction, seed=seed)
+        train += [members[i] for i in t]
+        val += [members[i] for i in v]
+    return sorted(train), sorted(val)
 
 
 def count_corrections(runs: Sequence[Run], mode: str) -> CorrectionRuns:

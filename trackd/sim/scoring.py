@@ -107,6 +107,18 @@ def score_candidates(net: Any, candidates: Sequence[tuple[int, float, dict[str, 
     return scores
 
 
+def score_policy_file(path: str, *, mode: str, config: Config, courses: int, seed: int, difficulty: float,
+                      host: Any = None) -> dict[str, Any]:
+    """The policy file at ``path`` driving ``config``'s ``mode`` on random:SEED … SEED+N−1, scored as
+    :func:`score_candidates` scores a checkpoint: the baseline a retrained policy must beat."""
+    from trackd.sim.evaluate import evaluate
+
+    slot = PolicySlot("lstm", {"model": str(Path(path).resolve()), "mode": mode})
+    report = evaluate(replace(config, policies={**config.policies, mode: slot}), courses, seed, difficulty, host=host)
+    return {"delivered": sum(r.success for r in report.runs), "courses": courses,
+            "success_rate": report.success_rate, "failures": report.failures()}
+
+
 def best_by_delivery(scores: Sequence[dict[str, Any]]) -> int:
     """Index of the score that delivered most; a tie goes to the better validation accuracy."""
     return max(range(len(scores)), key=lambda i: (scores[i]["success_rate"], scores[i]["val_accuracy"], -i))
@@ -127,7 +139,7 @@ def closed_loop_config(paths: Sequence[str], names: Sequence[str], first: int, n
 
 def select_by_delivery(result: Any, *, mode: str, table: Any, config: Config, courses: int, seed: int,
                        difficulty: float | None = None, host: Any = None,
-                       say: Callable[[str], None] = print) -> dict[str, Any]:
+                       say: Callable[[str], None] = print, chosen_as: str = "exported") -> dict[str, Any]:
     """Score ``result``'s candidates (a TrainResult) on ``courses`` courses from ``seed``; load the
     best by delivery into ``result.net`` and record the scores in ``result.report["closed_loop"]``."""
     from trackd.errors import UsageError
@@ -145,7 +157,7 @@ def select_by_delivery(result: Any, *, mode: str, table: Any, config: Config, co
     chosen = scores[best]
     closed = {"courses": courses, "first_seed": seed, "scores": scores, "exported_step": chosen["step"]}
     result.report["closed_loop"] = closed
-    say(f"exported: the weights of step {chosen['step']}, the best delivery rate: {chosen['delivered']} of "
+    say(f"{chosen_as}: the weights of step {chosen['step']}, the best delivery rate: {chosen['delivered']} of "
         f"{chosen['courses']} courses ({100 * chosen['success_rate']:.0f}%), val accuracy "
         f"{100 * chosen['val_accuracy']:.2f}%")
     return closed
