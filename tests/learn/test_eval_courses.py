@@ -36,7 +36,13 @@ def test_the_exported_step_is_the_best_by_delivery(demos, tmp_path, capsys):
     # The report names the same step, never the best-by-validation one beside it.
     (line,) = [ln for ln in text.splitlines() if ln.startswith("to export:")]
     assert line.startswith(f"to export: the weights of step {closed['exported_step']}, the best delivery rate")
-    assert load_policy_file(out).meta["provenance"]["closed_loop"]["exported_step"] == closed["exported_step"]
+    provenance = load_policy_file(out).meta["provenance"]
+    assert provenance["closed_loop"]["exported_step"] == closed["exported_step"]
+    # The accuracy reported and kept with the file is the exported weights', not the best step's.
+    chosen = next(s for s in scores if s["step"] == closed["exported_step"])
+    saved = json.loads(report.read_text())["report"]
+    assert saved["val"]["accuracy"] == pytest.approx(chosen["val_accuracy"])
+    assert provenance["val_accuracy"] == pytest.approx(chosen["val_accuracy"])
 
 
 def test_courses_a_demo_drove_are_refused(demos, tmp_path, capsys):

@@ -58,7 +58,21 @@ def format_report(report: dict[str, Any], table: PrimitiveTable | None = None) -
                          f"{100 * majority['accuracy']:.2f}% ({gain:+.2f} pp)")
             lines.append(line)
         elif split == "val":
-            lines.append("val   none (a single run: every window trains, as in the paper)")
+            lines.append("val   none (every window trains: a single run, as in the paper, or no run could be held "
+                         "out without taking an action out of training)")
+    train_part = report.get("train") or {}
+    support = train_part.get("support", {})
+    labelled = [c for c in train_part.get("classes", []) if support.get(c, support.get(str(c)))]
+    if len(labelled) == 1:
+        mode = report.get("mode", "?")
+        lines.append(f"the {mode} data holds one action ({name(labelled[0])}): every window is that action, so "
+                     "these accuracies say nothing of the policy; check it in closed loop instead, that the "
+                     "mission's manipulation phase completes: `trackd sim eval --config CONFIG` (failures "
+                     "by kind) or `learn train --eval-courses N`")
+    missing = report.get("val_missing_actions")
+    if missing:
+        lines.append("val   lacks " + ", ".join(name(c) for c in missing) + " (only in training runs): their "
+                     "recall is not measured")
     closed = report.get("closed_loop")
     if closed:
         chosen = next((c for c in closed["scores"] if c["step"] == closed["exported_step"]), None)

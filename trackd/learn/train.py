@@ -261,6 +261,18 @@ def _keep_top(top: list[dict[str, Any]], k: int, step: int, val_acc: float, net:
     del top[k:]
 
 
+def rescore(result: TrainResult, train_set: WindowSet, val_set: WindowSet | None) -> None:
+    """Recompute ``result.report``'s accuracies for the weights ``result.net`` holds now: after a
+    closed-loop choice loaded another checkpoint, the report and the exported file's provenance
+    describe the weights that are exported, not the best by validation."""
+    ones = torch.ones(train_set.classes)
+    _, _, pred = evaluate(result.net, train_set, ones)
+    result.report["train"] = metrics(train_set.y, pred, train_set.classes)
+    if val_set is not None and len(val_set):
+        _, _, pred = evaluate(result.net, val_set, ones)
+        result.report["val"] = metrics(val_set.y, pred, val_set.classes)
+
+
 def _report(net: PolicyNet, train_set: WindowSet, val_set: WindowSet | None, weights: torch.Tensor,
             state: dict[str, Any], settings: TrainSettings) -> dict[str, Any]:
     report: dict[str, Any] = {"mode": train_set.mode, "steps": state["step"], "stopped": state["stopped"],
