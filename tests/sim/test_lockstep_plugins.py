@@ -196,3 +196,20 @@ def test_the_guides_sensor_example_runs_as_written(monkeypatch):
     monkeypatch.setitem(sys.modules, module.__name__, module)
     exec(compile(block, "docs/plugins.md", "exec"), module.__dict__)
     module.test_the_observation_rolls()
+
+
+def test_a_spawned_task_that_waits_lives_until_it_is_cancelled():
+    import gc
+    import weakref
+
+    async def waits():
+        await asyncio.Event().wait()  # nothing but the task refers to the event
+
+    loop = VirtualTimeLoop()
+    task = weakref.ref(loop.spawn("teleop", waits()))
+    loop.run_until(0.0)
+    gc.collect()
+    assert task() is not None and not task().done()  # asyncio alone would have collected it
+    loop.cancel_all()
+    assert task() is None or task().cancelled()
+    loop.close()

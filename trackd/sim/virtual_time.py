@@ -75,6 +75,7 @@ class VirtualTimeLoop(asyncio.BaseEventLoop):
         self._clock_resolution = 1e-9
         self.crashes: list[tuple[str, BaseException]] = []
         self._scheduled_count = 0
+        self._tasks: set[asyncio.Task[Any]] = set()
 
     def time(self) -> float:
         return self._now
@@ -124,10 +125,12 @@ class VirtualTimeLoop(asyncio.BaseEventLoop):
         """A task on this loop, started at the next :meth:`run_until` (``PluginContext.spawn``);
         what it raises is kept in :attr:`crashes` as (name, exception)."""
         task = self.create_task(coro, name=name)
+        self._tasks.add(task)  # asyncio keeps only weak references: a waiting task would be collected
         task.add_done_callback(lambda done: self._finished(name, done))
         return task
 
     def _finished(self, name: str, task: asyncio.Task[Any]) -> None:
+        self._tasks.discard(task)
         if not task.cancelled() and task.exception() is not None:
             self.crashes.append((name, task.exception()))  # type: ignore[arg-type]
 
