@@ -150,7 +150,11 @@ def estop(path: str, timeout_s: float) -> tuple[bool, str]:
     from trackd.errors import TrackdError
 
     try:
-        send = getattr(client, "send_estop", None)
+        try:  # trackctl's e-stop sender, where it lives in this tree
+            from trackd.ctl import estop_client as sender
+        except ImportError:
+            sender = client
+        send = getattr(sender, "send_estop", None)
         if send is not None:
             send(path, "bench", timeout_s=timeout_s)
         else:  # a tree from before the datagram path: trackctl estop was one stream request

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from trackd.ctl.client import DaemonUnreachable, send_estop
-from trackd.ctl.estop_client import EstopSender
+from trackd.ctl.client import DaemonUnreachable
+from trackd.ctl.estop_client import EstopSender, send_estop
 from trackd.ctl.protocol import Refused, Response
 from trackd.ctl.socket_file import trusted
 

@@ -16,11 +16,18 @@ from pathlib import Path
 import pytest
 
 from trackd.ctl.cli import main
-from trackd.ctl.client import ControlClient, send_estop
+from trackd.ctl.client import ControlClient
+from trackd.ctl.estop_client import send_estop
 from trackd.ctl.protocol import E_FORBIDDEN, encode_request
 
 from .conftest import ServedDaemon
-from .test_control_server import NOBODY, needs_root, raw_connection, read_all, still_serves
+from .test_control_server import (
+    NOBODY,
+    needs_root,
+    raw_connection,
+    read_all,
+    still_serves,
+)
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -22,7 +22,8 @@ from typing import Any
 import pytest
 
 from trackd.config import ControlSection
-from trackd.ctl.client import ControlClient, send_estop
+from trackd.ctl.client import ControlClient
+from trackd.ctl.estop_client import send_estop
 from trackd.errors import TrackdError
 from trackd.runtime.control_server import ControlServer
 from trackd.runtime.lock import RuntimeLock

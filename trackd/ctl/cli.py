@@ -98,7 +98,8 @@ def cmd_override(args: argparse.Namespace) -> int:
 
 
 def cmd_estop(args: argparse.Namespace) -> int:
-    from trackd.ctl.client import resolve_estop_socket, resolve_socket, send_estop
+    from trackd.ctl.client import resolve_estop_socket, resolve_socket
+    from trackd.ctl.estop_client import send_estop
     from trackd.ctl.protocol import clean_reason
 
     # Never refused for its reason: a long or odd one is shortened and cleaned up here.

@@ -20,7 +20,6 @@ from trackd.ctl.protocol import (
     E_UNKNOWN,
     ProtocolError,
     Refused,
-    clean_reason,
     decode_response,
     encode_request,
     estop_path_for,
@@ -177,23 +176,3 @@ def _group_of(path: str) -> str:
         return grp.getgrgid(gid).gr_name
     except (OSError, KeyError):
         return "?"
-
-
-# ---------------------------------------------------------------------------------------------
-# The e-stop: both sockets, retried until the daemon confirms or the time is up
-
-
-def send_estop(socket_path: str, reason: str, *, timeout_s: float = 3.0, estop_socket: str | None = None) -> dict[str, Any]:
-    """Latch the daemon's e-stop and return its confirmation (what ``trackctl estop`` does).
-
-    A datagram goes to the e-stop socket first (it needs no accept(): a full backlog or a daemon
-    out of file descriptors cannot stop it); if no answer comes within
-    :data:`~trackd.ctl.estop_client.STREAM_AFTER_S`, the stream socket is tried too. Both are
-    retried until the daemon itself confirms (its socket's owner, this request's id:
-    :mod:`trackd.ctl.estop_client`) or ``timeout_s`` is up: :class:`DaemonUnreachable` (exit 3),
-    one line saying what each socket answered. :class:`~trackd.ctl.protocol.Refused` (exit 1)
-    when the daemon refuses this user.
-    """
-    from trackd.ctl.estop_client import EstopSender
-
-    return EstopSender(socket_path, estop_socket or estop_path_for(socket_path), clean_reason(reason), timeout_s).run()

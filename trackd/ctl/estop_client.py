@@ -38,8 +38,10 @@ from trackd.ctl.protocol import (
     ProtocolError,
     Refused,
     Response,
+    clean_reason,
     decode_response,
     encode_request,
+    estop_path_for,
 )
 from trackd.ctl.socket_file import owner_uid, peer_uid, trusted
 
@@ -260,3 +262,16 @@ class EstopSender:
             self.selector.unregister(self.stream)
             self.stream.close()
             self.stream = None
+
+
+def send_estop(socket_path: str, reason: str, *, timeout_s: float = 3.0, estop_socket: str | None = None) -> dict[str, Any]:
+    """Latch the daemon's e-stop and return its confirmation (what ``trackctl estop`` does).
+
+    A datagram goes to the e-stop socket first (it needs no accept(): a full backlog or a daemon
+    out of file descriptors cannot stop it); if no answer comes within
+    :data:`STREAM_AFTER_S`, the stream socket is tried too. Both are
+    retried until the daemon itself confirms (its socket's owner, this request's id) or ``timeout_s`` is up: :class:`DaemonUnreachable` (exit 3),
+    one line saying what each socket answered. :class:`~trackd.ctl.protocol.Refused` (exit 1)
+    when the daemon refuses this user.
+    """
+    return EstopSender(socket_path, estop_socket or estop_path_for(socket_path), clean_reason(reason), timeout_s).run()
