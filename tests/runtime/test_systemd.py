@@ -2,6 +2,7 @@ import re
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -96,12 +97,66 @@ def test_unit_allows_inet_sockets_for_the_web_view_and_only_loopback_traffic():
 
 
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
-def test_the_units_hardening_score_stays_at_1_7_or_better():
-    # 1.7 with AF_UNIX alone; the inet families for the web view are paid for, not given away.
+def test_the_units_hardening_score_stays_at_1_4_or_better():
+    # 1.7 before UMask=0027, ProcSubset=pid, PrivateMounts=, MemoryDenyWriteExecute= and
+    # SystemCallFilter=~@resources; the inet families for the web view are paid for, not given away.
     proc = subprocess.run(["systemd-analyze", "security", "--offline=yes", str(UNIT)],
-                          capture_output=True, text=True, timeout=60)
+                          check=False, capture_output=True, text=True, timeout=60)
     found = re.search(r"Overall exposure level for trackd\.service: (\d+\.\d+)", proc.stdout + proc.stderr)
     if found is None and "--offline" in proc.stderr:
         pytest.skip("this systemd-analyze has no --offline")
     assert found is not None, proc.stdout + proc.stderr
-    assert float(found.group(1)) <= 1.7, proc.stdout
+    assert float(found.group(1)) <= 1.4, proc.stdout
+
+
+def test_unit_confines_memory_tasks_proc_and_syscalls():
+    d = directives()
+    assert d["UMask"] == ["0027"]  # logs 0640 in 0750 folders; the sockets are chmod-ed to 0660 after bind
+    assert d["ProcSubset"] == ["pid"] and d["ProtectProc"] == ["invisible"] and d["PrivateMounts"] == ["yes"]
+    assert d["MemoryDenyWriteExecute"] == ["yes"]
+    assert d["SystemCallFilter"] == ["@system-service", "~@resources"] and d["SystemCallErrorNumber"] == ["EPERM"]
+    memory = d["MemoryMax"][0]
+    assert memory.endswith(("M", "G")) and int(memory[:-1]) * (1024 if memory.endswith("G") else 1) >= 512 + 128
+    assert 16 <= int(d["TasksMax"][0]) <= 256
+
+
+def test_the_daemon_runs_under_the_units_confinement(tmp_path):
+    """The learned controllers, the web view and trackctl under ProcSubset=pid, UMask=0027,
+    MemoryDenyWriteExecute=yes and SystemCallFilter=~@resources (tests/runtime/unit_confinement.py)."""
+    from . import unit_confinement
+
+    why = unit_confinement.available()
+    if why:
+        pytest.skip(why)
+    text = (ROOT / "etc" / "trackd-sim-learned.toml").read_text().replace('"../', f'"{ROOT}/')
+    text = re.sub(r"(?m)^runtime_dir = .*$", f'runtime_dir = "{tmp_path}/run"', text)
+    text = re.sub(r"(?m)^state_dir = .*$", f'state_dir = "{tmp_path}"', text)
+    text = re.sub(r"(?m)^socket = .*$", f'socket = "{tmp_path}/run/ctl.sock"', text)
+    text = re.sub(r"(?m)^sinks = .*$", 'sinks = ["msgpack", "web"]', text)
+    config = tmp_path / "confined.toml"
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    config.write_text(text + f"\n[log.options.web]\nport = {port}\n")
+    trackd = str(Path(sys.executable).with_name("trackd"))
+    trackctl = str(Path(sys.executable).with_name("trackctl"))
+    daemon = subprocess.Popen(unit_confinement.command([trackd, "run", "--config", str(config), "--duration", "12"]),
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        for _ in range(200):
+            ready = subprocess.run([trackctl, "--config", str(config), "status", "--json"], check=False, capture_output=True, text=True)
+            if ready.returncode == 0 and '"ready": true' in ready.stdout:
+                break
+            if daemon.poll() is not None:
+                break
+            time.sleep(0.1)
+        modes = {p.name: oct(p.stat().st_mode & 0o777) for p in [*(tmp_path / "run").iterdir(), tmp_path / "logs", *(tmp_path / "logs").iterdir()]}
+        estop = subprocess.run([trackctl, "--config", str(config), "estop"], check=False, capture_output=True, text=True)
+    finally:
+        _out, err = daemon.communicate(timeout=60)
+    assert daemon.returncode == 0 and "Traceback" not in err, err[-2000:]
+    assert estop.returncode == 0 and "latched" in estop.stdout
+    assert modes["ctl.sock"] == modes["estop.sock"] == "0o660" and modes["web.token"] == "0o640"
+    assert modes["logs"] == "0o750" and all(mode == "0o640" for name, mode in modes.items() if name.endswith(".tdlog"))
