@@ -108,12 +108,32 @@ def _module_level_imports(body: list[ast.stmt]):
                 yield from _module_level_imports(block)
 
 
-def import_graph() -> dict[str, set[str]]:
+def _is_type_checking(test: ast.expr) -> bool:
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+
+
+def _runtime_imports(body: list[ast.stmt]):
+    """Every import that can run: at module level and inside functions and methods alike (an
+    import moved into a function still makes the cycle, only later), but not those under
+    ``if TYPE_CHECKING:``, which never run."""
+    stack: list[ast.AST] = list(body)
+    while stack:
+        node = stack.pop()
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            yield node
+        elif isinstance(node, ast.If) and _is_type_checking(node.test):
+            stack.extend(node.orelse)
+        else:
+            stack.extend(ast.iter_child_nodes(node))
+
+
+def import_graph(imports=_module_level_imports) -> dict[str, set[str]]:
     modules = source_modules()
     graph: dict[str, set[str]] = {name: set() for name in modules}
     for name, path in modules.items():
         is_package = path.name == "__init__.py"
-        for node in _module_level_imports(ast.parse(path.read_text(), str(path)).body):
+        for node in imports(ast.parse(path.read_text(), str(path)).body):
             if isinstance(node, ast.Import):
                 targets = [alias.name for alias in node.names]
             else:
@@ -177,6 +197,20 @@ def test_there_are_no_import_cycles():
     graph = {a: {b for b in targets if not _edge_is_to_a_parent_package(a, b)} for a, targets in graph.items()}
     cycle = find_cycle(graph)
     assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+def test_there_are_no_import_cycles_counting_imports_inside_functions():
+    graph = import_graph(_runtime_imports)
+    graph = {a: {b for b in targets if not _edge_is_to_a_parent_package(a, b)} for a, targets in graph.items()}
+    cycle = find_cycle(graph)
+    assert cycle is None, "import cycle through an import that runs: " + " -> ".join(cycle)
+
+
+def test_the_runtime_import_graph_sees_function_level_imports_and_skips_type_checking():
+    tree = ast.parse("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    import a\nelse:\n    import b\n"
+                     "def f():\n    import c\n    class K:\n        def g(self):\n            from d import e\n")
+    assert sorted(n.names[0].name if isinstance(n, ast.Import) else n.module
+                  for n in _runtime_imports(tree.body)) == ["b", "c", "d", "typing"]
 
 
 def test_no_module_is_over_400_lines():
