@@ -214,3 +214,18 @@ def test_a_token_header_that_is_not_ascii_is_simply_not_the_token(tmp_path):
 
     token = TokenFile(tmp_path / "web.token", os.getegid(), "")
     assert not token.matches("t\u00f6ken") and not token.matches("\udcff" * 43) and not token.matches("")
+
+
+def test_the_token_written_again_after_its_folder_vanished_is_the_same_secret_in_one_file(tmp_path):
+    import shutil
+
+    from trackd.web.token import TokenFile
+
+    token = TokenFile(tmp_path / "run" / "web.token", os.getegid(), "")
+    token.write()
+    shutil.rmtree(tmp_path / "run")  # rm -rf of the runtime directory under the daemon
+    token.write()
+    assert (tmp_path / "run" / "web.token").read_text().strip() == token.token
+    assert stat.S_IMODE((tmp_path / "run").stat().st_mode) & 0o007 == 0  # made 0750 (less the umask)
+    token.remove()
+    assert not (tmp_path / "run" / "web.token").exists()

@@ -133,6 +133,7 @@ class TokenFile:
             ) from None
 
     def _write(self) -> None:
+        self.remove()  # written again (its folder was restored): the same token, one file, one descriptor
         parent, name = self.path.parent, self.path.name
         if not parent.exists():
             parent.mkdir(mode=DIRECTORY_MODE, parents=True)
