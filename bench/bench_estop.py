@@ -17,9 +17,15 @@ all processes), so latency is measured where it matters: at the MCU.
    processes loop connect() on the control socket (the listen backlog stays full); while one
    process holds ``idle`` connections open (past the daemon's 1024-fd soft limit); while
    ``flooders`` clients flood ``status``.
+3. With real users (root only; otherwise the rows say why: bench/estop_users.py): a second
+   daemon as its own user, under a hidden /proc and 1024 descriptors soft and hard, with the web
+   view on; latched out of ``cycles`` from a supplementary-group member, quiet, then while a user
+   outside the group holds every web and control connection it can; then from a member that no
+   database knows (the lookup fails: it must latch).
 
     .venv/bin/python bench/bench_estop.py [--cycles 100] [--timeout 1] [--flooders 4]
                                           [--connectors 2] [--idle 1100] [--label AFTER]
+                                          [--only-users]
 """
 
 from __future__ import annotations
