@@ -212,7 +212,7 @@ async def test_the_view_claims_its_connections_from_the_descriptor_budget(make_v
     from trackd.runtime import fds
 
     budget = fds.FdBudget()
-    budget._room = 32 + 10  # what is left after the reserve: room for 10 beyond the backlog
+    budget._room = 2 * (32 + 10)  # the view may take half: room for 10 beyond the backlog
     monkeypatch.setattr("trackd.web.server.BUDGET", budget)
     view = await make_view(max_connections=64)
     assert view.connections.limits.max_connections == 10
@@ -225,3 +225,15 @@ def test_limits_that_cannot_serve_a_page_are_refused_by_config_check():
     assert "more than max_clients (8)" in problems["max_connections"]
     assert "at most max_connections (8)" in problems["max_connections_per_peer"]
     assert WebOptions().check() == []
+
+
+def test_the_web_view_never_takes_more_than_half_the_budget_from_the_control_socket():
+    from trackd.runtime import fds
+
+    budget = fds.FdBudget()
+    budget._room = 100
+    web, control = object(), object()
+    assert budget.claim(web, "web view", 96, share=0.5) == 50
+    assert budget.claim(control, "control socket", 256) == 50
+    budget.release(web)
+    assert budget.claim(control, "control socket", 256) == 100

@@ -61,11 +61,12 @@ class FdBudget:
             self._room = free - FD_RESERVE if free > 2 * FD_RESERVE else max(1, free // 2)
         return self._room
 
-    def claim(self, owner: object, name: str, wanted: int) -> int:
-        """Up to ``wanted`` descriptors for ``owner`` (at least 1); fewer, and said so once, when
-        the other claims leave less."""
+    def claim(self, owner: object, name: str, wanted: int, share: float = 1.0) -> int:
+        """Up to ``wanted`` descriptors for ``owner`` (at least 1), and at most ``share`` of the
+        whole room (so that a listener that starts first cannot leave the control socket none);
+        fewer, and said so once, when the other claims leave less."""
         left = self.room() - sum(n for key, n in self._claims.items() if key != id(owner))
-        granted = max(1, min(wanted, left))
+        granted = max(1, min(wanted, left, int(self.room() * share)))
         if granted < wanted:
             log.warning(f"{name}: connection limit lowered to fit the descriptor limit", wanted=wanted,
                         granted=granted, fd_limit=self.soft_limit, reserve=FD_RESERVE)

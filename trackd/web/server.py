@@ -141,7 +141,8 @@ class WebView:
         runner = web.AppRunner(app, access_log=None, handle_signals=False, shutdown_timeout=1.0,
                                logger=self.request_errors, keepalive_timeout=self.options.idle_timeout_s + 1.0)
         await runner.setup()
-        granted = BUDGET.claim(self, "web view", self.options.max_connections + BACKLOG)
+        # At most half the budget: the control socket (the operators' trackctl) claims after us.
+        granted = BUDGET.claim(self, "web view", self.options.max_connections + BACKLOG, share=0.5)
         self.connections.limits.max_connections = max(1, min(self.options.max_connections, granted - BACKLOG))
         handler = runner.server
         assert handler is not None
