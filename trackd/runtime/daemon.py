@@ -209,7 +209,7 @@ class Daemon:
         now = self.clock()
         rates = {"tick": config.tick.rate_hz, "watchdog": config.watchdog.rate_hz}
         self.keepers = {name: RateKeeper(name, hz, now) for name, hz in rates.items()}
-        self.tasks.spawn("link", self.parts.link.run(_LoggedLinkState(self.driver.for_link())))
+        self.tasks.spawn("link", self.parts.link.run(self.driver.for_link()))
         for channel, sensor in self.parts.sensors.items():
             self.tasks.spawn(f"sensor:{channel}", sensor.run(self.driver.for_sensor(channel)))
         if self.parts.teleop is not None:
@@ -345,6 +345,8 @@ class Daemon:
             if record.kind in JOURNALED_EVENTS and not (record.kind == "safe-stop" and self.state is Lifecycle.STARTING):
                 level = log.warning if record.kind in ("safe-stop", "estop") else log.info
                 level(record.kind, reason=record.message)
+            elif record.kind == "link":
+                log.debug("link", state=(record.data or {}).get("state"), reason=record.message)
         if self.parts is None:
             return
         for name, sink in self.parts.sinks:
@@ -411,16 +413,3 @@ class Daemon:
         finish_result(self.result, self.clock(), self.keepers, self.tasks.crashes, self.controller, self._trips_at_ready)
         if self.result.outcome is None and self.parts is not None:
             self.result.outcome = self.parts.link.ended()
-
-
-class _LoggedLinkState:
-    """The link's sink: the driver's, with each link state change in the daemon's debug log."""
-
-    def __init__(self, sink: Any) -> None:
-        self._sink = sink
-        self.on_imu = sink.on_imu
-        self.on_sonar = sink.on_sonar
-
-    def on_link_state(self, state: LinkState, reason: str) -> None:
-        self._sink.on_link_state(state, reason)
-        log.debug("link", state=state.value, reason=reason)
