@@ -129,3 +129,19 @@ def test_a_relative_option_path_is_the_command_lines_not_the_configs(tmp_path, m
     out = capsys.readouterr()
     assert code in (0, 1), out.err
     assert "mine.npz" not in out.err
+
+
+@pytest.mark.parametrize("course", ["random:919004", "random:919004:1"])
+def test_show_of_a_random_course_draws_the_run_sim_eval_scored(tmp_path, capsys, course):
+    # `sim eval --seed N` drives random:N with noise seed N; `sim show --course random:N` must draw
+    # that run, not one with another noise seed (the default --seed 0 drew a different run).
+    seed, *difficulty = course.split(":")[1:]
+    argv = ["--difficulty", difficulty[0]] if difficulty else []
+    assert main(["sim", "eval", "-n", "1", "--seed", seed, *argv, "--json"]) == 0
+    (scored,) = json.loads(capsys.readouterr().out)["runs"]
+    assert main(["sim", "show", "--course", course, "-o", str(tmp_path / "run.png")]) == 0
+    shown = capsys.readouterr().out
+    assert f": {scored['outcome']} in {scored['time_s']:.1f} s" in shown
+    assert main(["sim", "show", "--course", course, "--seed", "0", "-o", str(tmp_path / "other.png")]) == 0
+    other = capsys.readouterr().out
+    assert other.split(": ", 1)[1] != shown.split(": ", 1)[1]  # so the default is what makes them agree

@@ -57,7 +57,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     ev.add_argument("--json", action="store_true", help="print the report as JSON, with every run")
 
     show = sub.add_parser("show", help="draw a course and a run to PNG")
-    _course_arguments(show)
+    _course_arguments(show, seed_help="sensor noise and expert seed (default: N of --course random:N[:D], the run "
+                                      "`sim eval` scored for that course; else 0)")
     show.add_argument("-o", "--output", required=True, metavar="PNG")
     show.add_argument("--policy", default=None,
                       help="policy plugin for every mode (default: --config's [policies], else expert)")
@@ -65,11 +66,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     show.add_argument("--no-run", action="store_true", help="draw the course only")
 
 
-def _course_arguments(parser: argparse.ArgumentParser) -> None:
+def _course_arguments(parser: argparse.ArgumentParser, seed_help: str = "sensor noise and expert seed (default 0)") -> None:
     parser.add_argument("--course", default="paper-demo",
                         help="shipped course name, a file (a path with / or ending in .toml), random:SEED[:DIFFICULTY], "
                              "or random: the course random:SEED of each run's seed (default paper-demo)")
-    parser.add_argument("--seed", type=int, default=0, help="sensor noise and expert seed (default 0)")
+    parser.add_argument("--seed", type=int, default=None, help=seed_help)
     parser.add_argument("--config", metavar="FILE", help="trackd config for rates, filters and the mission")
 
 
@@ -158,7 +159,7 @@ def _record(args: argparse.Namespace) -> int:
         raise InputError(f"{out}: cannot create the output folder: {exc.strerror}") from None
     failed, driven, takeovers = 0, 0.0, 0
     for i in range(args.runs):
-        seed = args.seed + i
+        seed = (args.seed or 0) + i
         course = _course_for(args.course, seed)
         if args.correct:
             made = record_corrections(course, seed, config, out / f"corrections-{course.name}-s{seed}.tdlog", host=host)
@@ -219,13 +220,23 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def show_seed(course: str, seed: int | None) -> int:
+    """The noise seed ``sim show`` drives with: ``--seed``, else the N of ``random:N[:D]``, which
+    is the seed ``sim eval`` gave that course (``sim eval --seed N`` drives random:N with seed N)."""
+    if seed is not None:
+        return seed
+    parts = course.split(":")
+    if parts[0] == "random" and len(parts) in (2, 3) and parts[1].strip().isdigit():
+        return int(parts[1])
+    return 0
+
+
 def _show(args: argparse.Namespace) -> int:
-    from trackd.sim.course_files import load_course
+    from trackd.errors import UsageError
     from trackd.sim.session import run_course, sim_config
     from trackd.sim.show import render
 
-    from trackd.errors import UsageError
-
+    args.seed = show_seed(args.course, args.seed)
     config, host = _load(args)
     course = _course_for(args.course, args.seed)
     result = None
