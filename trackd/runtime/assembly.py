@@ -18,9 +18,10 @@ from __future__ import annotations
 import inspect
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from trackd.config import Config, check_plugins
+from trackd.core.controller import Controller
 from trackd.core.tick import Channels, CommandGate
 from trackd.errors import TrackdError
 from trackd.interfaces import (
@@ -40,9 +41,6 @@ from trackd.logsetup import get_logger
 from trackd.plugins import PluginHost
 from trackd.records import ImuSample, SonarSample
 from trackd.registry import LINK_CHANNEL, SENSOR_CHANNELS
-
-if TYPE_CHECKING:
-    from trackd.core.controller import Controller
 
 log = get_logger("trackd.assembly")
 

@@ -15,12 +15,15 @@ from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 from trackd.config import Config, PolicySlot, TeleopSection
+from trackd.errors import TrackdError
 from trackd.interfaces import PluginContext
+from trackd.plugins import get_host
 from trackd.records import MODES, Record
 from trackd.runtime.assembly import SHARED_MISSION as SHARED_MISSION
+from trackd.runtime.assembly import build_parts, make_controller
+from trackd.sim import build_world
 from trackd.sim.course import Course
 from trackd.sim.lockstep import CourseResult, LockstepRunner, WorldLink
-from trackd.errors import TrackdError
 from trackd.sim.virtual_time import NothingToWaitFor, VirtualTimeLoop
 from trackd.sim.world import SimWorld
 
@@ -96,9 +99,6 @@ def assemble(world: SimWorld, config: Config, *, emit: Callable[[Record], None] 
     """The daemon's parts and :class:`~trackd.core.controller.Controller` over ``world``, with
     the world in ``context.shared["sim.world"]`` and as the link; records go to ``emit``.
     Raises :class:`~trackd.errors.TrackdError` with one line for a bad plugin choice."""
-    from trackd.plugins import get_host
-    from trackd.runtime.assembly import build_parts, make_controller
-
     host = host or get_host()
     loop = VirtualTimeLoop()
     context = PluginContext(config, host.primitives(), spawn=loop.spawn, emit=emit, clock=loop.time,
@@ -120,9 +120,6 @@ def assemble(world: SimWorld, config: Config, *, emit: Callable[[Record], None] 
 def run_course(course: str | Course, seed: int, config: Config, *, emit: Callable[[Record], None] | None = None,
                trace: bool = False, host: Any = None, world: SimWorld | None = None) -> CourseResult:
     """One lockstep run of ``config`` on ``course`` with sensor noise from ``seed``."""
-    from trackd.plugins import get_host
-    from trackd.sim import build_world
-
     host = host or get_host()
     if world is None:
         world = build_world(course, seed, primitives=host.primitives())
