@@ -145,3 +145,21 @@ def test_show_of_a_random_course_draws_the_run_sim_eval_scored(tmp_path, capsys,
     assert main(["sim", "show", "--course", course, "--seed", "0", "-o", str(tmp_path / "other.png")]) == 0
     other = capsys.readouterr().out
     assert other.split(": ", 1)[1] != shown.split(": ", 1)[1]  # so the default is what makes them agree
+
+
+def test_record_keeps_the_runs_that_delivered_and_says_how_to_get_the_rest(tmp_path, capsys):
+    # The demonstrator leaves the corridor of random:12 (a lockstep run is a function of its seed).
+    out = tmp_path / "demos"
+    code = main(["sim", "record", "--course", "random", "--seed", "10", "--runs", "3", "-o", str(out)])
+    printed = capsys.readouterr()
+    assert code == 0  # two good demos are a result
+    assert sorted(p.name for p in out.iterdir()) == ["demo-random-10-d0.5-s10.tdlog", "demo-random-11-d0.5-s11.tdlog"]
+    assert "demo-random-12-d0.5-s12.tdlog: left-corridor" in printed.out and "2 of 3 runs kept" in printed.out
+    assert printed.err.strip().splitlines() == [
+        f"trackd sim record: 1 run did not deliver and was not kept; for another in {out}, run the same command "
+        "with --seed 13 --runs 1"]
+
+
+def test_record_with_no_run_kept_exits_1(tmp_path, capsys):
+    assert main(["sim", "record", "--course", "random", "--seed", "12", "--runs", "1", "-o", str(tmp_path / "d")]) == 1
+    assert "0 of 1 runs kept" in capsys.readouterr().out

@@ -183,9 +183,18 @@ def _record(args: argparse.Namespace) -> int:
         print(line)
     if args.correct:
         print(f"{args.runs} correction runs, {takeovers} takeovers; train on them with `trackd learn correct`")
-    else:
-        print(f"{args.runs - failed} of {args.runs} runs kept, {driven / 60:.1f} min of driving")
-    return 1 if failed else 0
+        return 0
+    kept = args.runs - failed
+    print(f"{kept} of {args.runs} runs kept, {driven / 60:.1f} min of driving")
+    if failed and not args.keep_failed:
+        # The kept runs are good demonstrations: keep them, and record the missing ones on the
+        # next seeds (the ones already tried would fail the same way: a run is a function of its seed).
+        first = (args.seed or 0) + args.runs
+        print(f"trackd sim record: {failed} run{'' if failed == 1 else 's'} did not deliver and "
+              f"{'was' if failed == 1 else 'were'} not kept; for {'another' if failed == 1 else failed} in "
+              f"{out}, run the same command with --seed {first} --runs {failed}", file=sys.stderr)
+    # Status 1 only when nothing usable was recorded: some kept runs are a result, not a failure.
+    return 1 if kept == 0 and not args.keep_failed else 0
 
 
 def _eval(args: argparse.Namespace) -> int:
