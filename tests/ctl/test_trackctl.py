@@ -163,3 +163,11 @@ def test_render_reads_the_core_controllers_own_status_shape() -> None:
     for expected in ("mode      hold  (mission: manipulation)", "health    STOPPED: link down; e-stop: operator",
                      "LATCHED: operator", "link      down", "applied 4 from estop", "for 1.5 s more"):
         assert expected in text, expected
+
+
+def test_render_shows_plugin_errors_and_sink_errors_when_there_are_any() -> None:
+    quiet = render_status({"plugin_errors": {"policy:lstm": 0}, "sink_errors": 0})
+    assert not [ln for ln in quiet if ln.startswith("errors")]
+    lines = render_status({"plugin_errors": {"policy:lstm": 3, "teleop:ps4": 0}, "sink_errors": 2})
+    (line,) = [ln for ln in lines if ln.startswith("errors")]
+    assert line == "errors    policy:lstm=3 sinks=2  (the first of each is in the daemon's log)"

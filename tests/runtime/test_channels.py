@@ -95,6 +95,14 @@ async def test_a_bad_register_read_is_counted_and_reported_not_a_crash(tmp_path,
         sensor = daemon.parts.sensors["imu"]
         bus.fail = True
         await wait_for(lambda: sensor.counters()["read_errors"] >= 3)
+        # trackctl status shows the sensor's counters, in JSON and in its text view
+        status = daemon.control.status()
+        assert status["sensors"]["imu"]["plugin"] == "i2c-imu"
+        assert status["sensors"]["imu"]["counters"]["read_errors"] >= 3
+        from trackd.ctl.render import render_status
+
+        (line,) = [ln for ln in render_status(status) if ln.startswith("sensor    imu")]
+        assert line.startswith("sensor    imu (i2c-imu): ") and "read_errors=" in line
         (reason,) = daemon.link_health()
         assert reason.startswith("imu i2c-imu: reads failing (") and "OSError: [Errno 121] Remote I/O error" in reason
         bus.fail = False

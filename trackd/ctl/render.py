@@ -149,6 +149,14 @@ def render_status(status: Mapping[str, Any], describe: Describe | None = None) -
         f"policy    {policy.get('name', '?')}  latency {_num(policy.get('latency_ms'), '.1f', ' ms')}"
         f"  p99 {_num(policy.get('latency_p99_ms'), '.1f', ' ms')}"
     )
+    for channel, sensor in sorted(_table(status.get("sensors")).items()):
+        sensor = _table(sensor)
+        detail = sensor.get("error") or _counters(_table(sensor.get("counters")))
+        lines.append(f"sensor    {channel} ({sensor.get('plugin', '?')}): {detail}")
+    errors = {k: v for k, v in _table(status.get("plugin_errors")).items() if v}
+    if errors or status.get("sink_errors"):
+        errors = {**errors, **({"sinks": status["sink_errors"]} if status.get("sink_errors") else {})}
+        lines.extend(_wrap("errors    ", _counters(errors) + "  (the first of each is in the daemon's log)"))
     log = _table(status.get("log"))
     lines.append(f"log       {log.get('file') or '-'}" + (f"  {_counters({k: v for k, v in log.items() if k != 'file'})}" if len(log) > 1 else ""))
     control = _table(status.get("control"))

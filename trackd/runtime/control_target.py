@@ -119,6 +119,13 @@ class DaemonControl:
             counters = dict(parts.link.counters())
         except Exception:
             counters = {}
+        chosen = d.config.channels.chosen()
+        sensors: dict[str, Any] = {}
+        for channel, sensor in parts.sensors.items():
+            try:
+                sensors[channel] = {"plugin": chosen.get(channel, "?"), "counters": dict(sensor.counters())}
+            except Exception as exc:  # a plugin's status must not cost the daemon's
+                sensors[channel] = {"plugin": chosen.get(channel, "?"), "error": f"{type(exc).__name__}: {exc}"}
         sinks = {}
         for name, sink in parts.sinks:
             try:
@@ -157,6 +164,7 @@ class DaemonControl:
                 "sinks": sinks,
                 "sink_errors": d.sink_errors,
                 "plugin_errors": dict(d.plugin_errors.counts),
+                "sensors": sensors,
                 "control": dict(getattr(d.control_server, "counters", {}) or {}),
                 "obs": cs["obs"],
                 "fault_trips": cs["fault_trips"],
