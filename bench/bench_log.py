@@ -5,7 +5,9 @@
 
 Goals (issue 7): >= 300k records/s written with framing and CRC, <= 20 us per tick on the loop,
 >= 500k records/s read. Issue 15: reading a file of frame markers (one every 16 bytes, each
-claiming a long payload) in linear time, <= 1 s per 16 MB (``--resync-only``). The machine is small and shared: compare the ratios to raw msgpack, which
+claiming a long payload) in linear time, <= 1 s per 16 MB (``--resync-only``); issue 27: the same
+for floods whose candidates begin like a record (a long message, a bin32 field; FLOODS), at
+1/2/4/8/16 MB, printed in seconds per MB so that linearity shows. The machine is small and shared: compare the ratios to raw msgpack, which
 run in the same process on the same records, and take the best of --repeat runs.
 """
 
@@ -194,17 +196,34 @@ def sink_tick_on(sink: MsgpackLogSink, batch: list) -> None:
         write(r)
 
 
-def marker_flood(size: int, plausible: bool = False) -> bytes:
+#: The floods ``log verify`` must read in linear time: a frame marker every 16 (or 32) bytes, each
+#: candidate's payload starting as named. "to the end": each claims a payload running to near the
+#: end of the file (so every length check passes); "short": each claims 4 bytes (so none spans a
+#: marker, and each is decoded).
+FLOODS = {
+    "payloads of zeros, to the end": (lambda n: bytes(4), False),
+    "starting like a sonar record, to the end": (lambda n: b"\x94\x02\xcb\x00", False),
+    "an event whose message runs to the end": (
+        lambda n: b"\x95\x04\xcb" + bytes(8) + b"\xa4mark\xdb" + struct.pack(">I", max(0, n - 20)), False),
+    "a sonar record whose time is bin32 to the end": (lambda n: b"\x94\x02\xc6" + struct.pack(">I", max(0, n - 7)), False),
+    "starting like a sonar record, short": (lambda n: b"\x94\x02\xcb\x00", True),
+}
+
+
+def marker_flood(size: int, plausible: bool = False, head=None, short: bool = False) -> bytes:
     """A log whose bytes after the preamble are a frame marker every 16 bytes, each claiming a
     payload that runs to near the end of the file (so every length check passes) and none valid.
-    ``plausible``: each claimed payload also starts like a sonar record (array of 4, code 2)."""
+    ``plausible``: each claimed payload also starts like a sonar record (array of 4, code 2).
+    ``head(n)``: the first bytes of a payload claiming n bytes; ``short``: each claims 4 bytes."""
     from trackd.log.format import MARKER, preamble
 
+    if head is None:
+        head = (lambda n: b"\x94\x02\xcb\x00") if plausible else (lambda n: bytes(4))
     body = bytearray()
     while len(body) < size:
-        length = max(0, size - len(body) - 12)
-        head = b"\x94\x02\xcb\x00" if plausible else bytes(4)
-        body += MARKER + struct.pack("<II", 0, length) + head
+        length = 4 if short else max(0, size - len(body) - 12)
+        unit = MARKER + struct.pack("<II", 0, length) + head(length)
+        body += unit + bytes(-len(unit) % 16)  # a marker every 16 bytes, or every 32 for a longer head
     return preamble() + bytes(body[:size])
 
 
@@ -228,25 +247,29 @@ def naive_scan(data: bytes) -> int:
     return frames
 
 
-def bench_resync(naive_up_to: int) -> None:
+def bench_resync(naive_up_to: int, sizes_mb: list[int]) -> None:
     """Seconds per MB of `log verify`'s reading on marker floods of growing size: linear when the
     ratio of the largest to the smallest stays near 1."""
-    sizes = [64 << 10, 256 << 10, 1 << 20, 16 << 20]
-    print("\nresync: a marker every 16 bytes, each claiming a long payload (LogReader, best of 3)")
-    for plausible in (False, True):
-        label = "payloads start like a sonar record" if plausible else "payloads of zeros"
+    sizes = [mb << 20 for mb in sizes_mb]
+    print("\nresync: a marker every 16 bytes (LogReader, best of 3); linear when s/MB stays flat")
+    worst = 0.0
+    for label, (head, short) in FLOODS.items():
         per_mb = {}
         for size in sizes:
-            data = marker_flood(size, plausible)
-            seconds = best(3, lambda: timed(lambda: LogReader("flood.tdlog", data=data).read_all()))
+            data = marker_flood(size, head=head, short=short)
+            repeat = 3 if size <= 4 << 20 else 1
+            seconds = best(repeat, lambda: timed(lambda: LogReader("flood.tdlog", data=data).read_all()))
             per_mb[size] = seconds / (size / 2**20)
             naive = ""
             if size <= naive_up_to:
                 before = best(1, lambda: timed(lambda: naive_scan(data)))
-                naive = f"   CRC first (as before): {before / (size / 2**20):8.3f} s/MB ({before:.2f} s)"
-            print(f"  {label:<36} {size >> 10:6d} KB  {per_mb[size]:8.4f} s/MB ({seconds * 1e3:8.1f} ms){naive}")
-        print(f"  {label:<36} ratio 16 MB / 64 KB: {per_mb[sizes[-1]] / per_mb[sizes[0]]:.2f}; "
-              f"16 MB in {per_mb[sizes[-1]] * 16:.2f} s (goal <= 1 s)")
+                naive = f"   CRC first (as in issue 15): {before / (size / 2**20):8.3f} s/MB ({before:.2f} s)"
+            print(f"  {label:<46} {size >> 20:3d} MB  {per_mb[size]:8.4f} s/MB ({seconds * 1e3:8.1f} ms){naive}")
+        largest = per_mb[sizes[-1]] * 16
+        worst = max(worst, largest)
+        print(f"  {label:<46} ratio {sizes_mb[-1]} MB / {sizes_mb[0]} MB: {per_mb[sizes[-1]] / per_mb[sizes[0]]:.2f}; "
+              f"16 MB in {largest:.2f} s (goal <= 1 s)")
+    print(f"  worst flood: 16 MB in {worst:.2f} s: goal {'met' if worst <= 1.0 else 'MISSED'}")
 
 
 def main() -> int:
@@ -255,12 +278,14 @@ def main() -> int:
     parser.add_argument("--ticks", type=int, default=3000)
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--resync-only", action="store_true", help="only the resynchronisation case")
-    parser.add_argument("--naive-up-to", type=int, default=1 << 20, metavar="BYTES",
+    parser.add_argument("--resync-sizes", default="1,2,4,8,16", metavar="MB,...",
+                        help="flood sizes in MB (default 1,2,4,8,16)")
+    parser.add_argument("--naive-up-to", type=int, default=0, metavar="BYTES",
                         help="time the former CRC-first resync on floods up to this size (quadratic: 1 MB takes ~10 s)")
     args = parser.parse_args()
     print(f"# {' '.join([Path(sys.executable).name, *sys.argv])}  (python {sys.version.split()[0]}, "
           f"msgpack {'.'.join(map(str, msgpack.version))}, {os.cpu_count()} CPUs)")
-    bench_resync(args.naive_up_to)
+    bench_resync(args.naive_up_to, [int(mb) for mb in args.resync_sizes.split(",")])
     if args.resync_only:
         return 0
     records = make_records(args.records)

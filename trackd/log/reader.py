@@ -46,10 +46,22 @@ NO_MARKER = "no frame marker"
 UNDECODABLE = "payload does not match its schema"
 TORN_PREAMBLE = "file shorter than its preamble"
 HEADER_LOST = "header frame missing or damaged"
+UNCHECKED = "frame spans later frame markers; not checked (this file's resync budget is spent)"
+
+#: Of a candidate frame whose payload holds another frame's marker — no record's payload does,
+#: short of a bin value or a number's bytes that happen to spell one — the bytes checked (decode and
+#: CRC) in one file, all together, are at most this many per byte of the file plus
+#: :data:`_SPANNING_SPARE`. A flood of overlapping candidates, each claiming to run to the end of
+#: the file, would otherwise cost the file's size each: quadratic. Beyond the budget such a
+#: candidate is skipped unread, as UNCHECKED; a frame whose payload holds no marker is always checked.
+_SPANNING_BUDGET_PER_BYTE = 2
+_SPANNING_SPARE = 1 << 20
 
 
 #: Payloads up to this size get a CRC to tell "crc mismatch" from "does not match its schema".
 _REASON_CRC_BYTES = 4096
+#: Payloads up to this size have their CRC checked before they are decoded.
+_CRC_FIRST_BYTES = 512
 _UNDECODED = object()
 _COPY_BYTES = 4096
 _FIRST_BYTES = 256
@@ -248,7 +260,10 @@ class LogReader:
         # msgpack decode (which stops at the first byte that cannot start a value: the 0xC1 of a
         # following marker is one), then the CRC — so that a run of markers each claiming a long
         # length costs about the distance to the next marker each, not its claimed length: the
-        # scan stays linear in the file size (bench/bench_log.py, "resync").
+        # scan stays linear in the file size (bench/bench_log.py, "resync"). A candidate whose claimed
+        # payload holds a later marker is checked only while the file's budget for those lasts
+        # (_SPANNING_BUDGET_PER_BYTE), and the search for the next marker starts where the search
+        # through its payload stopped: each byte is searched once.
         data = self._data
         view = memoryview(data)
         end = len(data)
@@ -257,15 +272,18 @@ class LogReader:
         unpackb = msgpack.unpackb
         builders = self.decoder.builders
         lengths = self.decoder.lengths
-        copy_bytes, undecoded, field_error = _COPY_BYTES, _UNDECODED, FieldError
+        copy_bytes, undecoded, field_error, crc_first = _COPY_BYTES, _UNDECODED, FieldError, _CRC_FIRST_BYTES
         self.skipped = list(self._header_skips)
         self.bad_records = []
         self.unknown_records = 0
         skip_start = -1
         skip_reason = ""
         pos = self._start
+        find = data.find
+        spanning_budget = _SPANNING_BUDGET_PER_BYTE * end + _SPANNING_SPARE
         while pos < end:
             reason = NO_MARKER
+            searched = pos + 1  # where the search for the next marker may start
             if data.startswith(MARKER, pos):
                 if pos + FRAME_HEADER_SIZE > end:
                     reason = TORN_TAIL
@@ -273,12 +291,35 @@ class LogReader:
                     crc, n = unpack_crc_length(data, pos + 4)
                     body = pos + FRAME_HEADER_SIZE
                     stop = body + n
+                    values: Any = None
                     if n > MAX_PAYLOAD or stop > end:
                         reason = BAD_LENGTH
+                    elif n <= crc_first:
+                        # As short as a record: the CRC first, cheaper than a decode that fails (an
+                        # exception), so a flood of short candidates costs a CRC each.
+                        if crc32(data[pos + 8 : stop]) != crc:
+                            reason = BAD_CRC
+                        else:
+                            head = data[body] if n > 1 else 0
+                            # The usual case inline (a fixarray of the right length); array 16/32 in _plausible.
+                            if (0x91 <= head <= 0x9F and data[body + 1] <= 0x7F
+                                    and lengths.get(data[body + 1], head & 0x0F) == head & 0x0F) or (
+                                    (head == 0xDC or head == 0xDD) and _plausible(data, body, n, lengths)):
+                                try:
+                                    values = unpackb(data[body:stop], raw=False, strict_map_key=False)
+                                except Exception:
+                                    values = None
+                            reason = UNDECODABLE
+                    elif (inner := find(MARKER, pos + 1, stop)) >= 0 and spanning_budget < n:
+                        reason = UNCHECKED
+                        searched = inner
                     else:
-                        values: Any = None
+                        if inner >= 0:
+                            spanning_budget -= n
+                        else:  # no marker starts before the last 3 bytes of the payload
+                            searched = stop - 3
                         short = n < copy_bytes  # a short payload is copied (cheaper than a view); a long one is not
-                        head = data[body] if n > 1 else 0
+                        head = data[body]
                         # The usual case inline (a fixarray of the right length); array 16/32 in _plausible.
                         if (0x91 <= head <= 0x9F and data[body + 1] <= 0x7F
                                 and lengths.get(data[body + 1], head & 0x0F) == head & 0x0F) or (
@@ -288,44 +329,46 @@ class LogReader:
                                           else _decode_long(view, body, stop))
                             except Exception:
                                 values = None
-                        if values is None or crc32(data[pos + 8 : stop] if short else view[pos + 8 : stop]) != crc:
+                        if values is not None and crc32(data[pos + 8 : stop] if short else view[pos + 8 : stop]) != crc:
+                            values = None
+                            reason = BAD_CRC
+                        elif values is None:
                             # The reason is reported for the first frame of a range only; a CRC
                             # for it is affordable when the frame is short (as records are).
                             reason = UNDECODABLE
-                            if values is not None or (skip_start < 0 and n <= _REASON_CRC_BYTES
-                                                      and crc32(view[pos + 8 : stop]) != crc):
+                            if skip_start < 0 and n <= _REASON_CRC_BYTES and crc32(view[pos + 8 : stop]) != crc:
                                 reason = BAD_CRC
-                        else:
-                            try:
-                                build = builders.get(values[0])
-                                record = build(values) if build is not None else None
-                            except field_error as exc:
-                                record = exc
-                            except Exception:
-                                record = undecoded
-                            if record is not undecoded:
-                                if skip_start >= 0:
-                                    self.skipped.append(SkippedRange(skip_start, pos, skip_reason))
-                                    skip_start = -1
-                                if record is None:
-                                    self.unknown_records += 1
-                                elif type(record) is field_error:
-                                    # A whole frame, checked by its CRC: skip exactly it, and say why.
-                                    bad = BadRecord(pos, stop, record)
-                                    self.bad_records.append(bad)
-                                    self.skipped.append(SkippedRange(pos, stop, f"bad record: {record}"))
-                                elif with_offsets:
-                                    yield pos, record
-                                else:
-                                    yield record
-                                pos = stop
-                                continue
-                            reason = UNDECODABLE
+                    if values is not None:
+                        try:
+                            build = builders.get(values[0])
+                            record = build(values) if build is not None else None
+                        except field_error as exc:
+                            record = exc
+                        except Exception:
+                            record = undecoded
+                        if record is not undecoded:
+                            if skip_start >= 0:
+                                self.skipped.append(SkippedRange(skip_start, pos, skip_reason))
+                                skip_start = -1
+                            if record is None:
+                                self.unknown_records += 1
+                            elif type(record) is field_error:
+                                # A whole frame, checked by its CRC: skip exactly it, and say why.
+                                bad = BadRecord(pos, stop, record)
+                                self.bad_records.append(bad)
+                                self.skipped.append(SkippedRange(pos, stop, f"bad record: {record}"))
+                            elif with_offsets:
+                                yield pos, record
+                            else:
+                                yield record
+                            pos = stop
+                            continue
+                        reason = UNDECODABLE
             elif end - pos < len(MARKER) and MARKER.startswith(data[pos:end]):
                 reason = TORN_TAIL
             if skip_start < 0:
                 skip_start, skip_reason = pos, reason
-            nxt = data.find(MARKER, pos + 1)
+            nxt = find(MARKER, searched)
             pos = end if nxt < 0 else nxt
         if skip_start >= 0:
             if skip_reason == BAD_LENGTH:  # a frame cut short by the end of the file
