@@ -21,12 +21,15 @@
 /* On-board LED D13/PB5. */
 #define LED PB5
 
-/* I2C (A4 SDA, A5 SCL): BNO055 at 0x28, PCA9685 at 0x40. */
+/* I2C (A4 SDA, A5 SCL): the IMU (MPU-6050 at 0x68 with AD0 low, or BNO055 at 0x28), PCA9685 at
+ * 0x40. */
+#define MPU6050_ADDR 0x68
 #define BNO055_ADDR 0x28
 #define PCA9685_ADDR 0x40
 #define TWI_HZ 400000UL
 
-/* The BNO055's signs: see src/units.h; define IMU_YAW_SIGN, IMU_PITCH_SIGN or IMU_ROLL_SIGN here
- * (as -1 or 1) to flip one for another mounting. */
+/* The IMU's signs for another mounting: define MPU_YAW_SIGN, MPU_PITCH_SIGN or MPU_ROLL_SIGN
+ * (src/fusion.h) for the MPU-6050, IMU_YAW_SIGN, IMU_PITCH_SIGN or IMU_ROLL_SIGN (src/units.h) for
+ * the BNO055, here, as -1 or 1. */
 
 #endif

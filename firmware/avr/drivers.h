@@ -23,6 +23,8 @@ uint8_t twi_write(uint8_t addr, uint8_t reg, const uint8_t *data, uint8_t n);
 uint8_t twi_read(uint8_t addr, uint8_t reg, uint8_t *data, uint8_t n);
 
 void imu_init(void);
+/* Every pass of the main loop: the MPU-6050 build samples and fuses its readings here. */
+void imu_poll(uint32_t now);
 void servo_init(void);
 
 #endif

@@ -28,6 +28,8 @@ static uint8_t try_init(void)
     return 1;
 }
 
+void imu_poll(uint32_t now) { (void)now; /* the BNO055 fuses on its own; read once per IMU period */ }
+
 uint8_t hal_imu_read(int16_t *yaw, int16_t *pitch, int16_t *roll)
 {
     if (!ready) {

@@ -111,6 +111,7 @@ int main(void)
             lost_seen = lost;
             fw_rx_lost(now);
         }
+        imu_poll(now);
         fw_poll(now);
         led(now);
     }

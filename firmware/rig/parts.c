@@ -1,4 +1,5 @@
-/* The parts on the board: HC-SR04 on PB1/PB0, BNO055 and PCA9685 on the TWI bus. */
+/* The parts on the board: HC-SR04 on PB1/PB0; the IMU (BNO055 or MPU-6050) and the PCA9685 on the
+ * TWI bus. Both IMUs sit on the bus; each firmware build talks to its own. */
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -13,6 +14,7 @@
 
 #define BNO055_ADDR (0x28 << 1)
 #define PCA9685_ADDR (0x40 << 1)
+#define MPU6050_ADDR (0x68 << 1)
 /* HC-SR04: echo rises this long after TRIG falls (the part sends its 40 kHz burst first). */
 #define ECHO_DELAY_US 460
 #define TRIG_MIN_US 10
@@ -31,8 +33,9 @@ struct rig_parts {
 	avr_irq_t *twi_in;    /* to the MCU's TWI */
 	avr_irq_t *echo_pin;  /* PB0 input */
 	avr_irq_t *self_irq;  /* our TWI listener */
-	i2c_dev_t bno, pca;
+	i2c_dev_t bno, pca, mpu;
 	int16_t euler[3];
+	float accel_g[3], gyro_dps[3], temp_c;
 	avr_cycle_count_t trig_rise;
 	int trig_high;
 	int trig_pending;     /* fell; waiting for the world's answer */
@@ -55,6 +58,56 @@ static void bno_reset(i2c_dev_t *d)
 	d->regs[0x03] = 0x0F; /* GYR_ID */
 	d->regs[0x36] = 0x0F; /* ST_RESULT: all self-tests passed */
 	d->regs[0x3D] = 0x00; /* OPR_MODE: CONFIG */
+}
+
+static void mpu_reset(i2c_dev_t *d)
+{
+	memset(d->regs, 0, sizeof(d->regs));
+	d->regs[0x6B] = 0x40; /* PWR_MGMT_1: SLEEP after power-up */
+	d->regs[0x75] = 0x68; /* WHO_AM_I */
+}
+
+static int16_t saturate16(float v)
+{
+	float r = v < 0 ? v - 0.5f : v + 0.5f;
+	return r >= 32767.0f ? 32767 : r <= -32768.0f ? -32768 : (int16_t)r;
+}
+
+/* ACCEL_XOUT_H (0x3B) .. GYRO_ZOUT_L (0x48), big-endian, at the ranges ACCEL_CONFIG and
+ * GYRO_CONFIG select; asleep, the chip measures nothing new and the registers hold still. */
+static int16_t mpu_sample(rig_parts_t *p, uint8_t reg)
+{
+	const uint8_t *r = p->mpu.regs;
+	int word = (reg - 0x3B) / 2;
+	if (word < 3)
+		return saturate16(p->accel_g[word] * (16384 >> ((r[0x1C] >> 3) & 3)));
+	if (word == 3)
+		return saturate16((p->temp_c - 36.53f) * 340.0f); /* the register map's formula */
+	return saturate16(p->gyro_dps[word - 4] * (131.0f / (1 << ((r[0x1B] >> 3) & 3))));
+}
+
+static void mpu_latch(rig_parts_t *p)
+{
+	/* The data registers are a snapshot at the sample clock; the rig refreshes them each step. */
+	i2c_dev_t *d = &p->mpu;
+	if (d->regs[0x6B] & 0x40)
+		return;
+	for (uint8_t reg = 0x3B; reg < 0x49; reg += 2) {
+		int16_t v = mpu_sample(p, reg);
+		d->regs[reg] = (uint8_t)((uint16_t)v >> 8);
+		d->regs[reg + 1] = (uint8_t)(v & 0xFF);
+	}
+}
+
+static void mpu_write(i2c_dev_t *d, uint8_t reg, uint8_t v)
+{
+	if (reg == 0x6B && (v & 0x80)) { /* PWR_MGMT_1.DEVICE_RESET */
+		mpu_reset(d);
+		return;
+	}
+	if ((reg >= 0x3B && reg <= 0x60) || reg == 0x75)
+		return; /* read-only */
+	d->regs[reg] = v;
 }
 
 static void pca_reset(i2c_dev_t *d)
@@ -115,8 +168,8 @@ static void pca_write(i2c_dev_t *d, uint8_t reg, uint8_t v)
 static uint8_t dev_read(rig_parts_t *p, i2c_dev_t *d)
 {
 	uint8_t v = d == &p->bno ? bno_read(p, d->ptr) : d->regs[d->ptr];
-	/* The BNO055 always auto-increments; the PCA9685 only with MODE1.AI. */
-	if (d == &p->bno || (d->regs[0x00] & 0x20))
+	/* The BNO055 and the MPU-6050 always auto-increment; the PCA9685 only with MODE1.AI. */
+	if (d != &p->pca || (d->regs[0x00] & 0x20))
 		d->ptr++;
 	return v;
 }
@@ -129,9 +182,11 @@ static void dev_write(rig_parts_t *p, i2c_dev_t *d, uint8_t v)
 	}
 	if (d == &p->bno)
 		bno_write(d, d->ptr, v);
+	else if (d == &p->mpu)
+		mpu_write(d, d->ptr, v);
 	else
 		pca_write(d, d->ptr, v);
-	if (d == &p->bno || (d->regs[0x00] & 0x20))
+	if (d != &p->pca || (d->regs[0x00] & 0x20))
 		d->ptr++;
 }
 
@@ -141,17 +196,17 @@ static void twi_hook(struct avr_irq_t *irq, uint32_t value, void *param)
 	rig_parts_t *p = param;
 	avr_twi_msg_irq_t v;
 	v.u.v = value;
-	i2c_dev_t *devs[2] = { &p->bno, &p->pca };
+	i2c_dev_t *devs[3] = { &p->bno, &p->pca, &p->mpu };
 	if (p->trace)
 		fprintf(stderr, "twi %llu msg %02x addr %02x data %02x\n", (unsigned long long)p->avr->cycle,
 			v.u.twi.msg, v.u.twi.addr, v.u.twi.data);
 
 	if (v.u.twi.msg & TWI_COND_STOP)
-		for (int i = 0; i < 2; i++)
+		for (int i = 0; i < 3; i++)
 			devs[i]->selected = 0;
 	if (v.u.twi.msg & TWI_COND_START) {
 		int acked = 0;
-		for (int i = 0; i < 2; i++) {
+		for (int i = 0; i < 3; i++) {
 			i2c_dev_t *d = devs[i];
 			d->selected = 0;
 			if ((v.u.twi.addr & 0xFE) == d->addr && d->present) {
@@ -164,7 +219,7 @@ static void twi_hook(struct avr_irq_t *irq, uint32_t value, void *param)
 		if (!acked)
 			p->naks++;
 	}
-	for (int i = 0; i < 2; i++) {
+	for (int i = 0; i < 3; i++) {
 		i2c_dev_t *d = devs[i];
 		if (!d->selected)
 			continue;
@@ -255,9 +310,11 @@ rig_parts_t *parts_init(avr_t *avr)
 	p->avr = avr;
 	p->bno.addr = BNO055_ADDR;
 	p->pca.addr = PCA9685_ADDR;
-	p->bno.present = p->pca.present = 1;
+	p->mpu.addr = MPU6050_ADDR;
+	p->bno.present = p->pca.present = p->mpu.present = 1;
 	p->trace = getenv("TRACKD_RIG_TRACE") != NULL;
 	bno_reset(&p->bno);
+	mpu_reset(&p->mpu);
 	pca_reset(&p->pca);
 
 	p->twi = find_twi(avr);
@@ -285,9 +342,13 @@ rig_parts_t *parts_init(avr_t *avr)
 
 void parts_set_inputs(rig_parts_t *p, const rig_req_t *req)
 {
-	p->bno.present = (req->flags & RIG_IN_IMU_OK) != 0;
+	p->bno.present = p->mpu.present = (req->flags & RIG_IN_IMU_OK) != 0;
 	p->pca.present = (req->flags & RIG_IN_ARM_OK) != 0;
 	memcpy(p->euler, req->euler, sizeof(p->euler));
+	memcpy(p->accel_g, req->accel_g, sizeof(p->accel_g));
+	memcpy(p->gyro_dps, req->gyro_dps, sizeof(p->gyro_dps));
+	p->temp_c = req->temp_c;
+	mpu_latch(p);
 	if (p->trig_pending) {
 		p->trig_pending = 0;
 		if (req->echo_us) {

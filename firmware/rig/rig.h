@@ -18,7 +18,7 @@ enum {
 
 /* rig_req.flags */
 enum {
-	RIG_IN_IMU_OK = 1 << 0,  /* the BNO055 answers on the bus */
+	RIG_IN_IMU_OK = 1 << 0,  /* the IMU (the BNO055 and the MPU-6050 alike) answers on the bus */
 	RIG_IN_ARM_OK = 1 << 1,  /* the PCA9685 answers on the bus */
 };
 
@@ -40,6 +40,11 @@ typedef struct rig_req {
 	uint16_t addr;     /* RIG_OP_READ */
 	uint16_t len;      /* RIG_OP_READ */
 	uint16_t reserved;
+	/* MPU-6050: what its sensors measure now, noise and bias included (trackd/mcu/rig_world.py);
+	 * the rig turns them into register counts at the full-scale ranges the firmware set. */
+	float accel_g[3];  /* specific force along x, y, z, in g (1 g up when level and still) */
+	float gyro_dps[3]; /* angular rate about x, y, z, degrees per second */
+	float temp_c;
 } rig_req_t;
 
 typedef struct rig_out {

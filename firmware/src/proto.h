@@ -9,7 +9,9 @@
 #include <stdint.h>
 
 #define FW_SCHEMA_HASH 0xA7622281UL
-#define FW_ID "trackd-fw 1.0"
+#ifndef FW_ID
+#define FW_ID "trackd-fw 1.0" /* the AVR build appends its IMU (Makefile) */
+#endif
 #define FW_IMU_PERIOD_MS 33
 #define FW_SONAR_PERIOD_MS 50
 #define FW_HEARTBEAT_MS 200

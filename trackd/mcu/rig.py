@@ -28,8 +28,11 @@ EV_TRIGGER, EV_CRASHED, EV_RESET = 1, 2, 4
 F_CPU = 16_000_000
 RAMEND = 0x8FF
 
-_REQ = struct.Struct("<BBHII3hHHH")
+_REQ = struct.Struct("<BBHII3hHHH7f")
 _OUT = struct.Struct("<BBHQ8B6HIIIIIIIHH")
+
+#: The MPU-6050's inputs (accel x y z in g, gyro x y z in °/s, °C) of a level part at rest.
+_MPU_LEVEL = (0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 25.0)
 
 #: Where ``make -C firmware/rig`` puts the rig, in a source checkout.
 DEFAULT_RIG = Path(__file__).resolve().parents[2] / "firmware" / "rig" / "build" / "trackd-rig"
@@ -166,8 +169,8 @@ class Rig:
 
     def _call(self, op: int, *, flags: int = 0, step_us: int = 0, echo_us: int = 0,
               euler: tuple[int, int, int] = (0, 0, 0), addr: int = 0, length: int = 0,
-              uart: bytes = b"") -> tuple[Pins, bytes]:
-        req = _REQ.pack(op, flags, len(uart), step_us, echo_us, *euler, addr, length, 0)
+              uart: bytes = b"", mpu: tuple[float, ...] = _MPU_LEVEL) -> tuple[Pins, bytes]:
+        req = _REQ.pack(op, flags, len(uart), step_us, echo_us, *euler, addr, length, 0, *mpu)
         try:
             self.sock.sendall(req + uart)
             head = self._recv(_OUT.size)
@@ -188,10 +191,16 @@ class Rig:
         return bytes(buf)
 
     def step(self, step_us: int, *, uart: bytes = b"", echo_us: int = 0,
-             euler: tuple[int, int, int] = (0, 0, 0), imu_ok: bool = True, arm_ok: bool = True) -> tuple[Pins, bytes]:
-        """Run up to ``step_us`` of emulated time; returns the pins and the UART's output (ctl mode)."""
+             euler: tuple[int, int, int] = (0, 0, 0), imu_ok: bool = True, arm_ok: bool = True,
+             mpu: tuple[float, ...] = _MPU_LEVEL) -> tuple[Pins, bytes]:
+        """Run up to ``step_us`` of emulated time; returns the pins and the UART's output (ctl mode).
+
+        ``euler`` feeds the BNO055's registers, ``mpu`` the MPU-6050's (accel x, y, z in g, gyro
+        x, y, z in °/s, temperature in °C); both parts are on the bus, each build reads its own.
+        """
         flags = (IN_IMU_OK if imu_ok else 0) | (IN_ARM_OK if arm_ok else 0)
-        pins, data = self._call(OP_STEP, flags=flags, step_us=step_us, echo_us=echo_us, euler=euler, uart=uart)
+        pins, data = self._call(OP_STEP, flags=flags, step_us=step_us, echo_us=echo_us, euler=euler, uart=uart,
+                                mpu=mpu)
         self.pins = pins
         return pins, data
 
@@ -202,7 +211,7 @@ class Rig:
     def close(self) -> None:
         if self.proc.poll() is None:
             try:
-                self.sock.sendall(_REQ.pack(OP_QUIT, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0))
+                self.sock.sendall(_REQ.pack(OP_QUIT, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, *_MPU_LEVEL))
             except OSError:
                 pass
             try:

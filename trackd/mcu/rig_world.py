@@ -3,8 +3,9 @@
 :class:`FirmwareRig` steps a :class:`~trackd.mcu.rig.Rig` in small fixed steps of emulated
 time and, after each, does what the board's parts would: the TB6612FNG's PWM and direction pins
 become the world's track speeds, the PCA9685's six pulse widths become an arm primitive, a
-falling TRIG is answered with the echo of the world's distance, and the BNO055's Euler registers
-follow the world's attitude. The world advances by exactly the emulated time of each step.
+falling TRIG is answered with the echo of the world's distance, the BNO055's Euler registers
+follow the world's attitude, and the MPU-6050's accelerometer and gyro measure it
+(:mod:`trackd.mcu.rig_mpu`: gravity and body rates, with bias and noise). The world advances by exactly the emulated time of each step.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 from trackd.mcu.elfsym import data_address, read_symbols
 from trackd.mcu.rig import RAMEND, Pins, Rig, RigError
+from trackd.mcu.rig_mpu import Mpu6050Model, MpuNoise, true_attitude
 
 if TYPE_CHECKING:
     from trackd.interfaces import WorldPort
@@ -115,7 +117,7 @@ class FirmwareRig:
 
     def __init__(self, world: WorldPort, elf: str, *, uart: str = "ctl", speed: str = "max",
                  link: str | None = None, step_us: int = 1000, imu_period_ms: int = 33,
-                 rig: str | None = None) -> None:
+                 rig: str | None = None, mpu_seed: int = 0, mpu_noise: MpuNoise | None = None) -> None:
         self.world = world
         self.elf = elf
         self.symbols = read_symbols(elf)
@@ -133,6 +135,7 @@ class FirmwareRig:
         self._next_imu = 0.0
         self._euler = (0, 0, 0)
         self._imu_ok = True
+        self.mpu = Mpu6050Model(mpu_seed, mpu_noise if mpu_noise is not None else MpuNoise())
         self.pins: Pins | None = None
         self.motors = (0, 0)
         #: (emulated time, left duty, right duty) at each change of the tracks' drive.
@@ -154,8 +157,10 @@ class FirmwareRig:
             if self._next_imu <= self.time_s:
                 self._next_imu = self.time_s + self.imu_period_s
         arm_ok = not getattr(self.world, "arm_fault", False)
+        mpu = self.mpu
+        mpu.update(self.time_s, true_attitude(self.world))
         pins, out = self.rig.step(self.step_us, uart=uart, echo_us=self._echo, euler=self._euler,
-                                  imu_ok=self._imu_ok, arm_ok=arm_ok)
+                                  imu_ok=self._imu_ok, arm_ok=arm_ok, mpu=(*mpu.accel_g, *mpu.gyro_dps, mpu.temp_c))
         if pins.crashed:
             raise RigError(f"{self.elf}: the emulated core stopped at {pins.time_s:.6f} s "
                            "(an invalid instruction, or sleep with interrupts off)")

@@ -1,0 +1,105 @@
+"""The MPU-6050's sensors in the emulation rig: what its accelerometer and gyro measure.
+
+The rig (firmware/rig/parts.c) holds the chip's registers; this model gives it, at the chip's
+100 Hz sample rate, the specific force and the body rates of the world's attitude, with a bias
+and noise, so the firmware's complementary filter (firmware/src/fusion.c) and its bias
+calibration meet what a real part gives them:
+
+* **gyro**: a zero-rate offset drawn per axis (±3 °/s; the datasheet allows ±20), white noise of
+  0.05 °/s RMS (the datasheet's total RMS noise at 100 Hz), and the offset's slow wander, a
+  random walk of 0.0004 °/s per √s (about 0.01 °/s after 10 minutes, the order of the bias
+  instability measured on these parts; the datasheet gives none);
+* **accelerometer**: gravity only (the robot's own accelerations are left out, so pitch and roll
+  under acceleration read better here than on the robot), an offset of ±0.01 g per axis and
+  0.003 g RMS of noise (400 µg/√Hz at the 44 Hz filter);
+* **temperature**: 25 °C.
+
+The world's attitude is its ground truth (``world.robot`` for the simulator, the attributes of a
+:class:`~trackd.mcu.world.StationaryWorld`), not its BNO055-like noisy reading; the rates are its
+change between samples, turned into body rates with the same yaw–pitch–roll convention the
+firmware's filter inverts.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass, field
+
+#: The chip samples at 1 kHz / (1 + SMPLRT_DIV 9) = 100 Hz (firmware/avr/imu_mpu6050.c).
+SAMPLE_S = 0.01
+
+
+@dataclass
+class MpuNoise:
+    gyro_offset_dps: float = 3.0
+    gyro_noise_dps: float = 0.05
+    gyro_walk_dps_per_sqrt_s: float = 0.0004
+    accel_offset_g: float = 0.01
+    accel_noise_g: float = 0.003
+
+    @classmethod
+    def none(cls) -> MpuNoise:
+        """An ideal part: no offset, no noise (for tests of the filter's signs)."""
+        return cls(0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def true_attitude(world: object) -> tuple[float, float, float] | None:
+    """The world's attitude in degrees (yaw, pitch, roll), without its IMU's noise."""
+    robot = getattr(world, "robot", None)
+    src = robot if robot is not None and hasattr(robot, "yaw_deg") else world
+    if hasattr(src, "yaw_deg"):
+        return (float(src.yaw_deg), float(getattr(src, "pitch_deg", 0.0)), float(getattr(src, "roll_deg", 0.0)))
+    reader = getattr(world, "read_imu", None)
+    return reader() if reader is not None else None
+
+
+def _wrap(deg: float) -> float:
+    return (deg + 180.0) % 360.0 - 180.0
+
+
+@dataclass
+class Mpu6050Model:
+    """The accelerometer (g), gyro (°/s) and temperature (°C) the rig's MPU-6050 registers hold."""
+
+    seed: int = 0
+    noise: MpuNoise = field(default_factory=MpuNoise)
+    accel_g: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    gyro_dps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    temp_c: float = 25.0
+
+    def __post_init__(self) -> None:
+        self._rng = random.Random(f"mpu6050:{self.seed}")
+        n = self.noise
+        self.gyro_bias = [self._rng.uniform(-n.gyro_offset_dps, n.gyro_offset_dps) for _ in range(3)]
+        self.accel_bias = [self._rng.uniform(-n.accel_offset_g, n.accel_offset_g) for _ in range(3)]
+        self._last: tuple[float, float, float] | None = None
+        self.next_s = 0.0
+
+    def update(self, now_s: float, attitude: tuple[float, float, float] | None) -> None:
+        """At each sample time: a new sample from the attitude now and its change since the last."""
+        if now_s + 1e-9 < self.next_s:
+            return
+        self.next_s = (self.next_s if self.next_s > now_s - SAMPLE_S else now_s) + SAMPLE_S
+        if attitude is None:
+            attitude = self._last or (0.0, 0.0, 0.0)
+        last = self._last or attitude
+        self._last = attitude
+        dyaw, dpitch, droll = (_wrap(a - b) / SAMPLE_S for a, b in zip(attitude, last))
+        n, g = self.noise, self._rng.gauss
+        walk = n.gyro_walk_dps_per_sqrt_s * math.sqrt(SAMPLE_S)
+        if walk:
+            self.gyro_bias = [b + g(0.0, walk) for b in self.gyro_bias]
+        yaw, pitch, roll = (math.radians(a) for a in attitude)
+        # Rotation Rz(yaw) Ry(-pitch) Rx(roll): the chip's x forward, y left, z up; nose up is a
+        # negative rotation about y, right side down a positive one about x.
+        beta, dbeta = -pitch, -math.radians(dpitch)
+        dpsi, dphi = math.radians(dyaw), math.radians(droll)
+        body = (dphi - dpsi * math.sin(beta),
+                dbeta * math.cos(roll) + dpsi * math.sin(roll) * math.cos(beta),
+                -dbeta * math.sin(roll) + dpsi * math.cos(roll) * math.cos(beta))
+        up = (math.sin(pitch), math.sin(roll) * math.cos(pitch), math.cos(roll) * math.cos(pitch))
+        self.gyro_dps = tuple(math.degrees(w) + b + (g(0.0, n.gyro_noise_dps) if n.gyro_noise_dps else 0.0)
+                              for w, b in zip(body, self.gyro_bias))  # type: ignore[assignment]
+        self.accel_g = tuple(u + b + (g(0.0, n.accel_noise_g) if n.accel_noise_g else 0.0)
+                             for u, b in zip(up, self.accel_bias))  # type: ignore[assignment]
