@@ -82,3 +82,32 @@ def test_missions_are_registered_and_options_validated():
     assert mission.options.wall_cm == 20.0
     with pytest.raises(ConfigErrors, match="hold_ticks"):
         parse_options(entry.options, {"hold_ticks": 0}, "mission.options")
+
+
+
+class ModeOfItsOwn:
+    """A mission controller that returns a mode no config can name."""
+
+    mode = "mobility"
+
+    def __init__(self, after_s: float, mode: str) -> None:
+        self.after_s, self.bad = after_s, mode
+
+    def update(self, now, observation, applied_action):
+        from trackd.interfaces import MissionStep
+
+        return MissionStep(self.bad if now >= self.after_s else "mobility", now >= self.after_s, "")
+
+
+@pytest.mark.parametrize("bad", ["hold", "Mobility", ""])
+def test_a_mission_returning_an_unknown_mode_is_a_counted_fault_and_the_mode_stays(bad):
+    from trackd.core import watchdog as wd
+
+    rig = make_rig(mission=ModeOfItsOwn(1.0, bad))
+    rig.controller.names["mission"] = "own"
+    rig.run_until(0.9)
+    tick = rig.run_until(1.2)[-1]
+    assert tick.mode == "mobility" and rig.controller.mode == "mobility"
+    assert wd.PLUGIN_ERROR in tick.health and tick.source != "policy"  # a latched plugin fault stops the robot
+    assert rig.controller.plugin_errors.counts["mission:own"] >= 2
+    assert not rig.events("mode")

@@ -82,8 +82,15 @@ def test_policy_that_raises_latches_until_resume():
     assert "boom" in rig.events("fault")[0].message
 
 
-@pytest.mark.parametrize("bad", [float("nan"), math.inf, 45, -1, 3.5, "5", None])
+def _numpy_true():
+    import numpy as np
+
+    return np.bool_(True)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), math.inf, 45, -1, 3.5, "5", None, True, False, _numpy_true()])
 def test_policy_returning_a_bad_action_stops(bad):
+    # True and False are ints to operator.index() (1 and 0): a policy answering a bool has a bug.
     policy = ScriptedPolicy()
     rig = make_rig(policy)
     rig.run_until(1.0)

@@ -231,6 +231,13 @@ class Controller:
             self.plugin_errors.record("mission", self.names.get("mission", "?"), exc)
             self._pending_faults[PLUGIN_ERROR] = f"mission controller raised {type(exc).__name__}: {exc}"
             mode, reason = self.mode, ""
+        if mode not in self.policies and mode not in MODES:
+            # A mode no policy and no config can name ("hold", a typo): the same fault as a raise,
+            # counted under the mission's name; the robot stays in the mode it was in.
+            self.plugin_errors.record_bad_value("mission", self.names.get("mission", "?"),
+                                                f"mode {mode!r}, not one of: {', '.join(MODES)}")
+            self._pending_faults[PLUGIN_ERROR] = f"mission controller returned unknown mode {mode!r}"
+            mode, reason = self.mode, ""
         if self.forced_mode is not None:
             mode = self.forced_mode
         if mode != self.mode:
@@ -322,6 +329,9 @@ class Controller:
         return tick
 
     def _check_action(self, proposed: Any) -> tuple[int | None, str]:
+        if isinstance(proposed, bool) or type(proposed).__name__ == "bool_":
+            # True is operator.index()-able as 1: a policy that answers a yes/no has a bug, not action 1.
+            return None, f"a bool {proposed!r}, not an action ID"
         if isinstance(proposed, float) or type(proposed).__name__.startswith("float"):
             if not math.isfinite(float(proposed)):
                 return None, f"a non-finite action {proposed!r}"

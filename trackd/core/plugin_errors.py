@@ -31,3 +31,13 @@ class PluginErrors:
                 later="counted, not logged: see plugin_errors in trackctl status",
             )
         return n
+
+    def record_bad_value(self, kind: str, plugin: str, what: str) -> int:
+        """Count one value a plugin returned that the runtime cannot use (it raised nothing);
+        logged the first time for its key, counted with the exceptions in ``plugin_errors``."""
+        key = f"{kind}:{plugin}"
+        n = self.counts[key] = self.counts.get(key, 0) + 1
+        if n == 1:
+            log.error("plugin returned a value it may not", kind=kind, plugin=plugin, value=what,
+                      later="counted, not logged: see plugin_errors in trackctl status")
+        return n
