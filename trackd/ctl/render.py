@@ -111,6 +111,8 @@ def render_status(status: Mapping[str, Any], describe: Describe | None = None) -
         reasons.append("e-stop latched")
     state = "ok" if ok is True else ("STOPPED" if ok is False else "?")
     lines.extend(_wrap("health    ", state + (f": {'; '.join(reasons)}" if reasons else "")))
+    for warning in (health.get("warnings") or []) if health else []:
+        lines.extend(_wrap("warning   ", str(warning)))
     if latched:
         lines.append(f"e-stop    LATCHED: {estop_reason or '?'}  (trackctl resume)")
     else:

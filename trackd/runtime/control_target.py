@@ -42,6 +42,7 @@ class RunningDaemon(Protocol):
     plugin_errors: PluginErrors
     policy_latency_ms: Any  # a sequence of recent policy-call latencies
     sink_errors: int
+    sinks: Any
     control_server: Any
 
     @property
@@ -141,7 +142,9 @@ class DaemonControl:
             {
                 "mode": c.arbiter.operator_mode,
                 "mission_mode": c.mode,
-                "health": {"ok": c.healthy and not link_reasons, "reasons": reasons + [f"link: {why}" for why in link_reasons]},
+                "health": {"ok": c.healthy and not link_reasons, "reasons": reasons + [f"link: {why}" for why in link_reasons],
+                           # Not stopping the robot, but losing what it does: a failing log sink.
+                           "warnings": [] if d.sinks is None else d.sinks.warnings()},
                 "estop": {"latched": c.arbiter.estopped, "reason": c.arbiter.estop_reason},
                 "link": {"state": c.link_state.value, "reason": c.link_reason, "counters": counters},
                 "action": {"applied": cs["applied"], "source": cs["source"], "proposed": cs["proposed"]},

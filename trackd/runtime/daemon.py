@@ -46,6 +46,7 @@ from trackd.plugins import PluginHost
 from trackd.records import Event, Record
 from trackd.runtime.assembly import Parts, build_parts, make_controller
 from trackd.runtime.control_target import DaemonControl
+from trackd.runtime.frame_sinks import FrameSinks
 from trackd.runtime.heartbeat import SystemdHeartbeat, stalled_loops, status_text
 from trackd.runtime.lock import RuntimeLock
 from trackd.runtime.notify import Notifier
@@ -117,8 +118,7 @@ class Daemon:
         self.control = DaemonControl(self)
         self.gate: CommandGate | None = None
         self.driver: TickDriver | None = None
-        self.sink_errors = 0
-        self._closed_sinks: set[int] = set()
+        self.sinks: FrameSinks | None = None
         self.policy_latency_ms: deque[float] = deque(maxlen=600)
         self.heartbeat = SystemdHeartbeat(self.notifier)
         self._trips_at_ready: dict[str, int] = {}
@@ -195,7 +195,6 @@ class Daemon:
             self.cleanups.push(f"close {channel} {config.channels.chosen()[channel]}", plugin.close)
         self.gate = self.parts.command_gate(self.plugin_errors.record)
         self._open_sinks()
-        self.cleanups.push("close sinks", self._close_sinks, stage=False)
         self.controller = make_controller(
             config, self.parts, self.context, event_clock=self.clock, plugin_errors=self.plugin_errors
         )
@@ -248,9 +247,11 @@ class Daemon:
         from trackd.log.header import make_header
 
         assert self.parts is not None
-        header = make_header(self.config, primitives=self.host.primitives().fingerprint())
-        for _name, sink in self.parts.sinks:
-            sink.open(header)
+        self.sinks = FrameSinks(self.parts.sinks, self.plugin_errors)
+        # Closed at the end, those that opened: pushed first, so a sink that cannot open (the
+        # start is refused) still leaves the ones before it closed.
+        self.cleanups.push("close sinks", self._close_sinks, stage=False)
+        self.sinks.open(make_header(self.config, primitives=self.host.primitives().fingerprint()))
 
     # -- fixed-rate tasks ----------------------------------------------------------------------
 
@@ -347,16 +348,12 @@ class Daemon:
                 level(record.kind, reason=record.message)
             elif record.kind == "link":
                 log.debug("link", state=(record.data or {}).get("state"), reason=record.message)
-        if self.parts is None:
-            return
-        for name, sink in self.parts.sinks:
-            if id(sink) in self._closed_sinks:
-                continue
-            try:
-                sink.write(record)
-            except Exception as exc:  # a sink must never break the tick; logged once, counted
-                self.sink_errors += 1
-                self.plugin_errors.record("sink", name, exc)
+        if self.sinks is not None:
+            self.sinks.write(record)
+
+    @property
+    def sink_errors(self) -> int:
+        return 0 if self.sinks is None else self.sinks.errors
 
     def _on_task_crash(self, name: str, exc: BaseException) -> None:
         self.hold_stop()
@@ -404,8 +401,9 @@ class Daemon:
                 "providers": dict(self.parts.channel_names), "dropped": dropped}))
         self._emit(Event(self.clock(), "shutdown", self.result.reason, {"ticks": self.result.ticks}))
         # Pushed in reverse, so they run in config order: each sink's close, then its paths.
-        for name, sink in reversed(self.parts.sinks):
-            self._closed_sinks.add(id(sink))
+        assert self.sinks is not None
+        for name, sink in reversed(self.sinks.opened):
+            self.sinks.closing(sink)
             self.cleanups.push("log path", functools.partial(note_log_paths, self.result, sink), stage=False)
             self.cleanups.push(f"sink {name}", sink.close)
 

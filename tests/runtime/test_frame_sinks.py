@@ -1,0 +1,94 @@
+"""A frame sink that cannot open refuses the start in one line; one whose writes keep failing is
+counted, logged once, and shown as a health warning while it lasts, and the robot drives on."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+from trackd import hookimpl
+from trackd.ctl.render import render_status
+from trackd.errors import TrackdError
+from trackd.runtime.daemon import Daemon
+from trackd.runtime.frame_sinks import WARN_AFTER
+
+from .fakes import make_config
+
+pytestmark = pytest.mark.timeout(60)
+
+
+class Sink:
+    def __init__(self, fail_open: bool = False) -> None:
+        self.fail_open = fail_open
+        self.fail_writes = False
+        self.written = 0
+        self.closed = False
+
+    def open(self, header):
+        if self.fail_open:
+            raise PermissionError("[Errno 13] Permission denied: '/var/log/trackd'")
+
+    def write(self, record):
+        if self.fail_writes:
+            raise OSError(28, "No space left on device")
+        self.written += 1
+
+    def stats(self):
+        return {"path": None, "written": self.written}
+
+    async def run(self):
+        await asyncio.Event().wait()
+
+    async def close(self):
+        self.closed = True
+
+
+def with_sinks(host, **sinks):
+    class SinkPlugin:
+        @hookimpl
+        def trackd_register_sinks(self, register):
+            for name, sink in sinks.items():
+                register(name, lambda options, context, sink=sink: sink)
+
+    host.register(SinkPlugin(), "sinks-under-test")
+
+
+async def test_a_sink_that_cannot_open_refuses_the_start_and_the_ones_before_it_are_closed(tmp_path, host, fake):
+    good, bad = Sink(), Sink(fail_open=True)
+    with_sinks(host, good=good, bad=bad)
+    config = make_config(tmp_path, log={"sinks": ["good", "bad"]})
+    with pytest.raises(TrackdError) as caught:
+        await Daemon(config, host, install_signals=False).run()
+    assert str(caught.value) == ("log sink 'bad' could not open: PermissionError: [Errno 13] Permission denied: "
+                                 "'/var/log/trackd'; check its [log.options.bad] (trackd config check), or leave 'bad' "
+                                 "out of [log] sinks")
+    assert good.closed and not bad.closed and fake.link.closed
+    assert not fake.link.moving
+
+
+async def test_failing_writes_are_a_health_warning_until_they_write_again(tmp_path, host, fake):
+    sink = Sink()
+    with_sinks(host, flaky=sink)
+    daemon = Daemon(make_config(tmp_path, log={"sinks": ["flaky"]}), host, install_signals=False)
+    task = asyncio.create_task(daemon.run())
+    try:
+        while not (daemon.ready.is_set() and fake.link.moving):
+            await asyncio.sleep(0.02)
+        sink.fail_writes = True
+        while daemon.sink_errors < WARN_AFTER + 2:
+            await asyncio.sleep(0.02)
+        status = daemon.control.status()
+        (warning,) = status["health"]["warnings"]
+        assert warning.startswith("sink flaky: the last ") and "OSError: [Errno 28] No space left on device" in warning
+        assert status["health"]["ok"] is True and fake.link.moving  # losing the log does not stop the robot
+        assert status["plugin_errors"]["sink:flaky"] == daemon.sink_errors
+        assert any(line.startswith("warning   sink flaky: the last") for line in render_status(status))
+        sink.fail_writes = False
+        written = sink.written
+        while sink.written == written:
+            await asyncio.sleep(0.02)
+        assert daemon.control.status()["health"]["warnings"] == []
+    finally:
+        daemon.request_stop("test over")
+        await asyncio.wait_for(task, 10)
