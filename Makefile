@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo demo-firmware test venv bench bench-transfer reproduce reproduce-transfer clean
+.PHONY: demo demo-firmware test venv bench bench-transfer reproduce reproduce-transfer reproduce-hard clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -54,6 +54,12 @@ reproduce: $(STAMP)
 # blocks of docs/results.md, and docs/results/transfer.json and transfer-256.png.
 reproduce-transfer: $(STAMP)
 	$(BIN)/trackd reproduce --transfer --out runs/reproduce-transfer --docs docs $(REPRODUCE_FLAGS)
+
+# The shipped controllers beside the scripted expert at difficulties 0.5, 0.8 and 1.0, three seed
+# sets of 40 courses each (trackd_reproduction.hard_courses): rewrites the hard-course block of
+# docs/results.md and docs/results/hard-courses.json.
+reproduce-hard: $(STAMP)
+	$(BIN)/trackd reproduce --hard-courses --docs docs
 
 bench: $(STAMP)
 	@for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b; done

@@ -43,14 +43,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--transfer", action="store_true",
                         help="run only the transfer study (trackd_reproduction.transfer_study: every transfer-vs-scratch "
                              "comparison at 256 units) and write its blocks of DOCS/results.md and DOCS/results/")
+    parser.add_argument("--hard-courses", action="store_true",
+                        help="run only the hard-course table (trackd_reproduction.hard_courses: --config's controllers "
+                             "and the expert at difficulties 0.5, 0.8, 1.0 on three seed sets of 40) and write its "
+                             "block of DOCS/results.md and DOCS/results/hard-courses.json")
     parser.add_argument("--workers", type=int, default=None,
-                        help="with --transfer: training processes at once (default: one per core; the numbers "
-                             "do not depend on it)")
+                        help="with --transfer or --hard-courses: processes at once (default: one per core; the "
+                             "numbers do not depend on it)")
     parser.add_argument("--hidden", type=int, default=None,
                         help="hidden units per LSTM layer (default 64; with --transfer, the study's: 256)")
     parser.add_argument("--steps", type=int, default=None,
                         help="most Adam steps of each mobility training (with --transfer, of each of the study's: 2000)")
-    parser.add_argument("--courses", type=int, default=None, help="evaluation courses (default 100)")
+    parser.add_argument("--courses", type=int, default=None,
+                        help="evaluation courses (default 100; with --hard-courses, courses per seed set, default 40)")
     parser.add_argument("--ablation-courses", type=int, default=None, help="courses per ablation (default 30)")
     parser.add_argument("--eval-seed", type=int, default=None, help="first evaluation course random:SEED (default 10000)")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default 1)")
@@ -67,7 +72,8 @@ def settings_from(args: argparse.Namespace) -> object:
     from trackd_reproduction.stages import DEFAULT_CONFIG, PipelineSettings
 
     if args.out is None:
-        args.out = "runs/reproduce-transfer" if args.transfer else "runs/reproduce"
+        args.out = ("runs/reproduce-transfer" if args.transfer else
+                    "runs/reproduce-hard" if args.hard_courses else "runs/reproduce")
     if args.transfer and args.ship:
         raise UsageError("--ship copies the pipeline's controllers; --transfer trains none to ship")
     s = PipelineSettings(out=Path(args.out), config=Path(args.config) if args.config else DEFAULT_CONFIG)
@@ -85,8 +91,12 @@ def settings_from(args: argparse.Namespace) -> object:
         s.study_hidden, s.study_steps = 8, 20
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers must be positive, got {args.workers}")
-    if args.workers is not None and not args.transfer:
-        raise UsageError("--workers applies to --transfer only")
+    if args.workers is not None and not (args.transfer or args.hard_courses):
+        raise UsageError("--workers applies to --transfer and --hard-courses only")
+    if args.transfer and args.hard_courses:
+        raise UsageError("--transfer and --hard-courses are two runs: give one")
+    if args.hard_courses and args.ship:
+        raise UsageError("--ship copies the pipeline's controllers; --hard-courses trains none to ship")
     if args.transfer:
         if args.paper_size:
             raise UsageError("--paper-size and --transfer exclude each other: the study's size is --hidden (default 256)")
@@ -111,6 +121,8 @@ def settings_from(args: argparse.Namespace) -> object:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.hard_courses:  # evaluation alone: no training, no figure, no extra needed
+        return run_hard(settings_from(args), args.workers, args.courses)
     # The extras first: a missing one is the CLI's one line now, not after minutes of recording.
     import torch  # noqa: F401  (learn: every training)
     import matplotlib  # noqa: F401  (plot: the figures)
@@ -138,6 +150,19 @@ def run(args: argparse.Namespace) -> int:
           f"(worst) {steps(held.get('worst_fraction'))}, new demo of known skills {steps(known.get('fraction'))}")
     print(f"deliveries on {ev['courses']} unseen courses: {100 * ev['success_rate']:.1f}% "
           f"(target {100 * TARGETS['success_rate']:.0f}%); failures: {ev['failures'] or 'none'}")
+    return 0
+
+
+def run_hard(s: object, workers: int | None, courses: int | None) -> int:
+    from trackd_reproduction.hard_courses import COURSES_PER_SET, run_hard_courses, write_hard
+
+    data = run_hard_courses(s.config, courses=courses or COURSES_PER_SET, workers=workers,  # type: ignore[attr-defined]
+                            say=lambda line: print(line, flush=True))
+    for driver, rows in data["rows"].items():
+        print(f"{driver:>7}: " + ", ".join(f"difficulty {d} {r['delivered']}/{r['courses']}" for d, r in rows.items()))
+    docs = s.docs  # type: ignore[attr-defined]
+    if docs is not None:
+        print(write_hard(data, docs))
     return 0
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from trackd_reproduction.markdown import met as _met, pct as _pct, spread as _spread, steps as _steps, table as _table
+from trackd_reproduction.hard_courses import hard_block, load_hard
 from trackd_reproduction.study_doc import load_study, study_block
 
 
@@ -58,9 +59,10 @@ def _eval_row(name: str, ev: dict[str, Any], acc: float | None = None) -> list[s
             "—" if not t else f"{t['median']:.1f} s"]
 
 
-def render(res: dict[str, Any], study: dict[str, Any] | None = None) -> str:
+def render(res: dict[str, Any], study: dict[str, Any] | None = None, hard: dict[str, Any] | None = None) -> str:
     """The page from a pipeline's results and, for its transfer blocks, the transfer study's
-    (trackd_reproduction.transfer_study; None: not run yet, and the blocks say so)."""
+    (trackd_reproduction.transfer_study; None: not run yet, and the blocks say so); the hard-course
+    block from ``hard`` (trackd_reproduction.hard_courses), likewise."""
     s, tr, ev, ab = res["settings"], res["training"], res["evaluation"], res["ablations"]
     co = res.get("corrections")
     size = "paper size" if s.get("paper_size") else "reduced size"
@@ -99,6 +101,8 @@ def render(res: dict[str, Any], study: dict[str, Any] | None = None) -> str:
         if len(failed) > 20:
             lines.append(f"- … and {len(failed) - 20} more (see results.json)")
     lines.append("")
+
+    lines += ["## Hard courses: the shipped controllers beside the expert", ""] + hard_block(hard) + [""]
 
     dc = res.get("demo_course")
     if dc:
@@ -264,7 +268,7 @@ def _shipped_size_transfer(res: dict[str, Any]) -> list[str]:
 def write_results(res: dict[str, Any], docs: Path) -> Path:
     docs.mkdir(parents=True, exist_ok=True)
     path = docs / "results.md"
-    path.write_text(render(res, load_study(docs)))
+    path.write_text(render(res, load_study(docs), load_hard(docs)))
     return path
 
 
