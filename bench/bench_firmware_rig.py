@@ -1,8 +1,10 @@
-"""The emulation rig: its speed, the SafeStop round trip through its pty, and the 10^5-frame fuzz.
+"""The emulation rig: its speed, the SafeStop round trip through its pty, the 10^5-frame fuzz, and
+the MPU-6050 build's yaw drift standing still.
 
-    .venv/bin/python bench/bench_firmware_rig.py                   # all three (a few minutes)
+    .venv/bin/python bench/bench_firmware_rig.py                   # all four (several minutes)
     .venv/bin/python bench/bench_firmware_rig.py --fuzz-frames 0   # speed and round trip only
     .venv/bin/python bench/bench_firmware_rig.py --round-trips 500
+    .venv/bin/python bench/bench_firmware_rig.py --drift-only --drift-minutes 10 --drift-seeds 3
 
 1. Speed at ``--speed max``: emulated seconds per wall second, for the rig alone (the firmware
    in a session, driven by a MotorCommand every 50 ms) and with the simulator's world stepped
@@ -11,6 +13,10 @@
    ack), p50/p99 over N; ``trackd sim-mcu --firmware`` (real time) against the baseline in the
    same process, the Python simulated MCU (``trackd sim-mcu``).
 3. The UART fuzz of tests/firmware/test_rig_fuzz.py at 10^5 frames, in session and out of it.
+4. Yaw drift of a still robot (the MPU-6050 build, firmware/build/trackd-fw.elf): ``--drift-minutes``
+   of emulated time from power-up for each of ``--drift-seeds`` emulated parts (their own gyro
+   offset, noise and bias wander: trackd/mcu/rig_mpu.py), beside the baseline of an ideal part
+   (no offset, no noise) in the same run, which shows what the filter itself adds.
 
 Needs the firmware (``make -C firmware``) and the rig (``make -C firmware/rig``).
 """
@@ -32,7 +38,8 @@ sys.path.insert(0, str(ROOT))
 
 from trackd.mcu import wire as p  # noqa: E402
 from trackd.mcu.rig_fuzz import run_fuzz  # noqa: E402
-from trackd.mcu.rig_world import FirmwareRig  # noqa: E402
+from trackd.mcu.rig_mpu import MpuNoise  # noqa: E402
+from trackd.mcu.rig_world import FirmwareRig, still_yaw  # noqa: E402
 from trackd.mcu.world import StationaryWorld, make_world  # noqa: E402
 
 ELF = ROOT / "firmware" / "build" / "trackd-fw.elf"
@@ -141,15 +148,39 @@ def fuzz(frames: int, sessions: bool) -> None:
         print(f"  stack high-water mark: {fr.stack_high_water()} bytes (deepest SP: {0x900 - fr.pins.sp_min} bytes)")
 
 
+def drift(minutes: float, seeds: int) -> None:
+    seconds = 60 * minutes
+    print(f"yaw drift of a still robot, MPU-6050 build, {minutes:g} min emulated from power-up "
+          "(yaw at the first report after the 1 s calibration, then at the end; hundredths of a degree):")
+    for name, seed, noise in [("ideal part (baseline)", 0, MpuNoise.none())] + [
+            (f"emulated part, seed {s}", s, None) for s in range(seeds)]:
+        start = time.perf_counter()
+        yaw = still_yaw(str(ELF), seconds, seed=seed, noise=noise)
+        wall = time.perf_counter() - start
+        after = [y for t, y in yaw if t >= 1.1]
+        if not after:
+            print(f"  {name:26s} no ImuReport after calibration: FAILED")
+            continue
+        worst = max(abs(y - after[0]) for y in after)
+        print(f"  {name:26s} drift {after[-1] - after[0]:+6d}  worst {worst:5d}  "
+              f"({len(yaw)} reports, {seconds / wall:.1f}x real time)")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=5.0, help="emulated seconds per speed measurement")
     parser.add_argument("--round-trips", type=int, default=200)
     parser.add_argument("--fuzz-frames", type=int, default=100_000)
+    parser.add_argument("--drift-minutes", type=float, default=10.0, help="emulated minutes of the drift run (0: none)")
+    parser.add_argument("--drift-seeds", type=int, default=3, help="emulated MPU-6050 parts in the drift run")
+    parser.add_argument("--drift-only", action="store_true", help="only the drift run")
     args = parser.parse_args()
     if not ELF.exists():
         print(f"{ELF}: missing; build it with: make -C firmware", file=sys.stderr)
         return 2
+    if args.drift_only:
+        drift(args.drift_minutes, args.drift_seeds)
+        return 0
 
     print(f"rig speed at --speed max (emulated s / wall s; 1.0 is real time), {args.seconds:g} s emulated each:")
     print(f"  rig alone, 50 ms steps:          {rig_alone(args.seconds):6.2f}")
@@ -167,6 +198,8 @@ def main() -> int:
     if args.fuzz_frames:
         fuzz(args.fuzz_frames, sessions=False)
         fuzz(args.fuzz_frames, sessions=True)
+    if args.drift_minutes:
+        drift(args.drift_minutes, args.drift_seeds)
     return 0
 
 

@@ -10,6 +10,8 @@ uint32_t millis(void);
 void uart_init(void);
 /* 1 and the next received byte, or 0 when the RX ring is empty. */
 uint8_t uart_getc(uint8_t *byte);
+/* 1 while received bytes wait in the RX ring (call with interrupts off to sleep on it). */
+uint8_t uart_pending(void);
 /* Bytes lost so far (RX ring full + UART overruns), read atomically. */
 uint32_t uart_lost(void);
 

@@ -4,6 +4,7 @@
  */
 #include <avr/interrupt.h>
 #include <avr/io.h>
+#include <avr/sleep.h>
 #include <avr/wdt.h>
 #include <util/atomic.h>
 
@@ -114,5 +115,16 @@ int main(void)
         imu_poll(now);
         fw_poll(now);
         led(now);
+        /* Idle until the next interrupt (the 1 ms tick at the latest, a received byte, the echo):
+         * nothing in a pass is due before one. Bytes still in the ring are handled first. */
+        set_sleep_mode(SLEEP_MODE_IDLE);
+        cli();
+        if (!uart_pending()) {
+            sleep_enable();
+            sei(); /* the instruction after sei runs before any interrupt: no wake-up is lost */
+            sleep_cpu();
+            sleep_disable();
+        }
+        sei();
     }
 }

@@ -54,6 +54,8 @@ uint8_t uart_getc(uint8_t *byte)
     return 1;
 }
 
+uint8_t uart_pending(void) { return rx_head != rx_tail; }
+
 uint32_t uart_lost(void)
 {
     uint32_t n;

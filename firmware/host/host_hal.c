@@ -7,6 +7,7 @@
 
 #include "../src/arm.h"
 #include "../src/codec.h"
+#include "../src/fusion.h"
 #include "../src/hal.h"
 #include "../src/proto.h"
 #include "../src/stats.h"
@@ -141,3 +142,10 @@ void host_euler(const uint8_t *e, int16_t *out)
 }
 uint16_t host_echo_mm(uint16_t counts) { return fw_echo_mm(counts); }
 uint16_t host_servo_counts(uint16_t tenths) { return fw_servo_counts(tenths); }
+
+/* The MPU-6050 build's complementary filter (src/fusion.c), fed by the tests. */
+static struct fw_fusion fusion;
+void host_fusion_reset(void) { fw_fusion_init(&fusion); }
+void host_fusion_update(const int16_t *acc, const int16_t *gyro, uint16_t dt_ms) { fw_fusion_update(&fusion, acc, gyro, dt_ms); }
+uint8_t host_fusion_calibrated(void) { return fw_fusion_calibrated(&fusion); }
+void host_fusion_angles(int16_t *out) { fw_fusion_angles(&fusion, out, out + 1, out + 2); }

@@ -19,6 +19,8 @@ ROOT = Path(__file__).resolve().parents[2]
 FIRMWARE = ROOT / "firmware"
 BUILD = FIRMWARE / "build"
 ELF = BUILD / "trackd-fw.elf"
+#: The BNO055 build (``make -C firmware IMU=bno055``); the default build reads an MPU-6050.
+ELF_BNO055 = BUILD / "bno055" / "trackd-fw.elf"
 HOST_LIB = BUILD / "host" / "libtrackdfw.so"
 
 #: tool -> the Debian package that provides it
@@ -50,10 +52,19 @@ def run_make(*targets: str) -> None:
 
 @pytest.fixture(scope="session")
 def firmware_elf() -> Path:
-    """firmware/build/trackd-fw.elf, freshly built by ``make -C firmware`` (budget check included)."""
+    """firmware/build/trackd-fw.elf (the MPU-6050 build), freshly built by ``make -C firmware``
+    (budget check included)."""
     require_tools(AVR_TOOLS)
     run_make()
     return ELF
+
+
+@pytest.fixture(scope="session")
+def firmware_elf_bno055() -> Path:
+    """firmware/build/bno055/trackd-fw.elf: the build for a BNO055, budget check included."""
+    require_tools(AVR_TOOLS)
+    run_make("IMU=bno055")
+    return ELF_BNO055
 
 
 @pytest.fixture(scope="session")

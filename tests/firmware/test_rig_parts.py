@@ -58,9 +58,9 @@ def test_no_echo_and_a_silent_sonar_are_told_apart(firmware_elf, rig_binary):  #
         fw.bridge.close()
 
 
-def test_imu_reports_the_worlds_attitude(firmware_elf, rig_binary):  # noqa: F811
+def test_the_bno055_build_reports_the_worlds_attitude(firmware_elf_bno055, rig_binary):  # noqa: F811
     world = StationaryWorld(yaw_deg=-135.5, pitch_deg=12.25, roll_deg=-30.0)
-    fw = session(firmware_elf, rig_binary, world)
+    fw = session(firmware_elf_bno055, rig_binary, world)
     try:
         fw.run(0.3)
         reports = [r.message for r in fw.of(p.ImuReport)]

@@ -220,3 +220,31 @@ class FirmwareRig:
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
+
+
+def still_yaw(elf: str, seconds: float, *, seed: int = 0, noise: MpuNoise | None = None,
+              step_us: int = 10_000, rig: str | None = None) -> list[tuple[float, int]]:
+    """(emulated time, yaw in hundredths of a degree) of every ImuReport of a robot standing still.
+
+    The firmware runs in a session (a Hello, then a HostHeartbeat every 250 ms, no command: the
+    dead-man holds the tracks) for ``seconds`` of emulated time from power-up, so the MPU-6050
+    build's yaw drift is what its bias calibration and the gyro's noise leave.
+    """
+    from trackd.mcu import wire
+    from trackd.mcu.world import StationaryWorld
+
+    encoder, stream = wire.FrameEncoder(), wire.MessageStream(to_mcu=False)
+    yaw: list[tuple[float, int]] = []
+    with FirmwareRig(StationaryWorld(), elf, step_us=step_us, rig=rig, mpu_seed=seed, mpu_noise=noise) as fr:
+        fr.run_for(0.05)  # boot
+        frame = encoder.encode(wire.Hello(wire.PROTOCOL_VERSION, wire.SCHEMA_HASH))
+        next_beat = 0.3
+        while fr.time_s < seconds:
+            for _, m in stream.feed(fr.step(frame)):
+                if isinstance(m, wire.ImuReport):
+                    yaw.append((fr.time_s, m.yaw))
+            frame = b""
+            if fr.time_s >= next_beat:
+                frame = encoder.encode(wire.HostHeartbeat(int(fr.time_s * 1000)))
+                next_beat += 0.25
+    return yaw
