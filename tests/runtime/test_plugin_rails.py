@@ -1,5 +1,6 @@
-"""A frame sink that cannot open refuses the start in one line; one whose writes keep failing is
-counted, logged once, and shown as a health warning while it lasts, and the robot drives on."""
+"""Rails for plugin authors at run time, each one line or a counted, visible status: a frame sink
+that cannot open refuses the start; one whose writes keep failing is a health warning while the
+robot drives on; a factory returning an object without the methods its kind needs is refused."""
 
 from __future__ import annotations
 
@@ -92,3 +93,28 @@ async def test_failing_writes_are_a_health_warning_until_they_write_again(tmp_pa
     finally:
         daemon.request_stop("test over")
         await asyncio.wait_for(task, 10)
+
+
+@pytest.mark.parametrize(("kind", "hook", "section", "message"), [
+    ("tracks", "trackd_register_actuators", {"channels": {"tracks": "nothing"}},
+     "tracks actuator 'nothing': its factory returned object(), which has no send_motors, stop_now, release_stop; "
+     "a tracks plugin's object needs send_motors, stop_now, release_stop (docs/plugins.md)"),
+    ("sink", "trackd_register_sinks", {"log": {"sinks": ["nothing"]}},
+     "frame sink 'nothing': its factory returned object(), which has no open, write; a frame sink plugin's object "
+     "needs open, write (docs/plugins.md)"),
+])
+async def test_a_factory_returning_the_wrong_object_is_one_line_at_start(tmp_path, host, fake, kind, hook, section,
+                                                                         message):
+    class Plugin:
+        pass
+
+    def register_nothing(self, register):
+        extra = {"provides": ("tracks",)} if kind == "tracks" else {}
+        register("nothing", lambda options, context: object(), **extra)
+
+    setattr(Plugin, hook, hookimpl(register_nothing))
+    host.register(Plugin(), "returns-object")
+    with pytest.raises(TrackdError) as caught:
+        await Daemon(make_config(tmp_path, **section), host, install_signals=False).run()
+    assert str(caught.value) == message
+    assert fake.link.closed and not fake.link.moving

@@ -112,6 +112,28 @@ class Parts:
         return reasons
 
 
+#: What the runtime calls on each kind of part without asking first: a factory that returns an
+#: object lacking one is refused at start in one line, not a traceback on the first tick or stop.
+REQUIRED = {
+    "transport": ("run", "send_motors", "send_arm", "stop_now", "release_stop"),
+    "sensor": ("run",),
+    "tracks": ("send_motors", "stop_now", "release_stop"),
+    "arm": ("send_arm", "hold"),
+    "mission controller": ("update",),
+    "policy": ("reset", "step"),
+    "teleop source": ("run", "poll"),
+    "frame sink": ("open", "write"),
+}
+
+
+def _kind(what: str) -> str:
+    if what.endswith(" sensor"):
+        return "sensor"
+    if what.endswith(" actuator"):
+        return what.split()[0]  # "tracks actuator" -> tracks
+    return what
+
+
 async def _make(host_registry: Any, name: str, options: Any, context: PluginContext, what: str) -> Any:
     entry = host_registry.get(name)
     try:
@@ -124,6 +146,12 @@ async def _make(host_registry: Any, name: str, options: Any, context: PluginCont
         raise TrackdError(f"{what} {name!r} failed to start: {type(exc).__name__}: {exc}") from exc
     if made is None:
         raise TrackdError(f"{what} {name!r}: its factory returned nothing")
+    required = REQUIRED.get(_kind(what), ())
+    missing = [m for m in required if not callable(getattr(made, m, None))]
+    if missing:
+        raise TrackdError(f"{what} {name!r}: its factory returned {type(made).__name__}(), which has no "
+                          f"{', '.join(missing)}; a {_kind(what)} plugin's object needs {', '.join(required)} "
+                          "(docs/plugins.md)")
     return made
 
 
