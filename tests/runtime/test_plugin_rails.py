@@ -118,3 +118,24 @@ async def test_a_factory_returning_the_wrong_object_is_one_line_at_start(tmp_pat
         await Daemon(make_config(tmp_path, **section), host, install_signals=False).run()
     assert str(caught.value) == message
     assert fake.link.closed and not fake.link.moving
+
+
+async def test_what_asyncio_reports_is_logged_once_per_kind_and_counted(tmp_path, host, fake, capsys):
+    daemon = Daemon(make_config(tmp_path), host, install_signals=False)
+    task = asyncio.create_task(daemon.run())
+    try:
+        while not daemon.ready.is_set():
+            await asyncio.sleep(0.02)
+        loop = asyncio.get_running_loop()
+        for _ in range(500):  # as asyncio's own accept() failure would, out of descriptors
+            loop.call_exception_handler({"message": "socket.accept() out of system resource",
+                                         "exception": OSError(24, "Too many open files")})
+        status = daemon.control.status()
+        assert status["loop_errors"] == {"OSError: socket.accept() out of system resource": 500}
+        assert any(ln.startswith("errors    event-loop=500") for ln in render_status(status))
+    finally:
+        daemon.request_stop("test over")
+        await asyncio.wait_for(task, 10)
+    assert asyncio.get_running_loop().get_exception_handler() is None  # given back
+    logged = capsys.readouterr().err
+    assert logged.count("event loop reported an error") == 1 and logged.count("Too many open files") >= 1

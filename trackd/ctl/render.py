@@ -156,8 +156,10 @@ def render_status(status: Mapping[str, Any], describe: Describe | None = None) -
         detail = sensor.get("error") or _counters(_table(sensor.get("counters")))
         lines.append(f"sensor    {channel} ({sensor.get('plugin', '?')}): {detail}")
     errors = {k: v for k, v in _table(status.get("plugin_errors")).items() if v}
-    if errors or status.get("sink_errors"):
-        errors = {**errors, **({"sinks": status["sink_errors"]} if status.get("sink_errors") else {})}
+    loop_errors = sum(v for v in _table(status.get("loop_errors")).values() if isinstance(v, int))
+    if errors or status.get("sink_errors") or loop_errors:
+        errors = {**errors, **({"sinks": status["sink_errors"]} if status.get("sink_errors") else {}),
+                  **({"event-loop": loop_errors} if loop_errors else {})}
         lines.extend(_wrap("errors    ", _counters(errors) + "  (the first of each is in the daemon's log)"))
     log = _table(status.get("log"))
     lines.append(f"log       {log.get('file') or '-'}" + (f"  {_counters({k: v for k, v in log.items() if k != 'file'})}" if len(log) > 1 else ""))

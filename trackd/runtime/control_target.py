@@ -43,6 +43,7 @@ class RunningDaemon(Protocol):
     policy_latency_ms: Any  # a sequence of recent policy-call latencies
     sink_errors: int
     sinks: Any
+    loop_errors: Any
     control_server: Any
 
     @property
@@ -167,6 +168,7 @@ class DaemonControl:
                 "sinks": sinks,
                 "sink_errors": d.sink_errors,
                 "plugin_errors": dict(d.plugin_errors.counts),
+                "loop_errors": dict(d.loop_errors.counts),
                 "sensors": sensors,
                 "control": dict(getattr(d.control_server, "counters", {}) or {}),
                 "obs": cs["obs"],

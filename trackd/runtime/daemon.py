@@ -47,6 +47,7 @@ from trackd.records import Event, Record
 from trackd.runtime.assembly import Parts, build_parts, make_controller
 from trackd.runtime.control_target import DaemonControl
 from trackd.runtime.frame_sinks import FrameSinks
+from trackd.runtime.loop_errors import LoopErrors
 from trackd.runtime.heartbeat import SystemdHeartbeat, stalled_loops, status_text
 from trackd.runtime.lock import RuntimeLock
 from trackd.runtime.notify import Notifier
@@ -119,6 +120,7 @@ class Daemon:
         self.gate: CommandGate | None = None
         self.driver: TickDriver | None = None
         self.sinks: FrameSinks | None = None
+        self.loop_errors = LoopErrors()
         self.policy_latency_ms: deque[float] = deque(maxlen=600)
         self.heartbeat = SystemdHeartbeat(self.notifier)
         self._trips_at_ready: dict[str, int] = {}
@@ -129,6 +131,7 @@ class Daemon:
 
     async def run(self) -> RunResult:
         loop = asyncio.get_running_loop()
+        previous_handler = self.loop_errors.install(loop)
         self.result.started = self.clock()
         if self.install_signals:
             for signum in (signal.SIGTERM, signal.SIGINT):
@@ -144,6 +147,7 @@ class Daemon:
             if self.install_signals:
                 for signum in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
                     loop.remove_signal_handler(signum)
+            loop.set_exception_handler(previous_handler)
         return self.result
 
     @property
