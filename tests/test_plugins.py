@@ -289,6 +289,6 @@ def test_a_sensor_must_provide_a_sensor_channel(plugin_host, register_plugin, pr
 
 def test_the_i2c_imu_is_a_builtin_declared_in_the_entry_point_group_with_its_extra():
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
-    assert project["entry-points"]["trackd"]["i2c-imu"] == "trackd_plugins.i2c_imu"
+    assert project["entry-points"]["trackd"]["i2c-imu"] == "trackd_plugins.declarations:i2c_imu"
     assert any(req.startswith("smbus2") for req in project["optional-dependencies"]["i2c"])
     assert not any("smbus2" in req for req in project["dependencies"])

@@ -1,5 +1,11 @@
 """The plugin manager: loads entry points of group ``trackd`` and offers a typed facade.
 
+An entry point names a :class:`~trackd.plugin_declaration.PluginDeclaration`: the host turns it
+into a pluggy plugin whose registration hooks register :class:`~trackd.registry.Deferred`
+references, so a plugin's code is imported only when a config picks it (or a command needs it),
+and an unchosen one never is. An entry point that names a module of ``@hookimpl`` functions (a
+plugin written before declarations) is imported when it is loaded, as it always was.
+
 Nothing outside this module calls ``pm.hook.*``: callers ask the :class:`PluginHost` for a
 registry. Which plugins load is decided by entry-point name before any plugin module is imported:
 an allow-list and a deny-list, from config (``[plugins] allow/deny``) and the environment
@@ -14,18 +20,31 @@ read (the CLI's parser) must not fail a command whose config denies that plugin.
 
 from __future__ import annotations
 
+import importlib
 import importlib.metadata
 import os
+import sys
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 from typing import Any
 
 import pluggy
 
-from trackd import PROJECT_NAME, hookspecs
+from trackd import PROJECT_NAME, hookimpl, hookspecs
 from trackd.actions import ArmPrimitive, PrimitiveTable
 from trackd.errors import TrackdError
-from trackd.registry import ACTUATOR_CHANNELS, SENSOR_CHANNELS, CommandRegistry, Registry
+from trackd.inputfiles import CONFIG, read_toml
+from trackd.logsetup import get_logger
+from trackd.plugin_declaration import KIND_REGISTRIES, PluginDeclaration
+from trackd.registry import (
+    ACTUATOR_CHANNELS,
+    SENSOR_CHANNELS,
+    CommandRegistry,
+    Deferred,
+    Registry,
+    plugin_error,
+)
 
 ENTRY_POINT_GROUP = PROJECT_NAME
 ENV_ALLOW = "TRACKD_PLUGINS"
@@ -117,8 +136,10 @@ class PluginHost:
                 continue
             try:
                 plugin = ep.load()
+                if isinstance(plugin, PluginDeclaration):
+                    plugin = declared_plugin(plugin, name, _dist_label(ep))
             except Exception as exc:  # a broken third-party plugin must say who it is
-                self.failures[name] = _plugin_error(
+                self.failures[name] = plugin_error(
                     exc, f"plugin {name!r} ({_dist_label(ep)}, {ep.value}) failed to import", name
                 )
                 continue
@@ -127,7 +148,7 @@ class PluginHost:
             except pluggy.PluginValidationError as exc:  # held like an import failure
                 if self.pm.has_plugin(name):
                     self.pm.unregister(name=name)
-                self.failures[name] = _plugin_error(exc, f"plugin {name!r} ({_dist_label(ep)}, {ep.value}) is invalid", name)
+                self.failures[name] = plugin_error(exc, f"plugin {name!r} ({_dist_label(ep)}, {ep.value}) is invalid", name)
                 continue
             if ep.dist is not None:
                 self._dists[name] = (ep.dist.name, ep.dist.version)
@@ -138,14 +159,15 @@ class PluginHost:
         for name, error in sorted(self.failures.items()):
             cause = error.__cause__
             if cause is not None:
-                from trackd.logsetup import get_logger
-
                 get_logger("trackd.plugins").debug(
                     "plugin failed to load", plugin=name, exc_info=(type(cause), cause, cause.__traceback__)
                 )
             raise error
 
     def register(self, plugin: object, name: str) -> None:
+        """Add a plugin: a :class:`PluginDeclaration`, or a module or object with hook functions."""
+        if isinstance(plugin, PluginDeclaration):
+            plugin = declared_plugin(plugin, name, "registered in code")
         self.pm.register(plugin, name=name)
         self.pm.check_pending()
         self._cache.clear()
@@ -181,9 +203,7 @@ class PluginHost:
             name = impl.plugin_name
             dist = self._dists.get(name)
             where = f"{dist[0]} {dist[1]}" if dist else "registered in code"
-            error = _plugin_error(exc, f"plugin {name!r} ({where}) raised in {hook_name}", name)
-            from trackd.logsetup import get_logger
-
+            error = plugin_error(exc, f"plugin {name!r} ({where}) raised in {hook_name}", name)
             get_logger("trackd.plugins").debug("plugin hook raised", plugin=name, hook=hook_name, exc_info=True)
             raise error from exc
 
@@ -250,14 +270,46 @@ def _dist_label(ep: importlib.metadata.EntryPoint) -> str:
     return f"distribution {ep.dist.name} {ep.dist.version}" if ep.dist is not None else "no distribution"
 
 
-def _plugin_error(exc: BaseException, what: str, name: str) -> TrackdError:
-    text = str(exc).strip().splitlines()
-    error = TrackdError(
-        f"{what}: {type(exc).__name__}: {text[0] if text else ''}; fix it, or disable it with "
-        f'[plugins] deny = ["{name}"] or {ENV_DENY}={name}'
-    )
-    error.__cause__ = exc
-    return error
+def declared_plugin(declaration: PluginDeclaration, name: str, where: str) -> SimpleNamespace:
+    """The pluggy plugin of a declaration: its registration hooks register :class:`Deferred`
+    references, so registering imports none of the plugin's code. Its ``hooks`` module, if any,
+    is imported here and its hook functions join the plugin's."""
+    hooks: dict[str, Callable[..., None]] = {}
+    by_registry: dict[str, list[Any]] = {}
+    for impl in declaration.implementations:
+        by_registry.setdefault(KIND_REGISTRIES[impl.kind], []).append(impl)
+    for registry_name, impls in by_registry.items():
+        hooks[REGISTRY_HOOKS[registry_name][0]] = _registration_hook(impls, name, where)
+    if declaration.primitives is not None:
+        hooks["trackd_register_primitives"] = _primitives_hook(Deferred(declaration.primitives, name, where))
+    if declaration.hooks is not None:
+        module = importlib.import_module(declaration.hooks)
+        for attr in dir(module):
+            function = getattr(module, attr)
+            if attr.startswith("trackd_") and hasattr(function, f"{PROJECT_NAME}_impl"):
+                if attr in hooks:
+                    raise TrackdError(f"plugin {name!r}: {declaration.hooks}.{attr} repeats what its declaration registers")
+                hooks[attr] = function
+    return SimpleNamespace(declaration=declaration, **hooks)
+
+
+def _registration_hook(impls: list[Any], plugin: str, where: str) -> Callable[..., None]:
+    def register_declared(register: Callable[..., None]) -> None:
+        for impl in impls:
+            options = Deferred(impl.options, plugin, where) if isinstance(impl.options, str) else impl.options
+            check = Deferred(impl.check, plugin, where) if impl.check else None
+            register(impl.name, Deferred(impl.factory, plugin, where), options=options, check=check,
+                     provides=impl.provides, description=impl.description)
+
+    return hookimpl(register_declared)
+
+
+def _primitives_hook(primitives: Deferred) -> Callable[..., None]:
+    def register_declared(register: Callable[[ArmPrimitive], None]) -> None:
+        for primitive in primitives.resolve():
+            register(primitive)
+
+    return hookimpl(register_declared)
 
 
 _default_host: PluginHost | None = None
@@ -294,10 +346,6 @@ def get_host_for_argv(argv: Sequence[str] | None = None) -> PluginHost:
     from ever being imported. Any problem with the file leaves the filter to the environment:
     the command itself reports it.
     """
-    import sys
-
-    from trackd.inputfiles import CONFIG, read_toml
-
     path = config_path_in(sys.argv[1:] if argv is None else argv)
     allow: list[str] = []
     deny: list[str] = []

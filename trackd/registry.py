@@ -11,6 +11,8 @@ from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
 from trackd.errors import InputError, TrackdError, UnknownNameError
+from trackd.logsetup import get_logger
+from trackd.plugin_declaration import import_reference
 
 T = TypeVar("T")
 
@@ -22,7 +24,44 @@ ACTUATOR_CHANNELS = ("tracks", "arm")
 LINK_CHANNEL = "link"
 
 
-@dataclass(frozen=True, slots=True)
+class Deferred:
+    """An object named ``"module:attribute"`` by a plugin's declaration, imported on first use.
+
+    What the import raises becomes one line naming the plugin, its distribution and the
+    reference (the traceback goes to the debug log), raised by every use after it.
+    """
+
+    __slots__ = ("reference", "plugin", "where", "_value", "_error")
+
+    def __init__(self, reference: str, plugin: str, where: str) -> None:
+        self.reference = reference
+        self.plugin = plugin
+        #: Where the plugin comes from, as messages say it ("distribution trackd 0.1.0").
+        self.where = where
+        self._value: Any = None
+        self._error: TrackdError | None = None
+
+    def resolve(self) -> Any:
+        if self._error is not None:
+            raise self._error
+        if self._value is None:
+            try:
+                self._value = import_reference(self.reference)
+            except Exception as exc:  # a broken plugin must say who it is
+                self._error = plugin_error(exc, f"plugin {self.plugin!r} ({self.where}, {self.reference}) failed to import", self.plugin)
+                get_logger("trackd.plugins").debug("plugin failed to import", plugin=self.plugin,
+                                                   reference=self.reference, exc_info=exc)
+                raise self._error from exc
+        return self._value
+
+    def __repr__(self) -> str:
+        return f"Deferred({self.reference!r})"
+
+
+def _resolved(value: Any) -> Any:
+    return value.resolve() if isinstance(value, Deferred) else value
+
+
 class Entry(Generic[T]):
     """One registered implementation.
 
@@ -32,15 +71,76 @@ class Entry(Generic[T]):
     raises a :class:`~trackd.errors.TrackdError` (an :class:`OptionError` to name the option).
     ``provides`` lists the channels a sensor or actuator can take (``imu``, ``sonar``,
     ``tracks``, ``arm``); empty for the other kinds.
+
+    A declared plugin's ``factory``, ``options`` and ``check`` are :class:`Deferred`: reading any
+    of them imports the implementation, so listing a registry's names and channels imports
+    nothing, and the config's choices import what they choose.
     """
 
-    name: str
-    factory: T
-    options: type | None
-    description: str
-    plugin: str
-    check: Callable[[Any, Any], None] | None = None
-    provides: tuple[str, ...] = ()
+    __slots__ = ("name", "description", "plugin", "provides", "_factory", "_options", "_check", "_loaded")
+
+    def __init__(self, name: str, factory: T | Deferred, options: type | Deferred | None, description: str,
+                 plugin: str, check: Callable[[Any, Any], None] | Deferred | None = None,
+                 provides: tuple[str, ...] = ()) -> None:
+        self.name = name
+        self.description = description
+        self.plugin = plugin
+        self.provides = provides
+        self._factory = factory
+        self._options = options
+        self._check = check
+        self._loaded = False
+
+    def load(self) -> None:
+        """Import what the entry names and check that it is what a config can use."""
+        if self._loaded:
+            return
+        factory, options, check = _resolved(self._factory), _resolved(self._options), _resolved(self._check)
+        what = f"plugin {self.plugin!r}: {self.name!r}"
+        if not callable(factory):
+            raise TrackdError(f"{what}: its factory {_named(self._factory, factory)} is not callable; "
+                              "register a function factory(options, context)")
+        if options is not None and not isinstance(options, type):
+            raise TrackdError(f"{what}: its options {_named(self._options, options)} are not a dataclass")
+        if check is not None and not callable(check):
+            raise TrackdError(f"{what}: its check {_named(self._check, check)} is not callable")
+        self._factory, self._options, self._check = factory, options, check
+        self._loaded = True
+
+    @property
+    def factory(self) -> T:
+        self.load()
+        return self._factory  # type: ignore[return-value]
+
+    @property
+    def options(self) -> type | None:
+        self.load()
+        return self._options  # type: ignore[return-value]
+
+    @property
+    def check(self) -> Callable[[Any, Any], None] | None:
+        self.load()
+        return self._check  # type: ignore[return-value]
+
+    @property
+    def loaded(self) -> bool:
+        """Whether its implementation has been imported (always, for a plugin without a declaration)."""
+        return self._loaded or not any(isinstance(v, Deferred) for v in (self._factory, self._options, self._check))
+
+
+def _named(raw: Any, value: Any) -> str:
+    return f"{raw.reference} ({type(value).__name__})" if isinstance(raw, Deferred) else repr(value)
+
+
+def plugin_error(exc: BaseException, what: str, name: str) -> TrackdError:
+    """One line for what a plugin raised: what, the exception, and how to keep the plugin out."""
+    text = str(exc).strip().splitlines()
+    error = TrackdError(
+        f"{what}: {type(exc).__name__}: {text[0] if text else ''}; fix it, or disable it with "
+        f'[plugins] deny = ["{name}"] or TRACKD_PLUGINS_DENY={name}'
+    )
+    error.__cause__ = exc
+    return error
 
 
 class OptionError(InputError):
@@ -62,11 +162,11 @@ class Registry(Generic[T]):
     def register(
         self,
         name: str,
-        factory: T,
+        factory: T | Deferred,
         *,
-        options: type | None = None,
+        options: type | Deferred | None = None,
         description: str = "",
-        check: Callable[[Any, Any], None] | None = None,
+        check: Callable[[Any, Any], None] | Deferred | None = None,
         provides: tuple[str, ...] | list[str] = (),
     ) -> None:
         provides = tuple(provides)
