@@ -106,6 +106,8 @@ def _read_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo, bad: str) -> n
             raise InputError(f"{bad}: member {name!r} is .npy version {version}")
         if dtype.hasobject or dtype.kind not in _DTYPE_KINDS or dtype.fields is not None or dtype.subdtype is not None:
             raise InputError(f"{bad}: member {name!r} holds dtype {dtype}, not plain numbers")
+        if any(int(d) < 0 for d in shape):
+            raise InputError(f"{bad}: member {name!r} declares shape {shape}, with a negative size")
         header_bytes = member.tell()
         nbytes = math.prod(int(d) for d in shape) * dtype.itemsize  # Python ints: no overflow
         if header_bytes + nbytes != info.file_size:

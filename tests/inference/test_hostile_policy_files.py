@@ -98,6 +98,10 @@ HOSTILE = {
     "a member declaring 10**12 elements (MemoryError)": (
         lambda p: with_member(p, f"{META_KEY}.npy", npy_header("|u1", (10**12,)) + b"{}"),
         "declares shape (1000000000000,) of uint8 (1000000000000 bytes), but holds 2"),
+    "a member of negative shape": (
+        lambda p: with_member(p, f"{META_KEY}.npy", npy_header("|u1", (-1,))), "declares shape (-1,), with a negative size"),
+    "a member of 2**70 elements": (
+        lambda p: with_member(p, f"{META_KEY}.npy", npy_header("<f4", (2**70,))), "declares shape (1180591620717411303424,)"),
     "an object array (a pickle)": (
         lambda p: with_member(p, f"{META_KEY}.npy", npy_header("|O", (1,)) + b"\x80\x04K\x01."),
         "holds dtype object, not plain numbers"),

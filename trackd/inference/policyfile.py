@@ -1,6 +1,7 @@
 """The exported policy file: what the ``lstm`` policy plugin loads. numpy only, no torch.
 
-An ``.npz`` archive (numpy's zip of arrays, read with ``allow_pickle=False``) holding the float32
+An ``.npz`` archive (numpy's zip of arrays; read by :mod:`trackd.npzinput`, which bounds every
+member before it is inflated and never loads a pickle) holding the float32
 weights (``lstm.{l}.w_ih_t``, ``lstm.{l}.w_hh_t``: the LSTM matrices transposed, the layout the
 runtime multiplies by; ``lstm.{l}.b_ih``, ``lstm.{l}.b_hh``, ``fc.w``, ``fc.b``, ``norm.mean``,
 ``norm.std``, ``norm.fill``; see :class:`~trackd.inference.sliding.LstmWeights`) and one array
@@ -13,6 +14,10 @@ runtime multiplies by; ``lstm.{l}.b_ih``, ``lstm.{l}.b_hh``, ``fc.w``, ``fc.b``,
 - ``provenance``: training runs, their hashes, steps, seed, accuracies, ... (free-form);
 - ``sha256``: hash of everything else (meta without this key, then each array by sorted name,
   with its dtype and shape), so a damaged or edited file is refused.
+
+Before the hash is checked, the metadata's size, nesting and numbers are (a spec within
+:data:`MAX_WINDOW`, :data:`MAX_HIDDEN`, :data:`MAX_LAYERS`, :data:`MAX_TICK_WORK`, ...): a file can
+be signed by anyone, so nothing in it may shape an array or a loop before it is bounded.
 
 A hash proves only that the file is the one exported, not that it is fit to drive. So loading
 also refuses, each with one line naming the file and the array or key: an array missing, extra,
@@ -80,7 +85,7 @@ def content_hash(meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> str:
     for name in sorted(arrays):
         arr = np.ascontiguousarray(arrays[name])
         digest.update(f"{name}|{arr.dtype.str}|{arr.shape}|".encode())
-        digest.update(memoryview(arr).cast("B"))  # no copy: paper-size weights are 30 MB
+        digest.update(arr.data.cast("B"))  # no copy: paper-size weights are 30 MB
     return digest.hexdigest()
 
 
@@ -115,7 +120,7 @@ def write_policy_file(
     payload = dict(arrays)
     payload[META_KEY] = np.frombuffer(json.dumps(meta, sort_keys=True).encode(), dtype=np.uint8)
     buf = io.BytesIO()
-    np.savez(buf, **payload)
+    np.savez(buf, allow_pickle=False, **payload)
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_bytes(buf.getvalue())
