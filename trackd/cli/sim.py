@@ -7,11 +7,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from typing import Any
 
-#: trackd.sim.record.DRIVERS (not imported: building the parser must stay light).
-DRIVERS = ("demonstrator", "expert")
+#: trackd.sim.record.DRIVERS and PEOPLE (not imported: building the parser must stay light).
+DRIVERS = ("demonstrator", "expert", "keyboard", "ps4")
+PEOPLE = ("keyboard", "ps4")
 
 COMMAND = "sim"
 HELP = "simulator: record demonstrations and corrections, evaluate a policy over courses, draw a run"
@@ -33,13 +35,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="how many runs (seeds SEED, SEED+1, ...; with --course random each on its own "
                              "course random:SEED+i)")
     record.add_argument("--driver", choices=DRIVERS, default="demonstrator",
-                        help="who drives: demonstrator (default: senses what a policy senses) or expert (the stock "
-                             "scripted expert, which sees the world's ground truth; its demos teach poorly)")
+                        help="who drives: demonstrator (default: senses what a policy senses), expert (the stock "
+                             "scripted expert, which sees the world's ground truth; its demos teach poorly), or "
+                             "you: keyboard (this terminal) or ps4 (a pad), in real time through the teleop plugin "
+                             "of that name ([teleop.options] of --config apply when its source is the same)")
     record.add_argument("--mistakes", type=float, default=0.0, metavar="P",
                         help="probability of a human mistake per decision (over-steer, late reaction; default 0)")
     record.add_argument("--correct", action="store_true",
-                        help="correction runs: --config's policies drive, the demonstrator takes the sticks where "
-                             "the mobility policy goes wrong (every run is kept: its takeovers are the labels)")
+                        help="correction runs: --config's policies drive, the demonstrator (or you, with --driver "
+                             "keyboard|ps4, holding the dead-man) takes the sticks where they go wrong (every run "
+                             "is kept: its takeovers are the labels)")
     record.add_argument("--keep-failed", action="store_true", help="keep the logs of runs that did not deliver")
 
     ev = sub.add_parser("eval", help="evaluate a policy configuration over courses",
@@ -134,8 +139,13 @@ def _record(args: argparse.Namespace) -> int:
         raise UsageError("--runs must be at least 1")
     if not 0.0 <= args.mistakes <= 1.0:
         raise UsageError("--mistakes must lie in 0..1")
-    if args.correct and (args.driver != "demonstrator" or args.mistakes):
-        raise UsageError("--correct: the demonstrator corrects, without mistakes; drop --driver/--mistakes")
+    person = args.driver in PEOPLE
+    if person and args.mistakes:
+        raise UsageError(f"--mistakes is the demonstrator's; with --driver {args.driver} the mistakes are yours: "
+                         "drop --mistakes")
+    if args.correct and (args.driver == "expert" or args.mistakes):
+        raise UsageError("--correct: the demonstrator (or you: --driver keyboard|ps4) corrects, without mistakes; "
+                         "drop --driver expert/--mistakes")
     config, host = _load(args)
     if not args.config:
         from dataclasses import replace
@@ -152,49 +162,103 @@ def _record(args: argparse.Namespace) -> int:
     if args.correct and not any(slot.plugin not in ("idle", "expert") for slot in config.policies.values()):
         raise UsageError("--correct needs --config FILE whose [policies.*] are learned controllers (plugin = \"lstm\") "
                          "to correct")
+    by_hand = _by_hand(args, config, host) if person else None
+    failed, driven, takeovers, runs = 0, 0.0, 0, 0
+
+    def settle(made: Any, line: str) -> None:
+        """A demonstration that did not deliver is removed, unless --keep-failed."""
+        nonlocal failed, driven
+        if not made.result.success and not args.keep_failed:
+            failed += 1
+            made.path.unlink()
+            line += "; removed (use --keep-failed to keep it)"
+        else:
+            driven += made.result.time_s
+        print(line)
+
     out = Path(args.output)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"{out}: cannot create the output folder: {exc.strerror}") from None
-    failed, driven, takeovers = 0, 0.0, 0
     for i in range(args.runs):
         seed = (args.seed or 0) + i
         course = _course_for(args.course, seed)
+        name = f"{'corrections' if args.correct else 'demo'}-{course.name}-s{seed}.tdlog"
+        if by_hand is not None:
+            made = by_hand(course, seed, out / name)
+            if made is None:
+                print(f"stopped before the start of seed {seed}: nothing recorded for it")
+                break
+            runs += 1
+            result = made.result
+            line = (f"{made.path}: {result.outcome} in {result.time_s:.1f} s, {result.ticks} ticks ({result.reason}); "
+                    f"you drove {made.corrected_ticks} of them")
+            if args.correct:
+                takeovers += made.takeovers
+                print(line + f", taking over {made.takeovers} time{'' if made.takeovers == 1 else 's'}")
+            else:
+                settle(made, line)
+            if result.outcome == "stopped":
+                break  # Ctrl-C: the driver is done for now
+            continue
+        runs += 1
         if args.correct:
-            made = record_corrections(course, seed, config, out / f"corrections-{course.name}-s{seed}.tdlog", host=host)
+            made = record_corrections(course, seed, config, out / name, host=host)
             takeovers += made.takeovers
             print(f"{made.path}: {made.result.outcome} in {made.result.time_s:.1f} s; the demonstrator took over "
                   f"{made.takeovers} times and drove {made.corrected_ticks} of {made.result.ticks} ticks")
             continue
-        made = record_demo(course, seed, sim_config(config, teleop=""), out / f"demo-{course.name}-s{seed}.tdlog",
+        made = record_demo(course, seed, sim_config(config, teleop=""), out / name,
                            driver=args.driver, mistakes=args.mistakes, host=host)
         result = made.result
         line = f"{made.path}: {result.outcome} in {result.time_s:.1f} s, {result.ticks} ticks ({result.reason})"
         if made.mistake_spans:
             line += f"; {len(made.mistake_spans)} over-steers marked (cut them with `learn edit --cut-marks oversteer:ok`)"
-        if not result.success:
-            failed += 1
-            if not args.keep_failed:
-                made.path.unlink()
-                line += "; removed (use --keep-failed to keep it)"
-        if result.success or args.keep_failed:
-            driven += result.time_s
-        print(line)
+        settle(made, line)
     if args.correct:
-        print(f"{args.runs} correction runs, {takeovers} takeovers; train on them with `trackd learn correct`")
-        return 0
-    kept = args.runs - failed
-    print(f"{kept} of {args.runs} runs kept, {driven / 60:.1f} min of driving")
+        print(f"{runs} correction runs, {takeovers} takeovers; train on them with `trackd learn correct`")
+        return 0 if runs else 1
+    kept = runs - failed
+    print(f"{kept} of {runs} runs kept, {driven / 60:.1f} min of driving")
     if failed and not args.keep_failed:
         # The kept runs are good demonstrations: keep them, and record the missing ones on the
         # next seeds (the ones already tried would fail the same way: a run is a function of its seed).
-        first = (args.seed or 0) + args.runs
+        first = (args.seed or 0) + runs
         print(f"trackd sim record: {failed} run{'' if failed == 1 else 's'} did not deliver and "
               f"{'was' if failed == 1 else 'were'} not kept; for {'another' if failed == 1 else failed} in "
               f"{out}, run the same command with --seed {first} --runs {failed}", file=sys.stderr)
     # Status 1 only when nothing usable was recorded: some kept runs are a result, not a failure.
-    return 1 if kept == 0 and not args.keep_failed else 0
+    return 0 if kept else 1
+
+
+def _by_hand(args: argparse.Namespace, config: Any, host: Any) -> Any:
+    """``record(course, seed, path)`` for a person at the sticks: checks first that the sticks
+    are there (the keyboard reads a terminal), then the key map and a driving line on it."""
+    from trackd.errors import UsageError
+    from trackd.sim.record import record_by_hand
+
+    options = dict(config.teleop.options) if config.teleop.source == args.driver else {}
+    if args.driver == "keyboard" and not options.get("tty") and not _is_terminal(sys.stdin):
+        raise UsageError("--driver keyboard reads the keys from the terminal, and standard input is not one: run it "
+                         "in a terminal (or set [teleop.options] tty in --config)")
+    tty = _is_terminal(sys.stdout)
+
+    def say(line: str) -> None:
+        print(("\r\x1b[2K" if tty else "") + line, flush=True)
+
+    def record(course: Any, seed: int, path: Any) -> Any:
+        return record_by_hand(course, seed, config, path, driver=args.driver, correct=args.correct,
+                              teleop_options=options, host=host, say=say, screen=sys.stdout if tty else None)
+
+    return record
+
+
+def _is_terminal(stream: Any) -> bool:
+    try:
+        return os.isatty(stream.fileno())
+    except (AttributeError, ValueError, OSError):
+        return False
 
 
 def _eval(args: argparse.Namespace) -> int:

@@ -9,6 +9,11 @@ operator as its teleop source, written through the frame log's
   stock scripted ``expert``); the config's policies only propose, and are logged.
 - :func:`record_corrections`: the config's policies drive, and the demonstrator takes the sticks
   where they go wrong; the ticks it drove are the corrections ``trackd learn correct`` trains on.
+- :func:`record_by_hand`: a person drives, with the keyboard or a PS4 pad, through the teleop
+  plugin the robot's daemon uses, in real time (:mod:`trackd.sim.real_time`): a demonstration, or
+  with ``correct`` a correction run where the policies drive until the person holds the dead-man.
+  The log is the same as the scripted drivers': the header names the course, the seed and the
+  recorder, and the ticks the person drove have ``source == "teleop"``.
 """
 
 from __future__ import annotations
@@ -24,8 +29,17 @@ from trackd.sim.demonstrator import (DEFAULT_WINDOWS, BracedExpert, CorrectingTe
                                      demonstrator_options)
 from trackd.sim.lockstep import CourseResult
 
-#: ``trackd sim record --driver``: who holds the sticks.
-DRIVERS = ("demonstrator", "expert")
+#: ``trackd sim record --driver``: who holds the sticks. The scripted ones drive in lockstep; a
+#: person (:data:`PEOPLE`) drives in real time through the teleop plugin of that name.
+DRIVERS = ("demonstrator", "expert", "keyboard", "ps4")
+PEOPLE = ("keyboard", "ps4")
+#: How a person takes the sticks with each plugin (its dead-man), and gives them back.
+TAKE_THE_STICKS = {"keyboard": "press Enter", "ps4": "hold L1"}
+GIVE_THEM_BACK = {"keyboard": "Enter or Escape gives them back", "ps4": "let go of L1 to give them back"}
+#: With --correct the policies start driving this long after the key map is shown.
+COUNTDOWN_S = 3.0
+#: The outcome of a run its driver stopped (Ctrl-C) before the course ended it.
+STOPPED = "stopped"
 
 
 @dataclass
@@ -132,3 +146,103 @@ def run_policies(course: Course, seed: int, config: Config, policies: Mapping[st
         return run.run(trace=trace)
     finally:
         run.close()
+
+
+def record_by_hand(course: Course, seed: int, config: Config, path: str | Path, *, driver: str,
+                   correct: bool = False, teleop_options: Mapping[str, Any] | None = None, host: Any = None,
+                   say: Any = None, screen: Any = None, countdown_s: float = COUNTDOWN_S) -> Recorded | None:
+    """A person drives ``course`` through the ``driver`` teleop plugin in real time, written to
+    ``path``. The course starts when they take the sticks (a demonstration) or ``countdown_s``
+    after the key map (``correct``: the policies drive, the person takes over with the dead-man).
+    ``say(line)``: lines for the person; ``screen``: a terminal to redraw the driving line on.
+    Ctrl-C ends the run (outcome ``stopped``); before the start it records nothing: the file is
+    removed and None returned."""
+    import signal
+    import time
+
+    from trackd.errors import TrackdError
+    from trackd.log.header import make_header
+    from trackd.log.writer import LogWriter
+    from trackd.plugins import get_host
+    from trackd.records import SOURCE_POLICY, SOURCE_TELEOP, Tick
+    from trackd.sim import build_world
+    from trackd.sim.real_time import RealTimeLoop, drive_line, pace, show
+    from trackd.sim.session import assemble, sim_config
+
+    host = host or get_host()
+    say = say or (lambda line: None)
+    config = sim_config(config, teleop=driver, teleop_options=dict(teleop_options or {}))
+    world = build_world(course, seed, primitives=host.primitives())
+    expert = {"seed": seed, "driver": driver, "person": True, "corrections": correct}
+    recorder = f"trackd sim record --driver {driver}" + (" --correct" if correct else "")
+    header = make_header(config, course=course.to_dict(), seed=seed, recorder=recorder, expert=expert)
+    path = Path(path)
+    counts = {"takeovers": 0, "teleop": 0}
+    last = [""]
+    stopped = [False]
+    loop = RealTimeLoop()
+    try:
+        with LogWriter(path, header) as writer:
+            def emit(record: Any) -> None:
+                writer.write(record)
+                if isinstance(record, Tick):
+                    if record.source == SOURCE_TELEOP:
+                        counts["teleop"] += 1
+                        counts["takeovers"] += last[0] == SOURCE_POLICY
+                    last[0] = record.source
+
+            run = assemble(world, config, emit=emit, host=host, loop=loop)
+            try:
+                def stop() -> None:
+                    stopped[0] = True
+                    if world.outcome is None and loop.started:
+                        world._end(STOPPED, "stopped by the driver (Ctrl-C)")
+
+                try:
+                    loop.add_signal_handler(signal.SIGINT, stop)
+                except (ValueError, RuntimeError):
+                    pass  # not the main thread: Ctrl-C stays Python's
+                teleop = run.parts.teleop
+                assert teleop is not None
+                reading = loop.spawn("teleop", teleop.run())
+                run.parts.teleop = None  # its run() is started here, before the clock: not a second one
+                loop.serve_until(lambda: getattr(teleop, "started", True) or reading.done())
+                if correct:
+                    say(f"the policies drive in {countdown_s:g} s; {TAKE_THE_STICKS[driver]} to take over, "
+                        f"{GIVE_THEM_BACK[driver]}; Ctrl-C stops")
+                    deadline = time.monotonic() + countdown_s
+                    loop.serve_until(lambda: stopped[0] or reading.done() or time.monotonic() >= deadline)
+                else:
+                    say(f"{TAKE_THE_STICKS[driver]} to start: the course starts when you take the sticks; "
+                        "Ctrl-C stops")
+
+                    def engaged() -> bool:
+                        command = teleop.poll(0.0)
+                        return command is not None and command.deadman
+
+                    loop.serve_until(lambda: stopped[0] or reading.done() or engaged())
+                if reading.done() and not stopped[0]:
+                    problem = reading.exception() if not reading.cancelled() else None
+                    why = f": {type(problem).__name__}: {problem}" if problem is not None else ""
+                    raise TrackdError(f"sim record --driver {driver}: the {driver} teleop ended before the start{why}"
+                                      " (the keyboard reads a terminal; the ps4 pad needs python-evdev and the pad)")
+                if stopped[0]:
+                    return None
+                loop.start_clock()
+                loop.spawn("pace", pace(loop, config.tick.rate_hz))
+                if screen is not None:
+                    loop.spawn("view", show(screen, lambda: drive_line(world, run.controller, host.primitives())))
+                result = run.run()
+            finally:
+                run.close()
+                if screen is not None:
+                    screen.write("\r\x1b[2K")
+                    screen.flush()
+    except BaseException:
+        if not loop.is_closed():
+            loop.close()
+        raise
+    finally:
+        if not loop.started:  # stopped or failed before the course started: nothing was driven
+            path.unlink(missing_ok=True)
+    return Recorded(path, result, takeovers=counts["takeovers"], corrected_ticks=counts["teleop"])
