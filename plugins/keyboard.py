@@ -208,9 +208,13 @@ class KeyboardTeleop:
         except OSError:
             out = sys.stderr.fileno()
 
+        # On a terminal each line first clears the one the cursor is on: a progress line redrawn
+        # in place (trackd run --demo, sim record) is wiped, not run into.
+        clear = "\r\x1b[2K" if os.isatty(out) else ""
+
         def say(text: str) -> None:
             try:
-                os.write(out, (text + "\n").encode())
+                os.write(out, (clear + text + "\n").encode())
             except OSError as exc:
                 self.screen_errors += 1
                 if self.screen_errors == 1:
@@ -273,8 +277,10 @@ class KeyboardTeleop:
 
 
 def make_keyboard(options: KeyboardOptions | None, context: PluginContext) -> KeyboardTeleop:
-    return KeyboardTeleop(options or KeyboardOptions(), len(context.primitives), estop=context.estop,
-                          arm_names=list(context.primitives.names))
+    # Key presses are stamped on the run's clock, the one its ticks poll with: the daemon's
+    # monotonic clock, or the simulator's run clock when a person drives it (sim record).
+    return KeyboardTeleop(options or KeyboardOptions(), len(context.primitives), clock=context.clock,
+                          estop=context.estop, arm_names=list(context.primitives.names))
 
 
 @hookimpl

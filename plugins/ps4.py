@@ -420,7 +420,7 @@ def make_ps4(options: Ps4Options | None, context: PluginContext) -> Ps4Teleop:
         import evdev  # noqa: F401
     except ImportError:
         raise TrackdError("the ps4 teleop needs python-evdev: pip install 'trackd[ps4]'") from None
-    return Ps4Teleop(options, mapping, estop=context.estop, emit=context.emit)
+    return Ps4Teleop(options, mapping, clock=context.clock, estop=context.estop, emit=context.emit)
 
 
 @hookimpl

@@ -95,12 +95,14 @@ class SimRun:
 
 
 def assemble(world: SimWorld, config: Config, *, emit: Callable[[Record], None] | None = None,
-             host: Any = None) -> SimRun:
+             host: Any = None, loop: Any = None) -> SimRun:
     """The daemon's parts and :class:`~trackd.core.controller.Controller` over ``world``, with
     the world in ``context.shared["sim.world"]`` and as the link; records go to ``emit``.
+    ``loop``: what the run's clock is (default a fresh :class:`VirtualTimeLoop`; a person at the
+    sticks drives on :class:`trackd.sim.real_time.RealTimeLoop`, the wall clock).
     Raises :class:`~trackd.errors.TrackdError` with one line for a bad plugin choice."""
     host = host or get_host()
-    loop = VirtualTimeLoop()
+    loop = loop if loop is not None else VirtualTimeLoop()
     context = PluginContext(config, host.primitives(), spawn=loop.spawn, emit=emit, clock=loop.time,
                             shared={SHARED_WORLD: world})
     try:
