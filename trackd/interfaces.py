@@ -39,7 +39,8 @@ class PluginContext:
     config: Config
     primitives: PrimitiveTable
     spawn: Callable[[str, Coroutine[Any, Any, Any]], asyncio.Task[Any]] | None = None
-    emit: Callable[[Event], None] | None = None
+    #: Record what happened (an :class:`~trackd.records.Event`; the runtime's own records go the same way).
+    emit: Callable[[Record], None] | None = None
     #: Latch the daemon's e-stop now, from any task on the loop (a teleop source's e-stop
     #: button calls it as the press arrives, not at the next tick). Never refuses, never raises.
     estop: Callable[[str], None] | None = None

@@ -173,4 +173,4 @@ def _median(values: Any) -> float:
     ordered = sorted(values)
     n = len(ordered)
     mid = n // 2
-    return ordered[mid] if n % 2 else (ordered[mid - 1] + ordered[mid]) / 2.0
+    return float(ordered[mid] if n % 2 else (ordered[mid - 1] + ordered[mid]) / 2.0)

@@ -248,7 +248,8 @@ class SlidingWindowLSTM:
             out = np.empty((h,), dtype=self.dtype)
             _cell(g[None], c[None], out[None], np.empty((1, h), dtype=self.dtype), h)
             below = out
-        return below @ self._fc_w + self._fc_b
+        logits: np.ndarray = below @ self._fc_w + self._fc_b
+        return logits
 
     def advance(self) -> None:
         """Finish the tick: upper layers of every window, start the next window, precompute."""

@@ -68,7 +68,7 @@ class Parts:
     #: the transport's name, for the count of what its ``health()`` raises
     link_name: str = ""
 
-    def command_gate(self, record: Callable[[str, str, BaseException], None]) -> CommandGate:
+    def command_gate(self, record: Callable[[str, str, BaseException], object]) -> CommandGate:
         """The one gate commands leave through: the link, or :class:`Channels` when a plugin
         provides the tracks or the arm. A provider that raises while stopping is
         ``record(kind, name, exc)`` under its plugin, and the stop goes on."""
@@ -83,7 +83,7 @@ class Parts:
 
         return CommandGate(Channels(self.link, self.tracks, self.arm, on_error=on_error))
 
-    def health(self, record: Callable[[str, str, BaseException], None]) -> list[str]:
+    def health(self, record: Callable[[str, str, BaseException], object]) -> list[str]:
         """What the link, and each channel plugin ("imu i2c-imu: ..."), says is wrong (never raises)."""
         try:
             reasons = [str(why) for why in self.link.health()]
@@ -98,7 +98,7 @@ class Parts:
         made += [(c, p) for c, p in (("tracks", self.tracks), ("arm", self.arm)) if p is not None]
         return made
 
-    def channel_health(self, record: Callable[[str, str, BaseException], None]) -> list[str]:
+    def channel_health(self, record: Callable[[str, str, BaseException], object]) -> list[str]:
         """Each channel plugin's reasons, as "imu i2c-imu: ..."; what ``health()`` raises is
         ``record(kind, name, exc)`` and a reason, never an exception."""
         reasons: list[str] = []
@@ -161,7 +161,7 @@ async def build_parts(config: Config, host: PluginHost, context: PluginContext, 
 
     ``link``: the link to use instead of building ``[link] transport`` (lockstep's world);
     ``sinks`` False: build no ``[log] sinks``. A slot not built is not checked either."""
-    skip = ("link.",) if link is not None else ()
+    skip: tuple[str, ...] = ("link.",) if link is not None else ()
     skip += () if sinks else ("log.",)
     options = check_plugins(config, host, skip=skip)
     if link is None:

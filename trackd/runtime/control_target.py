@@ -19,6 +19,7 @@ from trackd import __version__
 from trackd.errors import TrackdError
 
 if TYPE_CHECKING:
+    from trackd.config import Config
     from trackd.core.controller import Controller
     from trackd.core.plugin_errors import PluginErrors
     from trackd.core.ratekeeper import RateKeeper
@@ -31,21 +32,34 @@ LIVE_WINDOW = 1000
 
 
 class RunningDaemon(Protocol):
-    """What the control target reads and calls of the daemon."""
+    """What the control target reads and calls of the daemon (read-only: it never assigns)."""
 
-    clock: Callable[[], float]
-    controller: Controller | None
-    parts: Parts | None
-    keepers: Mapping[str, RateKeeper]
-    tasks: TaskSupervisor
-    result: RunResult
-    plugin_errors: PluginErrors
-    policy_latency_ms: Any  # a sequence of recent policy-call latencies
-    sink_errors: int
-    sinks: Any
-    loop_errors: Any
-    control_server: Any
-
+    @property
+    def config(self) -> Config: ...
+    @property
+    def clock(self) -> Callable[[], float]: ...
+    @property
+    def controller(self) -> Controller | None: ...
+    @property
+    def parts(self) -> Parts | None: ...
+    @property
+    def keepers(self) -> Mapping[str, RateKeeper]: ...
+    @property
+    def tasks(self) -> TaskSupervisor: ...
+    @property
+    def result(self) -> RunResult: ...
+    @property
+    def plugin_errors(self) -> PluginErrors: ...
+    @property
+    def policy_latency_ms(self) -> Any: ...  # a sequence of recent policy-call latencies
+    @property
+    def sink_errors(self) -> int: ...
+    @property
+    def sinks(self) -> Any: ...
+    @property
+    def loop_errors(self) -> Any: ...
+    @property
+    def control_server(self) -> Any: ...
     @property
     def is_ready(self) -> bool: ...
     def estop_now(self, reason: str) -> None: ...

@@ -272,7 +272,7 @@ class Daemon:
         if request.policy is not None or worker.busy_since is not None:
             budget_s = self.config.watchdog.tick_budget / self.config.tick.rate_hz
             call, hung_ms = await worker.call_within(request.policy, request.array(), budget_s)
-            self.policy_latency_ms.append(call.latency_ms if call is not None else hung_ms)
+            self.policy_latency_ms.append(call.latency_ms if call is not None else (hung_ms or 0.0))
         driver.complete(now, request, call, hung_ms=hung_ms)
         self._after_tick()
 
@@ -302,7 +302,8 @@ class Daemon:
         except Exception as exc:
             self.plugin_errors.record("transport", self.config.link.transport, exc)
             try:
-                self.parts.link.send_motors(0.0, 0.0)
+                if self.parts is not None:
+                    self.parts.link.send_motors(0.0, 0.0)
             except Exception:
                 pass  # counted above; the MCU's dead-man stops the tracks within 300 ms
 

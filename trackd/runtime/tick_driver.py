@@ -76,7 +76,8 @@ class TickDriver:
 
     def begin(self, now: float) -> PolicyRequest:
         """The first half of a tick whose policy call runs elsewhere (the daemon's worker)."""
-        return self.controller.begin_tick(now)
+        request: PolicyRequest = self.controller.begin_tick(now)
+        return request
 
     def complete(self, now: float, request: PolicyRequest, call: PolicyCall | None, *,
                  hung_ms: float | None = None) -> Tick:
