@@ -96,10 +96,10 @@ class Entry(Generic[T]):
         if self._loaded:
             return
         factory, options, check = _resolved(self._factory), _resolved(self._options), _resolved(self._check)
-        what = f"plugin {self.plugin!r}: {self.name!r}"
+        what = f"{self.name!r} (plugin {self.plugin!r})"
         if not callable(factory):
             raise TrackdError(f"{what}: its factory {_named(self._factory, factory)} is not callable; "
-                              "register a function factory(options, context)")
+                              "declare a function factory(options, context)")
         if options is not None and not isinstance(options, type):
             raise TrackdError(f"{what}: its options {_named(self._options, options)} are not a dataclass")
         if check is not None and not callable(check):
