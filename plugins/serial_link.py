@@ -159,7 +159,7 @@ class SerialLink:
                 self.session.connecting(f"opening {device}")
                 self._report()
                 try:
-                    transport = self._open(loop)
+                    transport = await self._open(loop)
                 except (serial.SerialException, OSError, ValueError) as exc:
                     self._errors["open_failures"] += 1
                     self.session.lost(_open_failure(device, exc))
@@ -187,11 +187,11 @@ class SerialLink:
 
     # -- internals -------------------------------------------------------------------------------
 
-    def _open(self, loop: asyncio.AbstractEventLoop) -> asyncio.Transport:
-        from serial_asyncio_fast import SerialTransport
+    async def _open(self, loop: asyncio.AbstractEventLoop) -> asyncio.Transport:
+        from serial_asyncio_fast import connection_for_serial
 
         port = _device_class()(self.options.device, baudrate=self.options.baud, exclusive=True)
-        transport = SerialTransport(loop, _Port(self), port)
+        transport, _ = await connection_for_serial(loop, lambda: _Port(self), port)
         port.on_write_failure = functools.partial(self._on_write_failure, loop, transport)
         return transport
 
