@@ -60,6 +60,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     ev.add_argument("--course", action="append", default=[], metavar="NAME",
                     help="evaluate on these courses (cycled) instead of random ones (repeatable)")
     ev.add_argument("--json", action="store_true", help="print the report as JSON, with every run")
+    ev.add_argument("--workers", type=int, default=1, metavar="N",
+                    help="share the courses among N processes (default 1); the report is the same for any N")
 
     show = sub.add_parser("show", help="draw a course and a run to PNG")
     _course_arguments(show, seed_help="sensor noise and expert seed (default: N of --course random:N[:D], the run "
@@ -263,12 +265,14 @@ def _is_terminal(stream: Any) -> bool:
 
 def _eval(args: argparse.Namespace) -> int:
     from trackd.errors import UsageError
-    from trackd.sim.evaluate import evaluate
+    from trackd.sim.evaluate import EvalProgress, evaluate
     from trackd.sim.generator import DEFAULT_DIFFICULTY
     from trackd.sim.session import sim_config
 
     if args.courses < 1:
         raise UsageError("--courses must be at least 1")
+    if args.workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {args.workers}")
     difficulty = DEFAULT_DIFFICULTY if args.difficulty is None else args.difficulty
     if not 0.0 <= difficulty <= 1.0:
         raise UsageError("--difficulty must lie in 0..1")
@@ -282,7 +286,13 @@ def _eval(args: argparse.Namespace) -> int:
         config = sim_config(config, policy=policy, policy_options=_policy_options(policy, args.option, host))
     if not config.policies:
         raise UsageError(f"{args.config}: no [policies.*] to evaluate; add them or give --policy")
-    report = evaluate(config, args.courses, args.seed, difficulty, args.course, host=host)
+    # Progress on stderr: stdout holds the report (--json's stays parseable).
+    progress = EvalProgress(args.courses, sys.stderr)
+    try:
+        report = evaluate(config, args.courses, args.seed, difficulty, args.course, host=host, progress=progress,
+                          workers=args.workers)
+    finally:
+        progress.close()
     if args.json:
         print(json.dumps(report.to_dict(), indent=2))
     else:

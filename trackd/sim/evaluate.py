@@ -80,11 +80,86 @@ def eval_courses(n: int, seed: int, difficulty: float = DEFAULT_DIFFICULTY,
 
 def evaluate(config: Config, n: int, seed: int = 0, difficulty: float = DEFAULT_DIFFICULTY,
              names: Sequence[str] = (), *, host: Any = None,
-             progress: Callable[[int, CourseResult], None] | None = None) -> EvalReport:
-    report = EvalReport()
-    for i, (course, run_seed) in enumerate(eval_courses(n, seed, difficulty, names)):
-        result = run_course(course, run_seed, config, host=host)
-        report.runs.append(result)
-        if progress is not None:
-            progress(i, result)
-    return report
+             progress: Callable[[int, CourseResult], None] | None = None, workers: int = 1) -> EvalReport:
+    """``config`` on the courses of :func:`eval_courses`; ``progress(i, result)`` as each run ends.
+
+    With ``workers`` > 1 the runs are shared among that many processes, each building its plugin
+    host from the config's ``[plugins]`` (not ``host``). A run is a pure function of its course,
+    seed and config, and the report keeps the courses' order, so it is the same for any
+    ``workers``; only the order of the ``progress`` calls follows the runs' ends."""
+    pairs = eval_courses(n, seed, difficulty, names)
+    results: list[CourseResult | None] = [None] * len(pairs)
+    if workers <= 1 or len(pairs) <= 1:
+        for i, (course, run_seed) in enumerate(pairs):
+            results[i] = run_course(course, run_seed, config, host=host)
+            if progress is not None:
+                progress(i, results[i])  # type: ignore[arg-type]
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        # spawn, not fork: a forked child would inherit the parent's threads' locks (a policy's
+        # worker thread, torch's pools) in whatever state they were.
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=min(workers, len(pairs)), mp_context=context) as pool:
+            futures = {pool.submit(_run_one, course, run_seed, config): i for i, (course, run_seed) in enumerate(pairs)}
+            for future in as_completed(futures):
+                i = futures[future]
+                results[i] = future.result()
+                if progress is not None:
+                    progress(i, results[i])  # type: ignore[arg-type]
+    return EvalReport([r for r in results if r is not None])
+
+
+def _run_one(course: Course, seed: int, config: Config) -> CourseResult:
+    """One run in a worker process, with the host the config's ``[plugins]`` ask for."""
+    from trackd.plugins import get_host
+
+    return run_course(course, seed, config, host=get_host(config.plugins.allow, config.plugins.deny))
+
+
+class EvalProgress:
+    """``sim eval``'s progress, by :class:`trackd.learn.report.ProgressBar`'s rule: on a terminal
+    one line redrawn in place; into a file or a pipe a plain line every ``interval_s`` seconds
+    (carriage returns would make such a log one unreadable line). :meth:`close` clears the line."""
+
+    def __init__(self, total: int, stream: Any, *, interval_s: float = 5.0,
+                 clock: Callable[[], float] | None = None) -> None:
+        import time
+
+        self.total = total
+        self.stream = stream
+        self.interval_s = interval_s
+        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+        self._clock = clock or time.monotonic
+        self._start = self._clock()
+        self._next_line = self._start + interval_s
+        self.done = 0
+        self.delivered = 0
+        self._drawn = False
+
+    def __call__(self, index: int, result: CourseResult) -> None:
+        self.done += 1
+        self.delivered += result.success
+        now = self._clock()
+        if self.tty:
+            self.stream.write("\r\x1b[2K" + self.line(now))
+            self._drawn = True
+        elif now >= self._next_line:
+            self._next_line = now + self.interval_s
+            self.stream.write(self.line(now) + "\n")
+        self.stream.flush()
+
+    def line(self, now: float) -> str:
+        elapsed = now - self._start
+        left = ""
+        if 0 < self.done < self.total:
+            left = f", ~{elapsed / self.done * (self.total - self.done):.0f} s left"
+        return (f"sim eval: {self.done}/{self.total} courses, {self.delivered} delivered, "
+                f"{elapsed:.0f} s{left}")
+
+    def close(self) -> None:
+        if self._drawn:
+            self.stream.write("\r\x1b[2K")
+            self.stream.flush()
+            self._drawn = False
