@@ -138,3 +138,99 @@ def test_a_hookimpl_for_no_hook_in_an_installed_plugin_is_one_line(tmp_path):
     (line,) = out.stderr.splitlines()
     assert line.startswith("trackd: error: plugin 'typo' (distribution typo 1.0, typo_mod) is invalid: PluginValidationError: ")
     assert "trackd_register_policy" in line and line.endswith("TRACKD_PLUGINS_DENY=typo")
+
+
+DECLARATION = """
+from trackd.plugin_declaration import Implementation, PluginDeclaration
+
+plugin = PluginDeclaration(
+    Implementation("policy", "forward", "forward_impl:make", options="forward_impl:ForwardOptions",
+                   description="always forward"),
+)
+"""
+
+IMPLEMENTATION = """
+from dataclasses import dataclass
+open({marker!r}, "w").close()
+{body}
+
+@dataclass
+class ForwardOptions:
+    speed: int = 1
+
+class Forward:
+    window = 1
+    def reset(self): pass
+    def step(self, observation): return 7
+
+def make(options, context):
+    return Forward()
+"""
+
+
+@pytest.fixture
+def declared_site(tmp_path):
+    """A distribution whose entry point names a declaration; importing its implementation leaves a marker."""
+    site = tmp_path / "site"
+    marker = tmp_path / "imported"
+    dist(site, "trackd-forward", "forward", "forward_decl", DECLARATION)
+    info = next(site.glob("*.dist-info"))
+    (info / "entry_points.txt").write_text("[trackd]\nforward = forward_decl:plugin\n")
+    (site / "forward_impl.py").write_text(IMPLEMENTATION.format(marker=str(marker), body=""))
+    return site, marker
+
+
+def _config(tmp_path, policy):
+    config = tmp_path / "trackd.toml"
+    config.write_text(CONFIG + f'[policies.mobility]\nplugin = "{policy}"\n[policies.mobility.options]\n' +
+                      ("speed = 2\n" if policy == "forward" else ""))
+    return config
+
+
+def test_a_declared_plugin_is_listed_without_importing_its_code(declared_site, tmp_path):
+    site, marker = declared_site
+    out = run(["plugins"], site, tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert any(line.split()[:3] == ["forward", "trackd-forward", "1.0"] for line in out.stdout.splitlines()), out.stdout
+    assert not marker.exists()
+    assert run(["config", "check", str(_config(tmp_path, "idle"))], site, tmp_path).returncode == 0
+    assert not marker.exists()  # a config that does not pick it leaves it unimported
+
+
+def test_a_declared_plugin_is_imported_when_the_config_picks_it(declared_site, tmp_path):
+    site, marker = declared_site
+    out = run(["config", "check", str(_config(tmp_path, "forward"))], site, tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert marker.exists()
+
+
+def test_a_declared_plugins_options_are_checked_against_its_schema(declared_site, tmp_path):
+    site, _marker = declared_site
+    config = _config(tmp_path, "forward")
+    config.write_text(config.read_text().replace("speed = 2", 'speed = "fast"'))
+    out = run(["config", "check", str(config)], site, tmp_path)
+    assert out.returncode != 0 and "policies.mobility.options.speed" in out.stderr
+
+
+def test_a_chosen_declared_plugin_that_fails_to_import_is_one_line(declared_site, tmp_path):
+    site, marker = declared_site
+    (site / "forward_impl.py").write_text(IMPLEMENTATION.format(marker=str(marker), body="raise ImportError('no libfoo')"))
+    out = run(["config", "check", str(_config(tmp_path, "forward"))], site, tmp_path)
+    assert out.returncode == 1
+    assert out.stderr.splitlines() == [
+        "trackd: error: plugin 'forward' (distribution trackd-forward 1.0, forward_impl:make) failed to import: "
+        'ImportError: no libfoo; fix it, or disable it with [plugins] deny = ["forward"] or TRACKD_PLUGINS_DENY=forward'
+    ]
+    assert run(["plugins"], site, tmp_path).returncode == 0  # unchosen, it is still only listed
+
+
+def test_a_plugin_written_before_declarations_still_loads(tmp_path):
+    # An entry point naming a module of @hookimpl functions, as docs/plugins.md once showed.
+    site = tmp_path / "site"
+    source = ("from trackd import hookimpl\nfrom trackd.actions import ArmPrimitive\n\n@hookimpl\n"
+              "def trackd_register_primitives(register):\n"
+              "    register(ArmPrimitive('wave', (90, 100, 80, 90, 60, 40), moving_time_s=0.5, duration_s=1.5))\n")
+    dist(site, "old-wave", "wave", "old_wave", source)
+    out = run(["plugins"], site, tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines()[-1].endswith("deliver, wave -> 54 action classes")

@@ -3,10 +3,13 @@
 Installing this distribution adds ``u_a = 5`` to the action table (9 more action classes, 54 in
 all); trackd itself does not change. Policies trained before it was installed keep working:
 their classes map to the running table by primitive name, and they simply never choose ``wave``.
+
+The entry point names :data:`plugin`, the declaration: trackd reads it without running any of
+the plugin's code, and imports :data:`PRIMITIVES` when it builds the action table.
 """
 
-from trackd import hookimpl
 from trackd.actions import ArmPrimitive
+from trackd.plugin_declaration import PluginDeclaration
 
 WAVE = ArmPrimitive(
     name="wave",
@@ -16,7 +19,6 @@ WAVE = ArmPrimitive(
     description="raise the gripper and rock the wrist",
 )
 
+PRIMITIVES = (WAVE,)
 
-@hookimpl
-def trackd_register_primitives(register):
-    register(WAVE)
+plugin = PluginDeclaration(primitives="trackd_wave:PRIMITIVES")
