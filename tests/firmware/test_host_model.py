@@ -155,3 +155,41 @@ def test_random_sessions_are_the_same_in_c_and_in_the_model(mcu, ms_model, steps
             event(f"fault {m.code}")
         if isinstance(m, p.Heartbeat):
             event(f"state {m.state}")
+
+
+OVERSIZE = b"\x01" * 60 + b"\x00"
+
+
+@pytest.mark.parametrize("order", ["valid-then-oversize", "oversize-then-valid", "both-twice"])
+def test_a_valid_frame_and_an_oversize_one_in_one_read_are_the_same_in_c_and_in_the_model(
+        mcu, ms_model, order):
+    # The simulated MCU gets whole reads from its pty; the firmware a byte at a time. Fault 3 is
+    # raised at the oversize frame and cleared at the next valid one, in the order they came.
+    pair = Pair(mcu, ms_model)
+    pair.send(HELLO)
+    pair.advance(20)
+    beat = pair.encoder.encode(p.HostHeartbeat(1))
+    data = {"valid-then-oversize": beat + OVERSIZE, "oversize-then-valid": OVERSIZE + beat,
+            "both-twice": beat + OVERSIZE + beat + OVERSIZE}[order]
+    pair.feed(data)
+    pair.advance(20)
+    pair.feed(data)  # again, with the bit as the first read left it
+    pair.advance(20)
+    pair.assert_same()
+    assert p.FAULT_RX_OVERFLOW in [m.code for _, m in pair.c_out if isinstance(m, p.FaultReport)]
+
+
+@pytest.mark.parametrize("in_session", [False, True])
+def test_a_hello_is_followed_by_a_heartbeat_at_once_in_c_and_in_the_model(mcu, ms_model, in_session):
+    pair = Pair(mcu, ms_model)
+    if in_session:
+        pair.send(HELLO)
+        pair.advance(120)
+    start = len(pair.c_out)
+    pair.send(HELLO)
+    # The main loop's pass that received it (the AVR's, trackd.mcu.sim's) polls in the same ms.
+    pair._c(pair.c.poll(pair.t))
+    pair._py(pair.py.step(float(pair.t)))
+    pair.assert_same()
+    sent = pair.c_out[start:]
+    assert [type(m) for _, m in sent[:2]] == [p.HelloAck, p.Heartbeat] and sent[1][0] == sent[0][0], sent

@@ -38,6 +38,13 @@ VECTORS: list[tuple[str, int, p.Message]] = [
     ("SafeStopAck", 6, p.SafeStopAck(token=7, t_ms=1520)),
     ("SafeStopAck-repeat", 7, p.SafeStopAck(token=8, t_ms=1520)),
     ("Heartbeat-session-over", 8, p.Heartbeat(t_ms=2600, state=p.MCU_AWAITING_HELLO, faults=0, rx_errors=3)),
+    # N1: a Hello accepted at 2270 ms, 750 ms after the last accepted command (a SafeStop at 1520).
+    ("FaultReport-after-hello", 9, p.FaultReport(t_ms=2270, code=p.FAULT_DEADMAN, detail=750)),
+    # N2: detail saturates at 65535 (a stop held 121 s with HostHeartbeats only, then a Hello).
+    ("FaultReport-saturated", 10, p.FaultReport(t_ms=122520, code=p.FAULT_DEADMAN, detail=0xFFFF)),
+    # N3: the session ends dead-man-stopped; its state-0 Heartbeat still shows fault bit 1.
+    ("Heartbeat-session-over-tripped", 11, p.Heartbeat(t_ms=3270, state=p.MCU_AWAITING_HELLO, faults=0x0001,
+                                                       rx_errors=3)),
 ]
 
 
@@ -46,7 +53,7 @@ def vector_hex(seq: int, message: p.Message) -> str:
 
 
 def vector_lines() -> list[str]:
-    return [f"{name:<22} seq={seq:<3} {vector_hex(seq, m)}" for name, seq, m in VECTORS]
+    return [f"{name:<30} seq={seq:<3} {vector_hex(seq, m)}" for name, seq, m in VECTORS]
 
 
 def spec_vectors() -> dict[str, tuple[int, bytes]]:

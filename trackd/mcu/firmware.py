@@ -18,6 +18,8 @@ if TYPE_CHECKING:
 
 DEADMAN_S = 0.300
 SESSION_TIMEOUT_S = 1.000
+#: Heartbeats are never more than this apart in a session (docs/protocol.md, "Rates", N5); a
+#: driver that checks only every few ms passes ``heartbeat_margin_s`` to schedule them earlier.
 HEARTBEAT_S = 0.200
 #: Periods in a row without a reading before FaultReport code 4 (IMU) or 5 (sonar).
 IMU_SILENT_PERIODS = 10
@@ -43,8 +45,10 @@ class FirmwareModel:
         protocol_version: int = p.PROTOCOL_VERSION,
         schema_hash: int = p.SCHEMA_HASH,
         now: float = 0.0,
+        heartbeat_margin_s: float = 0.0,
     ) -> None:
         self.world = world
+        self.heartbeat_margin_s = heartbeat_margin_s
         self.imu_period_s = imu_period_ms / 1000
         self.sonar_period_s = sonar_period_ms / 1000
         self.primitive_count = primitive_count
@@ -76,11 +80,26 @@ class FirmwareModel:
     # -- inputs ----------------------------------------------------------------------------------
 
     def receive(self, data: bytes, now: float) -> list[bytes]:
-        """Bytes from the host; returns the frames to send in answer."""
+        """Bytes from the host; returns the frames to send in answer.
+
+        A read may hold several frames: each is handled in turn, with the changes it made said
+        at once after it, as the firmware does byte by byte (a valid frame clears fault 3, the
+        oversize one after it raises it again, and each change is its own Heartbeat).
+        """
         self._advance_world(now)
+        start = 0
+        while start < len(data):
+            end = data.find(0, start)
+            end = len(data) if end < 0 else end + 1
+            self._receive_frame(data[start:end], now)
+            start = end
+        self._check_overflow(now)
+        return self._take(now)
+
+    def _receive_frame(self, piece: bytes, now: float) -> None:
         # Only well-formed messages for the MCU come out of the stream (docs/protocol.md §2);
         # everything else is discarded, counted in rx_errors, and keeps no session open.
-        for _, message in self.stream.feed(data):
+        for _, message in self.stream.feed(piece):
             self._last_rx = now
             if self.faults & _bit(p.FAULT_RX_OVERFLOW):
                 self._clear_fault(p.FAULT_RX_OVERFLOW)
@@ -89,7 +108,7 @@ class FirmwareModel:
             elif self.state != p.MCU_AWAITING_HELLO:
                 self._on_command(message, now)
         self._check_overflow(now)
-        return self._take(now)
+        self._report_changes(now)
 
     def step(self, now: float) -> list[bytes]:
         """Time passed: the dead-man and session rules, then whatever reports are due."""
@@ -216,7 +235,7 @@ class FirmwareModel:
         errors = self.stream.discarded()
         self._send(p.Heartbeat(_ms(now), self.state, self.faults, min(errors, 0xFFFF)))
         self._beat = (self.state, self.faults)
-        self._next_heartbeat = now + HEARTBEAT_S
+        self._next_heartbeat = now + HEARTBEAT_S - self.heartbeat_margin_s
 
     def _raise_fault(self, code: int, detail: int, now: float) -> None:
         """FaultReport for code 2 on every rejected command; for the others when the bit sets."""
@@ -257,13 +276,16 @@ class FirmwareModel:
     def _send(self, message: p.Message) -> None:
         self._pending.append(self.encoder.encode(message))
 
-    def _take(self, now: float) -> list[bytes]:
+    def _report_changes(self, now: float) -> None:
         # A change of state or faults is reported at once — including the end of a session (the
         # one Heartbeat of state 0), but nothing while no session is open.
         if (self.state, self.faults) != self._beat and not (
             self.state == p.MCU_AWAITING_HELLO and self._beat[0] == p.MCU_AWAITING_HELLO
         ):
             self._heartbeat(now)
+
+    def _take(self, now: float) -> list[bytes]:
+        self._report_changes(now)
         out, self._pending = self._pending, []
         return out
 

@@ -24,6 +24,9 @@ from trackd.mcu.radio import Radio, RadioSettings
 if TYPE_CHECKING:
     from trackd.interfaces import WorldPort
 
+#: How many steps late a tick may come before a Heartbeat is more than 200 ms after the last.
+HEARTBEAT_MARGIN_STEPS = 4
+
 
 class SimulatedMcu:
     def __init__(
@@ -42,6 +45,9 @@ class SimulatedMcu:
         self.step_s = step_s
         self._clock = clock
         self._boot = clock()
+        # Stepped every step_s on the wall clock, a tick can come a few steps late: the next
+        # Heartbeat is due that much early, so that none is ever more than 200 ms after the last.
+        firmware.setdefault("heartbeat_margin_s", HEARTBEAT_MARGIN_STEPS * step_s)
         self.firmware = FirmwareModel(world, now=0.0, **firmware)
         self.faults = FaultInjector(faults, now=0.0)
         #: Between the pty and the firmware: a wire, or an SPP link's latency and gaps.
@@ -168,6 +174,9 @@ class SimulatedMcu:
             self.firmware.rx_overflows += 1  # a hung MCU's UART overflows: these bytes are lost
             return
         self._write(self.firmware.receive(self.faults.incoming(data), now))
+        # The rest of the firmware's main-loop pass, at once: what the frames made due (the
+        # Heartbeat of a session just opened) goes out with their answers, not a step later.
+        self._write(self.firmware.step(now))
 
     def _write(self, frames: list[bytes]) -> None:
         for frame in frames:
