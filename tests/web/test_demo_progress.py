@@ -93,3 +93,28 @@ def test_on_a_terminal_a_log_line_starts_on_a_clean_line():
     err = io.StringIO()
     _ClearsProgress(err, progress).write("warning: safe-stop\n")
     assert out.getvalue().endswith("\r\x1b[2K") and err.getvalue() == "warning: safe-stop\n" and not progress._drawn
+
+
+def test_a_config_without_log_level_logs_no_info_lines_among_the_progress(tmp_path):
+    config = _config(tmp_path)
+    config.write_text(re.sub(r"(?m)^log_level = .*\n", "", config.read_text()))
+    proc = subprocess.run([TRACKD, "run", "--config", str(config), "--demo", "--duration", "3"],
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=120)
+    lines = proc.stdout.splitlines()
+    assert [line for line in lines if line.startswith("course ")], proc.stdout
+    # Only what needs the user (a safe stop's warning on a loaded machine) may stand beside the progress.
+    logged = [line for line in lines if line.startswith("{")]
+    assert all('"level": "info"' not in line for line in logged), logged
+
+
+def test_the_demo_log_level_is_the_flag_then_the_configs_then_warning(tmp_path):
+    from trackd.cli.run import demo_log_level
+    from trackd.config import load_config
+
+    config = _config(tmp_path)
+    text = config.read_text()
+    config.write_text(re.sub(r"(?m)^log_level = .*$", 'log_level = "info"', text))
+    assert demo_log_level(None, str(config), load_config(config)) == "info"  # the config says so
+    assert demo_log_level("debug", str(config), load_config(config)) == "debug"
+    config.write_text(re.sub(r"(?m)^log_level = .*\n", "", text))
+    assert demo_log_level(None, str(config), load_config(config)) == "warning"

@@ -46,7 +46,8 @@ def run(args: argparse.Namespace) -> int:
     # What `config check` checks, with its lines: a bad model or directory is refused before
     # the daemon opens anything.
     check_ready(config, host)
-    configure_logging(args.log_level or config.daemon.log_level)
+    configure_logging(demo_log_level(args.log_level, args.config, config) if args.demo
+                      else args.log_level or config.daemon.log_level)
     duration = args.duration if args.duration is not None else (DEMO_LIMIT_S if args.demo else None)
     on_ready = None if args.demo else functools.partial(_announce_ready, args.config)
     daemon = Daemon(config, host, duration_s=duration, stop_when_done=args.demo, on_ready=on_ready)
@@ -59,6 +60,26 @@ def run(args: argparse.Namespace) -> int:
     result = asyncio.run(daemon.run())
     _announce_stopped(result)
     return 0 if not result.crashes else 1
+
+
+#: ``--demo``'s log level when neither --log-level nor the config's ``[daemon] log_level`` says:
+#: the progress line is the display, and only what needs the user (a safe stop, an error) is
+#: logged beside it, starting on a line of its own.
+DEMO_LOG_LEVEL = "warning"
+
+
+def demo_log_level(cli_level: str | None, config_path: str, config: Any) -> str:
+    """--log-level, else the config's ``[daemon] log_level`` if the file sets it, else
+    :data:`DEMO_LOG_LEVEL` (the daemon's own default, info, would fill the progress display with
+    the link's, the stages' and every auto-resume's lines)."""
+    if cli_level:
+        return cli_level
+    from trackd.inputfiles import CONFIG, read_toml
+
+    daemon = read_toml(config_path, CONFIG).get("daemon")
+    if isinstance(daemon, dict) and "log_level" in daemon:
+        return str(config.daemon.log_level)
+    return DEMO_LOG_LEVEL
 
 
 def _announce_ready(config_path: str, daemon: Any) -> None:
