@@ -89,3 +89,24 @@ def test_the_example_says_what_the_guide_says_about_trained_policies():
     source = (ROOT / "examples" / "trackd-wave" / "trackd_wave.py").read_text()
     docstring = source.split('"""')[1]
     assert "keep working" in docstring and "refused" not in docstring, docstring
+
+
+def test_the_guides_declaration_table_gives_every_field_of_an_implementation():
+    from trackd.plugin_declaration import Implementation
+
+    section = GUIDE.split("## How a plugin is found", 1)[1].split("\n## ", 1)[0]
+    rows = [r for r in section.splitlines() if r.startswith("| `")]
+    listed = [re.match(r"\| `(\w+)`", r).group(1) for r in rows]
+    assert listed == [f.name for f in dataclasses.fields(Implementation)]
+
+
+def test_the_guides_declaration_example_is_a_valid_declaration():
+    from trackd.plugin_declaration import PluginDeclaration
+
+    block = next(b for b in re.findall(r"```python\n(.*?)```", GUIDE, re.S) if "PluginDeclaration(" in b)
+    namespace: dict = {}
+    exec(block, namespace)
+    declaration = namespace["plugin"]
+    assert isinstance(declaration, PluginDeclaration)
+    (impl,) = declaration.implementations
+    assert (impl.kind, impl.name) == ("policy", "forward")
