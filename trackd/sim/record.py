@@ -198,10 +198,13 @@ def record_by_hand(course: Course, seed: int, config: Config, path: str | Path, 
                     if world.outcome is None and loop.started:
                         world._end(STOPPED, "stopped by the driver (Ctrl-C)")
 
-                try:
-                    loop.add_signal_handler(signal.SIGINT, stop)
-                except (ValueError, RuntimeError):
-                    pass  # not the main thread: Ctrl-C stays Python's
+                # Ctrl-C, a closed terminal or a kill end the run as the course would: the log
+                # closed whole, a run that never started removed.
+                for number in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+                    try:
+                        loop.add_signal_handler(number, stop)
+                    except (ValueError, RuntimeError):
+                        break  # not the main thread: the signals stay Python's
                 teleop = run.parts.teleop
                 assert teleop is not None
                 reading = loop.spawn("teleop", teleop.run())
