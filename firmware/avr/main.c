@@ -59,8 +59,10 @@ static void count_reset(void)
         wdt_count = 0;
         wdt_magic = WDT_MAGIC;
     }
-    if (reset_cause & _BV(WDRF))
+    if (reset_cause & _BV(WDRF)) {
         wdt_count++;
+        fw_watchdog_reset_seen(); /* FaultReport 7 in the next session */
+    }
     fw_stats.wdt_resets = wdt_count;
 }
 

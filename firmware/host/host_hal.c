@@ -143,6 +143,15 @@ void host_euler(const uint8_t *e, int16_t *out)
 uint16_t host_echo_mm(uint16_t counts) { return fw_echo_mm(counts); }
 uint16_t host_servo_counts(uint16_t tenths) { return fw_servo_counts(tenths); }
 
+/* A watchdog reset, as main.c sees one: the state machine starts over, the count goes on. */
+void host_watchdog_reset(uint32_t now)
+{
+    tx_len = 0;
+    fw_stats.wdt_resets++;
+    fw_init(now);
+    fw_watchdog_reset_seen();
+}
+
 /* The MPU-6050 build's complementary filter (src/fusion.c), fed by the tests. */
 static struct fw_fusion fusion;
 void host_fusion_reset(void) { fw_fusion_init(&fusion); }

@@ -16,6 +16,7 @@ static uint8_t tx_seq;
 static int16_t motor_left, motor_right;
 static int8_t primitive;
 static uint8_t imu_misses, sonar_misses;
+static uint8_t wdt_unreported; /* a watchdog reset no session has heard of yet */
 static uint32_t last_command, last_rx, safe_stopped_at, next_imu, next_sonar, next_beat;
 
 /* Signed differences: millis() wraps after 49.7 days, and a time before the last event (a host
@@ -103,6 +104,7 @@ void fw_init(uint32_t now)
     tx_seq = 0;
     primitive = -1;
     imu_misses = sonar_misses = 0;
+    wdt_unreported = 0;
     last_command = last_rx = safe_stopped_at = next_imu = next_sonar = next_beat = now;
     motor_left = motor_right = 0;
     hal_motors(0, 0);
@@ -134,8 +136,14 @@ static void on_hello(const uint8_t *p, uint32_t now)
         /* A Hello never feeds the dead-man: the timer starts with the session, and a Hello
          * within a session leaves it (and a tripped dead-man) as it was. */
         last_command = now;
-        faults &= (uint16_t)~BIT(FW_FAULT_DEADMAN);
+        faults &= (uint16_t)~(BIT(FW_FAULT_DEADMAN) | BIT(FW_FAULT_WATCHDOG_RESET));
         tripped = 0;
+        if (wdt_unreported) {
+            /* The first session since a watchdog reset hears of it, once: the count since
+             * power-on, saturated at 65535. */
+            wdt_unreported = 0;
+            raise_fault(FW_FAULT_WATCHDOG_RESET, fw_stats.wdt_resets, now);
+        }
     }
     state = tripped ? FW_DEADMAN_STOPPED : FW_RUNNING;
     next_imu = now + FW_IMU_PERIOD_MS;
@@ -177,7 +185,7 @@ static void on_command(uint8_t id, const uint8_t *p, uint32_t now)
     if (id == 0x06)
         return; /* HostHeartbeat keeps the session open, never the motors running */
     last_command = now;
-    faults &= (uint16_t)~(BIT(FW_FAULT_DEADMAN) | BIT(FW_FAULT_BAD_COMMAND));
+    faults &= (uint16_t)~(BIT(FW_FAULT_DEADMAN) | BIT(FW_FAULT_BAD_COMMAND) | BIT(FW_FAULT_WATCHDOG_RESET));
     uint8_t was_safe_stopped = state == FW_SAFE_STOPPED;
     state = FW_RUNNING;
     switch (id) {
@@ -293,6 +301,8 @@ void fw_rx(uint8_t byte, uint32_t now)
     }
     report_changes(now);
 }
+
+void fw_watchdog_reset_seen(void) { wdt_unreported = 1; }
 
 void fw_rx_lost(uint32_t now)
 {

@@ -27,12 +27,16 @@ enum {
     FW_FAULT_IMU = 4,
     FW_FAULT_SONAR = 5,
     FW_FAULT_ARM = 6,
+    FW_FAULT_WATCHDOG_RESET = 7,
 };
 
 /* Reset to the power-up state (AWAITING_HELLO, counters zero, tx seq 0). */
 void fw_init(uint32_t now);
 /* One received byte. */
 void fw_rx(uint8_t byte, uint32_t now);
+/* The chip was reset by its watchdog (main.c, from MCUSR.WDRF): said once, as FaultReport 7 right
+ * after the HelloAck of the first session since. Call after fw_init. */
+void fw_watchdog_reset_seen(void);
 /* Bytes were lost before the receiver saw them (RX ring full, UART overrun): fault code 3. */
 void fw_rx_lost(uint32_t now);
 /* Time passed: timeouts, the arm's trajectory, due reports. Call at least every 10 ms. */

@@ -45,7 +45,7 @@ def c_crc16(lib, data: bytes) -> int:
 
 
 def test_the_spec_has_a_vector_for_every_message():
-    assert len(VECTORS) == 20
+    assert len(VECTORS) == 21
     ids = {wire[0] for _, wire in VECTORS.values()}
     assert ids  # parsed at all
     assert {p.cobs_decode(w[:-1])[1] for _, w in VECTORS.values()} == set(p.MESSAGE_TYPES)
@@ -92,5 +92,5 @@ def test_the_receiver_takes_every_host_vector_and_discards_every_echoed_mcu_vect
     stats = mcu.stats()
     assert stats["frames_ok"] == len(to_mcu) == 7
     # an echoing link must not look like a live peer: MCU -> host frames are wrong-direction
-    assert stats["frames_wrong_dir"] == len(to_host) == 13
-    assert mcu.lib.fw_rx_errors() == 13
+    assert stats["frames_wrong_dir"] == len(to_host) == 14
+    assert mcu.lib.fw_rx_errors() == 14

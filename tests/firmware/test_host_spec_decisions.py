@@ -3,6 +3,8 @@ model of it alike (the pair of tests/firmware/test_host_model.py), with the spec
 
 from __future__ import annotations
 
+import ctypes
+
 from trackd.mcu import wire as p
 
 from .test_host_model import HELLO, Pair, ms_model  # noqa: F401  (fixture)
@@ -67,3 +69,25 @@ def test_n3_a_session_that_ends_dead_man_stopped_says_state_0_with_bit_1(mcu):
     assert beats[-1] == p.Heartbeat(3270, p.MCU_AWAITING_HELLO, 0x0001, 0)
     expected = VECTOR["Heartbeat-session-over-tripped"]
     assert (expected.t_ms, expected.state, expected.faults) == (3270, p.MCU_AWAITING_HELLO, 0x0001)
+
+
+def test_a_watchdog_reset_is_fault_7_once_in_the_first_session_after_it(mcu):
+    mcu.lib.host_watchdog_reset.argtypes = [ctypes.c_uint32]
+    mcu.lib.host_watchdog_reset(0)
+    assert mcu.poll(40) == []  # a reset ends a session silently: nothing before a Hello
+    refused = mcu.send(p.Hello(p.PROTOCOL_VERSION, 0x1234), 45)
+    assert [type(m) for m in refused] == [p.HelloAck]  # a refused Hello does not hear of it
+    out = mcu.send(HELLO, 52) + mcu.poll(52)
+    assert [type(m) for m in out[:3]] == [p.HelloAck, p.FaultReport, p.Heartbeat], out
+    assert out[1] == VECTOR["FaultReport-watchdog-reset"]
+    assert out[2].faults == 1 << (p.FAULT_WATCHDOG_RESET - 1)
+    beat = [m for m in mcu.send(p.MotorCommand(0, 0), 60) if isinstance(m, p.Heartbeat)]
+    assert beat and beat[-1].faults == 0  # cleared by the next accepted command
+    assert not [m for m in mcu.send(HELLO, 80) + mcu.poll(80) if isinstance(m, p.FaultReport)]  # same session
+    for t in range(81, 1200):
+        mcu.poll(t)
+    again = mcu.send(HELLO, 1300) + mcu.poll(1300)  # a new session: said once, not again
+    assert not [m for m in again if isinstance(m, p.FaultReport) and m.code == p.FAULT_WATCHDOG_RESET]
+    mcu.lib.host_watchdog_reset(2000)  # the count since power-on goes on
+    second = [m for m in mcu.send(HELLO, 2010) if isinstance(m, p.FaultReport)]
+    assert second == [p.FaultReport(2010, p.FAULT_WATCHDOG_RESET, 2)]

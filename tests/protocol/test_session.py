@@ -187,3 +187,19 @@ def test_an_abandoned_safe_stop_is_not_sent_once_the_link_returns():
     bench.run(0.5, every_tick=lambda h: h.motors(0.4, 0.4))
     assert bench.host.state is LinkState.UP and not bench.host.safe_stop_acked(token)
     assert bench.world.motors == (0.4, 0.4) and bench.fw.state == p.MCU_RUNNING
+
+
+def test_a_watchdog_reset_reported_by_the_mcu_is_a_named_fault_and_shows_in_health():
+    host = LinkSession()
+    host.connected(0.0)
+    enc = p.FrameEncoder()
+    ack = p.HelloAck(p.PROTOCOL_VERSION, p.SCHEMA_HASH, p.HELLO_ACCEPTED, 33, 50, b"trackd-fw 1.0 mpu6050")
+    wdt_bit = 1 << (p.FAULT_WATCHDOG_RESET - 1)
+    host.receive(enc.encode(ack) + enc.encode(p.FaultReport(52, p.FAULT_WATCHDOG_RESET, 3))
+                 + enc.encode(p.Heartbeat(52, p.MCU_RUNNING, wdt_bit, 0)), 0.05)
+    assert host.state is LinkState.UP
+    fault = host.faults[-1]
+    assert (fault.code, fault.name, fault.detail) == (p.FAULT_WATCHDOG_RESET, "watchdog-reset", 3)
+    assert "MCU fault active: watchdog-reset" in host.health(0.06)
+    host.receive(enc.encode(p.Heartbeat(60, p.MCU_RUNNING, 0, 0)), 0.07)  # cleared by a command
+    assert host.health(0.08) == []

@@ -45,6 +45,8 @@ VECTORS: list[tuple[str, int, p.Message]] = [
     # N3: the session ends dead-man-stopped; its state-0 Heartbeat still shows fault bit 1.
     ("Heartbeat-session-over-tripped", 11, p.Heartbeat(t_ms=3270, state=p.MCU_AWAITING_HELLO, faults=0x0001,
                                                        rx_errors=3)),
+    # The first session after a watchdog reset hears of it once (detail: resets since power-on).
+    ("FaultReport-watchdog-reset", 12, p.FaultReport(t_ms=52, code=p.FAULT_WATCHDOG_RESET, detail=1)),
 ]
 
 

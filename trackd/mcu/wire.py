@@ -314,7 +314,10 @@ FAULT_RX_OVERFLOW = 3
 FAULT_IMU = 4
 FAULT_SONAR = 5
 FAULT_ARM = 6
-FAULT_NAMES = {1: "dead-man", 2: "bad-command", 3: "rx-overflow", 4: "imu", 5: "sonar", 6: "arm"}
+#: The MCU was reset by its watchdog: said once, right after the HelloAck of the first session since.
+FAULT_WATCHDOG_RESET = 7
+FAULT_NAMES = {1: "dead-man", 2: "bad-command", 3: "rx-overflow", 4: "imu", 5: "sonar", 6: "arm",
+               7: "watchdog-reset"}
 
 
 @dataclass(frozen=True, slots=True)
