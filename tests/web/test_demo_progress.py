@@ -99,7 +99,7 @@ def test_a_config_without_log_level_logs_no_info_lines_among_the_progress(tmp_pa
     config = _config(tmp_path)
     config.write_text(re.sub(r"(?m)^log_level = .*\n", "", config.read_text()))
     proc = subprocess.run([TRACKD, "run", "--config", str(config), "--demo", "--duration", "3"],
-                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=120)
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=120, check=False)
     lines = proc.stdout.splitlines()
     assert [line for line in lines if line.startswith("course ")], proc.stdout
     # Only what needs the user (a safe stop's warning on a loaded machine) may stand beside the progress.

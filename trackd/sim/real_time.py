@@ -166,7 +166,7 @@ async def show(stream: Any, line: Callable[[], str], period_s: float = VIEW_PERI
     while True:
         try:
             text = line()
-        except Exception as exc:  # the view must never end a recording
+        except Exception as exc:  # noqa: BLE001 - the view must never end a recording
             text = f"(view unavailable: {type(exc).__name__}: {exc})"
         try:
             width = os.get_terminal_size(stream.fileno()).columns
