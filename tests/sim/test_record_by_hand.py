@@ -17,8 +17,9 @@ from pathlib import Path
 
 import pytest
 
-from trackd.actions import action_id
+from trackd.actions import PrimitiveTable, action_id
 from trackd.cli import main
+from trackd.learn.dataset import build_windows, read_run
 from trackd.log.reader import LogReader
 from trackd.records import Event, Tick
 
@@ -117,6 +118,9 @@ def test_a_person_drives_a_demonstration_with_the_keyboard_until_ctrl_c(tmp_path
     assert FORWARD in applied and TURN_RIGHT in applied
     assert applied.index(FORWARD) < applied.index(TURN_RIGHT)  # in the order the keys came
     assert outcome["outcome"] == "stopped" and outcome["course"] == "short"
+    # learn train reads it as any demo: the windows it labels carry the keys' actions.
+    windows = build_windows([read_run(path)], mode="mobility", window=5, classes=PrimitiveTable.default().num_classes)
+    assert {FORWARD, TURN_RIGHT} <= set(windows.y.tolist())
 
 
 def test_a_person_corrects_the_learned_policies_holding_the_dead_man(tmp_path, course):
