@@ -282,6 +282,16 @@ int main(int argc, char **argv)
 				end = req.addr;
 			n_data = end - req.addr;
 			memcpy(data, avr->data + req.addr, n_data);
+		} else if (req.op == RIG_OP_WATCHDOG) {
+			/* What simavr's watchdog does when it times out, on request: a test need not
+			 * wedge the firmware (which never wedges) to see how it reports the reset. */
+			avr_reset(avr);
+			avr->data[MCUSR] |= 0x08; /* WDRF */
+			reset_seen = 0;
+			wdt_resets++;
+			uart_rearm(uart);
+			parts_rearm(parts);
+			out.events = RIG_EV_RESET;
 		} else if (req.op == RIG_OP_STEP) {
 			parts_set_inputs(parts, &req);
 			avr_cycle_count_t start = avr->cycle;

@@ -14,6 +14,7 @@ enum {
 	RIG_OP_STEP = 1, /* run step_us of emulated time (or up to a sonar trigger) */
 	RIG_OP_READ = 2, /* read len bytes of data space at addr */
 	RIG_OP_QUIT = 3,
+	RIG_OP_WATCHDOG = 4, /* reset the chip as its watchdog does: a reset, then MCUSR.WDRF set */
 };
 
 /* rig_req.flags */

@@ -209,3 +209,30 @@ def test_the_rig_counts_a_watchdog_reset(firmware_elf, rig_binary):  # noqa: F81
         assert out == b"hi"
     finally:
         rig.close()
+
+
+def test_the_firmware_says_a_watchdog_reset_once_in_the_next_session(firmware_elf, rig_binary):  # noqa: F811
+    fw = session(firmware_elf, rig_binary, StationaryWorld())
+    try:
+        fw.send(p.MotorCommand(300, 300))
+        fw.run(0.1)
+        pins = fw.bridge.rig.watchdog_reset()
+        assert pins.wdt_resets == 1
+        since = fw.now
+        fw.run(0.3)
+        assert not [r for r in fw.received if r.t >= since]  # a reset ends the session silently
+        assert fw.bridge.pins.motor_duty() == (0, 0)
+        assert fw.handshake().result == p.HELLO_ACCEPTED
+        fw.run(0.02)  # what the same pass queued behind the HelloAck, at 85 us a byte
+        after = [r.message for r in fw.received if r.t >= since and not isinstance(r.message, (p.ImuReport, p.SonarReport))]
+        assert [type(m) for m in after[:3]] == [p.HelloAck, p.FaultReport, p.Heartbeat], after
+        assert (after[1].code, after[1].detail) == (p.FAULT_WATCHDOG_RESET, 1)
+        assert after[2].faults & (1 << (p.FAULT_WATCHDOG_RESET - 1))
+        assert fw.stats()["wdt_resets"] == 1
+        fw.run(1.1)  # the session times out
+        again = fw.now
+        fw.handshake()
+        fw.run(0.1)
+        assert not [r for r in fw.of(p.FaultReport, again) if r.message.code == p.FAULT_WATCHDOG_RESET]
+    finally:
+        fw.bridge.close()

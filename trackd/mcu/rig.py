@@ -22,7 +22,7 @@ from pathlib import Path
 from trackd.errors import InputError
 from trackd.mcu.elfsym import check_avr_elf
 
-OP_STEP, OP_READ, OP_QUIT = 1, 2, 3
+OP_STEP, OP_READ, OP_QUIT, OP_WATCHDOG = 1, 2, 3, 4
 IN_IMU_OK, IN_ARM_OK = 1, 2
 EV_TRIGGER, EV_CRASHED, EV_RESET = 1, 2, 4
 F_CPU = 16_000_000
@@ -203,6 +203,12 @@ class Rig:
                                 mpu=mpu)
         self.pins = pins
         return pins, data
+
+    def watchdog_reset(self) -> Pins:
+        """Reset the chip as its watchdog does when it times out (MCUSR.WDRF set)."""
+        pins, _ = self._call(OP_WATCHDOG)
+        self.pins = pins
+        return pins
 
     def read(self, addr: int, length: int) -> bytes:
         """``length`` bytes of the chip's data space (registers, I/O, RAM) at ``addr``."""
