@@ -158,9 +158,7 @@ def record_by_hand(course: Course, seed: int, config: Config, path: str | Path, 
     Ctrl-C ends the run (outcome ``stopped``); before the start it records nothing: the file is
     removed and None returned."""
     import signal
-    import time
 
-    from trackd.errors import TrackdError
     from trackd.log.header import make_header
     from trackd.log.writer import LogWriter
     from trackd.plugins import get_host
@@ -193,42 +191,25 @@ def record_by_hand(course: Course, seed: int, config: Config, path: str | Path, 
 
             run = assemble(world, config, emit=emit, host=host, loop=loop)
             try:
-                def stop() -> None:
+                def stop(number: int) -> None:
                     stopped[0] = True
                     if world.outcome is None and loop.started:
-                        world._end(STOPPED, "stopped by the driver (Ctrl-C)")
+                        why = "Ctrl-C" if number == signal.SIGINT else signal.Signals(number).name
+                        world._end(STOPPED, f"stopped by the driver ({why})")
 
                 # Ctrl-C, a closed terminal or a kill end the run as the course would: the log
                 # closed whole, a run that never started removed.
                 for number in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
                     try:
-                        loop.add_signal_handler(number, stop)
+                        loop.add_signal_handler(number, stop, number)
                     except (ValueError, RuntimeError):
                         break  # not the main thread: the signals stay Python's
                 teleop = run.parts.teleop
                 assert teleop is not None
                 reading = loop.spawn("teleop", teleop.run())
                 run.parts.teleop = None  # its run() is started here, before the clock: not a second one
-                loop.serve_until(lambda: getattr(teleop, "started", True) or reading.done())
-                if correct:
-                    say(f"the policies drive in {countdown_s:g} s; {TAKE_THE_STICKS[driver]} to take over, "
-                        f"{GIVE_THEM_BACK[driver]}; Ctrl-C stops")
-                    deadline = time.monotonic() + countdown_s
-                    loop.serve_until(lambda: stopped[0] or reading.done() or time.monotonic() >= deadline)
-                else:
-                    say(f"{TAKE_THE_STICKS[driver]} to start: the course starts when you take the sticks; "
-                        "Ctrl-C stops")
-
-                    def engaged() -> bool:
-                        command = teleop.poll(0.0)
-                        return command is not None and command.deadman
-
-                    loop.serve_until(lambda: stopped[0] or reading.done() or engaged())
-                if reading.done() and not stopped[0]:
-                    problem = reading.exception() if not reading.cancelled() else None
-                    why = f": {type(problem).__name__}: {problem}" if problem is not None else ""
-                    raise TrackdError(f"sim record --driver {driver}: the {driver} teleop ended before the start{why}"
-                                      " (the keyboard reads a terminal; the ps4 pad needs python-evdev and the pad)")
+                _wait_for_the_start(loop, teleop, reading, lambda: stopped[0], driver=driver, correct=correct,
+                                    say=say, countdown_s=countdown_s)
                 if stopped[0]:
                     return None
                 loop.start_clock()
@@ -249,3 +230,33 @@ def record_by_hand(course: Course, seed: int, config: Config, path: str | Path, 
         if not loop.started:  # stopped or failed before the course started: nothing was driven
             path.unlink(missing_ok=True)
     return Recorded(path, result, takeovers=counts["takeovers"], corrected_ticks=counts["teleop"])
+
+
+def _wait_for_the_start(loop: Any, teleop: Any, reading: Any, stopped: Any, *, driver: str, correct: bool,
+                        say: Any, countdown_s: float) -> None:
+    """Serve the teleop source, the run's clock at 0, until the run may start: the person holds
+    the dead-man (a demonstration), or ``countdown_s`` has passed (corrections), or ``stopped()``.
+    A source that ends first (no terminal, no evdev) is one line."""
+    import time
+
+    from trackd.errors import TrackdError
+
+    loop.serve_until(lambda: getattr(teleop, "started", True) or reading.done())  # the key map first
+    if correct:
+        say(f"the policies drive in {countdown_s:g} s; {TAKE_THE_STICKS[driver]} to take over, "
+            f"{GIVE_THEM_BACK[driver]}; Ctrl-C stops")
+        deadline = time.monotonic() + countdown_s
+        loop.serve_until(lambda: stopped() or reading.done() or time.monotonic() >= deadline)
+    else:
+        say(f"{TAKE_THE_STICKS[driver]} to start: the course starts when you take the sticks; Ctrl-C stops")
+
+        def engaged() -> bool:
+            command = teleop.poll(0.0)
+            return command is not None and command.deadman
+
+        loop.serve_until(lambda: stopped() or reading.done() or engaged())
+    if reading.done() and not stopped():
+        problem = reading.exception() if not reading.cancelled() else None
+        why = f": {type(problem).__name__}: {problem}" if problem is not None else ""
+        raise TrackdError(f"sim record --driver {driver}: the {driver} teleop ended before the start{why} "
+                          "(the keyboard reads a terminal; the ps4 pad needs python-evdev and the pad)")
