@@ -23,9 +23,10 @@ STACK_RESERVE = 384
 
 # In session (Hellos in the input too) the firmware answers while the flood goes on; out of
 # session it only listens. Either way it must count every frame exactly as the spec does.
-@pytest.mark.parametrize(("seed", "sessions"), [(1, True), (2, False)])
-def test_fuzzed_uart_counts_every_frame_and_leaves_the_firmware_working(firmware_elf, rig_binary, seed, sessions):  # noqa: F811
-    fw = open_session(firmware_elf, rig=rig_binary, step_us=2000)
+@pytest.mark.parametrize(("seed", "sessions", "imu"), [(1, True, "mpu6050"), (2, False, "mpu6050"), (3, True, "bno055")])
+def test_fuzzed_uart_counts_every_frame_and_leaves_the_firmware_working(request, rig_binary, seed, sessions, imu):  # noqa: F811
+    elf = request.getfixturevalue("firmware_elf" if imu == "mpu6050" else "firmware_elf_bno055")
+    fw = open_session(elf, rig=rig_binary, step_us=2000)
     try:
         if sessions:
             assert fw.handshake().result == p.HELLO_ACCEPTED

@@ -16,9 +16,11 @@ from .rig_helpers import BYTE_S, open_session, rig_binary  # noqa: F401  (fixtur
 pytestmark = pytest.mark.timeout(240)
 
 
-@pytest.fixture
-def fw(firmware_elf, rig_binary):  # noqa: F811
-    session = open_session(firmware_elf, rig=rig_binary, step_us=100)
+@pytest.fixture(params=["mpu6050", "bno055"])
+def fw(request, rig_binary):  # noqa: F811
+    """Both builds: the IMU driver is the only difference, and it must cost no timing."""
+    elf = request.getfixturevalue("firmware_elf" if request.param == "mpu6050" else "firmware_elf_bno055")
+    session = open_session(elf, rig=rig_binary, step_us=100)
     yield session
     session.bridge.close()
 
