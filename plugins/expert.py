@@ -8,6 +8,7 @@ teleop source holds the dead-man at all times: what it records is a demonstratio
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import Callable
 from typing import Any
 
@@ -38,8 +39,6 @@ class ExpertTeleop:
         self.expert = expert
 
     async def run(self) -> None:
-        import asyncio
-
         await asyncio.Event().wait()  # nothing to read: the expert answers each poll
 
     def poll(self, now: float) -> TeleopCommand | None:

@@ -32,7 +32,9 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 from trackd import hookimpl
 from trackd.errors import TrackdError
+from trackd.logsetup import get_logger
 from trackd.records import Event, ImuSample
+from trackd.registry import OptionError
 from trackd.settings import setting
 
 if TYPE_CHECKING:
@@ -239,8 +241,6 @@ class I2cImu:
         self._failing = True
         self._last_error = f"{type(exc).__name__}: {exc}"
         if self._counters["read_errors"] == 1:
-            from trackd.logsetup import get_logger
-
             get_logger("trackd.i2c_imu").warning("I2C read failed; counted from now on", error=self._last_error, exc_info=exc)
             if self._emit is not None:
                 self._emit(Event(self._clock(), "sensor-error", f"i2c-imu: {self._last_error}", {"channel": "imu"}))
@@ -274,8 +274,6 @@ def make_i2c_imu(options: I2cImuOptions | None, context: PluginContext) -> I2cIm
 
 def check_i2c_imu(options: I2cImuOptions | None, context: PluginContext) -> None:
     """For ``trackd config check``: smbus2 importable and the bus device present, nothing opened."""
-    from trackd.registry import OptionError
-
     options = options or I2cImuOptions()
     try:
         import smbus2  # noqa: F401

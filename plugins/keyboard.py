@@ -28,7 +28,9 @@ import asyncio
 import contextlib
 import os
 import sys
+import termios
 import time
+import tty
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -37,6 +39,7 @@ from trackd import hookimpl
 from trackd.actions import IDLE_ID, action_id
 from trackd.configpaths import path_setting
 from trackd.interfaces import PluginContext, TeleopCommand
+from trackd.logsetup import get_logger
 from trackd.settings import setting
 from trackd_plugins.estop_relay import EstopRelay
 
@@ -225,11 +228,6 @@ class KeyboardTeleop:
         return say
 
     async def run(self) -> None:
-        import termios
-        import tty
-
-        from trackd.logsetup import get_logger
-
         log = get_logger("trackd.teleop.keyboard")
         fd, own = (os.open(self.options.tty, os.O_RDONLY | os.O_NOCTTY), True) if self.options.tty else (sys.stdin.fileno(), False)
         if not os.isatty(fd):

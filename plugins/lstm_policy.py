@@ -28,11 +28,21 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from trackd import hookimpl
+from trackd.actions import IDLE_ID
+from trackd.errors import InputError
+from trackd.inference.policyfile import check_schema, load_policy_file
+from trackd.inference.sliding import SlidingWindowLSTM
+from trackd.inference.threads import limit_blas_threads
 from trackd.interfaces import PluginContext
+from trackd.records import OBSERVATION_FEATURES
+from trackd.registry import OptionError
 from trackd.settings import setting
 
 
@@ -63,10 +73,6 @@ class LstmPolicy:
     ) -> None:
         """``class_map``: the file's class → the running table's action ID (see
         :func:`trackd.inference.policyfile.class_mapping`); None: the same numbering."""
-        import numpy as np
-
-        from trackd.inference.sliding import SlidingWindowLSTM
-
         self.path: str = policy_file.path
         self.meta: dict[str, Any] = policy_file.meta
         self.window: int = policy_file.window
@@ -82,8 +88,6 @@ class LstmPolicy:
         self._worker: Any = None
         self._future: Any = None
         if defer_advance:
-            from concurrent.futures import ThreadPoolExecutor
-
             self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lstm-advance")
         #: Logits of the last completed window (None while the window fills).
         self.last_logits: Any = None
@@ -91,8 +95,6 @@ class LstmPolicy:
     def _bound_threads(self) -> None:
         ident = threading.get_ident()
         if ident not in self._threads_set:
-            from trackd.inference.threads import limit_blas_threads
-
             with self._lock:
                 self.thread_control = limit_blas_threads(self._threads)
                 self._threads_set.add(ident)
@@ -113,8 +115,6 @@ class LstmPolicy:
         self.last_logits = None
 
     def step(self, observation: Any) -> int:
-        from trackd.actions import IDLE_ID
-
         self._settle()
         self._bound_threads()
         logits = self._runner.act(observation)
@@ -145,9 +145,6 @@ class LstmPolicy:
 def load_checked(options: LstmOptions, context: PluginContext) -> tuple[Any, Any]:
     """The policy file the options name, verified and checked against the running config, and
     its class → running action ID map."""
-    from trackd.inference.policyfile import check_schema, load_policy_file
-    from trackd.records import OBSERVATION_FEATURES
-
     policy_file = load_policy_file(context.config.resolve_path(options.model))
     class_map = check_schema(
         policy_file,
@@ -161,9 +158,6 @@ def load_checked(options: LstmOptions, context: PluginContext) -> tuple[Any, Any
 
 def check_lstm(options: LstmOptions, context: PluginContext) -> None:
     """What ``trackd config check`` runs: the factory's own loading, nothing started."""
-    from trackd.errors import InputError
-    from trackd.registry import OptionError
-
     try:
         load_checked(options, context)
     except InputError as exc:

@@ -28,6 +28,7 @@ from trackd.actions import IDLE_ID, PrimitiveTable, action_id
 from trackd.configpaths import path_setting
 from trackd.errors import InputError, TrackdError
 from trackd.interfaces import PluginContext, TeleopCommand
+from trackd.logsetup import get_logger
 from trackd.settings import setting
 from trackd_plugins.estop_relay import EstopRelay, MarkRelay, label_problem
 
@@ -355,8 +356,6 @@ class Ps4Teleop:
         }
 
     async def run(self) -> None:
-        from trackd.logsetup import get_logger
-
         log = get_logger("trackd.teleop.ps4")
         announced = False
         while True:

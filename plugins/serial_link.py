@@ -13,21 +13,27 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import errno
 import functools
+import termios
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+import serial
+from serial_asyncio_fast import connection_for_serial
+
 from trackd import hookimpl
 from trackd.interfaces import LinkState
+from trackd.logsetup import get_logger
 from trackd.mcu.port_holder import device_holder, holder_words, refuse_if_held
+from trackd.mcu.session import LinkSession
+from trackd.records import Event
 from trackd.settings import setting
 
 if TYPE_CHECKING:
     from trackd.interfaces import PluginContext, SampleSink
-    from trackd.mcu.session import LinkSession
-    from trackd.records import Event
 
 BAUD_RATES = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600)
 
@@ -76,8 +82,6 @@ class SerialLink:
         emit: Callable[[Event], None] | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        from trackd.mcu.session import LinkSession
-
         self.options = options or SerialOptions()
         self._emit = emit
         self._clock = clock
@@ -146,8 +150,6 @@ class SerialLink:
         return True
 
     async def run(self, sink: SampleSink) -> None:
-        import serial
-
         loop = asyncio.get_running_loop()
         self._sink = sink
         if self._acked is None:
@@ -188,8 +190,6 @@ class SerialLink:
     # -- internals -------------------------------------------------------------------------------
 
     async def _open(self, loop: asyncio.AbstractEventLoop) -> asyncio.Transport:
-        from serial_asyncio_fast import connection_for_serial
-
         port = _device_class()(self.options.device, baudrate=self.options.baud, exclusive=True)
         transport, _ = await connection_for_serial(loop, lambda: _Port(self), port)
         port.on_write_failure = functools.partial(self._on_write_failure, loop, transport)
@@ -278,23 +278,15 @@ class SerialLink:
         for fault in faults:
             _log().warning("mcu fault", fault=fault.name, detail=fault.detail)
             if self._emit is not None:
-                from trackd.records import Event
-
                 self._emit(Event(fault.t, "mcu-fault", fault.name, {"code": fault.code, "detail": fault.detail}))
         for t, kind, message, data in events:
             _log().warning(kind, message=message)
             if self._emit is not None:
-                from trackd.records import Event
-
                 self._emit(Event(t, kind, message, dict(data)))
 
 
 @functools.cache
 def _device_class() -> type[Any]:
-    import termios
-
-    import serial
-
     class Device(serial.Serial):  # type: ignore[misc]
         """A serial port whose failed write ends the connection through the link, quietly.
 
@@ -337,8 +329,6 @@ def _abort_unless_closing(transport: asyncio.Transport) -> None:
 
 def _open_failure(device: str, exc: BaseException) -> str:
     """One line for a port that did not open: busy (held by another opener) or cannot open."""
-    import errno
-
     if getattr(exc, "errno", None) in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EBUSY):
         return (f"device busy: {device} is held by {holder_words(device_holder(device))} (exclusive lock); "
                 "stop that process (another trackd, or a terminal on the port) or set [link.options] device "
@@ -354,8 +344,6 @@ def _why(exc: BaseException | None) -> str:
 
 
 def _log() -> Any:
-    from trackd.logsetup import get_logger
-
     return get_logger("trackd.link")
 
 

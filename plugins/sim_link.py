@@ -8,6 +8,7 @@ link opened on that pty, so the daemon's serial path is the one that runs.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import os
 import shutil
@@ -20,12 +21,13 @@ from trackd import hookimpl
 from trackd.mcu.faults import FaultSettings
 from trackd.mcu.port_holder import refuse_if_held
 from trackd.mcu.radio import RadioSettings
+from trackd.mcu.sim import SimulatedMcu
+from trackd.mcu.world import make_world
 from trackd.settings import setting
 from trackd_plugins.serial_link import SerialLink, SerialOptions
 
 if TYPE_CHECKING:
     from trackd.interfaces import PluginContext, SampleSink
-    from trackd.mcu.sim import SimulatedMcu
 
 
 @dataclass
@@ -58,8 +60,6 @@ class SimLink(SerialLink):
         if self._spawned:
             await super().run(sink)
             return
-        import asyncio
-
         serving = asyncio.ensure_future(self.mcu.serve())
         try:
             await super().run(sink)
@@ -98,9 +98,6 @@ class SimLink(SerialLink):
 
 
 def make_sim_link(options: SimLinkOptions | None, context: PluginContext) -> SimLink:
-    from trackd.mcu.sim import SimulatedMcu
-    from trackd.mcu.world import make_world
-
     options = options or SimLinkOptions()
     world = make_world(options.course, options.seed, primitives=context.primitives)
     context.shared["sim.world"] = world

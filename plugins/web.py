@@ -15,8 +15,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from trackd import hookimpl
+from trackd.ctl.access import resolve_group
 from trackd.errors import TrackdError
+from trackd.registry import OptionError
 from trackd.web.options import WebOptions
+from trackd.web.token import TokenFile, check_token_path
 
 if TYPE_CHECKING:
     from trackd.interfaces import PluginContext
@@ -38,9 +41,7 @@ def token_path(options: WebOptions, context: PluginContext) -> Path:
 
 async def make_web_view(options: WebOptions | None, context: PluginContext) -> WebView:
     _require_aiohttp()
-    from trackd.ctl.access import resolve_group
     from trackd.web.server import WebView
-    from trackd.web.token import TokenFile
 
     options = options or WebOptions()
     gid, group = resolve_group(context.config.control.group)
@@ -63,10 +64,6 @@ async def make_web_view(options: WebOptions | None, context: PluginContext) -> W
 
 def check_web_view(options: WebOptions | None, context: PluginContext) -> None:
     _require_aiohttp()
-    from trackd.ctl.access import resolve_group
-    from trackd.registry import OptionError
-    from trackd.web.token import check_token_path
-
     options = options or WebOptions()
     try:
         gid: int | None = resolve_group(context.config.control.group)[0]
