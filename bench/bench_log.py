@@ -65,6 +65,12 @@ def timed(fn) -> float:
     return time.perf_counter() - start
 
 
+def timed_cpu(fn) -> float:
+    start = time.process_time()
+    fn()
+    return time.process_time() - start
+
+
 def bench_write(records: list, directory: Path, repeat: int) -> dict[str, float]:
     encoder = RecordEncoder()
     packer = msgpack.Packer()
@@ -251,14 +257,15 @@ def bench_resync(naive_up_to: int, sizes_mb: list[int]) -> None:
     """Seconds per MB of `log verify`'s reading on marker floods of growing size: linear when the
     ratio of the largest to the smallest stays near 1."""
     sizes = [mb << 20 for mb in sizes_mb]
-    print("\nresync: a marker every 16 bytes (LogReader, best of 3); linear when s/MB stays flat")
+    print("\nresync: a marker every 16 bytes (LogReader, CPU seconds, best of 3 up to 4 MB); linear when s/MB stays flat")
     worst = 0.0
     for label, (head, short) in FLOODS.items():
         per_mb = {}
         for size in sizes:
             data = marker_flood(size, head=head, short=short)
-            repeat = 3 if size <= 4 << 20 else 1
-            seconds = best(repeat, lambda: timed(lambda: LogReader("flood.tdlog", data=data).read_all()))
+            repeat = 3 if size <= 4 << 20 else 2
+            # CPU seconds of this process: on a shared machine wall time measures the neighbours too.
+            seconds = best(repeat, lambda: timed_cpu(lambda: LogReader("flood.tdlog", data=data).read_all()))
             per_mb[size] = seconds / (size / 2**20)
             naive = ""
             if size <= naive_up_to:
