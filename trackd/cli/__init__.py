@@ -19,6 +19,8 @@ from typing import Any
 from trackd import __version__
 from trackd.config import LOG_LEVELS
 from trackd.errors import TrackdError
+from trackd.logsetup import configure_logging
+from trackd.plugins import get_host_for_argv
 
 
 #: Modules of the optional extras -> the extra that installs them. The robot's install has none of
@@ -39,8 +41,6 @@ def builtin_command_modules() -> list[ModuleType]:
 
 def build_parser(argv: Sequence[str] | None = None, prog: str = "trackd") -> argparse.ArgumentParser:
     """``argv`` is read for ``--config`` first, so a plugin the config denies is never imported."""
-    from trackd.plugins import get_host_for_argv
-
     parser = argparse.ArgumentParser(
         prog=prog,
         description="Learning-from-demonstration autonomy for a small tracked robot.",
@@ -103,8 +103,6 @@ def run_cli(
     try:
         parser = make_parser(argv)
         args = parser.parse_args(argv)
-        from trackd.logsetup import configure_logging
-
         configure_logging(args.log_level or "warning")
         return int(args._run(args) or 0)
     except TrackdError as exc:

@@ -5,6 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 
+from trackd.config import check_ready, load_config
+from trackd.errors import ConfigErrors
+from trackd.plugins import get_host
+
 COMMAND = "config"
 HELP = "check a config file and print the effective settings"
 
@@ -25,10 +29,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from trackd.config import check_ready, load_config
-    from trackd.errors import ConfigErrors
-    from trackd.plugins import get_host
-
     try:  # [plugins] decides which plugins load; then everything is checked and reported at once
         first = load_config(args.file)
         host = get_host(first.plugins.allow, first.plugins.deny)

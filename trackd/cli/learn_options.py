@@ -10,6 +10,8 @@ import argparse
 import sys
 from typing import Any
 
+from trackd.plugins import get_host
+
 #: trackd.learn.train.TrainSettings' defaults (not imported: building the parser must not import torch;
 #: tests/learn/test_defaults.py holds them equal).
 TRAIN_DEFAULTS = {"steps": 3000, "batch": 64, "lr": 1e-3, "seed": 0, "layers": 2, "val_every": 100, "patience": 15,
@@ -101,8 +103,6 @@ def closed_loop_setup(args: argparse.Namespace, run_names: Any) -> Any:
 
 
 def primitives() -> Any:
-    from trackd.plugins import get_host
-
     return get_host().primitives()
 
 

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import asdict
+
+from trackd.plugins import get_host
 
 COMMAND = "plugins"
 HELP = "list the loaded plugins, their distributions and the hooks they implement"
@@ -14,10 +17,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dataclasses import asdict
-
-    from trackd.plugins import get_host
-
     host = get_host()
     infos = host.describe()
     table = host.primitives()

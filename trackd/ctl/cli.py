@@ -14,8 +14,10 @@ from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 from trackd import __version__
+from trackd.cli import add_completion_command, run_cli
 from trackd.core.operator_modes import OPERATOR_MODES
 from trackd.ctl.protocol import MAX_OVERRIDE_S
+from trackd.plugins import get_host, get_host_for_argv
 
 if TYPE_CHECKING:
     from trackd.ctl.client import ControlClient
@@ -50,8 +52,6 @@ def _client(args: argparse.Namespace) -> ControlClient:
 
 def _describer() -> Callable[[int], str] | None:
     try:
-        from trackd.plugins import get_host
-
         return get_host().primitives().describe
     except Exception:  # a broken plugin must not stop the operator from reading the status
         return None
@@ -87,8 +87,6 @@ def cmd_watch(args: argparse.Namespace) -> int:
 
 def cmd_override(args: argparse.Namespace) -> int:
     from trackd.actions import action_id
-    from trackd.plugins import get_host
-
     table = get_host().primitives()
     arm = table.index(args.arm) if args.arm else 0  # UnknownNameError lists the known ones (exit 2)
     ident = action_id(arm, STEERS[args.steer], MOVES[args.move])
@@ -135,8 +133,6 @@ def cmd_mark(args: argparse.Namespace) -> int:
 
 def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     """``argv`` is read for ``--config`` first, so a plugin the config denies is never imported."""
-    from trackd.plugins import get_host_for_argv
-
     parser = argparse.ArgumentParser(
         prog="trackctl",
         description="Status and overrides of the running trackd.",
@@ -175,15 +171,11 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
         p = sub.add_parser(command.name, help=command.help, description=command.help)
         command.add_arguments(p)
         p.set_defaults(_run=command.run)
-    from trackd.cli import add_completion_command
-
     add_completion_command(parser, sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from trackd.cli import run_cli
-
     return run_cli("trackctl", build_parser, argv)
 
 

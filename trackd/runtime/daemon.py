@@ -42,7 +42,7 @@ from trackd.core.tick import CommandGate, PolicyCall
 from trackd.errors import TrackdError
 from trackd.interfaces import LinkState, PluginContext
 from trackd.logsetup import get_logger
-from trackd.plugins import PluginHost
+from trackd.plugins import PluginHost, get_host
 from trackd.records import Event, Record
 from trackd.runtime.assembly import Parts, build_parts, make_controller
 from trackd.runtime.control_target import DaemonControl
@@ -91,8 +91,6 @@ class Daemon:
         on_ready: Callable[[Daemon], None] | None = None,
     ) -> None:
         """``on_ready`` is called once, when the link is up and the first tick has acted."""
-        from trackd.plugins import get_host
-
         self.config = config
         self.host = host or get_host(config.plugins.allow, config.plugins.deny)
         self.duration_s = duration_s
