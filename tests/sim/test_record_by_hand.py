@@ -169,3 +169,10 @@ def test_the_keyboard_driver_without_a_terminal_is_one_line(tmp_path, course, ca
 def test_a_person_makes_their_own_mistakes(tmp_path, capsys):
     assert main(["sim", "record", "--driver", "keyboard", "--mistakes", "0.1", "-o", str(tmp_path)]) == 2
     assert "--mistakes is the demonstrator's" in capsys.readouterr().err
+
+
+def test_the_parser_offers_the_drivers_the_recorder_knows():
+    from trackd.cli import sim as cli_sim
+    from trackd.sim import record
+
+    assert cli_sim.DRIVERS == record.DRIVERS and cli_sim.PEOPLE == record.PEOPLE

@@ -31,8 +31,9 @@ from trackd.sim.lockstep import CourseResult
 
 #: ``trackd sim record --driver``: who holds the sticks. The scripted ones drive in lockstep; a
 #: person (:data:`PEOPLE`) drives in real time through the teleop plugin of that name.
-DRIVERS = ("demonstrator", "expert", "keyboard", "ps4")
+SCRIPTED = ("demonstrator", "expert")
 PEOPLE = ("keyboard", "ps4")
+DRIVERS = SCRIPTED + PEOPLE
 #: How a person takes the sticks with each plugin (its dead-man), and gives them back.
 TAKE_THE_STICKS = {"keyboard": "press Enter", "ps4": "hold L1"}
 GIVE_THEM_BACK = {"keyboard": "Enter or Escape gives them back", "ps4": "let go of L1 to give them back"}
@@ -88,8 +89,9 @@ def record_demo(course: Course, seed: int, config: Config, path: str | Path, *, 
     from trackd.errors import UsageError
     from trackd.sim.expert import ExpertOptions, ScriptedExpert
 
-    if driver not in DRIVERS:
-        raise UsageError(f"driver {driver!r}: expected one of {', '.join(DRIVERS)}")
+    if driver not in SCRIPTED:
+        raise UsageError(f"driver {driver!r}: expected one of {', '.join(SCRIPTED)} (a person drives with "
+                         "record_by_hand)")
     windows = dict(windows or DEFAULT_WINDOWS)
     stock = driver == "expert"
     options = ExpertOptions(seed=seed, mistakes=mistakes) if stock else demonstrator_options(seed, mistakes)
