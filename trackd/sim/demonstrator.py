@@ -43,18 +43,21 @@ the demonstrator takes the sticks where it goes wrong (``trackd sim record --cor
 
 from __future__ import annotations
 
+import asyncio
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from collections.abc import Callable
-
 from trackd import hookimpl
 from trackd.actions import IDLE_ID
+from trackd.config import MissionSection
+from trackd.errors import TrackdError
 from trackd.interfaces import PluginContext, TeleopCommand
 from trackd.records import Event
 from trackd.settings import setting
 from trackd.sim.course import START_X_M
 from trackd.sim.expert import ExpertOptions, ScriptedExpert
+from trackd.sim.session import SHARED_MISSION, SHARED_WORLD
 
 TURNS = (1, 7)  # middle, steer left/right, stopped
 #: Heading errors up to ARC_MAX_DEG are corrected on the move from ARC_START_DEG down to ARC_STOP_DEG.
@@ -166,8 +169,6 @@ class _ModeClock:
     _ticks_in_mode: int = 0
 
     async def run(self) -> None:  # pragma: no cover - lockstep only polls
-        import asyncio
-
         await asyncio.Event().wait()
 
     def _clock(self, mode: str) -> bool:
@@ -252,8 +253,6 @@ def manipulation_timer_s(windows: dict[str, int] | None = None, tick_hz: float =
 def delivery_mission(windows: dict[str, int] | None = None, tick_hz: float = 10.0) -> Any:
     """The mission demos are recorded and learned controllers are scored under, unless a config
     names its own (as etc/trackd-sim-learned.toml's ``[mission]``)."""
-    from trackd.config import MissionSection
-
     return MissionSection("delivery", {"wall_cm": 15.0, "hold_ticks": 3,
                                        "manipulation_s": manipulation_timer_s(windows, tick_hz)})
 
@@ -284,9 +283,6 @@ class DemonstratorOptions:
 
 
 def make_teleop(options: DemonstratorOptions | None, context: PluginContext) -> DemoTeleop:
-    from trackd.errors import TrackdError
-    from trackd.sim.session import SHARED_MISSION, SHARED_WORLD
-
     o = options or DemonstratorOptions()
     world = context.shared.get(SHARED_WORLD)
     if world is None:
