@@ -4,6 +4,11 @@ Registration hooks receive a ``register`` callable and add named factories to a 
 then picks implementations by name. A factory is called as ``factory(options, context)`` with
 the plugin's validated options dataclass (or None) and a :class:`trackd.interfaces.PluginContext`.
 See docs/plugins.md for a worked example of each.
+
+A plugin installed through an entry point is a :class:`trackd.plugin_declaration.PluginDeclaration`:
+the host implements these hooks for it (``trackd.plugins.declared_plugin``), registering
+references that import the plugin's code only when a config picks it. A plugin registered in code,
+or one written before declarations, implements them itself with ``@trackd.hookimpl``.
 """
 
 from __future__ import annotations
