@@ -5,9 +5,10 @@ against ``python -c pass``.
 
 Each command runs ``--repeats`` times in a fresh interpreter (this one); the wall time of each run
 is taken and the median printed, with its ratio to the median of ``python -c pass`` measured in
-the same run. ``--tree DIR`` runs the commands with DIR first on the path (its ``trackd``
-package; the plugins and their entry points are the installed ones), so a worktree of an older
-commit is measured beside this one: ``git worktree add /tmp/before <commit>``. The commands read
+the same run. ``--tree DIR`` runs the commands on another checkout — its ``trackd`` package, its
+``plugins/`` as ``trackd_plugins`` and the entry points of its ``pyproject.toml``, put before the
+installed ones on the path — so a worktree of an older commit is measured beside this one:
+``git worktree add /tmp/before <commit>``. The commands read
 the robot's config (etc/trackd.toml) where they take one; ``trackctl status`` finds no daemon on
 a socket that does not exist and exits 3, which costs what the operator's first try costs.
 Each row also gives how many modules the command imported and whether a simulator module
@@ -24,6 +25,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -67,6 +69,21 @@ def command_argv(module: str, args: list[str], out: str) -> list[str]:
     return [sys.executable, "-c", PROBE.format(out=out, module=module, args=args)]
 
 
+def tree_path(tree: Path, shim: Path) -> str:
+    """A folder that makes ``tree`` what is installed: its plugins and its entry points."""
+    project = tomllib.loads((tree / "pyproject.toml").read_text())["project"]
+    (shim / "trackd_plugins").symlink_to(tree / "plugins")
+    info = shim / f"trackd-{project['version']}.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: trackd\nVersion: {project['version']}\n")
+    groups = dict(project.get("entry-points", {}))
+    groups["console_scripts"] = project.get("scripts", {})
+    (info / "entry_points.txt").write_text("".join(
+        f"[{group}]\n" + "".join(f"{name} = {value}\n" for name, value in eps.items()) + "\n"
+        for group, eps in groups.items()))
+    return str(shim)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tree", default=None, help="a checkout whose trackd package is measured (default: this one)")
@@ -76,6 +93,10 @@ def main() -> int:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, "modules.json")
+        if args.tree:
+            shim = Path(tmp) / "shim"
+            shim.mkdir()
+            os.environ["PYTHONPATH"] = tree_path(Path(cwd), shim)
         baseline_argv = [sys.executable, "-c", "pass"]
         runs = [run_once(baseline_argv, cwd) for _ in range(args.repeats)]
         base = statistics.median(runs)
