@@ -270,7 +270,8 @@ class HelloAck(Message):
         fmt = _layout(cls.LAYOUT)
         if len(payload) < fmt.size:
             raise MalformedMessage(f"HelloAck: payload of {len(payload)} bytes, expected at least {fmt.size}")
-        return cls(*fmt.unpack_from(payload), firmware_id=bytes(payload[fmt.size :]))
+        version, schema, result, imu_ms, sonar_ms = fmt.unpack_from(payload)
+        return cls(version, schema, result, imu_ms, sonar_ms, firmware_id=bytes(payload[fmt.size :]))
 
 
 @dataclass(frozen=True, slots=True)
