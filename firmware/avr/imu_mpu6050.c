@@ -30,14 +30,19 @@ void imu_init(void)
 
 static uint8_t try_init(uint32_t now)
 {
-    /* Wake on the x gyro's PLL; 1 kHz / (1 + 9) = 100 Hz with the DLPF at 44 Hz; +-500 deg/s;
+    /* Wake on the x gyro's PLL; 1 kHz / (1 + 9) = 100 Hz with the DLPF at 44 Hz; +-2000 deg/s;
      * +-2 g. A chip that reset (brown-out, a glitch) comes back asleep: set it up again. */
     static const uint8_t setup[5][2] = {
-        {REG_PWR_MGMT_1, 0x01}, {REG_SMPLRT_DIV, 9}, {0x1A, 0x03}, {0x1B, 0x08}, {0x1C, 0x00},
+        {REG_PWR_MGMT_1, 0x01}, {REG_SMPLRT_DIV, 9}, {0x1A, 0x03}, {0x1B, 0x18}, {0x1C, 0x00},
     };
-    uint8_t id = 0;
-    if (!twi_read(MPU6050_ADDR, REG_WHO_AM_I, &id, 1) || id != WHO_AM_I)
+    uint8_t id = 0, power = 0;
+    if (!twi_read(MPU6050_ADDR, REG_WHO_AM_I, &id, 1) || id != WHO_AM_I ||
+        !twi_read(MPU6050_ADDR, REG_PWR_MGMT_1, &power, 1))
         return 0;
+    if (power == setup[0][1]) {
+        next_read = now; /* still awake as set up: a read failed on the bus, the chip is fine */
+        return 1;
+    }
     for (uint8_t i = 0; i < 5; i++)
         if (!twi_write(MPU6050_ADDR, setup[i][0], &setup[i][1], 1))
             return 0;

@@ -71,6 +71,16 @@ void fw_fusion_update(struct fw_fusion *f, const int16_t acc[3], const int16_t g
     f->pitch = pitch + k * (acc_pitch - pitch);
     float roll = wrap180(f->roll + roll_rate * dt);
     f->roll = wrap180(roll + k * wrap180(acc_roll - roll));
+    for (uint8_t i = 0; i < 3; i++) {
+        if (gyro[i] >= FUSION_GYRO_SATURATED || gyro[i] <= -FUSION_GYRO_SATURATED) {
+            /* A tumble or a knock faster than the gyro's range: integrating what it clipped
+             * would leave pitch and roll off for seconds (the filter's time constant), so
+             * gravity gives them now. Yaw keeps what was integrated: nothing better exists. */
+            f->pitch = acc_pitch;
+            f->roll = acc_roll;
+            break;
+        }
+    }
 }
 
 static int16_t cdeg(float deg, int16_t lo, int16_t hi)

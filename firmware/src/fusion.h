@@ -17,8 +17,12 @@
 #define FUSION_CALIB_SAMPLES 100
 /* The complementary filter's time constant: the accelerometer's pull on pitch and roll. */
 #define FUSION_TAU_S 0.5f
-/* The gyro's scale at FS_SEL = 1 (+-500 deg/s): 65.5 LSB per deg/s. */
-#define FUSION_GYRO_LSB_PER_DPS 65.5f
+/* The gyro's scale at FS_SEL = 3 (+-2000 deg/s): 16.4 LSB per deg/s. The widest range, so that
+ * a tumble off a ledge stays within it; the calibration averages below one LSB. */
+#define FUSION_GYRO_LSB_PER_DPS 16.4f
+/* A gyro reading this far out is saturated (about 1950 deg/s): the turn it measured is lost,
+ * so pitch and roll are taken from the accelerometer at once. */
+#define FUSION_GYRO_SATURATED 32000
 /* A gap between samples longer than this is not integrated (the rate before it is unknown). */
 #define FUSION_MAX_DT_MS 100
 

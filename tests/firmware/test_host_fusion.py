@@ -9,7 +9,7 @@ import math
 
 import pytest
 
-LSB_PER_DPS = 65.5
+LSB_PER_DPS = 16.4
 ONE_G = 16384
 SAMPLES = 100  # FUSION_CALIB_SAMPLES: 1 s at 100 Hz
 
@@ -117,3 +117,13 @@ def test_upside_down_roll_stays_in_range(fusion):
     fusion.feed((0, 0, -ONE_G))
     roll = fusion.angles[2]
     assert roll == -18000
+
+
+def test_a_saturated_gyro_hands_pitch_and_roll_to_the_accelerometer_at_once(fusion):
+    # Tipped onto its side faster than +-2000 deg/s: the gyro clips, gravity says where it is.
+    fusion.calibrate()
+    fusion.feed(tilt(0, -85), (-32768, 0, 0))
+    _, pitch, roll = fusion.angles
+    assert abs(roll - -8500) <= 2 and abs(pitch) <= 2
+    fusion.feed(tilt(0, -85), n=10)
+    assert abs(fusion.angles[2] - -8500) <= 5  # and it stays there

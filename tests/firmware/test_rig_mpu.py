@@ -32,6 +32,19 @@ def test_the_emulated_part_measures_gravity_and_body_rates():
     assert any(abs(b) > 0.1 for b in noisy.gyro_bias) and noisy.gyro_bias != Mpu6050Model(seed=4).gyro_bias
 
 
+def test_a_jump_of_the_simulated_robot_reaches_the_gyro_whole_at_its_full_scale_rate():
+    # The simulator rights a robot, or drops it off a block, in one step: the gyro must still
+    # see the whole turn (spread over a few samples) or the firmware's yaw keeps the difference.
+    m = Mpu6050Model(noise=MpuNoise.none())
+    m.update(0.0, (0.0, 0.0, 0.0))
+    turned = 0.0
+    for k in range(1, 10):
+        m.update(k * 0.01, (37.0, 0.0, 0.0))
+        assert abs(m.gyro_dps[2]) <= 1900.0
+        turned += m.gyro_dps[2] * 0.01
+    assert turned == pytest.approx(37.0)
+
+
 def test_the_mpu6050_builds_reports_follow_the_world(firmware_elf, rig_binary):  # noqa: F811
     # Power-up facing -135.5 degrees: with no magnetometer, yaw counts from where it started.
     world = StationaryWorld(yaw_deg=-135.5, pitch_deg=0.0, roll_deg=0.0)
@@ -62,6 +75,18 @@ def test_the_mpu6050_builds_reports_follow_the_world(firmware_elf, rig_binary): 
         # Nose up: pitch grows; left side down: roll falls; the offsets are within 0.01 g (0.6 deg).
         assert abs(tilted.pitch - 2000) <= 100 and abs(tilted.roll - -3000) <= 100, tilted
         assert abs(tilted.yaw - -3000) <= 50, tilted  # tilting is no turn
+        # One dropped read in a turn (the chip does not answer for one IMU period): the next
+        # sample integrates the gap, and at most one period goes without a report.
+        since = fw.now
+        move(0.5, yaw=60.0)
+        world.imu_silent = True
+        move(0.03, yaw=60.0)
+        world.imu_silent = False
+        turned = move(0.47, yaw=60.0)
+        turned = move(0.2)
+        assert abs(turned.yaw - 3000) <= 100, turned
+        stamps = [r.message.t_ms for r in fw.of(p.ImuReport, since)]
+        assert max(b - a for a, b in zip(stamps, stamps[1:])) <= 70, stamps
         world.imu_silent = True
         since = fw.now
         move(0.6)
@@ -69,7 +94,7 @@ def test_the_mpu6050_builds_reports_follow_the_world(firmware_elf, rig_binary): 
         assert p.FAULT_IMU in [r.message.code for r in fw.of(p.FaultReport, since)]
         world.imu_silent = False
         back = move(0.5)
-        assert fw.of(p.ImuReport, fw.now - 0.1) and abs(back.yaw - -3000) <= 100, back  # re-initialised
+        assert fw.of(p.ImuReport, fw.now - 0.1) and abs(back.yaw - 3000) <= 100, back  # re-initialised
     finally:
         fw.bridge.close()
 

@@ -17,7 +17,8 @@ calibration meet what a real part gives them:
 The world's attitude is its ground truth (``world.robot`` for the simulator, the attributes of a
 :class:`~trackd.mcu.world.StationaryWorld`), not its BNO055-like noisy reading; the rates are its
 change between samples, turned into body rates with the same yaw–pitch–roll convention the
-firmware's filter inverts.
+firmware's filter inverts; a jump of the simulator's robot reaches the gyro spread at
+:data:`JUMP_RATE_DPS` (see there).
 """
 
 from __future__ import annotations
@@ -28,6 +29,10 @@ from dataclasses import dataclass, field
 
 #: The chip samples at 1 kHz / (1 + SMPLRT_DIV 9) = 100 Hz (firmware/avr/imu_mpu6050.c).
 SAMPLE_S = 0.01
+#: The simulator moves the robot discontinuously at times (it rights itself, or drops off a
+#: block, in one step); a chassis takes tenths of a second. Such a jump reaches the gyro as a
+#: turn at this rate, just inside the firmware's ±2000 °/s, over as many samples as it takes.
+JUMP_RATE_DPS = 1900.0
 
 
 @dataclass
@@ -54,8 +59,30 @@ def true_attitude(world: object) -> tuple[float, float, float] | None:
     return reader() if reader is not None else None
 
 
-def _wrap(deg: float) -> float:
-    return (deg + 180.0) % 360.0 - 180.0
+def _matrix(yaw_deg: float, pitch_deg: float, roll_deg: float) -> list[list[float]]:
+    """Body to world: Rz(yaw) Ry(-pitch) Rx(roll), the chip's x forward, y left, z up (nose up is
+    a negative rotation about y, right side down a positive one about x)."""
+    cy, sy = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
+    cb, sb = math.cos(math.radians(-pitch_deg)), math.sin(math.radians(-pitch_deg))
+    cr, sr = math.cos(math.radians(roll_deg)), math.sin(math.radians(roll_deg))
+    return [[cy * cb, cy * sb * sr - sy * cr, cy * sb * cr + sy * sr],
+            [sy * cb, sy * sb * sr + cy * cr, sy * sb * cr - cy * sr],
+            [-sb, cb * sr, cb * cr]]
+
+
+def _rotation_vector(a: list[list[float]], b: list[list[float]]) -> tuple[float, float, float]:
+    """The rotation (radians, about the body's axes) that takes attitude a to attitude b."""
+    d = [[sum(a[k][i] * b[k][j] for k in range(3)) for j in range(3)] for i in range(3)]  # a^T b
+    cos = max(-1.0, min(1.0, (d[0][0] + d[1][1] + d[2][2] - 1.0) / 2.0))
+    angle = math.acos(cos)
+    skew = (d[2][1] - d[1][2], d[0][2] - d[2][0], d[1][0] - d[0][1])
+    if angle < 1e-9:
+        return (skew[0] / 2, skew[1] / 2, skew[2] / 2)
+    if math.pi - angle < 1e-6:  # half a turn: the axis from the diagonal
+        axis = [math.sqrt(max(0.0, (d[i][i] + 1.0) / 2.0)) for i in range(3)]
+        return (axis[0] * angle, axis[1] * angle, axis[2] * angle)
+    k = angle / (2.0 * math.sin(angle))
+    return (skew[0] * k, skew[1] * k, skew[2] * k)
 
 
 @dataclass
@@ -74,6 +101,7 @@ class Mpu6050Model:
         self.gyro_bias = [self._rng.uniform(-n.gyro_offset_dps, n.gyro_offset_dps) for _ in range(3)]
         self.accel_bias = [self._rng.uniform(-n.accel_offset_g, n.accel_offset_g) for _ in range(3)]
         self._last: tuple[float, float, float] | None = None
+        self._carry = [0.0, 0.0, 0.0]  # body rotation (degrees) still to reach the gyro
         self.next_s = 0.0
 
     def update(self, now_s: float, attitude: tuple[float, float, float] | None) -> None:
@@ -85,21 +113,22 @@ class Mpu6050Model:
             attitude = self._last or (0.0, 0.0, 0.0)
         last = self._last or attitude
         self._last = attitude
-        dyaw, dpitch, droll = (_wrap(a - b) / SAMPLE_S for a, b in zip(attitude, last))
         n, g = self.noise, self._rng.gauss
         walk = n.gyro_walk_dps_per_sqrt_s * math.sqrt(SAMPLE_S)
         if walk:
             self.gyro_bias = [b + g(0.0, walk) for b in self.gyro_bias]
-        yaw, pitch, roll = (math.radians(a) for a in attitude)
-        # Rotation Rz(yaw) Ry(-pitch) Rx(roll): the chip's x forward, y left, z up; nose up is a
-        # negative rotation about y, right side down a positive one about x.
-        beta, dbeta = -pitch, -math.radians(dpitch)
-        dpsi, dphi = math.radians(dyaw), math.radians(droll)
-        body = (dphi - dpsi * math.sin(beta),
-                dbeta * math.cos(roll) + dpsi * math.sin(roll) * math.cos(beta),
-                -dbeta * math.sin(roll) + dpsi * math.cos(roll) * math.cos(beta))
+        # The body turned from the last attitude to this one: R_last^T R_now, as a rotation vector
+        # in the chip's axes (exact for any size of step, also for the simulator's jumps).
+        body = _rotation_vector(_matrix(*last), _matrix(*attitude))
+        _, pitch, roll = (math.radians(a) for a in attitude)
         up = (math.sin(pitch), math.sin(roll) * math.cos(pitch), math.cos(roll) * math.cos(pitch))
-        self.gyro_dps = tuple(math.degrees(w) + b + (g(0.0, n.gyro_noise_dps) if n.gyro_noise_dps else 0.0)
-                              for w, b in zip(body, self.gyro_bias))  # type: ignore[assignment]
+        rates = []
+        for i, w in enumerate(body):
+            want = math.degrees(w) / SAMPLE_S + self._carry[i] / SAMPLE_S
+            rate = max(-JUMP_RATE_DPS, min(JUMP_RATE_DPS, want))
+            self._carry[i] = (want - rate) * SAMPLE_S
+            rates.append(rate)
+        self.gyro_dps = tuple(r + b + (g(0.0, n.gyro_noise_dps) if n.gyro_noise_dps else 0.0)
+                              for r, b in zip(rates, self.gyro_bias))  # type: ignore[assignment]
         self.accel_g = tuple(u + b + (g(0.0, n.accel_noise_g) if n.accel_noise_g else 0.0)
                              for u, b in zip(up, self.accel_bias))  # type: ignore[assignment]
