@@ -163,3 +163,10 @@ def test_record_keeps_the_runs_that_delivered_and_says_how_to_get_the_rest(tmp_p
 def test_record_with_no_run_kept_exits_1(tmp_path, capsys):
     assert main(["sim", "record", "--course", "random", "--seed", "12", "--runs", "1", "-o", str(tmp_path / "d")]) == 1
     assert "0 of 1 runs kept" in capsys.readouterr().out
+
+
+def test_an_option_value_nested_20000_deep_is_one_line(capsys):
+    deep = "[" * 20000 + "]" * 20000
+    assert main(["sim", "eval", "--policy", "expert", "--option", f"x={deep}", "-n", "1"]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith("trackd: error: --option x: nested deeper than 64 levels")

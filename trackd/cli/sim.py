@@ -86,17 +86,20 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _parse_options(items: list[str]) -> dict[str, Any]:
-    from trackd.errors import UsageError
+    from trackd.errors import InputError, UsageError
+    from trackd.inputfiles import decode_toml_bounded
 
-    import tomllib
     options: dict[str, Any] = {}
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
             raise UsageError(f"--option {item!r}: expected KEY=VALUE")
+        where = f"--option {key.strip()}"
         try:
-            options[key.strip()] = tomllib.loads(f"v = {value}")["v"]
-        except tomllib.TOMLDecodeError:
+            options[key.strip()] = decode_toml_bounded(f"v = {value}".encode(), where)["v"]
+        except InputError as exc:
+            if "nested deeper" in str(exc):
+                raise
             options[key.strip()] = value  # a bare word: take it as a string
     return options
 
