@@ -109,8 +109,9 @@ def hard_block(data: dict[str, Any] | None) -> list[str]:
             cells += [f"{row['delivered']}/{row['courses']} ({pct:.1f}%)",
                       " / ".join(str(n) for n in row["per_set"]), fails]
         lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", f"`make reproduce-hard` ({data['workers']} worker processes, {data['total_s'] / 60:.1f} min here) "
-              "rewrites this block and docs/results/hard-courses.json.", END]
+    workers = data["workers"]
+    lines += ["", f"`make reproduce-hard` rewrites this block and docs/results/hard-courses.json ({workers} worker "
+              f"process{'es' if workers > 1 else ''}, {data['total_s'] / 60:.1f} min on a shared 2-core machine).", END]
     return lines
 
 
