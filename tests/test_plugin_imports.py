@@ -203,3 +203,10 @@ def test_a_reference_to_something_not_callable_is_one_line(tmp_path, monkeypatch
 def test_a_malformed_declaration_is_refused_where_it_is_written(make, message):
     with pytest.raises(DeclarationError, match=message):
         make()
+
+
+def test_the_listing_says_what_each_declared_plugin_offers(installed_host):
+    infos = {info.name: info for info in installed_host.describe()}
+    assert infos["delivery"].implementations == ("mission delivery", "mission mobility-only")
+    assert infos["i2c-imu"].implementations == ("sensor i2c-imu",)
+    assert infos["primitives"].implementations == ()  # primitives only: no kind to pick

@@ -73,6 +73,9 @@ class PluginInfo:
     distribution: str | None
     version: str | None
     hooks: tuple[str, ...]
+    #: What its declaration offers, as "kind name" ("policy idle"), read without importing its
+    #: code; empty for a plugin of hook functions.
+    implementations: tuple[str, ...] = ()
 
 
 def _split_env(name: str) -> set[str] | None:
@@ -184,7 +187,10 @@ class PluginHost:
         for name, plugin in sorted(self.pm.list_name_plugin(), key=lambda np: str(np[0])):
             hooks = tuple(sorted(h.name for h in self.pm.get_hookcallers(plugin) or ()))
             dist, version = self._dists.get(str(name), (None, None))
-            infos.append(PluginInfo(str(name), dist, version, hooks))
+            declaration = getattr(plugin, "declaration", None)
+            impls = declaration.implementations if isinstance(declaration, PluginDeclaration) else ()
+            offers = tuple(f"{i.kind} {i.name}" for i in impls)
+            infos.append(PluginInfo(str(name), dist, version, hooks, offers))
         return infos
 
     # -- the typed facade ----------------------------------------------------------------------

@@ -9,7 +9,7 @@ from dataclasses import asdict
 from trackd.plugins import get_host
 
 COMMAND = "plugins"
-HELP = "list the loaded plugins, their distributions and the hooks they implement"
+HELP = "list the installed plugins: distributions, hooks and what each declares (their code is not imported)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -32,6 +32,7 @@ def run(args: argparse.Namespace) -> int:
     dist_width = max((len(d) for d in dists), default=20)
     for info, dist in zip(infos, dists):
         hooks = ", ".join(h.removeprefix("trackd_") for h in info.hooks)
-        print(f"{info.name:<{width}}  {dist:<{dist_width}}  {hooks}")
+        offers = f"  ({', '.join(info.implementations)})" if info.implementations else ""
+        print(f"{info.name:<{width}}  {dist:<{dist_width}}  {hooks}{offers}")
     print(f"arm primitives: {', '.join(table.names)} -> {table.num_classes} action classes")
     return 0
