@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import ctypes
 
+from tests.protocol.test_vectors import VECTORS
 from trackd.mcu import wire as p
 
 from .test_host_model import HELLO, Pair, ms_model  # noqa: F401  (fixture)
-from tests.protocol.test_vectors import VECTORS
 
 VECTOR = {name: message for name, _, message in VECTORS}
 
