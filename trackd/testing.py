@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 import pytest
 
 from trackd.plugins import PluginFilter, PluginHost
+from trackd_plugins import declarations
 
 if TYPE_CHECKING:
     from trackd.config import Config
@@ -32,11 +33,9 @@ if TYPE_CHECKING:
 
 
 def bare_host() -> PluginHost:
-    from trackd_plugins import idle, primitives
-
     host = PluginHost(entrypoints=False, plugin_filter=PluginFilter())
-    host.register(primitives, "primitives")
-    host.register(idle, "idle")
+    host.register(declarations.primitives, "primitives")
+    host.register(declarations.idle, "idle")
     return host
 
 
