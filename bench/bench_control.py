@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import multiprocessing.sharedctypes
+import multiprocessing.synchronize
 import socket
 import statistics
 import sys
@@ -64,7 +66,7 @@ def time_estops(path: str, rounds: int) -> list[float]:
     return samples
 
 
-def serve(path: str, ready: "multiprocessing.synchronize.Event", stop: "multiprocessing.synchronize.Event") -> None:
+def serve(path: str, ready: multiprocessing.synchronize.Event, stop: multiprocessing.synchronize.Event) -> None:
     async def run() -> None:
         config = ControlSection(socket=path, group="", max_clients=64, request_timeout_s=30)
         server = ControlServer(StandIn(), config)
@@ -77,7 +79,7 @@ def serve(path: str, ready: "multiprocessing.synchronize.Event", stop: "multipro
     asyncio.run(run())
 
 
-def flood(path: str, stop: "multiprocessing.synchronize.Event", served: "multiprocessing.sharedctypes.Synchronized") -> None:
+def flood(path: str, stop: multiprocessing.synchronize.Event, served: multiprocessing.sharedctypes.Synchronized) -> None:
     with ControlClient(path) as client:
         while not stop.is_set():
             client.request("status")

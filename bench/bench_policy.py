@@ -20,9 +20,9 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from trackd.learn.model import PAPER_HIDDEN, ModelSpec, PolicyNet  # noqa: E402
 from trackd.inference.sliding import SlidingWindowLSTM  # noqa: E402
 from trackd.inference.threads import limit_blas_threads  # noqa: E402
+from trackd.learn.model import PAPER_HIDDEN, ModelSpec, PolicyNet  # noqa: E402
 
 
 def percentile(values: list[float], q: float) -> float:

@@ -27,8 +27,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from trackd.mcu import wire as p  # noqa: E402
 from trackd.interfaces import LinkState  # noqa: E402
+from trackd.mcu import wire as p  # noqa: E402
 from trackd.mcu.sim import SimulatedMcu  # noqa: E402
 from trackd.mcu.world import StationaryWorld  # noqa: E402
 from trackd_plugins.serial_link import SerialLink, SerialOptions  # noqa: E402

@@ -42,14 +42,15 @@ def main() -> int:
     args = p.parse_args()
     sizes = [int(x) for x in args.sizes.split(",") if x.strip()]
 
+    import torch
+
     from trackd.config import load_config
     from trackd.learn.dataset import read_run
     from trackd.plugins import get_host
-    from trackd_reproduction import ablations, demos as demo_stage
+    from trackd_reproduction import ablations
+    from trackd_reproduction import demos as demo_stage
     from trackd_reproduction.courses import SKILLS
     from trackd_reproduction.stages import PipelineSettings, Stages, windows_of
-
-    import torch
 
     torch.set_num_threads(args.threads)
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="trackd-bench-transfer-"))

@@ -26,11 +26,11 @@ from trackd.config import Config
 def run_ablations(s: Any, st: Any, config: Config, main_config: Config, two: Any, combined: Any, with_new: Any,
                   val_new: list[Any], base: dict[str, Any], table: Any, host: Any,
                   transfer: dict[str, Any] | None = None) -> dict[str, Any]:
+    from trackd.learn.dataset import read_run
     from trackd_reproduction import demos as demo_stage
     from trackd_reproduction.courses import SKILLS
     from trackd_reproduction.implicit import StatefulLstmPolicy, sequences, train_implicit
     from trackd_reproduction.stages import evaluation, fit, learned_config, train_settings, windows_of
-    from trackd.learn.dataset import read_run
 
     n, seed, d = s.ablation_courses, s.eval_seed, s.difficulty
     out: dict[str, Any] = {"courses": n, "first_course": f"random:{seed}:{d:g}"}
@@ -100,11 +100,11 @@ def held_out_transfer(s: Any, st: Any, two: Any, train_set: Any, val_set: Any, d
     """For each short skill demo: a base controller trained on the combined demos without it, then
     transfer learning on the combined demos with it (``train_set`` / ``val_set``), against training
     on them from scratch; both once per comparison seed, for ``steps_held_out`` steps."""
+    from trackd.learn.dataset import read_run
+    from trackd.learn.transfer import converged_steps, seeded_curves
     from trackd_reproduction import demos as demo_stage
     from trackd_reproduction.courses import SKILLS
     from trackd_reproduction.stages import comparison_seeds, fit, train_settings, windows_of
-    from trackd.learn.dataset import read_run
-    from trackd.learn.transfer import converged_steps, seeded_curves
 
     m, seeds = s.windows["mobility"], comparison_seeds(s)
     compare = train_settings(s, s.steps_held_out)

@@ -124,8 +124,8 @@ def run(args: argparse.Namespace) -> int:
     if args.hard_courses:  # evaluation alone: no training, no figure, no extra needed
         return run_hard(settings_from(args), args.workers, args.courses)
     # The extras first: a missing one is the CLI's one line now, not after minutes of recording.
-    import torch  # noqa: F401  (learn: every training)
     import matplotlib  # noqa: F401  (plot: the figures)
+    import torch  # noqa: F401  (learn: every training)
 
     from trackd_reproduction.pipeline import run_pipeline
     from trackd_reproduction.stages import TARGETS

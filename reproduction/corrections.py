@@ -52,9 +52,8 @@ def run_corrections(s: Any, st: Any, config: Config, start: dict[str, Any], mani
                     val_set: Any, table: Any, host: Any) -> dict[str, Any]:
     """Rounds of corrections from the controller ``start`` (a :func:`~trackd_reproduction.stages.fit`
     result); returns every round's numbers and, under ``"best"``, the fit result that ships."""
-    from trackd_reproduction.stages import (comparison_seeds, evaluation, exported, fit, learned_config, train_settings,
-                                             windows_of)
     from trackd.learn.transfer import converged_steps, seeded_curves, seeded_runs, validation_curve
+    from trackd_reproduction.stages import comparison_seeds, evaluation, exported, fit, learned_config, train_settings, windows_of
 
     m = s.windows["mobility"]
     folder = s.out / "corrections"

@@ -45,11 +45,11 @@ def policy_vs_expert(path: Path, config: Any, shipped: dict[str, Path], table: A
     mobility controller's action on each of its windows, and the shipped configuration's own run."""
     import tempfile
 
-    from trackd_reproduction.record import record_demo, run_policies
-    from trackd.learn.dataset import read_run
     from trackd.inference.policyfile import load_policy_file
     from trackd.inference.sliding import window_logits
+    from trackd.learn.dataset import read_run
     from trackd.sim.generator import random_course
+    from trackd_reproduction.record import record_demo, run_policies
 
     course = random_course(seed, difficulty)
     with tempfile.TemporaryDirectory() as tmp:
@@ -97,9 +97,9 @@ def policy_vs_expert_figure(t: np.ndarray, obs: np.ndarray, expert: np.ndarray, 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from trackd.colors import ACTION_ALPHA, SIGNAL_COLOUR, action_colour
     from trackd.log.plot import OBSERVATION_LABELS as LABELS
     from trackd.log.plot import runs
-    from trackd.colors import ACTION_ALPHA, SIGNAL_COLOUR, action_colour
     from trackd.records import OBSERVATION_FEATURES
 
     present = sorted(set(expert.tolist()) | set(policy.tolist()))
@@ -215,7 +215,7 @@ def study_curves(path: Path, study: dict[str, Any]) -> None:
                 ax.set_ylim(0, 100)
                 ax.set_title(STUDY_TITLES[name])
             else:
-                top = max(l[0] for l in levels if l[0] is not None)
+                top = max(level[0] for level in levels if level[0] is not None)
                 ax.set_ylim(max(0, 100 * top - 8), min(100, 100 * top + 3))
                 ax.set_xlabel("training step")
     axes[0][0].set_ylabel("validation accuracy [%]")

@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from trackd.learn.dataset import Run, class_weights, normalisation, segments
 from trackd.inference.sliding import LstmWeights
+from trackd.learn.dataset import Run, class_weights, normalisation, segments
 from trackd.records import OBSERVATION_FEATURES, SOURCE_TELEOP
 
 

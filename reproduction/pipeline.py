@@ -19,6 +19,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from trackd.config import Config
 from trackd_reproduction.stages import (
     PAPER,
     TARGETS,
@@ -34,8 +35,6 @@ from trackd_reproduction.stages import (
     train_settings,
     windows_of,
 )
-
-from trackd.config import Config
 
 
 def run_pipeline(s: PipelineSettings, say: Callable[[str], None] = print) -> dict[str, Any]:
@@ -152,9 +151,8 @@ DEMO_FIRST_SEED = 90_001
 def demo_course_for(config: Config, demo_seeds: list[int], s: PipelineSettings, host: Any) -> dict[str, Any]:
     """The first course from ``random:90001`` on (never a demonstration's, outside the evaluation's
     range) on which ``config`` delivers in lockstep: what etc/trackd-sim-learned.toml should drive."""
-    from trackd_reproduction.record import run_policies
-
     from trackd.sim.generator import random_course
+    from trackd_reproduction.record import run_policies
 
     tried = []
     for seed in range(DEMO_FIRST_SEED, DEMO_FIRST_SEED + s.demo_tries):

@@ -14,8 +14,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from trackd_reproduction.markdown import met as _met, pct as _pct, spread as _spread, steps as _steps, table as _table
 from trackd_reproduction.hard_courses import hard_block, load_hard
+from trackd_reproduction.markdown import met as _met
+from trackd_reproduction.markdown import pct as _pct
+from trackd_reproduction.markdown import spread as _spread
+from trackd_reproduction.markdown import steps as _steps
+from trackd_reproduction.markdown import table as _table
 from trackd_reproduction.study_doc import load_study, study_block
 
 

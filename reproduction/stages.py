@@ -251,10 +251,9 @@ def start(s: PipelineSettings, say: Callable[[str], None]) -> tuple[Any, Any, Co
 def record_demos(s: PipelineSettings, st: Stages, config: Config, table: Any, host: Any) -> Demos:
     """Record the demonstrations (two controllers + state machine) into ``s.out``/demos, trim and
     merge the combined demos with and without the new skill into ``s.out``/edited."""
+    from trackd.learn.dataset import read_run
     from trackd_reproduction import demos as demo_stage
     from trackd_reproduction.courses import SKILLS
-
-    from trackd.learn.dataset import read_run
 
     out = s.out
     kinds = ("mobility", *SKILLS, "manipulation", "slip")

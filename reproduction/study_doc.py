@@ -9,8 +9,11 @@ import json
 from pathlib import Path
 from typing import Any
 
-from trackd_reproduction.markdown import met as _met, pct as _pct, spread as _spread, steps as _steps, table as _table
-
+from trackd_reproduction.markdown import met as _met
+from trackd_reproduction.markdown import pct as _pct
+from trackd_reproduction.markdown import spread as _spread
+from trackd_reproduction.markdown import steps as _steps
+from trackd_reproduction.markdown import table as _table
 
 BLOCKS = ("summary", "section")
 

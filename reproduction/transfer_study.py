@@ -175,9 +175,17 @@ def run_study(s: Any, say: Callable[[str], None] = print, workers: int | None = 
     from trackd_reproduction import demos as demo_stage
     from trackd_reproduction.corrections import correction_seeds, record_round
     from trackd_reproduction.courses import SKILLS
+    from trackd_reproduction.stages import (
+        comparison_seeds,
+        exported,
+        fit,
+        learned_config,
+        record_demos,
+        start,
+        train_settings,
+        windows_of,
+    )
     from trackd_reproduction.study_doc import FORMAT
-    from trackd_reproduction.stages import (comparison_seeds, exported, fit, learned_config, record_demos, start,
-                                             train_settings, windows_of)
 
     workers = workers or default_workers()
     host, table, config, st = start(s, say)

@@ -9,7 +9,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-
 GUIDE = Path(__file__).resolve().parents[1] / "docs" / "learning.md"
 TINY = {"DEMOS": "2", "STEPS": "30", "COURSES": "2", "EVAL": "3"}
 FENCE = re.compile(r"^```sh guide(?P<opts>[^\n]*)\n(?P<body>.*?)^```", re.M | re.S)

@@ -3,6 +3,7 @@ import subprocess
 import sys
 import textwrap
 import tomllib
+from pathlib import Path
 
 import pluggy
 import pytest
@@ -11,8 +12,6 @@ from trackd import hookimpl
 from trackd.actions import ArmPrimitive
 from trackd.errors import TrackdError, UnknownNameError
 from trackd.plugins import PluginFilter, PluginHost, get_host
-
-from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -1,7 +1,6 @@
 """`make test` on a machine without the Debian packages its tests need: it installs them when it
 may, or stops at once with one line naming the apt-get command (.ci/system-packages)."""
 
-import os
 import subprocess
 import sys
 from pathlib import Path

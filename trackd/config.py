@@ -17,11 +17,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from trackd.configpaths import (config_folder, directory_problem, is_path, nul_problem, path_options, path_problem,
-                                resolve_core, resolve_options, socket_parent_problem)
-from trackd.errors import ConfigError, ConfigErrors, InputError, TrackdError, UnknownNameError
-from trackd.registry import ACTUATOR_CHANNELS, LINK_CHANNEL, SENSOR_CHANNELS
+from trackd.configpaths import (
+    config_folder,
+    directory_problem,
+    is_path,
+    nul_problem,
+    path_options,
+    path_problem,
+    resolve_core,
+    resolve_options,
+    socket_parent_problem,
+)
+from trackd.errors import ConfigError, ConfigErrors, TrackdError, UnknownNameError
 from trackd.records import MODES
+from trackd.registry import ACTUATOR_CHANNELS, LINK_CHANNEL, SENSOR_CHANNELS
 from trackd.settings import Parser, parse_options, setting, to_plain
 
 if TYPE_CHECKING:
@@ -338,10 +347,9 @@ def check_plugins(config: Config, host: PluginHost, *, skip: tuple[str, ...] = (
         registry = getattr(host, registry_name)()
         try:
             entry = registry.get(name)
-        except UnknownNameError as exc:
-            if key.startswith("channels."):
-                exc = _unknown_channel(registry, key.split(".", 1)[1], name)
-            errors.append(ConfigError(file, key, str(exc)))
+        except UnknownNameError as unknown:
+            problem = _unknown_channel(registry, key.split(".", 1)[1], name) if key.startswith("channels.") else unknown
+            errors.append(ConfigError(file, key, str(problem)))
             continue
         channel = key.split(".", 1)[1] if key.startswith("channels.") else None
         if channel is not None and channel not in entry.provides:

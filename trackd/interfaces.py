@@ -22,7 +22,7 @@ if TYPE_CHECKING:  # keep imports of this module cheap
 
     from trackd.actions import PrimitiveTable
     from trackd.config import Config
-    from trackd.records import Event, ImuSample, Record, SonarSample
+    from trackd.records import ImuSample, Record, SonarSample
 
 
 class LinkState(enum.Enum):

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import sys
 import types
 import typing
 from collections.abc import Sequence
@@ -196,10 +195,7 @@ def to_plain(obj: Any) -> Any:
 
 def decode_toml(raw: bytes, where: str) -> dict[str, Any]:
     """Parse TOML bytes; a bad encoding or syntax is one line naming ``where`` and the position."""
-    if sys.version_info >= (3, 11):
-        import tomllib
-    else:  # pragma: no cover
-        import tomli as tomllib
+    import tomllib
 
     try:
         return tomllib.loads(raw.decode("utf-8"))

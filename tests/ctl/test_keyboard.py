@@ -6,8 +6,8 @@ import asyncio
 import os
 
 from trackd.actions import IDLE_ID, PrimitiveTable, action_id
-from trackd.interfaces import PluginContext
 from trackd.config import Config
+from trackd.interfaces import PluginContext
 from trackd_plugins.keyboard import ENGAGED, RELEASED, KeyboardOptions, KeyState, key_map, make_keyboard
 
 

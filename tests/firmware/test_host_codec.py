@@ -10,10 +10,8 @@ import ctypes
 
 import pytest
 
-from trackd.mcu import wire as p
-
 from tests.protocol.test_vectors import SPEC, spec_vectors
-
+from trackd.mcu import wire as p
 
 VECTORS = spec_vectors()
 RUN = bytes(range(1, 255))

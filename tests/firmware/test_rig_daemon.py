@@ -37,7 +37,6 @@ def config_for(tmp_path) -> str:
 
 def test_daemon_delivers_on_the_demo_course_through_the_emulated_firmware(tmp_path, firmware_elf, rig_binary):  # noqa: F811
     config = config_for(tmp_path)
-    link = tmp_path / "mcu"
     rig = subprocess.Popen(
         [sys.executable, "-m", "trackd", "sim-mcu", "--firmware", str(firmware_elf), "--rig", str(rig_binary),
          "--course", COURSE, "--seed", SEED, "--link", str(tmp_path / "mcu"), "--daemon", config],

@@ -13,8 +13,8 @@ import stat
 
 import pytest
 
-from trackd.mcu import wire as p
 from trackd.errors import InputError
+from trackd.mcu import wire as p
 from trackd.mcu.rig import Rig
 from trackd.mcu.rig_world import ArmDecoder, euler_registers
 from trackd.mcu.world import StationaryWorld

@@ -4,9 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from trackd.inference.sliding import SlidingWindowLSTM, window_logits
-
 from tests.learn.conftest import observations, tiny_net
+from trackd.inference.sliding import SlidingWindowLSTM, window_logits
 
 
 def reference_logits(net, obs: np.ndarray, window: int) -> np.ndarray:

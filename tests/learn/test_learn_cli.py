@@ -8,8 +8,8 @@ import sys
 import pytest
 
 from trackd.cli import main
-from trackd.learn.dataset import read_run
 from trackd.inference.policyfile import load_policy_file
+from trackd.learn.dataset import read_run
 
 from .conftest import demo_records, write_log
 

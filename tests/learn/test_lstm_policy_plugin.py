@@ -12,8 +12,8 @@ import torch
 from trackd.actions import IDLE_ID, ArmPrimitive, PrimitiveTable
 from trackd.config import Config
 from trackd.errors import InputError
-from trackd.interfaces import PluginContext, Policy
 from trackd.inference.policyfile import load_policy_file, write_policy_file
+from trackd.interfaces import PluginContext, Policy
 from trackd.records import OBSERVATION_FEATURES
 from trackd.settings import parse_options
 

@@ -10,8 +10,8 @@ import pytest
 
 from trackd.config import Config
 from trackd.errors import InputError
-from trackd.interfaces import PluginContext
 from trackd.inference.policyfile import META_KEY, content_hash, load_policy_file
+from trackd.interfaces import PluginContext
 from trackd.settings import parse_options
 
 from .conftest import observations

@@ -6,9 +6,9 @@ import torch
 
 from trackd.actions import PrimitiveTable
 from trackd.errors import InputError
+from trackd.inference.policyfile import load_policy_file
 from trackd.learn.dataset import build_windows
 from trackd.learn.export import export_policy, load_init_weights
-from trackd.inference.policyfile import load_policy_file
 from trackd.learn.report import format_report
 from trackd.learn.train import TrainSettings, load_checkpoint, net_from_checkpoint, train
 from trackd.learn.transfer import compare_transfer

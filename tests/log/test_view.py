@@ -124,8 +124,8 @@ def test_a_simulated_runs_path_is_the_one_the_simulator_drove(sim_log):
 
 
 def test_a_replay_that_parts_from_the_log_says_so(sim_log, tmp_path):
-    from trackd.log.replay import replay_path
     from trackd.log.plot import action_names
+    from trackd.log.replay import replay_path
 
     reader = LogReader(sim_log)
     records = list(reader)

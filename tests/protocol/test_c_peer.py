@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from trackd.mcu import wire as p
 from trackd.interfaces import LinkState
+from trackd.mcu import wire as p
 from trackd_plugins.serial_link import SerialLink, SerialOptions
 
 from .test_pty_link import RecordingSink, until

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from trackd.mcu import wire as p
 from trackd.interfaces import LinkState
+from trackd.mcu import wire as p
 from trackd.mcu.session import HOLD_ACK_BOUND_S, HOLD_RESEND_S
 
 from .test_session import Bench

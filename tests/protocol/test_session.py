@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from trackd.mcu import wire as p
 from trackd.interfaces import LinkState
+from trackd.mcu import wire as p
 from trackd.mcu.faults import FaultInjector, FaultSettings
 from trackd.mcu.firmware import FirmwareModel
 from trackd.mcu.session import REOPEN_AFTER_S, LinkSession

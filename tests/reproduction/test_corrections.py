@@ -10,9 +10,9 @@ from trackd.config import load_config
 from trackd.learn.dataset import build_windows, read_run
 from trackd.plugins import get_host
 from trackd.records import SOURCE_TELEOP
+from trackd.sim.demonstrator import CorrectingTeleop
 from trackd.sim.session import sim_config
 from trackd_reproduction.courses import demo_course
-from trackd.sim.demonstrator import CorrectingTeleop
 from trackd_reproduction.record import record_corrections
 
 FORWARD, ARC, BACK = 14, 11, 3

@@ -8,13 +8,12 @@ from pathlib import Path
 import pytest
 
 import trackd
-
 from trackd.config import load_config
 from trackd.inference.policyfile import load_policy_file
 from trackd.plugins import get_host
 from trackd.sim.course_files import load_course
-from trackd_reproduction.stages import PipelineSettings
 from trackd_reproduction.record import run_policies
+from trackd_reproduction.stages import PipelineSettings
 
 CONFIG = Path("etc/trackd-sim-learned.toml")
 SHIPPED = Path(trackd.__file__).parent / "data" / "policies"

@@ -16,10 +16,10 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
-from trackd_plugins.serial_link import SerialOptions, _open_failure, make_serial_link
 
 from trackd.errors import TrackdError
 from trackd.mcu.port_holder import device_holder
+from trackd_plugins.serial_link import SerialOptions, _open_failure, make_serial_link
 
 REPO = Path(__file__).resolve().parents[2]
 HOLDER = r"""
@@ -82,9 +82,8 @@ def test_a_busy_open_names_the_holder(held: tuple[str, int]) -> None:
 
 
 def test_a_sim_link_path_whose_pty_another_process_holds_is_refused(held: tuple[str, int], tmp_path: Path) -> None:
-    from trackd_plugins.sim_link import SimLinkOptions, make_sim_link
-
     from trackd.plugins import get_host
+    from trackd_plugins.sim_link import SimLinkOptions, make_sim_link
 
     device, pid = held
     link_path = tmp_path / "mcu"

@@ -26,7 +26,7 @@ def test_same_seed_gives_the_same_run_byte_for_byte(tmp_path, sim_host):
     header = make_header(None, course="paper-demo", seed=7)
     first = _record(tmp_path / "a.tdlog", 7, sim_host, header)
     second = _record(tmp_path / "b.tdlog", 7, sim_host, header)
-    assert first.outcome == "delivered"
+    assert first.outcome == second.outcome == "delivered"
     assert (tmp_path / "a.tdlog").read_bytes() == (tmp_path / "b.tdlog").read_bytes()
     other = _record(tmp_path / "c.tdlog", 8, sim_host, header)
     assert (tmp_path / "c.tdlog").read_bytes() != (tmp_path / "a.tdlog").read_bytes()

@@ -124,7 +124,7 @@ async def test_a_bug_behind_a_route_is_a_500_logged_once_with_its_traceback_then
 
     view.fake.status = broken  # type: ignore[method-assign]
     for _ in range(3):
-        answer = await _exchange(view, f"GET /api/status HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n".encode())
+        answer = await _exchange(view, b"GET /api/status HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n")
         assert answer.startswith(b"HTTP/1.1 500") and b"RuntimeError" in answer
     assert view.stats()["handler_errors"] == 3
     assert len([kw for level, _, kw in logged if level == "error" and kw.get("exc_info")]) == 1

@@ -19,9 +19,8 @@ def test_outside_the_daemon_there_is_no_control_target():
 
 
 async def test_outside_the_daemon_the_web_sink_listens_on_nothing(tmp_path):
-    from trackd_plugins.web import make_web_view
-
     from trackd.web.options import WebOptions
+    from trackd_plugins.web import make_web_view
 
     config = load_config(ROOT / "etc" / "trackd-sim.toml", get_host())
     view = await make_web_view(WebOptions(token_file=str(tmp_path / "t")), PluginContext(config, get_host().primitives()))

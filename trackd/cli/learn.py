@@ -272,12 +272,12 @@ def _settings(args: argparse.Namespace) -> Any:
 
 def _train(args: argparse.Namespace) -> int:
     from trackd.errors import UsageError
-    from trackd.learn.validation import choose_validation
     from trackd.learn.distributed import init_from_environment, is_main_process
     from trackd.learn.export import export_policy, load_init_weights
     from trackd.learn.report import ProgressBar, format_report, save_history
     from trackd.learn.train import rescore, train
     from trackd.learn.transfer import compare_transfer, seeded_comparison
+    from trackd.learn.validation import choose_validation
 
     if args.resume and not args.checkpoint:
         raise UsageError("--resume needs --checkpoint")

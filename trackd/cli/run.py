@@ -136,7 +136,6 @@ class DemoProgress:
         """The daemon's run, with this progress beside it (its own task: it only reads)."""
         import asyncio
         import contextlib
-
         import sys
 
         shown = asyncio.create_task(self._show())

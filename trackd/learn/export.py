@@ -7,8 +7,8 @@ from typing import Any
 
 from trackd.actions import PrimitiveTable
 from trackd.errors import InputError
-from trackd.learn.model import PolicyNet
 from trackd.inference.policyfile import write_policy_file
+from trackd.learn.model import PolicyNet
 
 
 def export_policy(net: PolicyNet, path: str | Path, *, mode: str, primitives: PrimitiveTable,

@@ -51,7 +51,7 @@ def make_header(config: Config | None, **extra: Any) -> dict[str, Any]:
 
 def provenance() -> dict[str, Any]:
     return {
-        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds"),
+        "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds"),
         "host": socket.gethostname(),
         "pid": os.getpid(),
         "argv": list(sys.argv),

@@ -17,8 +17,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from trackd.mcu import wire as p
 from trackd.interfaces import LinkState
+from trackd.mcu import wire as p
 from trackd.records import ImuSample, SonarSample
 
 HELLO_INTERVAL_S = 0.25

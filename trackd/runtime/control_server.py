@@ -40,11 +40,11 @@ from trackd.ctl.access import (  # noqa: F401  (re-exported: the server's public
 )
 from trackd.ctl.estop_socket import EstopDatagramServer
 from trackd.ctl.protocol import (
-    ESTOP_MARK_WINDOW,
     E_BUSY,
     E_FORBIDDEN,
     E_TIMEOUT,
     E_TOO_LARGE,
+    ESTOP_MARK_WINDOW,
     ControlTarget,
     ProtocolError,
     Request,
@@ -248,7 +248,7 @@ class ControlServer:
             return
         try:
             await self._converse(reader, writer, conn, estop_only=estop_only)
-        except (ConnectionError, asyncio.TimeoutError, asyncio.IncompleteReadError, asyncio.CancelledError):
+        except (TimeoutError, ConnectionError, asyncio.IncompleteReadError, asyncio.CancelledError):
             pass  # the peer went away or stopped reading, or the daemon is stopping: nothing to answer
         except Exception as exc:  # a bug here must cost one connection, never the socket
             self.counters["errors"] += 1
@@ -324,7 +324,7 @@ class ControlServer:
         while scanned < OVERLONG_SCAN_BYTES:
             try:
                 chunk = await _read(reader, deadline - loop.time())
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 return head
             if not chunk:
                 return head
@@ -350,7 +350,7 @@ class ControlServer:
             timeout = idle_s if deadline is None else deadline - loop.time()
             try:
                 data = await _read(reader, timeout)
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 if deadline is None:
                     raise ProtocolError(E_TIMEOUT, f"no request for {idle_s:g} s; closing") from None
                 raise ProtocolError(E_TIMEOUT, f"request not complete within {self.request_timeout_s:g} s") from None

@@ -47,9 +47,9 @@ from trackd.records import Event, Record
 from trackd.runtime.assembly import Parts, build_parts, make_controller
 from trackd.runtime.control_target import DaemonControl
 from trackd.runtime.frame_sinks import FrameSinks
-from trackd.runtime.loop_errors import LoopErrors
 from trackd.runtime.heartbeat import SystemdHeartbeat, stalled_loops, status_text
 from trackd.runtime.lock import RuntimeLock
+from trackd.runtime.loop_errors import LoopErrors
 from trackd.runtime.notify import Notifier
 from trackd.runtime.policy_worker import PolicyWorker
 from trackd.runtime.shutdown import Cleanups, StageRunner, note_log_paths, push_policy_closes

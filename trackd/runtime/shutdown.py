@@ -45,7 +45,7 @@ class StageRunner:
             if inspect.isawaitable(value):
                 value = await asyncio.wait_for(value, timeout_s)
             ok, detail = True, ""
-        except asyncio.TimeoutError:
+        except TimeoutError:
             value, ok, detail = None, False, f"timed out after {timeout_s:g} s"
         except Exception as exc:
             value, ok, detail = None, False, f"{type(exc).__name__}: {exc}"

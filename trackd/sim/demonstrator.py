@@ -137,7 +137,7 @@ class BracedExpert(ScriptedExpert):
     def _arc(self, wanted: int, lookahead_s: float) -> int | None:
         """Small heading errors are corrected on the move, one track stopped (the paper's forward +
         turn: half the turn rate, so a tick's residual is half a degree, not two)."""
-        w, o = self.world, self.options
+        w = self.world
         r = w.robot
         err = self.heading_deg() - self.heading_target_deg()
         rate = (r.v_right - r.v_left) / 2 * w.params.turn_rate_deg_s

@@ -25,8 +25,7 @@ from typing import Any
 
 from trackd.config import Config, TeleopSection
 from trackd.sim.course import Course
-from trackd.sim.demonstrator import (DEFAULT_WINDOWS, BracedExpert, CorrectingTeleop, DemoTeleop,
-                                     demonstrator_options)
+from trackd.sim.demonstrator import DEFAULT_WINDOWS, BracedExpert, CorrectingTeleop, DemoTeleop, demonstrator_options
 from trackd.sim.lockstep import CourseResult
 
 #: ``trackd sim record --driver``: who holds the sticks. The scripted ones drive in lockstep; a

@@ -20,7 +20,14 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from trackd.config import Config, PolicySlot
+import trackd
+
+from trackd.config import Config, PolicySlot, load_config, parse_config
+from trackd.errors import UsageError
+from trackd.log.reader import read_log
+from trackd.plugins import get_host
+from trackd.sim.demonstrator import delivery_mission
+from trackd.sim.generator import DEFAULT_DIFFICULTY
 
 #: How many of the best checkpoints by validation accuracy ``--eval-courses`` drives.
 TOP_K = 3
@@ -34,10 +41,6 @@ _RANDOM_COURSE = re.compile(r"random[-:](\d+)")
 def default_eval_config(host: Any = None) -> Config:
     """The simulator under the paper's delivery state machine with the controllers shipped in
     trackd/data/policies/ (as etc/trackd-sim-learned.toml, no teleop)."""
-    import trackd
-    from trackd.config import parse_config
-    from trackd.sim.demonstrator import delivery_mission
-
     shipped = Path(trackd.__file__).resolve().parent / "data" / "policies"
     mission = delivery_mission()
     data = {
@@ -71,8 +74,6 @@ def used_course_seeds(headers: Iterable[dict[str, Any]], names: Iterable[str] = 
 
 
 def check_disjoint(used: set[int], first: int, n: int) -> None:
-    from trackd.errors import UsageError
-
     overlap = sorted(used & set(range(first, first + n)))
     if overlap:
         raise UsageError(f"--eval-courses: courses random:{overlap[0]}"
@@ -128,10 +129,6 @@ def closed_loop_config(paths: Sequence[str], names: Sequence[str], first: int, n
                        host: Any = None) -> Config:
     """The config the checkpoints will drive under, checked before training: a bad ``--eval-config``
     or an overlap with the courses of the runs at ``paths`` is one line now, not after the training."""
-    from trackd.config import load_config
-    from trackd.log.reader import read_log
-    from trackd.plugins import get_host
-
     host = host or get_host()
     check_disjoint(used_course_seeds([read_log(path)[0] for path in paths], names), first, n)
     return load_config(config_path, host) if config_path else default_eval_config(host)
@@ -142,9 +139,6 @@ def select_by_delivery(result: Any, *, mode: str, table: Any, config: Config, co
                        say: Callable[[str], None] = print, chosen_as: str = "exported") -> dict[str, Any]:
     """Score ``result``'s candidates (a TrainResult) on ``courses`` courses from ``seed``; load the
     best by delivery into ``result.net`` and record the scores in ``result.report["closed_loop"]``."""
-    from trackd.errors import UsageError
-    from trackd.sim.generator import DEFAULT_DIFFICULTY
-
     if not result.candidates:
         raise UsageError("--eval-courses needs validation runs to pick checkpoints by (give several runs or --val)")
     say(f"closed loop: the {len(result.candidates)} best checkpoints by validation accuracy on {courses} "

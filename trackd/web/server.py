@@ -28,8 +28,8 @@ from trackd.ctl.protocol import clean_reason
 from trackd.errors import TrackdError
 from trackd.logsetup import get_logger
 from trackd.records import Record
-from trackd.web.feed import Clients, Feed, course_of, pose_of
 from trackd.runtime.fds import BUDGET
+from trackd.web.feed import Clients, Feed, course_of, pose_of
 from trackd.web.guard import Guard, Refusal
 from trackd.web.limits import Connections, Gate, Limits, RequestErrors
 from trackd.web.options import WebOptions
