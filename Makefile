@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo demo-firmware test venv bench bench-transfer reproduce reproduce-transfer reproduce-hard clean
+.PHONY: demo demo-firmware test lint venv bench bench-transfer reproduce reproduce-transfer reproduce-hard clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -37,6 +37,12 @@ demo-firmware: $(STAMP)
 	@mkdir -p runs
 	$(BIN)/trackd sim-mcu --firmware firmware/build/trackd-fw.elf --course random:90001 --seed 90001 \
 		--link runs/firmware-mcu --daemon etc/trackd-firmware-learned.toml || [ $$? -eq 1 ]
+
+# ruff (pyflakes, import order) over the tree and mypy over the package, strict on core, runtime,
+# mcu and inference (pyproject.toml's [tool.ruff] and [tool.mypy]); .ci/run runs it before the tests.
+lint: $(STAMP)
+	$(BIN)/ruff check trackd plugins reproduction tests bench examples
+	$(BIN)/mypy
 
 # The firmware, rig, unit and browser tests need Debian packages: .ci/system-packages installs the
 # missing ones when it may (root, or sudo without a password), or names the apt-get command.
