@@ -50,5 +50,5 @@ def test_root_installs_what_is_missing_and_a_failed_install_is_one_line(tmp_path
 
 def test_ci_and_make_test_share_the_one_list():
     assert "system-packages" in (ROOT / "Makefile").read_text().split("\ntest:", 1)[1].split("\n\n", 1)[0]
-    assert "make test" in (ROOT / ".ci" / "run").read_text()
+    assert "make test" in (ROOT / ".ci" / "run").read_text() and "make lint" in (ROOT / ".ci" / "run").read_text()
     assert "apt-get" not in (ROOT / ".ci" / "run").read_text()
