@@ -21,7 +21,6 @@ from pathlib import Path
 from typing import Any
 
 import trackd
-
 from trackd.config import Config, PolicySlot, load_config, parse_config
 from trackd.errors import UsageError
 from trackd.log.reader import read_log
