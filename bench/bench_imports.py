@@ -1,14 +1,15 @@
 """What starting a command costs in imports: ``trackd run --help`` and ``trackctl status``
 against ``python -c pass``.
 
-    .venv/bin/python bench/bench_imports.py [--tree DIR] [--repeats 9]
+    .venv/bin/python bench/bench_imports.py [--against OLD_CHECKOUT] [--tree DIR] [--repeats 9]
 
 Each command runs ``--repeats`` times in a fresh interpreter (this one); the wall time of each run
-is taken and the median printed, with its ratio to the median of ``python -c pass`` measured in
-the same run. ``--tree DIR`` runs the commands on another checkout — its ``trackd`` package, its
-``plugins/`` as ``trackd_plugins`` and the entry points of its ``pyproject.toml``, put before the
-installed ones on the path — so a worktree of an older commit is measured beside this one:
-``git worktree add /tmp/before <commit>``. The commands read
+and its CPU time (user + system) are taken, and their medians printed with their ratios to those
+of ``python -c pass`` measured in the same run. ``--tree DIR`` runs the commands on another
+checkout — its ``trackd`` package, its ``plugins/`` as ``trackd_plugins`` and the entry points of
+its ``pyproject.toml``, put before the installed ones on the path; ``--against DIR`` measures DIR
+that way beside this tree, the two trees' runs interleaved so that they share whatever else loads
+the machine: ``git worktree add /tmp/before <commit>``, then ``--against /tmp/before``. The commands read
 the robot's config (etc/trackd.toml) where they take one; ``trackctl status`` finds no daemon on
 a socket that does not exist and exits 3, which costs what the operator's first try costs.
 Each row also gives how many modules the command imported and whether a simulator module
@@ -20,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -27,6 +29,7 @@ import tempfile
 import time
 import tomllib
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 ROBOT = str(ROOT / "etc" / "trackd.toml")
@@ -59,10 +62,19 @@ except SystemExit:
 """
 
 
-def run_once(argv: list[str], cwd: str | None) -> float:
+def run_once(argv: list[str], cwd: str | None) -> tuple[float, float]:
+    """(wall seconds, CPU seconds) of one run; the CPU time (user + system of the child) moves
+    far less than the wall time when other work shares the machine's cores."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     subprocess.run(argv, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=False)
-    return time.perf_counter() - start
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def medians(runs: list[tuple[float, float]]) -> tuple[float, float]:
+    return statistics.median(r[0] for r in runs), statistics.median(r[1] for r in runs)
 
 
 def command_argv(module: str, args: list[str], out: str) -> list[str]:
@@ -84,38 +96,60 @@ def tree_path(tree: Path, shim: Path) -> str:
     return str(shim)
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--tree", default=None, help="a checkout whose trackd package is measured (default: this one)")
-    parser.add_argument("--repeats", type=int, default=9)
-    args = parser.parse_args()
-    cwd = str(Path(args.tree).resolve()) if args.tree else str(ROOT)
-    rows = []
-    with tempfile.TemporaryDirectory() as tmp:
-        out = os.path.join(tmp, "modules.json")
-        if args.tree:
-            shim = Path(tmp) / "shim"
-            shim.mkdir()
-            os.environ["PYTHONPATH"] = tree_path(Path(cwd), shim)
-        baseline_argv = [sys.executable, "-c", "pass"]
-        runs = [run_once(baseline_argv, cwd) for _ in range(args.repeats)]
-        base = statistics.median(runs)
-        rows.append(("python -c pass", base, None))
-        for name, (module, cmd_args) in COMMANDS.items():
-            argv = command_argv(module, cmd_args, out)
-            runs = [run_once(argv, cwd) for _ in range(args.repeats)]
-            with open(out) as f:
-                modules = json.load(f)
-            rows.append((name, statistics.median(runs), modules))
-    print(f"tree: {cwd}  (median of {args.repeats} runs each)")
+def measure(trees: list[tuple[str, dict[str, str]]], repeats: int, out: str) -> list[list[tuple[str, Any, Any]]]:
+    """Per tree, (name, (wall, cpu) medians, modules) of each command; the trees' runs
+    interleave, so a load that comes and goes falls on all of them alike."""
+    names = ["python -c pass", *COMMANDS]
+    runs: dict[tuple[int, str], list[tuple[float, float]]] = {(i, n): [] for i in range(len(trees)) for n in names}
+    modules: dict[tuple[int, str], list[str]] = {}
+    for _ in range(repeats):
+        for i, (cwd, env) in enumerate(trees):
+            os.environ.clear()
+            os.environ.update(env)
+            runs[(i, names[0])].append(run_once([sys.executable, "-c", "pass"], cwd))
+            for name, (module, cmd_args) in COMMANDS.items():
+                runs[(i, name)].append(run_once(command_argv(module, cmd_args, out), cwd))
+                with open(out) as f:
+                    modules[(i, name)] = json.load(f)
+    return [[(n, medians(runs[(i, n)]), modules.get((i, n))) for n in names] for i in range(len(trees))]
+
+
+def show(cwd: str, rows: list[tuple[str, Any, Any]], repeats: int) -> None:
+    print(f"tree: {cwd}  (median of {repeats} runs each: wall time, CPU time, each x python -c pass)")
     width = max(len(r[0]) for r in rows)
-    for name, seconds, modules in rows:
+    base = rows[0][1]
+    for name, (wall, cpu), modules in rows:
         extra = ""
         if modules is not None:
             sim = any(m == "trackd.sim" or m.startswith("trackd.sim.") for m in modules)
             plugins = sorted(m.split(".", 1)[1] for m in modules if m.startswith("trackd_plugins."))
-            extra = f"  {len(modules):4d} modules, trackd.sim {'imported' if sim else 'not imported'}, plugins: {', '.join(plugins) or '-'}"
-        print(f"{name:<{width}}  {seconds * 1000:7.1f} ms  x{seconds / base:5.2f}{extra}")
+            extra = (f"  {len(modules):4d} modules, trackd.sim {'imported' if sim else 'not imported'}, "
+                     f"plugins: {', '.join(plugins) or '-'}")
+        print(f"{name:<{width}}  wall {wall * 1000:7.1f} ms x{wall / base[0]:5.2f}  "
+              f"cpu {cpu * 1000:7.1f} ms x{cpu / base[1]:5.2f}{extra}")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tree", default=None, help="a checkout to measure instead of this one")
+    parser.add_argument("--against", default=None, metavar="DIR",
+                        help="also measure this checkout (an older commit), its runs interleaved with this tree's")
+    parser.add_argument("--repeats", type=int, default=9)
+    args = parser.parse_args()
+    env = dict(os.environ)
+    with tempfile.TemporaryDirectory() as tmp:
+        trees: list[tuple[str, dict[str, str]]] = []
+        for i, tree in enumerate(t for t in (args.against, args.tree) if t):
+            shim = Path(tmp) / f"shim{i}"
+            shim.mkdir()
+            trees.append((str(Path(tree).resolve()), {**env, "PYTHONPATH": tree_path(Path(tree).resolve(), shim)}))
+        if not args.tree:
+            trees.append((str(ROOT), env))
+        results = measure(trees, args.repeats, os.path.join(tmp, "modules.json"))
+        os.environ.clear()
+        os.environ.update(env)
+    for (cwd, _env), rows in zip(trees, results):
+        show(cwd, rows, args.repeats)
     return 0
 
 
