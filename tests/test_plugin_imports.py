@@ -210,3 +210,25 @@ def test_the_listing_says_what_each_declared_plugin_offers(installed_host):
     assert infos["delivery"].implementations == ("mission delivery", "mission mobility-only")
     assert infos["i2c-imu"].implementations == ("sensor i2c-imu",)
     assert infos["primitives"].implementations == ()  # primitives only: no kind to pick
+
+
+def test_a_declarations_hooks_module_adds_its_commands(tmp_path, monkeypatch):
+    (tmp_path / "battery_hooks.py").write_text(
+        "from trackd import hookimpl\nfrom trackd.registry import Command\n\n@hookimpl\n"
+        "def trackd_register_commands(register):\n"
+        "    register(Command('battery', 'print the battery voltage', lambda p: None, lambda a: 0, program='trackctl'))\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    host = PluginHost(entrypoints=False, plugin_filter=PluginFilter())
+    host.register(PluginDeclaration(hooks="battery_hooks"), "battery")
+    assert [c.name for c in host.commands("trackctl")] == ["battery"]
+    assert host.describe()[0].hooks == ("trackd_register_commands",)
+
+
+def test_a_hooks_module_that_repeats_the_declaration_is_refused(tmp_path, monkeypatch):
+    (tmp_path / "twice_hooks.py").write_text(
+        "from trackd import hookimpl\n\n@hookimpl\ndef trackd_register_policies(register):\n    pass\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    host = PluginHost(entrypoints=False, plugin_filter=PluginFilter())
+    declaration = PluginDeclaration(Implementation("policy", "p", "twice_hooks:make"), hooks="twice_hooks")
+    with pytest.raises(Exception, match="twice_hooks.trackd_register_policies repeats what its declaration registers"):
+        host.register(declaration, "twice")
