@@ -16,8 +16,9 @@ import socket
 import struct
 import subprocess
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import Any
 
 from trackd.errors import InputError
 from trackd.mcu.elfsym import check_avr_elf
@@ -116,6 +117,9 @@ class Pins:
         return self._out(self.portb, self.ddrb, 5)
 
 
+_PIN_FIELDS = tuple(f.name for f in fields(Pins))
+
+
 def find_rig(path: str | None = None) -> str:
     """The rig binary: ``path``, $TRACKD_RIG, or the checkout's build; one line if missing."""
     candidate = path or os.environ.get("TRACKD_RIG") or str(DEFAULT_RIG)
@@ -178,7 +182,8 @@ class Rig:
             raise RigError(self._death()) from None
         f = _OUT.unpack(head)
         data = self._recv(f[2]) if f[2] else b""
-        pins = Pins(f[1], f[3], *f[4:12], tuple(f[12:18]), *f[18:])
+        values: tuple[Any, ...] = (f[1], f[3], *f[4:12], tuple(f[12:18]), *f[18:])
+        pins = Pins(**dict(zip(_PIN_FIELDS, values, strict=True)))
         return pins, data
 
     def _recv(self, n: int) -> bytes:

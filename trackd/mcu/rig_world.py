@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 from trackd.mcu.elfsym import data_address, read_symbols
 from trackd.mcu.rig import RAMEND, Pins, Rig, RigError
@@ -235,7 +235,8 @@ def still_yaw(elf: str, seconds: float, *, seed: int = 0, noise: MpuNoise | None
 
     encoder, stream = wire.FrameEncoder(), wire.MessageStream(to_mcu=False)
     yaw: list[tuple[float, int]] = []
-    with FirmwareRig(StationaryWorld(), elf, step_us=step_us, rig=rig, mpu_seed=seed, mpu_noise=noise) as fr:
+    world = cast("WorldPort", StationaryWorld())  # read_sonar may say None: a silent sensor
+    with FirmwareRig(world, elf, step_us=step_us, rig=rig, mpu_seed=seed, mpu_noise=noise) as fr:
         fr.run_for(0.05)  # boot
         frame = encoder.encode(wire.Hello(wire.PROTOCOL_VERSION, wire.SCHEMA_HASH))
         next_beat = 0.3
