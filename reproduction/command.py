@@ -21,6 +21,7 @@ without torch too: it imports nothing heavy; :func:`run` does.
 from __future__ import annotations
 
 import argparse
+import importlib
 from collections.abc import Callable
 from pathlib import Path
 
@@ -123,9 +124,10 @@ def settings_from(args: argparse.Namespace) -> object:
 def run(args: argparse.Namespace) -> int:
     if args.hard_courses:  # evaluation alone: no training, no figure, no extra needed
         return run_hard(settings_from(args), args.workers, args.courses)
-    # The extras first: a missing one is the CLI's one line now, not after minutes of recording.
-    import matplotlib  # noqa: F401  (plot: the figures)
-    import torch  # noqa: F401  (learn: every training)
+    # The extras first, learn (every training) before plot (the figures): a missing one is the
+    # CLI's one line now, not after minutes of recording.
+    for extra_module in ("torch", "matplotlib"):
+        importlib.import_module(extra_module)
 
     from trackd_reproduction.pipeline import run_pipeline
     from trackd_reproduction.stages import TARGETS
