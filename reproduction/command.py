@@ -22,14 +22,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
-from collections.abc import Callable
 from pathlib import Path
 
-from trackd import hookimpl
-from trackd.registry import Command
-
 COMMAND = "reproduce"
-HELP = "record demos, trim and merge, train, transfer, evaluate, ablate; write results.md"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -187,7 +182,3 @@ def run_transfer(s: object, workers: int | None) -> int:
         print(write_study(study, docs))
     return 0
 
-
-@hookimpl
-def trackd_register_commands(register: Callable[[Command], None]) -> None:
-    register(Command(COMMAND, HELP, add_arguments, run))

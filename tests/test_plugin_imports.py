@@ -232,3 +232,50 @@ def test_a_hooks_module_that_repeats_the_declaration_is_refused(tmp_path, monkey
     declaration = PluginDeclaration(Implementation("policy", "p", "twice_hooks:make"), hooks="twice_hooks")
     with pytest.raises(Exception, match="twice_hooks.trackd_register_policies repeats what its declaration registers"):
         host.register(declaration, "twice")
+
+
+def test_a_declared_command_is_refused_where_it_is_written_when_it_cannot_be_right():
+    from trackd.plugin_declaration import CommandDeclaration, DeclarationError, PluginDeclaration
+
+    ok = CommandDeclaration("battery", "print it", "m:add", "m:run", program="trackctl")
+    assert PluginDeclaration(commands=(ok,)).commands == (ok,)
+    for bad, message in ((lambda: CommandDeclaration("--x", "h", "m:a", "m:r"), "name must be a word"),
+                         (lambda: CommandDeclaration("x", "h", "m:a", "m:r", program="make"), "program must be"),
+                         (lambda: CommandDeclaration("x", "h", "nocolon", "m:r"), "add_arguments must be 'module:attribute'"),
+                         (lambda: PluginDeclaration(commands=("x",)), "CommandDeclaration")):
+        with pytest.raises(DeclarationError, match=message):
+            bad()
+
+
+def test_a_declared_command_imports_its_module_only_when_it_runs(monkeypatch):
+    import argparse
+
+    from trackd.cli import add_plugin_commands
+    from trackd.plugin_declaration import CommandDeclaration, PluginDeclaration
+    from trackd.plugins import declared_plugin
+
+    imported = []
+
+    class Module:
+        @staticmethod
+        def add(parser):
+            imported.append("add")
+            parser.add_argument("--volts", action="store_true")
+
+        @staticmethod
+        def run(args):
+            imported.append("run")
+            return 7
+
+    monkeypatch.setitem(sys.modules, "battery_mod", Module)
+    plugin = declared_plugin(PluginDeclaration(commands=(CommandDeclaration("battery", "h", "battery_mod:add",
+                                                                            "battery_mod:run"),)), "battery", "test")
+    commands = []
+    plugin.trackd_register_commands(commands.append)
+    for argv, expanded in ((["run", "--help"], False), (["battery", "--volts"], True), (["completion", "bash"], True)):
+        imported.clear()
+        parser = argparse.ArgumentParser()
+        add_plugin_commands(parser.add_subparsers(dest="command"), commands, argv)
+        assert imported == (["add"] if expanded else []), argv
+    args = parser.parse_args(["battery", "--volts"])
+    assert args.volts and args._run(args) == 7 and imported[-1] == "run"

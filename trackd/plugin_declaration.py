@@ -93,6 +93,29 @@ class Implementation:
 
 
 @dataclass(frozen=True, slots=True)
+class CommandDeclaration:
+    """A subcommand of ``trackd`` (or ``trackctl``: ``program``) a plugin adds. ``add_arguments``
+    and ``run`` are ``"module:attribute"`` references, imported only when the command is the one
+    invoked (or a completion script lists every option): the others appear in ``--help`` by
+    their ``help`` alone, so ``trackd run`` never imports a plugin's command."""
+
+    name: str
+    help: str
+    add_arguments: str
+    run: str
+    program: str = "trackd"
+
+    def __post_init__(self) -> None:
+        where = f"command {self.name!r}"
+        if not isinstance(self.name, str) or not self.name or self.name.startswith("-"):
+            raise DeclarationError(f"{where}: name must be a word")
+        if self.program not in ("trackd", "trackctl"):
+            raise DeclarationError(f"{where}: program must be trackd or trackctl, got {self.program!r}")
+        check_reference(self.add_arguments, f"{where}: add_arguments")
+        check_reference(self.run, f"{where}: run")
+
+
+@dataclass(frozen=True, slots=True)
 class PluginDeclaration:
     """What one entry point offers: implementations, arm primitives, and hooks.
 
@@ -105,8 +128,13 @@ class PluginDeclaration:
     implementations: tuple[Implementation, ...] = ()
     primitives: str | None = None
     hooks: str | None = None
+    commands: tuple[CommandDeclaration, ...] = ()
 
-    def __init__(self, *implementations: Implementation, primitives: str | None = None, hooks: str | None = None) -> None:
+    def __init__(self, *implementations: Implementation, primitives: str | None = None, hooks: str | None = None,
+                 commands: tuple[CommandDeclaration, ...] = ()) -> None:
+        for command in commands:
+            if not isinstance(command, CommandDeclaration):
+                raise DeclarationError(f"a plugin declaration's commands are CommandDeclaration(...) objects, got {command!r}")
         for impl in implementations:
             if not isinstance(impl, Implementation):
                 raise DeclarationError(f"a plugin declaration takes Implementation(...) objects, got {impl!r}")
@@ -117,3 +145,4 @@ class PluginDeclaration:
         object.__setattr__(self, "implementations", tuple(implementations))
         object.__setattr__(self, "primitives", primitives)
         object.__setattr__(self, "hooks", hooks)
+        object.__setattr__(self, "commands", tuple(commands))

@@ -40,6 +40,7 @@ from trackd.plugin_declaration import KIND_REGISTRIES, PluginDeclaration
 from trackd.registry import (
     ACTUATOR_CHANNELS,
     SENSOR_CHANNELS,
+    Command,
     CommandRegistry,
     Deferred,
     Registry,
@@ -288,6 +289,8 @@ def declared_plugin(declaration: PluginDeclaration, name: str, where: str) -> Si
         hooks[REGISTRY_HOOKS[registry_name][0]] = _registration_hook(impls, name, where)
     if declaration.primitives is not None:
         hooks["trackd_register_primitives"] = _primitives_hook(Deferred(declaration.primitives, name, where))
+    if declaration.commands:
+        hooks["trackd_register_commands"] = _commands_hook(declaration.commands, name, where)
     if declaration.hooks is not None:
         module = importlib.import_module(declaration.hooks)
         for attr in dir(module):
@@ -308,6 +311,28 @@ def _registration_hook(impls: list[Any], plugin: str, where: str) -> Callable[..
                      provides=impl.provides, description=impl.description)
 
     return hookimpl(register_declared)
+
+
+def _commands_hook(commands: tuple[Any, ...], plugin: str, where: str) -> Callable[..., None]:
+    def register_declared(register: Callable[[Command], None]) -> None:
+        for c in commands:
+            register(Command(c.name, c.help, LazyCall(Deferred(c.add_arguments, plugin, where)),
+                             LazyCall(Deferred(c.run, plugin, where)), c.program))
+
+    return hookimpl(register_declared)
+
+
+class LazyCall:
+    """A declared command's ``add_arguments`` or ``run``: its module imported at the first call.
+    ``lazy`` tells the CLI it may leave a command it does not run unimported."""
+
+    lazy = True
+
+    def __init__(self, target: Deferred) -> None:
+        self.target = target
+
+    def __call__(self, *args: Any) -> Any:
+        return self.target.resolve()(*args)
 
 
 def _primitives_hook(primitives: Deferred) -> Callable[..., None]:

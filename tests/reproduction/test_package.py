@@ -49,8 +49,24 @@ def test_the_robots_wheel_does_not_ship_the_reproduction():
     assert "trackd_reproduction" not in setuptools["package-dir"]
     assert "reproduction" not in project["project"]["entry-points"]["trackd"]
     own = tomllib.loads((ROOT / "reproduction" / "pyproject.toml").read_text())
-    assert own["project"]["entry-points"]["trackd"] == {"reproduction": "trackd_reproduction.command"}
+    assert own["project"]["entry-points"]["trackd"] == {"reproduction": "trackd_reproduction.declaration:plugin"}
     assert own["project"]["dependencies"] == ["trackd[learn,plot]"]
+
+
+def test_no_other_command_imports_the_reproduction(tmp_path):
+    # Its command is declared: `trackd reproduce` imports it, `trackd run --help` and the rest never.
+    probe = ("import sys\nfrom trackd.cli import main\ntry:\n    main(sys.argv[1:])\nexcept SystemExit:\n    pass\n"
+             "print(sorted(m for m in sys.modules if m.startswith('trackd_reproduction')))\n")
+    for argv, expected in ((["run", "--help"], "['trackd_reproduction', 'trackd_reproduction.declaration']"),
+                           (["--help"], "['trackd_reproduction', 'trackd_reproduction.declaration']"),
+                           (["reproduce", "--help"], "trackd_reproduction.command")):
+        out = subprocess.run([sys.executable, "-c", probe, *argv], cwd=tmp_path, capture_output=True, text=True,
+                             timeout=60)
+        assert expected in out.stdout.splitlines()[-1], (argv, out.stdout[-500:], out.stderr[-500:])
+        if argv[0] != "reproduce":
+            assert "trackd_reproduction.command" not in out.stdout.splitlines()[-1]
+    out = subprocess.run([TRACKD_CLI, "--help"], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert "reproduce" in out.stdout  # listed by its declared help
 
 
 def test_the_runtime_package_never_imports_the_reproduction():

@@ -51,12 +51,22 @@ def build_parser(argv: Sequence[str] | None = None, prog: str = "trackd") -> arg
         p = sub.add_parser(module.COMMAND, help=module.HELP, description=module.HELP)
         module.add_arguments(p)
         p.set_defaults(_run=module.run)
-    for command in get_host_for_argv(argv).commands("trackd"):
-        p = sub.add_parser(command.name, help=command.help, description=command.help)
-        command.add_arguments(p)
-        p.set_defaults(_run=command.run)
+    add_plugin_commands(sub, get_host_for_argv(argv).commands("trackd"), argv)
     add_completion_command(parser, sub)
     return parser
+
+
+def add_plugin_commands(sub: Any, commands: Sequence[Any], argv: Sequence[str] | None) -> None:
+    """A plugin's subcommands. A declared one (``CommandDeclaration``) gets its options, and its
+    module is imported, only when ``argv`` may invoke it or asks for a completion script; every
+    other command is listed by name and help, so ``trackd run`` imports no plugin's command."""
+    words = set(sys.argv[1:] if argv is None else argv)
+    for command in commands:
+        p = sub.add_parser(command.name, help=command.help, description=command.help)
+        p.set_defaults(_run=command.run)
+        if getattr(command.add_arguments, "lazy", False) and command.name not in words and "completion" not in words:
+            continue
+        command.add_arguments(p)
 
 
 #: Arguments named like these complete as paths (shtab's FILE / DIRECTORY completers).

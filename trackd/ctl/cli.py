@@ -14,7 +14,7 @@ from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 from trackd import __version__
-from trackd.cli import add_completion_command, run_cli
+from trackd.cli import add_completion_command, add_plugin_commands, run_cli
 from trackd.core.operator_modes import OPERATOR_MODES
 from trackd.ctl.protocol import MAX_OVERRIDE_S
 from trackd.plugins import get_host, get_host_for_argv
@@ -167,10 +167,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p = add("mark", cmd_mark, "put a labelled event in the run's log (to find demo spans later)")
     p.add_argument("label", nargs="+")
 
-    for command in get_host_for_argv(argv).commands("trackctl"):
-        p = sub.add_parser(command.name, help=command.help, description=command.help)
-        command.add_arguments(p)
-        p.set_defaults(_run=command.run)
+    add_plugin_commands(sub, get_host_for_argv(argv).commands("trackctl"), argv)
     add_completion_command(parser, sub)
     return parser
 
