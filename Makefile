@@ -27,15 +27,19 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/trackd run --config etc/trackd-sim-learned.toml --demo || [ $$? -eq 1 ]
 
-# The same course and controllers through the real firmware (firmware/build/trackd-fw.elf) on an
-# emulated ATmega328P (firmware/rig/README.md): the rig runs in real time, the daemon talks to it
-# over the serial link on its pty and is stopped when the course ends. Needs gcc-avr, avr-libc,
-# gcc and libsimavr-dev. Status 1 (not delivered) is an outcome, as for `make demo`.
+# The same course and controllers through the real firmware on an emulated ATmega328P
+# (firmware/rig/README.md): the rig runs in real time, the daemon talks to it over the serial link
+# on its pty and is stopped when the course ends. Needs gcc-avr, avr-libc, gcc and libsimavr-dev.
+# Status 1 (not delivered) is an outcome, as for `make demo`. It runs the BNO055 build
+# (firmware/build/bno055/trackd-fw.elf), the IMU the shipped controllers were trained on; FIRMWARE_IMU=mpu6050
+# for the paper's IMU, which they do not yet drive reliably (docs/firmware.md).
+FIRMWARE_IMU ?= bno055
+FIRMWARE_ELF = $(if $(filter mpu6050,$(FIRMWARE_IMU)),firmware/build/trackd-fw.elf,firmware/build/$(FIRMWARE_IMU)/trackd-fw.elf)
 demo-firmware: $(STAMP)
-	$(MAKE) -C firmware
+	$(MAKE) -C firmware IMU=$(FIRMWARE_IMU)
 	$(MAKE) -C firmware/rig
 	@mkdir -p runs
-	$(BIN)/trackd sim-mcu --firmware firmware/build/trackd-fw.elf --course random:90001 --seed 90001 \
+	$(BIN)/trackd sim-mcu --firmware $(FIRMWARE_ELF) --course random:90001 --seed 90001 \
 		--link runs/firmware-mcu --daemon etc/trackd-firmware-learned.toml || [ $$? -eq 1 ]
 
 # ruff (pyflakes, import order) over the tree and mypy over the package, strict on core, runtime,
