@@ -22,10 +22,10 @@ import heapq
 import math
 import selectors
 import time
-from asyncio import events
-from collections.abc import Callable, Coroutine, Generator
-from contextlib import contextmanager
+from collections.abc import Callable
 from typing import Any
+
+from trackd.sim.loop_tasks import KeepsTasks
 
 #: Longest wait on the terminal or the pad at once, so that a loop waiting on nothing but a key
 #: still looks at its clock (and at a Ctrl-C) this often.
@@ -37,12 +37,11 @@ class _CappedSelector(selectors.DefaultSelector):  # type: ignore[misc,valid-typ
         return super().select(WAIT_CAP_S if timeout is None else min(timeout, WAIT_CAP_S))
 
 
-class RealTimeLoop(asyncio.SelectorEventLoop):
+class RealTimeLoop(KeepsTasks, asyncio.SelectorEventLoop):
     def __init__(self) -> None:
         super().__init__(_CappedSelector())
         self._started: float | None = None
-        self.crashes: list[tuple[str, BaseException]] = []
-        self._tasks: set[asyncio.Task[Any]] = set()
+        self._init_tasks()
 
     def time(self) -> float:
         """Seconds since :meth:`start_clock` (0 until then)."""
@@ -79,19 +78,6 @@ class RealTimeLoop(asyncio.SelectorEventLoop):
             while not done():
                 self._run_once()
 
-    def spawn(self, name: str, coro: Coroutine[Any, Any, Any]) -> asyncio.Task[Any]:
-        """A task on this loop (``PluginContext.spawn``); what it raises is kept in
-        :attr:`crashes` as (name, exception)."""
-        task = self.create_task(coro, name=name)
-        self._tasks.add(task)
-        task.add_done_callback(lambda done: self._finished(name, done))
-        return task
-
-    def _finished(self, name: str, task: asyncio.Task[Any]) -> None:
-        self._tasks.discard(task)
-        if not task.cancelled() and task.exception() is not None:
-            self.crashes.append((name, task.exception()))  # type: ignore[arg-type]
-
     def cancel_all(self) -> None:
         """Cancel every task and let each run its cleanup (a teleop restores its terminal)."""
         tasks = [t for t in asyncio.all_tasks(self) if not t.done()]
@@ -102,15 +88,6 @@ class RealTimeLoop(asyncio.SelectorEventLoop):
                 if all(t.done() for t in tasks) and not self._ready:
                     break
                 self._run_once()
-
-    @contextmanager
-    def _running(self) -> Generator[None, None, None]:
-        previous = events._get_running_loop()
-        events._set_running_loop(self)
-        try:
-            yield
-        finally:
-            events._set_running_loop(previous)
 
 
 async def pace(loop: RealTimeLoop, tick_hz: float) -> None:

@@ -23,10 +23,10 @@ from __future__ import annotations
 import asyncio
 import heapq
 import math
-from asyncio import events
-from collections.abc import Callable, Coroutine, Generator
-from contextlib import contextmanager
+from collections.abc import Callable
 from typing import Any, TypeVar
+
+from trackd.sim.loop_tasks import KeepsTasks
 
 T = TypeVar("T")
 
@@ -67,15 +67,14 @@ class _OrderedTimer(asyncio.TimerHandle):
         return super().__lt__(other)
 
 
-class VirtualTimeLoop(asyncio.BaseEventLoop):
+class VirtualTimeLoop(KeepsTasks, asyncio.BaseEventLoop):
     def __init__(self, start: float = 0.0) -> None:
         super().__init__()
         self._now = start
         self._selector = _TimeSelector(self)
         self._clock_resolution = 1e-9
-        self.crashes: list[tuple[str, BaseException]] = []
+        self._init_tasks()
         self._scheduled_count = 0
-        self._tasks: set[asyncio.Task[Any]] = set()
 
     def time(self) -> float:
         return self._now
@@ -121,19 +120,6 @@ class VirtualTimeLoop(asyncio.BaseEventLoop):
                 self._run_once()
         self._now = max(self._now, t)
 
-    def spawn(self, name: str, coro: Coroutine[Any, Any, Any]) -> asyncio.Task[Any]:
-        """A task on this loop, started at the next :meth:`run_until` (``PluginContext.spawn``);
-        what it raises is kept in :attr:`crashes` as (name, exception)."""
-        task = self.create_task(coro, name=name)
-        self._tasks.add(task)  # asyncio keeps only weak references: a waiting task would be collected
-        task.add_done_callback(lambda done: self._finished(name, done))
-        return task
-
-    def _finished(self, name: str, task: asyncio.Task[Any]) -> None:
-        self._tasks.discard(task)
-        if not task.cancelled() and task.exception() is not None:
-            self.crashes.append((name, task.exception()))  # type: ignore[arg-type]
-
     def cancel_all(self) -> None:
         """Cancel every task on the loop and let each run its cleanup (clock standing still)."""
         tasks = [t for t in asyncio.all_tasks(self) if not t.done()]
@@ -144,13 +130,3 @@ class VirtualTimeLoop(asyncio.BaseEventLoop):
                 if not self._ready:
                     break
                 self._run_once()
-
-    @contextmanager
-    def _running(self) -> Generator[None, None, None]:
-        """This loop as the running loop of the thread, as ``run_forever`` makes it."""
-        previous = events._get_running_loop()
-        events._set_running_loop(self)
-        try:
-            yield
-        finally:
-            events._set_running_loop(previous)
