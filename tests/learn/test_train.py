@@ -10,7 +10,7 @@ from trackd.inference.policyfile import load_policy_file
 from trackd.learn.dataset import build_windows
 from trackd.learn.export import export_policy, load_init_weights
 from trackd.learn.report import format_report
-from trackd.learn.train import TrainSettings, load_checkpoint, net_from_checkpoint, train
+from trackd.learn.train import TrainSettings, check_bf16, load_checkpoint, net_from_checkpoint, train
 from trackd.learn.transfer import compare_transfer
 
 from .conftest import make_run
@@ -125,6 +125,13 @@ def test_checkpoint_round_trip_and_damaged_checkpoint(tmp_path):
 
 def test_bf16_autocast_trains_fp32_weights_deterministically():
     tr, va = sets()
+    try:
+        check_bf16(torch.device("cpu"))
+    except InputError as exc:  # a CPU whose oneDNN has no bf16 LSTM: one line, before any step
+        assert str(exc).startswith("--bf16: this machine cannot run an LSTM in bf16 (") and "\n" not in str(exc)
+        with pytest.raises(InputError, match="train without --bf16"):
+            train(tr, va, TrainSettings(steps=20, bf16=True, **SMALL))
+        return
     a = train(tr, va, TrainSettings(steps=20, bf16=True, **SMALL))
     b = train(tr, va, TrainSettings(steps=20, bf16=True, **SMALL))
     assert torch.equal(params(a.net), params(b.net)) and params(a.net).dtype == torch.float32

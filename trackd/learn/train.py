@@ -168,6 +168,8 @@ def train(train_set: WindowSet, val_set: WindowSet | None, settings: TrainSettin
 
         os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
     torch.use_deterministic_algorithms(True, warn_only=device.type != "cpu")
+    if settings.bf16:
+        check_bf16(device)
     net = build_net(train_set, settings, init_from).to(device)
     if not 0.0 <= settings.class_weight_power <= 1.0:
         raise InputError(f"class weight power must be in 0..1, got {settings.class_weight_power:g}")
@@ -259,6 +261,18 @@ def _keep_top(top: list[dict[str, Any]], k: int, step: int, val_acc: float, net:
                 "weights": {name: v.detach().cpu().clone() for name, v in net.state_dict().items()}})
     top.sort(key=lambda c: (-c["val_accuracy"], c["step"]))
     del top[k:]
+
+
+def check_bf16(device: torch.device) -> None:
+    """Refuse ``--bf16`` in one line where this machine's kernels cannot run an LSTM in bf16
+    (oneDNN on a CPU without bf16 support raises deep inside the first step otherwise)."""
+    probe = nn.LSTM(4, 4, batch_first=True).to(device)
+    try:
+        with torch.autocast(device.type, dtype=torch.bfloat16):
+            probe(torch.zeros(1, 2, 4, device=device))
+    except RuntimeError as exc:
+        raise InputError(f"--bf16: this machine cannot run an LSTM in bf16 ({str(exc).split('.')[0]}); "
+                         "train without --bf16") from None
 
 
 def rescore(result: TrainResult, train_set: WindowSet, val_set: WindowSet | None) -> None:
