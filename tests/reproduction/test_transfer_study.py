@@ -119,7 +119,7 @@ def test_with_no_page_yet_the_study_writes_one_of_its_own(runs, tmp_path):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--workers", "2"], "--workers applies to --transfer only"),
+    (["--workers", "2"], "--workers applies to --transfer and --hard-courses only"),
     (["--transfer", "--workers", "0"], "--workers must be positive"),
     (["--transfer", "--ship", "x"], "--transfer trains none to ship"),
     (["--transfer", "--steps", "0"], "--steps must be positive"),
