@@ -124,6 +124,8 @@ def test_with_no_page_yet_the_study_writes_one_of_its_own(runs, tmp_path):
     (["--transfer", "--ship", "x"], "--transfer trains none to ship"),
     (["--transfer", "--steps", "0"], "--steps must be positive"),
     (["--transfer", "--paper-size"], "--paper-size and --transfer exclude each other"),
+    (["--transfer", "--hard-courses"], "--transfer and --hard-courses are two runs: give one"),
+    (["--hard-courses", "--ship", "x"], "--hard-courses trains none to ship"),
 ])
 def test_cli_refuses_bad_study_options(argv, message, capsys, tmp_path):
     tiny = [] if "--paper-size" in argv else ["--tiny"]
