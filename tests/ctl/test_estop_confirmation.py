@@ -35,32 +35,42 @@ def abstract_addresses() -> set[str]:
                 if len(fields) >= 8 and fields[7].startswith("@")}
 
 
-def test_a_forger_answering_every_reply_address_with_no_daemon_running_is_not_a_confirmation(socket_dir: Path) -> None:
-    before = abstract_addresses()
-    done = threading.Event()
-    forged = 0
+class Forger:
+    """While in use, a thread answers FORGED to every abstract address born since it started (the
+    client's reply address among them), counting what the kernel delivered and what it refused."""
 
-    def forge() -> None:
-        nonlocal forged
+    def __init__(self) -> None:
+        self.before = abstract_addresses()
+        self.delivered = self.refused = 0
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._forge)
+
+    def _forge(self) -> None:
         forger = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        while not done.is_set():
-            for address in abstract_addresses() - before:  # only sockets born during this test
+        while not self._done.is_set():
+            for address in abstract_addresses() - self.before:  # only sockets born during this test
                 try:
                     forger.sendto(FORGED, b"\0" + address[1:].encode())
-                    forged += 1
+                    self.delivered += 1
+                except PermissionError:
+                    self.refused += 1
                 except OSError:
                     pass
-            done.wait(0.002)
+            self._done.wait(0.002)
         forger.close()
 
-    thread = threading.Thread(target=forge)
-    thread.start()
-    try:
-        with pytest.raises(DaemonUnreachable) as raised:
-            send_estop(str(socket_dir / "ctl.sock"), "forgery", timeout_s=1.0)
-    finally:
-        done.set()
-        thread.join(5)
+    def __enter__(self) -> Forger:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._done.set()
+        self._thread.join(5)
+
+
+def test_a_forger_answering_every_reply_address_with_no_daemon_running_is_not_a_confirmation(socket_dir: Path) -> None:
+    with Forger(), pytest.raises(DaemonUnreachable) as raised:
+        send_estop(str(socket_dir / "ctl.sock"), "forgery", timeout_s=1.0)
     assert "not confirmed within 1 s" in str(raised.value)
     assert "may still have latched" in str(raised.value)
 
@@ -71,35 +81,12 @@ def test_a_forger_cannot_even_send_to_the_reply_address_of_a_client_talking_to_a
     socket but the daemon's (the client is connected to it)."""
     silent = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     silent.bind(str(socket_dir / "estop.sock"))
-    before = abstract_addresses()
-    done = threading.Event()
-    delivered, refused = 0, 0
-
-    def forge() -> None:
-        nonlocal delivered, refused
-        forger = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        while not done.is_set():
-            for address in abstract_addresses() - before:
-                try:
-                    forger.sendto(FORGED, b"\0" + address[1:].encode())
-                    delivered += 1
-                except PermissionError:
-                    refused += 1
-                except OSError:
-                    pass
-            done.wait(0.002)
-        forger.close()
-
-    thread = threading.Thread(target=forge)
-    thread.start()
     try:
-        with pytest.raises(DaemonUnreachable) as raised:
+        with Forger() as forger, pytest.raises(DaemonUnreachable) as raised:
             send_estop(str(socket_dir / "ctl.sock"), "forgery", timeout_s=1.0)
     finally:
-        done.set()
-        thread.join(5)
         silent.close()
-    assert refused > 0 and delivered == 0, (refused, delivered)
+    assert forger.refused > 0 and forger.delivered == 0, (forger.refused, forger.delivered)
     assert "not confirmed within 1 s" in str(raised.value)
 
 
