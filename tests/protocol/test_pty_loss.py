@@ -158,3 +158,19 @@ def test_another_process_holding_the_device_is_refused_too(tmp_path):
         assert link.state is LinkState.UP
 
     assert _run(tmp_path, scenario) == []
+
+
+async def test_a_closed_mcu_never_opens_its_pty_again_even_when_its_folder_is_gone(tmp_path):
+    # A start that fails closes the simulated MCU and removes its link's folder while its serve
+    # task may still be stepping: it must stop, not recreate the symlink into a missing folder.
+    folder = tmp_path / "link"
+    folder.mkdir()
+    mcu = SimulatedMcu(StationaryWorld(), link_path=str(folder / "mcu"))
+    task = asyncio.create_task(mcu.serve())
+    await asyncio.sleep(0.05)
+    assert os.path.islink(folder / "mcu")
+    mcu.close()
+    (folder / "mcu").unlink(missing_ok=True)  # close() may have removed it already
+    folder.rmdir()
+    await asyncio.wait_for(task, 2)  # ends by itself, with no exception
+    assert not folder.exists() and mcu.counters["connects"] == 1

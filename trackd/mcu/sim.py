@@ -116,7 +116,9 @@ class SimulatedMcu:
         elif self._master is not None:
             self._loop.add_reader(self._master, self._on_readable)
         try:
-            while True:
+            # Until cancelled, or closed: a closed MCU never opens its pty again (its link's
+            # folder may already be gone, as after a start that failed).
+            while not self.shut_down:
                 await asyncio.sleep(self.step_s)
                 self._tick(self.now)
         finally:
@@ -131,6 +133,8 @@ class SimulatedMcu:
     # -- internals -------------------------------------------------------------------------------
 
     def _tick(self, now: float) -> None:
+        if self.shut_down:
+            return
         if self._master is None:
             if now >= self._down_until:
                 self.open()
