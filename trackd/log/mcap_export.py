@@ -2,7 +2,8 @@
 
 One channel per record type (``/trackd/imu``, ``/trackd/sonar``, ``/trackd/tick``,
 ``/trackd/event``), each with a JSON schema (``jsonschema`` encoding) and JSON messages, so that
-both tools read them without a plugin. A message is what ``trackd log cat`` prints for the
+both tools read them without a plugin; :mod:`trackd.log.channels` defines them, for the live
+``foxglove`` sink too. A message is what ``trackd log cat`` prints for the
 record, less its ``type`` (the channel says it): NaN and infinities as null, bytes as hex. Its
 log and publish times are the record's ``t`` in nanoseconds; its sequence is the record's index
 in the run, in file order. The first file's header is the MCAP metadata ``trackd.header``: one
@@ -12,66 +13,27 @@ entry per top-level key, its value as JSON.
 from __future__ import annotations
 
 import json
-import types
-import typing
 from collections.abc import Callable, Sequence
-from dataclasses import fields
 from pathlib import Path
-from typing import Any
 
 from trackd.errors import InputError
+from trackd.log.channels import (  # noqa: F401  (json_schema, topic: this module's names before they were shared)
+    MESSAGE_ENCODING,
+    SCHEMA_ENCODING,
+    json_schema,
+    message_data,
+    schema_data,
+    schema_name,
+    time_ns,
+    topic,
+)
 from trackd.log.export import read_records
 from trackd.log.format import json_safe
 from trackd.log.reader import LogReader
 from trackd.records import RECORD_TYPES
 
-TOPIC_PREFIX = "/trackd/"
 HEADER_METADATA = "trackd.header"
 PROFILE = ""  # no ROS profile: plain JSON channels
-
-
-def topic(record_type: str) -> str:
-    return TOPIC_PREFIX + record_type
-
-
-def _json_type(annotation: Any) -> dict[str, Any]:
-    """A JSON schema for a record field's annotation; floats may be null (NaN is written as null)."""
-    origin = typing.get_origin(annotation)
-    if origin in (typing.Union, types.UnionType):
-        options = [a for a in typing.get_args(annotation) if a is not type(None)]
-        inner = _json_type(options[0]) if len(options) == 1 else {}
-        kinds = inner.get("type", [])
-        kinds = [kinds] if isinstance(kinds, str) else list(kinds)
-        return {**inner, "type": sorted(set(kinds) | {"null"})}
-    if origin is list:
-        (item,) = typing.get_args(annotation) or (Any,)
-        return {"type": "array", "items": _json_type(item)}
-    if origin is dict or annotation is dict:
-        return {"type": "object"}
-    if annotation is float:
-        return {"type": ["number", "null"]}
-    if annotation is int:
-        return {"type": "integer"}
-    if annotation is str:
-        return {"type": "string"}
-    if annotation is bool:
-        return {"type": "boolean"}
-    return {}
-
-
-def json_schema(record_type: str) -> dict[str, Any]:
-    """The JSON schema of one record type's messages, from :mod:`trackd.records`."""
-    cls = RECORD_TYPES[record_type]
-    hints = typing.get_type_hints(cls)
-    props = {f.name: _json_type(hints[f.name]) for f in fields(cls)}  # type: ignore[arg-type]
-    return {
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": f"trackd.{record_type}",
-        "description": (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else record_type,
-        "type": "object",
-        "properties": props,
-        "required": list(props),
-    }
 
 
 def nanoseconds(t: float, where: str) -> int:
@@ -97,14 +59,14 @@ def export_mcap(paths: Sequence[str | Path], out: str | Path,
         writer.start(profile=PROFILE, library="trackd")
         channels: dict[str, int] = {}
         for name in RECORD_TYPES:
-            schema_id = writer.register_schema(name=f"trackd.{name}", encoding="jsonschema",
-                                               data=json.dumps(json_schema(name)).encode())
-            channels[name] = writer.register_channel(topic=topic(name), message_encoding="json", schema_id=schema_id)
+            schema_id = writer.register_schema(name=schema_name(name), encoding=SCHEMA_ENCODING, data=schema_data(name))
+            channels[name] = writer.register_channel(topic=topic(name), message_encoding=MESSAGE_ENCODING,
+                                                     schema_id=schema_id)
         writer.add_metadata(HEADER_METADATA, {str(k): json.dumps(json_safe(v), sort_keys=True)
                                               for k, v in header.items()})
         for i, record in enumerate(records):
-            ns = round(record.t * 1e9)
-            data = json.dumps(json_safe(record.to_dict()), ensure_ascii=False).encode()
+            ns = time_ns(record)
+            data = message_data(record)
             # The sequence field is 32 bits; a run longer than that wraps, as MCAP allows.
             writer.add_message(channels[record.TYPE], log_time=ns, publish_time=ns, data=data,
                                sequence=i & 0xFFFFFFFF)
