@@ -218,6 +218,8 @@ class LinkSession:
             self._hold_since = now
             self._hold_reported = False
             self.counters["safe_stops_held"] += 1
+        # Only an acknowledgement of this stop's SafeStop counts for a safe stop that waits on it.
+        self._acked.discard(self._hold)
         if not self.in_session:
             return b""  # nobody to tell: a new session starts stopped, and the hold is re-asserted
         self.counters["commands_sent"] += 1
@@ -251,7 +253,14 @@ class LinkSession:
         return self._command(p.ArmPrimitiveCommand(primitive_index))
 
     def begin_safe_stop(self, now: float) -> tuple[int, bytes]:
-        """Start a safe stop; resent by :meth:`poll` until acknowledged. Returns (token, bytes)."""
+        """Start a safe stop; resent by :meth:`poll` until acknowledged. Returns (token, bytes).
+
+        During a hold the held stop is this one: :meth:`stop_now` wrote its SafeStop (or writes it
+        right after the next HelloAck) and :meth:`poll` resends it until acknowledged, so its token
+        is returned and nothing more is written; a token of its own would put a second SafeStop
+        on the wire for the same stop."""
+        if self._hold is not None:
+            return self._hold, b""
         self._safe_stop_token = (self._safe_stop_token + 1) & 0xFF
         self._pending_safe_stop = self._safe_stop_token
         self._acked.discard(self._safe_stop_token)
