@@ -41,3 +41,43 @@ def test_log_info_lists_marks_idle_spans_and_the_outcome_by_name(tmp_path, capsy
     info = json.loads(capsys.readouterr().out)
     assert [(s["start_s"], s["end_s"]) for s in info["idle_spans"]] == [(0.0, 0.2), (1.3, 1.7), (2.8, 2.9)]
     assert info["outcome"]["outcome"] == "delivered" and info["marks"] == [{"t_s": 0.55, "label": "pushed"}]
+
+
+def write_daemon_run(path, shutdown: Event, *, verdict: Event | None = None):
+    with LogWriter(path, {"config": {}}) as writer:
+        for n in range(5):
+            writer.write(tick(n, IDLE_ID))
+        if verdict is not None:
+            writer.write(verdict)
+        writer.write(shutdown)
+
+
+def test_a_real_time_run_that_a_course_ended_names_the_course_outcome(tmp_path, capsys):
+    path = tmp_path / "run.tdlog"
+    write_daemon_run(path, Event(0.6, "shutdown", "course ended: left-corridor",
+                                 {"ticks": 5, "outcome": "left-corridor"}))
+    assert main(["log", "info", str(path)]) == 0
+    assert "outcome   left-corridor (course ended: left-corridor)" in capsys.readouterr().out
+
+
+def test_a_robot_run_is_stopped_with_the_reason_it_stopped(tmp_path, capsys):
+    path = tmp_path / "run.tdlog"
+    write_daemon_run(path, Event(0.6, "shutdown", "SIGTERM", {"ticks": 5, "outcome": None}))
+    assert main(["log", "info", "--json", str(path)]) == 0
+    assert json.loads(capsys.readouterr().out)["outcome"] == {"outcome": "stopped", "reason": "SIGTERM"}
+
+
+def test_a_lockstep_verdict_wins_over_the_shutdown_event(tmp_path, capsys):
+    path = tmp_path / "run.tdlog"
+    write_daemon_run(path, Event(0.6, "shutdown", "course ended", {"outcome": "delivered"}),
+                     verdict=Event(0.5, "sim-outcome", "y=-0.31 m at x=12.1 m", {"outcome": "left-corridor"}))
+    assert main(["log", "info", "--json", str(path)]) == 0
+    assert json.loads(capsys.readouterr().out)["outcome"]["outcome"] == "left-corridor"
+
+
+def test_a_log_cut_short_has_no_outcome(tmp_path, capsys):
+    path = tmp_path / "run.tdlog"
+    with LogWriter(path, {"config": {}}) as writer:
+        writer.write(tick(0, IDLE_ID))
+    assert main(["log", "info", str(path)]) == 0
+    assert "outcome" not in capsys.readouterr().out

@@ -1,6 +1,8 @@
 """What ``trackd log info`` says about a log: span, counts, rates, gaps and what was skipped, and
 for editing a demo: its marks, the spans where the robot stood idle (where `trackd learn edit`
-may cut or join) and, for a simulated run, its outcome by name."""
+may cut or join) and its outcome by name: a lockstep run's verdict, or how a run the daemon drove
+ended (its shutdown event: the course's outcome when a simulated course ended it, else
+``stopped`` and why)."""
 
 from __future__ import annotations
 
@@ -18,6 +20,8 @@ from trackd.records import Event, ImuSample, SonarSample, Tick
 GAP_FACTOR = 3.0
 MIN_GAP_S = 0.2
 STREAMS = (ImuSample, SonarSample, Tick)
+#: The outcome of a daemon's run that no course ended (a duration, a signal, a fault)
+STOPPED = "stopped"
 
 
 @dataclass(frozen=True, slots=True)
@@ -51,7 +55,8 @@ class LogSummary:
     marks: list[tuple[float, str]] = field(default_factory=list)
     #: [start, end] seconds from the first record of each run of idle ticks (applied action 4)
     idle_spans: list[tuple[float, float]] = field(default_factory=list)
-    #: the ``sim-outcome`` event's outcome ("delivered", "toppled", ...) and its reason
+    #: the ``sim-outcome`` event's outcome ("delivered", "toppled", ...) and its reason; else the
+    #: ``shutdown`` event's (its ``outcome``, or ``stopped``) and its reason
     outcome: tuple[str, str] | None = None
 
     @property
@@ -113,6 +118,7 @@ def summarise(path: str | Path) -> LogSummary:
     marks: list[tuple[float, str]] = []
     idle_ticks: list[tuple[float, bool]] = []
     outcome: tuple[str, str] | None = None
+    shutdown: tuple[str, str] | None = None
     first = last = None
     for record in reader:
         counts[record.TYPE] += 1
@@ -126,6 +132,9 @@ def summarise(path: str | Path) -> LogSummary:
             elif record.kind == "sim-outcome":
                 data = record.data if isinstance(record.data, dict) else {}
                 outcome = (str(data.get("outcome", "?")), record.message)
+            elif record.kind == "shutdown":
+                data = record.data if isinstance(record.data, dict) else {}
+                shutdown = (str(data.get("outcome") or STOPPED), record.message)
             continue
         times[type(record)].append(t)
         if isinstance(record, Tick):
@@ -143,6 +152,11 @@ def summarise(path: str | Path) -> LogSummary:
         medians[cls.TYPE] = median
         limit = max(GAP_FACTOR * median, MIN_GAP_S)
         gaps += [Gap(cls.TYPE, a - origin, b - origin) for a, b in zip(ts, ts[1:]) if b - a > limit]
+    if outcome is None:
+        # A run the daemon drove in real time (the robot, or the simulator at wall-clock speed) has
+        # no lockstep verdict; its shutdown event says how it ended, and the course's outcome when
+        # the simulated course ended it.
+        outcome = shutdown
     missing = sum(max(0, b - a - 1) for a, b in zip(tick_numbers, tick_numbers[1:]))
     spans = idle_spans(sorted(idle_ticks), medians.get("tick"), origin)
     return LogSummary(

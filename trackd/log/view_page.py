@@ -50,8 +50,9 @@ function listRuns() {
   D.runs.forEach((r, i) => {
     const tr = document.createElement('tr');
     tr.className = 'run'; tr.dataset.index = i;
-    const out = r.outcome ? `<span class="${r.outcome.outcome === 'delivered' ? 'ok' : 'bad'}">${esc(r.outcome.outcome)}</span>` +
-      ` <span class="muted">${esc(r.outcome.reason)}</span>` : '<span class="muted">not simulated</span>';
+    const cls = !r.outcome ? '' : r.outcome.outcome === 'delivered' ? 'ok' : r.outcome.outcome === 'stopped' ? 'muted' : 'bad';
+    const out = r.outcome ? `<span class="${cls}">${esc(r.outcome.outcome)}</span>` +
+      ` <span class="muted">${esc(r.outcome.reason)}</span>` : '<span class="muted">no outcome in the log</span>';
     const marks = r.marks.map(m => `${fmt(m.t_s)} s “${esc(m.label)}”`).join(', ') || '<span class="muted">none</span>';
     const idle = r.idle_spans.map(s => `${fmt(s[0])}–${fmt(s[1])}`).join(', ');
     tr.innerHTML = `<td>${esc(r.name)}</td><td>${out}</td><td>${fmt(r.duration_s, 1)} s</td><td>${marks}</td>` +
