@@ -99,6 +99,17 @@ def plot_records(header: dict[str, Any], records: Sequence[Record], out: str | P
     return drawn
 
 
+def no_echo_cm(header: dict[str, Any]) -> float:
+    """The distance a sonar read with no echo stands for: the run's ``[sonar] max_cm`` (the sonar
+    filter's far limit, what the policy's o_t holds), 400 cm when the header does not say."""
+    from trackd.core.filters import SonarFilter
+
+    sonar = (header.get("config") or {}).get("sonar") if isinstance(header.get("config"), dict) else None
+    value = sonar.get("max_cm") if isinstance(sonar, dict) else None
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
+    return float(value) if ok else SonarFilter().max_cm
+
+
 def draw_records(header: dict[str, Any], records: Sequence[Record], *, title: str,
                  table: PrimitiveTable | None = None) -> tuple[Any, dict[str, Any]]:
     """The matplotlib figure of :func:`plot_records`, not yet saved, and what was drawn."""
@@ -139,7 +150,10 @@ def draw_records(header: dict[str, Any], records: Sequence[Record], *, title: st
     sensor_axes[3].plot(sonar_t, sonar_d, color=SIGNAL_COLOUR, linewidth=0.9)
     no_echo = [t for t, d in zip(sonar_t, sonar_d) if isinstance(d, float) and math.isnan(d)]
     if no_echo:
-        sensor_axes[3].plot(no_echo, [0.0] * len(no_echo), "|", color="grey", label="no echo")
+        # Where the policy reads it (the sonar filter's far limit), as `log view` draws it: at 0 a
+        # missing echo would look like an obstacle against the bumper.
+        far = no_echo_cm(header)
+        sensor_axes[3].plot(no_echo, [far] * len(no_echo), "|", color="grey", label=f"no echo (reads {far:g} cm)")
     sensor_axes[3].set_ylabel("distance (cm)")
 
     # Applied actions as shading behind every sensor curve.
@@ -219,4 +233,5 @@ def draw_records(header: dict[str, Any], records: Sequence[Record], *, title: st
         what.append(f"the first {MAX_DRAWN_EVENTS} of {len(events)} events drawn")
     fig.suptitle(f"{name} ({', '.join(what)})", fontsize=10)
     return fig, {"ticks": len(ticks), "imu": len(imu), "sonar": len(sonar), "differ": len(differ), "actions": used,
-                 "events": len(events), "events_drawn": min(len(events), MAX_DRAWN_EVENTS)}
+                 "events": len(events), "events_drawn": min(len(events), MAX_DRAWN_EVENTS),
+                 "no_echo": len(no_echo)}
