@@ -24,7 +24,7 @@ from trackd.plugins import get_host_for_argv
 
 #: Modules of the optional extras -> the extra that installs them. The robot's install has none of
 #: them; a command that needs one says which extra to install instead of a traceback.
-OPTIONAL_MODULES = {"torch": "learn", "matplotlib": "plot", "mcap": "mcap", "evdev": "ps4", "scipy": "test"}
+OPTIONAL_MODULES = {"torch": "learn", "matplotlib": "plot", "mcap": "mcap", "pyarrow": "lerobot", "evdev": "ps4", "scipy": "test"}
 
 
 def builtin_command_modules() -> list[ModuleType]:

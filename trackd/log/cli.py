@@ -13,7 +13,7 @@ from trackd.errors import UsageError
 from trackd.log.summary import skip_summary
 from trackd.records import RECORD_TYPES
 
-EXPORT_FORMATS = ("npz", "mcap")
+EXPORT_FORMATS = ("npz", "mcap", "lerobot")
 
 if TYPE_CHECKING:
     from trackd.log.reader import LogReader
@@ -37,13 +37,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     verify = sub.add_parser("verify", help="exit 1 if any FILE has bytes that could not be read")
     verify.add_argument("files", nargs="+", metavar="FILE")
 
-    export = sub.add_parser("export", help="arrays for analysis (.npz), or MCAP for Foxglove and PlotJuggler "
-                                           "(see docs/log-format.md)")
-    export.add_argument("files", nargs="+", metavar="FILE", help="one run's files, in order")
-    export.add_argument("-o", "--output", required=True, metavar="OUT", help="OUT.npz or OUT.mcap")
+    export = sub.add_parser("export", help="arrays for analysis (.npz), MCAP for Foxglove and PlotJuggler, or a "
+                                           "LeRobot dataset (see docs/log-format.md, docs/lerobot.md)")
+    export.add_argument("files", nargs="+", metavar="FILE",
+                        help="one run's files, in order (lerobot: several runs, each an episode)")
+    export.add_argument("-o", "--output", required=True, metavar="OUT", help="OUT.npz, OUT.mcap or a new directory")
     export.add_argument("--format", choices=EXPORT_FORMATS, default=None,
-                        help="npz: column arrays; mcap: one JSON channel per record type (default: by OUT's suffix, "
-                             "else npz)")
+                        help="npz: column arrays; mcap: one JSON channel per record type; lerobot: a LeRobotDataset "
+                             "(v3.0) directory (default: by OUT's suffix, else npz)")
 
     plot = sub.add_parser("plot", help="yaw, pitch, roll, distance with action shading; proposed vs applied")
     plot.add_argument("files", nargs="+", metavar="FILE", help="one run's files, in order")
@@ -151,6 +152,14 @@ def run_export(args: argparse.Namespace) -> int:
 
     out = Path(args.output)
     fmt = args.format or ("mcap" if out.suffix.lower() == ".mcap" else "npz")
+    if fmt == "lerobot":
+        from trackd.log.lerobot_export import export_lerobot
+
+        done = export_lerobot(args.files, out, report=_report_skips("export"))
+        for note in done.notes:
+            print(f"trackd log export: {note}", file=sys.stderr)
+        print(f"{out}: LeRobot dataset, {done.episodes} episodes, {done.frames} frames; tasks {', '.join(done.tasks)}")
+        return 0
     if fmt == "mcap":
         from trackd.log.mcap_export import export_mcap, topic
 
