@@ -88,3 +88,11 @@ web = PluginDeclaration(
                    check="trackd_plugins.web:check_web_view",
                    description="a live view in the browser on 127.0.0.1:8080 (plots, pose, e-stop); docs/webview.md"),
 )
+
+foxglove = PluginDeclaration(
+    Implementation("sink", "foxglove", "trackd_plugins.foxglove_sink:make_foxglove_sink",
+                   options="trackd_plugins.foxglove_sink:FoxgloveOptions",
+                   check="trackd_plugins.foxglove_sink:check_foxglove_sink",
+                   description="live channels for Foxglove on ws://127.0.0.1:8765, as the MCAP export's; "
+                               "docs/webview.md"),
+)

@@ -39,7 +39,7 @@ if TYPE_CHECKING:
 LOG_LEVELS = ("debug", "info", "warning", "error")
 CHANNELS = SENSOR_CHANNELS + ACTUATOR_CHANNELS
 #: Sinks that show a run but keep no record of it: a config must name another (``check_ready``).
-LOGLESS_SINKS = frozenset({"web"})
+LOGLESS_SINKS = frozenset({"web", "foxglove"})
 #: The longest path an AF_UNIX socket can be bound at: sun_path is 108 bytes with its NUL.
 SUN_PATH_MAX = 107
 
