@@ -182,7 +182,7 @@ class ControlSection:
     socket: str = "/run/trackd/ctl.sock"
     #: Group whose members may use trackctl, besides root and the daemon's own user.
     group: str = "trackd"
-    mode: int = setting(0o660, ge=0, le=0o777)
+    mode: int = setting(0o660, ge=0, le=0o777, octal=True)
     max_request_bytes: int = setting(4096, ge=64, le=1 << 20)
     #: A request must arrive whole within this long of its first byte (slow senders are cut off).
     request_timeout_s: float = setting(2.0, gt=0, le=60)
@@ -229,6 +229,24 @@ class LogSection:
 
 
 @dataclass
+class BringupSection:
+    """What ``trackd bringup`` found on this robot (docs/robot-setup.md, "Bring-up"): a record
+    for the builder, which ``config check`` notes where a step failed; the daemon reads none of it."""
+
+    date: str = ""
+    device: str = ""
+    firmware_id: str = ""
+    passed: list[str] = setting([])
+    failed: list[str] = setting([])
+    skipped: list[str] = setting([])
+    aborted: str = ""
+    exit_stop: str = ""
+    details: dict[str, Any] = setting({})
+    hints: dict[str, Any] = setting({})
+    measured: dict[str, Any] = setting({})
+
+
+@dataclass
 class Config:
     daemon: DaemonSection = field(default_factory=DaemonSection)
     plugins: PluginsSection = field(default_factory=PluginsSection)
@@ -243,6 +261,7 @@ class Config:
     watchdog: WatchdogSection = field(default_factory=WatchdogSection)
     control: ControlSection = field(default_factory=ControlSection)
     log: LogSection = field(default_factory=LogSection)
+    bringup: BringupSection = field(default_factory=BringupSection)
     #: The file this came from ("" when built in code).
     source: str = ""
 
@@ -277,6 +296,8 @@ class Config:
     def to_dict(self) -> dict[str, Any]:
         data = to_plain(self)
         data.pop("source", None)
+        if data.get("bringup") == to_plain(BringupSection()):
+            data.pop("bringup")  # no bring-up recorded here: nothing to show
         return data
 
 
@@ -441,6 +462,11 @@ def check_ready(config: Config, host: PluginHost) -> list[str]:
         for key, path in sockets:  # the default e-stop socket lies beside the control socket: one line
             if problem := socket_parent_problem(path):
                 errors.append(ConfigError(file, f"control.{key}", problem))
+    for step in config.bringup.failed:
+        notes.append(f"bringup: {step} failed on {config.bringup.date or 'an earlier run'}: "
+                     f"{config.bringup.hints.get(step) or config.bringup.details.get(step) or 'run trackd bringup again'}")
+    if config.bringup.aborted:
+        notes.append(f"bringup: stopped early ({config.bringup.aborted}); run trackd bringup again")
     if not [name for name in config.log.sinks if name not in LOGLESS_SINKS]:
         errors.append(ConfigError(file, "log.sinks", (
             f"no sink keeps a log of the run ([{', '.join(map(json.dumps, config.log.sinks))}]); add \"msgpack\": "

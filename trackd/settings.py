@@ -31,8 +31,11 @@ def setting(
     lt: float | None = None,
     choices: Sequence[Any] | None = None,
     doc: str = "",
+    octal: bool = False,
 ) -> Any:
-    meta = {"ge": ge, "gt": gt, "le": le, "lt": lt, "choices": choices, "doc": doc}
+    """A dataclass field with bounds and a description; ``octal``: a file mode, written and shown in
+    base 8 (``0o660``) in errors and in ``trackd config check``'s output."""
+    meta = {"ge": ge, "gt": gt, "le": le, "lt": lt, "choices": choices, "doc": doc, "octal": octal}
     if isinstance(default, (list, dict)):
         value = default
         return dataclasses.field(default_factory=lambda: type(value)(value), metadata=meta)
@@ -159,8 +162,23 @@ def _bounds(value: Any, meta: Any) -> str | None:
     ):
         b = meta.get(bound)
         if b is not None and not test(value, b):
+            if meta.get("octal"):
+                return f"expected a file mode {words} {b:#o}, got {value:#o} (write modes in octal, e.g. 0o660)"
             return f"expected a value {words} {b}, got {value!r}"
     return None
+
+
+def octal_keys(cls: Any, prefix: str = "") -> set[str]:
+    """The dotted keys of ``cls`` (a settings dataclass, nested ones walked) that hold file modes."""
+    keys: set[str] = set()
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        key = f"{prefix}{f.name}"
+        if f.metadata.get("octal"):
+            keys.add(key)
+        elif dataclasses.is_dataclass(hints.get(f.name)):
+            keys |= octal_keys(hints[f.name], key + ".")
+    return keys
 
 
 _INVALID = object()

@@ -43,22 +43,31 @@ def run(args: argparse.Namespace) -> int:
         print(f"# {args.file}: ok")
         for note in notes:
             print(f"# note: {note}")
-        print(to_toml(data).rstrip())
+        from trackd.config import Config
+        from trackd.settings import octal_keys
+
+        print(to_toml(data, octal=octal_keys(Config)).rstrip())
     return 0
 
 
-def to_toml(data: dict, prefix: str = "") -> str:
-    """The effective config in TOML's own syntax (scalars first, then sub-tables)."""
+def to_toml(data: dict, prefix: str = "", *, octal: frozenset[str] | set[str] = frozenset()) -> str:
+    """The effective config in TOML's own syntax (scalars first, then sub-tables); the dotted keys
+    in ``octal`` (file modes) in base 8, as TOML writes them (``mode = 0o660``)."""
     scalars = {k: v for k, v in data.items() if not isinstance(v, dict)}
     tables = {k: v for k, v in data.items() if isinstance(v, dict)}
     out = []
     if prefix and (scalars or not tables):
         out.append(f"\n[{prefix}]")
     for key, value in scalars.items():
-        # TOML has no null: an unset optional setting is shown as a comment.
-        out.append(f"# {key} unset" if value is None else f"{key} = {_toml_value(value)}")
+        dotted = f"{prefix}.{key}" if prefix else key
+        if value is None:
+            out.append(f"# {key} unset")  # TOML has no null: an unset optional setting is a comment
+        elif dotted in octal and isinstance(value, int) and not isinstance(value, bool):
+            out.append(f"{key} = {value:#o}")
+        else:
+            out.append(f"{key} = {_toml_value(value)}")
     for key, value in tables.items():
-        out.append(to_toml(value, f"{prefix}.{key}" if prefix else key))
+        out.append(to_toml(value, f"{prefix}.{key}" if prefix else key, octal=octal))
     return "\n".join(out)
 
 
