@@ -43,7 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="learn_command", metavar="ACTION", required=True)
 
     p = sub.add_parser("dataset", help="windows of m observations labelled with the teleop action")
-    p.add_argument("runs", nargs="+", metavar="RUN", help="log files")
+    p.add_argument("runs", nargs="+", metavar="RUN",
+                   help="log files, or LeRobot dataset directories (one run per episode; docs/lerobot.md)")
     _mode_args(p)
     p.add_argument("-o", "--out", required=True, help="dataset file (.npz)")
 
@@ -61,7 +62,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--out", required=True, help="the edited run's log file")
 
     p = sub.add_parser("train", help="train a policy (class-weighted CE, Adam), report, export")
-    p.add_argument("runs", nargs="+", metavar="RUN", help="log files, or one dataset file from `learn dataset`")
+    p.add_argument("runs", nargs="+", metavar="RUN",
+                   help="log files or LeRobot dataset directories, or one dataset file from `learn dataset`")
     _mode_args(p)
     add_train_options(p)
     add_selection_options(p, eval_courses=0, val_fraction=0.25)

@@ -73,7 +73,15 @@ def read_run(path: str | Path) -> Run:
 
 
 def read_runs(paths: Iterable[str | Path]) -> list[Run]:
-    runs = [read_run(p) for p in paths]
+    """Runs of log files; a directory is a LeRobot dataset, one run per episode."""
+    runs: list[Run] = []
+    for p in paths:
+        if Path(p).is_dir():
+            from trackd.learn.lerobot_dataset import read_lerobot_runs
+
+            runs.extend(read_lerobot_runs(p))
+        else:
+            runs.append(read_run(p))
     if not runs:
         raise InputError("no log files given; pass the runs to learn from")
     return runs
