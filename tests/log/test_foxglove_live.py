@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import re
 import socket
 from dataclasses import fields
 
@@ -183,3 +184,35 @@ async def test_closing_with_a_client_connected_ends_its_connection():
             await client.read(1, timeout_s=5.0)
     finally:
         await client.close()
+
+
+async def test_clients_that_vanish_or_never_handshake_cost_one_log_line_per_kind_not_one_per_message(logged, monkeypatch):
+    from trackd.log import foxglove_live
+
+    monkeypatch.setattr(foxglove_live.SDK_LOG, "kinds", set())  # what earlier tests' servers said is forgotten
+    sink = await started()
+    client = await FoxgloveClient(sink.url).connect()
+    try:
+        await client.subscribe()
+        await until(lambda: sink.stats()["clients"] == 1, "the client")
+        client.ws._response.connection.transport.abort()  # gone without a closing handshake
+        for _ in range(3):
+            for record in a_demo_run(2.0):
+                sink.write(record)
+            await asyncio.sleep(0.05)
+        for _ in range(5):  # not a WebSocket at all
+            reader, writer = await asyncio.open_connection("127.0.0.1", sink.port)
+            writer.write(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
+            await writer.drain()
+            await reader.read()
+            writer.close()
+        await until(lambda: sink.stats()["clients"] == 0, "the client to be dropped")
+        await asyncio.sleep(0.2)
+        sdk = [msg for level, msg, _ in logged if msg.startswith("foxglove-sdk: ")]
+        assert any("handshake" in msg for msg in sdk), sdk
+        kinds = [re.sub(r"\d+", "#", msg) for msg in sdk]
+        assert len(kinds) == len(set(kinds)), sdk  # each kind once ...
+        assert sink.stats()["sdk_log_lines"] > len(sdk)  # ... and every line counted
+    finally:
+        await client.close()
+        await sink.close()

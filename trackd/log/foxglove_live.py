@@ -16,6 +16,8 @@ nor the encoding is ever on the tick's path.
 from __future__ import annotations
 
 import asyncio
+import logging
+import re
 import threading
 from collections import deque
 from typing import Any
@@ -34,6 +36,46 @@ log = get_logger("trackd.foxglove")
 SEND_PERIOD_S = 0.02
 #: Seconds between two checks of the drop counter by :meth:`FoxgloveLive.run`.
 REPORT_PERIOD_S = 1.0
+#: Kinds of SDK log line remembered; past this, every line is only counted.
+SDK_LOG_KINDS = 100
+
+
+class _SdkLog(logging.Handler):
+    """The SDK's own log (its Rust threads, through Python's ``logging`` as ``foxglove.*``).
+
+    It writes an error line for every message queued to a client that went away, and one per
+    failed handshake: a local user could flood the daemon's journal with them, and each costs the
+    GIL. So INFO and below are never formatted, and each kind of line (its addresses and numbers
+    blanked) is logged once, as a warning; every line is counted (``sdk_log_lines``)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.kinds: set[str] = set()
+        self.lines = 0
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.lines += 1
+        try:
+            message = record.getMessage()
+        except Exception:  # a malformed format: the raw text is still worth a line
+            message = str(record.msg)
+        kind = re.sub(r"\d+", "#", message)
+        if kind in self.kinds or len(self.kinds) >= SDK_LOG_KINDS:
+            return
+        self.kinds.add(kind)
+        log.warning(f"foxglove-sdk: {message}", sdk_logger=record.name, sdk_level=record.levelname,
+                    note="each kind of line once; all counted in sinks.foxglove.sdk_log_lines")
+
+
+SDK_LOG = _SdkLog()
+
+
+def _route_sdk_log() -> None:
+    sdk = logging.getLogger("foxglove")
+    if SDK_LOG not in sdk.handlers:
+        sdk.addHandler(SDK_LOG)
+        sdk.setLevel(logging.WARNING)
+        sdk.propagate = False
 
 
 class _Subscribers:
@@ -68,6 +110,7 @@ class FoxgloveLive:
         self._reported_drops = 0
         self._logged: set[str] = set()
         self._subscribers = _Subscribers()
+        _route_sdk_log()  # before the SDK's first line (its runtime starts with the context)
         # A context of its own: the SDK's global one would mix in whatever else logs in this process.
         self._context = foxglove.Context()
         self._channels = {
@@ -122,7 +165,8 @@ class FoxgloveLive:
 
     def stats(self) -> dict[str, Any]:
         return {"url": self.url, "clients": len(self._subscribers.by_client),
-                "subscriptions": self._subscribers.subscriptions, "queued": len(self._pending), **self.counters}
+                "subscriptions": self._subscribers.subscriptions, "queued": len(self._pending), **self.counters,
+                "sdk_log_lines": SDK_LOG.lines}
 
     async def run(self) -> None:
         """Say once when records start being dropped (the count stays in the stats), until cancelled."""
