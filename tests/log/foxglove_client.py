@@ -46,7 +46,12 @@ class FoxgloveClient:
     async def connect(self, timeout_s: float = 10.0, expect_channels: int = 4) -> FoxgloveClient:
         """Connect and read the server's advertisements (``expect_channels`` of them)."""
         self.session = aiohttp.ClientSession()
-        self.ws = await self.session.ws_connect(self.url, protocols=(SUBPROTOCOL,), timeout=aiohttp.ClientWSTimeout(timeout_s))
+        try:
+            self.ws = await self.session.ws_connect(self.url, protocols=(SUBPROTOCOL,),
+                                                    timeout=aiohttp.ClientWSTimeout(timeout_s))
+        except BaseException:
+            await self.session.close()
+            raise
         assert self.ws.protocol == SUBPROTOCOL
         while len(self.channels) < expect_channels:
             frame = await asyncio.wait_for(self.ws.receive(), timeout_s)

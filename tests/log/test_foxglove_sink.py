@@ -199,3 +199,53 @@ def test_the_sdk_is_in_its_own_extra_pinned_and_not_in_the_base_install():
     (pin,) = project["optional-dependencies"]["foxglove"]
     assert re.fullmatch(r"foxglove-sdk==\d+\.\d+\.\d+", pin), pin
     assert project["entry-points"]["trackd"]["foxglove"] == "trackd_plugins.declarations:foxglove"
+
+
+def _unit_confinement():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("unit_confinement", ROOT / "tests" / "runtime" / "unit_confinement.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.slow
+def test_the_sdks_server_runs_and_serves_under_the_units_confinement(tmp_path):
+    """foxglove-sdk is compiled Rust with its own threads: under ProcSubset=pid, UMask=0027,
+    MemoryDenyWriteExecute=yes and SystemCallFilter=~@resources (tests/runtime/unit_confinement.py)
+    it listens, serves a client and stops cleanly, as the web view does."""
+    confinement = _unit_confinement()
+    why = confinement.available()
+    if why:
+        pytest.skip(why)
+    port = free_port()
+    config = sim_config(tmp_path, f"port = {port}")
+    trackd = str(Path(sys.executable).with_name("trackd"))
+    daemon = subprocess.Popen(confinement.command([trackd, "run", "--config", str(config), "--duration", "8"]),
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    async def watch() -> list:
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + 60
+        while True:
+            try:
+                client = await FoxgloveClient(f"ws://127.0.0.1:{port}").connect(timeout_s=5.0)
+                break
+            except (TimeoutError, OSError):
+                if loop.time() > deadline or daemon.poll() is not None:
+                    raise
+                await asyncio.sleep(0.1)
+        try:
+            await client.subscribe(["/trackd/tick"])
+            return await client.read(5, timeout_s=20.0)
+        finally:
+            await client.close()
+
+    try:
+        messages = asyncio.run(watch())
+    finally:
+        _out, err = daemon.communicate(timeout=60)
+    assert daemon.returncode == 0 and "Traceback" not in err, err[-2000:]
+    ticks = [m.json()["tick"] for m in messages]
+    assert ticks == list(range(ticks[0], ticks[0] + 5))
