@@ -36,7 +36,8 @@ def test_shipped_configs_load(installed_host):
 def test_robot_config_uses_the_bluetooth_serial_device():
     config = load_config("etc/trackd.toml")
     assert config.link.transport == "serial"
-    assert config.link.options.get("device", "/dev/rfcomm0") == "/dev/rfcomm0"
+    # the udev rule's name for the bound /dev/rfcomm0 (systemd/90-trackd.rules, docs/robot-setup.md)
+    assert config.link.options.get("device") == "/dev/trackd-mcu"
 
 
 def test_unknown_key_names_file_and_key_path(tmp_path):

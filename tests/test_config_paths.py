@@ -157,8 +157,8 @@ def test_config_check_refuses_a_model_whose_actions_are_not_the_running_tables(t
 
 def test_a_missing_device_is_only_a_note_and_the_robot_config_passes(installed_host, elsewhere):
     notes = check_ready(load_config(ROOT / "etc" / "trackd.toml", installed_host), installed_host)
-    assert "link.options.device: /dev/rfcomm0 does not exist now; the device must be there when the daemon runs" in notes \
-        or Path("/dev/rfcomm0").exists()
+    assert "link.options.device: /dev/trackd-mcu does not exist now; the device must be there when the daemon runs" in notes \
+        or Path("/dev/trackd-mcu").exists()
 
 
 def _sim_config(tmp_path, sinks='["msgpack"]', extra=""):

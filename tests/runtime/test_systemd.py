@@ -1,3 +1,4 @@
+import os
 import re
 import shutil
 import subprocess
@@ -160,3 +161,80 @@ def test_the_daemon_runs_under_the_units_confinement(tmp_path):
     assert estop.returncode == 0 and "latched" in estop.stdout
     assert modes["ctl.sock"] == modes["estop.sock"] == "0o660" and modes["web.token"] == "0o640"
     assert modes["logs"] == "0o750" and all(mode == "0o640" for name, mode in modes.items() if name.endswith(".tdlog"))
+
+
+def staged_install(root: Path) -> Path:
+    """`trackd install-service --root ROOT`, its unit pointed at this checkout's trackd; returns the unit folder."""
+    trackd = Path(sys.executable).with_name("trackd")
+    done = subprocess.run([str(trackd), "install-service", "--root", str(root), "--trackd", str(trackd),
+                           "--mcu-address", "98:D3:31:F5:1A:2B"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    return root / "etc" / "systemd" / "system"
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
+def test_systemd_analyze_verify_accepts_the_installed_units(tmp_path):
+    units = staged_install(tmp_path / "root")
+    env = None
+    if shutil.which("rfcomm") is None or not Path("/lib/systemd/system/bluetooth.service").exists():
+        # No bluez on this machine (.ci/system-packages lists it): verify the rfcomm unit against a
+        # stand-in rfcomm and bluetooth.service, as the unit above is pointed at this checkout's trackd.
+        stub = tmp_path / "stub"
+        stub.mkdir()
+        (stub / "rfcomm").write_text("#!/bin/sh\nexit 0\n")
+        (stub / "rfcomm").chmod(0o755)
+        (stub / "bluetooth.service").write_text("[Unit]\nDescription=stand-in\n[Service]\nExecStart=/bin/true\n")
+        rfcomm_unit = units / "trackd-rfcomm.service"
+        rfcomm_unit.write_text(rfcomm_unit.read_text().replace("/usr/bin/rfcomm", str(stub / "rfcomm")))
+        env = {**os.environ, "SYSTEMD_UNIT_PATH": f"{stub}:"}
+    proc = subprocess.run(["systemd-analyze", "verify", "--man=no", str(units / "trackd.service"),
+                           str(units / "trackd-rfcomm.service")], capture_output=True, text=True, timeout=60, env=env)
+    assert proc.returncode == 0 and not (proc.stdout + proc.stderr).strip(), proc.stdout + proc.stderr
+
+
+def test_the_rfcomm_unit_binds_the_address_of_its_file_before_trackd_starts():
+    text = (ROOT / "systemd" / "trackd-rfcomm.service").read_text()
+    d = {}
+    for line in text.splitlines():
+        if "=" in line and not line.startswith(("#", "[")):
+            key, value = line.split("=", 1)
+            d.setdefault(key, []).append(value)
+    assert d["Type"] == ["oneshot"] and d["RemainAfterExit"] == ["yes"]
+    assert d["Requires"] == ["bluetooth.service"] and d["After"] == ["bluetooth.service"] and d["Before"] == ["trackd.service"]
+    assert d["EnvironmentFile"] == ["/etc/trackd/rfcomm.conf"]  # no "-": a missing address fails the unit, visibly
+    assert d["ExecStart"] == ["/usr/bin/rfcomm bind 0 ${MCU_ADDRESS} ${RFCOMM_CHANNEL}"]
+    assert d["ExecStop"] == ["/usr/bin/rfcomm release 0"] and d["WantedBy"] == ["multi-user.target"]
+
+
+UDEV_KEYS = {"SUBSYSTEM", "KERNEL", "ATTRS", "ATTR", "SYMLINK", "GROUP", "MODE", "ACTION", "ENV", "TAG"}
+
+
+def udev_rules(text: str) -> list[list[tuple[str, str, str]]]:
+    """Each rule of a rules file as (key, operator, value) triples; raises on a malformed one."""
+    rules = []
+    for line in text.splitlines():
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        matches = list(re.finditer(r'\s*([A-Z]+(?:\{[^}]+\})?)\s*(==|!=|\+=|-=|:=|=)\s*"([^"]*)"\s*(?:,|$)', line))
+        assert "".join(m.group(0) for m in matches) == line, f"not key-operator-value pairs: {line}"
+        rule = [m.groups() for m in matches]
+        assert rule and all(key.split("{")[0] in UDEV_KEYS for key, _, _ in rule), line
+        rules.append(rule)
+    return rules
+
+
+def test_the_udev_rule_names_the_bound_hc05_as_the_robot_configs_device(tmp_path):
+    rules_file = ROOT / "systemd" / "90-trackd.rules"
+    [rule] = udev_rules(rules_file.read_text())
+    assert rule == [("SUBSYSTEM", "==", "tty"), ("KERNEL", "==", "rfcomm0"), ("SYMLINK", "+=", "trackd-mcu")]
+    # the commented-out USB alternative is a valid rule too, once uncommented
+    usb = [line[1:] for line in rules_file.read_text().splitlines() if line.startswith("#SUBSYSTEM")]
+    assert [r[-1] for r in udev_rules("\n".join(usb))] == [("SYMLINK", "+=", "trackd-mcu")]
+    from trackd.config import load_config
+
+    assert load_config(str(ROOT / "etc" / "trackd.toml")).link.options["device"] == "/dev/" + rule[-1][2]
+    verify = subprocess.run(["udevadm", "verify", "--help"], capture_output=True, text=True) if shutil.which("udevadm") else None
+    if verify is None or verify.returncode != 0:
+        pytest.skip("this udevadm has no verify (systemd < 253): the rule's syntax is checked above only")
+    proc = subprocess.run(["udevadm", "verify", str(rules_file)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
