@@ -1,8 +1,8 @@
 """The scripted expert as teleop source ``expert`` and as policy ``expert`` (simulator only).
 
-Both read the simulated world from ``context.shared["sim.world"]`` (put there by the ``sim``
+Both read the simulated world from ``context.capability(WorldPort)`` (offered by the ``sim``
 transport, or by the lockstep runner) and share one :class:`~trackd.sim.expert.ScriptedExpert`
-per world, so switching mode never hands the robot to a second operator with other plans. The
+per world (offered as ``context.capability(ScriptedExpert)`` by the first of them), so switching mode never hands the robot to a second operator with other plans. The
 teleop source holds the dead-man at all times: what it records is a demonstration.
 """
 
@@ -15,22 +15,20 @@ from typing import Any
 from trackd import hookimpl
 from trackd.errors import TrackdError
 from trackd.interfaces import PluginContext, TeleopCommand
+from trackd.mcu.world import WorldPort
 from trackd.sim.expert import ExpertOptions, ScriptedExpert
-
-SHARED_WORLD = "sim.world"
-SHARED_EXPERT = "sim.expert"
 
 
 def shared_expert(options: ExpertOptions | None, context: PluginContext) -> ScriptedExpert:
-    world = context.shared.get(SHARED_WORLD)
+    world = context.capability(WorldPort)
     if world is None:
         raise TrackdError(
             'the expert needs the simulated world: use [link] transport = "sim" or trackd sim record/eval'
         )
-    expert = context.shared.get(SHARED_EXPERT)
+    expert = context.capability(ScriptedExpert)
     if expert is None or expert.world is not world:
         expert = ScriptedExpert(world, options)
-        context.shared[SHARED_EXPERT] = expert
+        context.provide(ScriptedExpert, expert)
     return expert
 
 

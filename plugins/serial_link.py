@@ -42,6 +42,11 @@ BAUD_RATES = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600)
 class SerialOptions:
     device: str = setting("/dev/rfcomm0", doc="serial device of the MCU")
     baud: int = setting(115200, choices=BAUD_RATES)
+    #: A track whose motor turns backwards for a forward command (its leads the other way round)
+    #: gets its speed negated before it goes on the wire; `trackd bringup` says which
+    #: (docs/robot-setup.md, "Bring-up").
+    invert_left: bool = setting(False, doc="negate the left track's speed: its motor turns backwards")
+    invert_right: bool = setting(False, doc="negate the right track's speed: its motor turns backwards")
     #: After this many IMU periods without a valid frame the link reports itself DOWN ("silent")
     #: and drops commands, but keeps the port and the MCU's session: the next valid frame makes
     #: it UP again. The port is reopened only after 1.25 s of silence (the MCU's session is gone
@@ -112,7 +117,9 @@ class SerialLink:
                 "mcu": dict(self.session.mcu), "counters": dict(self.counters())}
 
     def send_motors(self, v_left: float, v_right: float) -> None:
-        self._write(self.session.motors(v_left, v_right))
+        options = self.options
+        self._write(self.session.motors(-v_left if options.invert_left else v_left,
+                                        -v_right if options.invert_right else v_right))
 
     def send_arm(self, primitive_index: int) -> None:
         self._write(self.session.arm(primitive_index))
@@ -127,9 +134,6 @@ class SerialLink:
 
     def health(self) -> list[str]:
         return self.session.health(self._clock())
-
-    def ended(self) -> str | None:
-        return None  # a real robot's world goes on
 
     async def safe_stop(self, timeout_s: float) -> bool:
         """Motors 0, arm hold; True once the MCU acknowledged within ``timeout_s``."""

@@ -1,9 +1,11 @@
 """Transport "sim": the simulator behind the real wire protocol.
 
 It builds the simulated world (``trackd.sim.build_world``; a stationary world if the simulator
-is absent or ``course = "stationary"``), shares it as ``context.shared["sim.world"]`` for the
-scripted expert, serves a simulated MCU on a pseudo-terminal, and returns the ordinary serial
-link opened on that pty, so the daemon's serial path is the one that runs.
+is absent or ``course = "stationary"``), offers it to the other plugins as
+``context.capability(WorldPort)`` (the scripted expert drives by it) and itself as the run's
+:class:`~trackd.interfaces.CourseOutcome` (``trackd run --demo`` stops on it), serves a simulated
+MCU on a pseudo-terminal, and returns the ordinary serial link opened on that pty, so the
+daemon's serial path is the one that runs.
 """
 
 from __future__ import annotations
@@ -18,11 +20,12 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from trackd import hookimpl
+from trackd.interfaces import CourseOutcome
 from trackd.mcu.faults import FaultSettings
 from trackd.mcu.port_holder import refuse_if_held
 from trackd.mcu.radio import RadioSettings
 from trackd.mcu.sim import SimulatedMcu
-from trackd.mcu.world import make_world
+from trackd.mcu.world import WorldPort, make_world
 from trackd.settings import setting
 from trackd_plugins.serial_link import SerialLink, SerialOptions
 
@@ -80,8 +83,10 @@ class SimLink(SerialLink):
             return
         super()._on_lost(exc)
 
-    def ended(self) -> str | None:
-        """The simulated course's outcome, once it has one."""
+    @property
+    def outcome(self) -> str | None:
+        """The simulated course's outcome once it has one (:class:`CourseOutcome`); None on a
+        stationary world, which never ends."""
         return getattr(self.mcu.world, "outcome", None)
 
     def status(self) -> dict[str, Any]:
@@ -100,7 +105,6 @@ class SimLink(SerialLink):
 def make_sim_link(options: SimLinkOptions | None, context: PluginContext) -> SimLink:
     options = options or SimLinkOptions()
     world = make_world(options.course, options.seed, primitives=context.primitives)
-    context.shared["sim.world"] = world
     cleanup = None
     link_path = options.link_path
     if link_path and os.path.islink(link_path):
@@ -109,7 +113,7 @@ def make_sim_link(options: SimLinkOptions | None, context: PluginContext) -> Sim
         cleanup = tempfile.mkdtemp(prefix="trackd-sim-")
         link_path = os.path.join(cleanup, "mcu")
     mcu = SimulatedMcu(
-        world,  # type: ignore[arg-type]
+        world,
         link_path=link_path,
         faults=options.faults,
         radio=options.radio,
@@ -121,7 +125,10 @@ def make_sim_link(options: SimLinkOptions | None, context: PluginContext) -> Sim
     spawned = context.spawn is not None
     if context.spawn is not None:
         context.spawn("sim-mcu", mcu.serve())
-    return SimLink(mcu, serial, spawned=spawned, cleanup_dir=cleanup, emit=context.emit)
+    link = SimLink(mcu, serial, spawned=spawned, cleanup_dir=cleanup, emit=context.emit)
+    context.provide(WorldPort, world)
+    context.provide(CourseOutcome, link)
+    return link
 
 
 @hookimpl

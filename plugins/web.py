@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 from trackd import hookimpl
 from trackd.ctl.access import resolve_group
 from trackd.errors import TrackdError
+from trackd.mcu.world import WorldPort
 from trackd.registry import OptionError
 from trackd.web.options import WebOptions
 from trackd.web.token import TokenFile, check_token_path
@@ -52,7 +53,7 @@ async def make_web_view(options: WebOptions | None, context: PluginContext) -> W
         TokenFile(token_path(options, context), gid, group),
         control=context.control if context.spawn is not None else None,
         estop=context.estop,
-        world=context.shared.get("sim.world"),
+        world=context.capability(WorldPort),
         labels=labels,
         tick_hz=context.config.tick.rate_hz,
         clock=time.monotonic,

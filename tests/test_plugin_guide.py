@@ -46,7 +46,6 @@ def test_every_protocol_a_factory_returns_is_in_the_guides_table():
     protocols = {
         name for name, obj in vars(interfaces).items()
         if inspect.isclass(obj) and getattr(obj, "_is_protocol", False) and obj.__module__ == interfaces.__name__
-        and name != "WorldPort"  # the simulated MCU's view of the world, not a plugin kind
     }
     assert protocols - listed == set(), f"docs/plugins.md's table leaves out {sorted(protocols - listed)}"
 

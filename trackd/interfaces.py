@@ -13,7 +13,7 @@ import enum
 import time
 from collections.abc import Awaitable, Callable, Coroutine, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar, cast, runtime_checkable
 
 if TYPE_CHECKING:  # keep imports of this module cheap
     import asyncio
@@ -32,6 +32,9 @@ class LinkState(enum.Enum):
     UP = "up"
 
 
+T = TypeVar("T")
+
+
 @dataclass
 class PluginContext:
     """What a plugin factory may use. The runtime owns every task: spawn through ``spawn``."""
@@ -47,12 +50,35 @@ class PluginContext:
     #: The run's clock, in seconds: stamp samples with it (``time.monotonic`` in the daemon,
     #: virtual time in lockstep, where the running loop's ``time()`` is the same clock).
     clock: Callable[[], float] = time.monotonic
-    #: Shared objects between plugins of one process, e.g. the simulated world ("sim.world").
+    #: Objects one plugin offers another of the same process by name (the mission controller
+    #: is ``shared["mission"]``); a typed offer goes through :meth:`provide` instead.
     shared: dict[str, Any] = field(default_factory=dict)
     #: The daemon's control target, what the control socket drives
     #: (:class:`trackd.runtime.control_target.DaemonControl`: ``status()``, ``resume()``,
     #: ``set_mode(name)``): for a plugin that serves operators (the web view). None outside the daemon.
     control: Any = None
+    #: What :meth:`provide` was given, by the class it was offered as.
+    capabilities: dict[object, Any] = field(default_factory=dict)
+
+    def provide(self, kind: type, obj: object) -> None:
+        """Offer ``obj`` as ``kind`` to the plugins built after this one and to the runtime.
+
+        ``kind`` is a class, usually a ``typing.Protocol``, defined by the party that offers it
+        (:class:`CourseOutcome` here; any other beside the code that offers it). An offer
+        replaces an earlier one of the same kind. Raises TypeError when ``kind`` is not a class,
+        or when ``obj`` is not an instance of it (a runtime-checkable Protocol counts)."""
+        if not isinstance(kind, type):
+            raise TypeError(f"provide(): a capability is keyed by a class, not {kind!r}")
+        checkable = not getattr(kind, "_is_protocol", False) or getattr(kind, "_is_runtime_protocol", False)
+        if checkable and not isinstance(obj, kind):
+            raise TypeError(f"provide(): a {type(obj).__name__} is not a {kind.__name__}")
+        self.capabilities[kind] = obj
+
+    # ``kind`` is typed as what makes a T, not as type[T]: mypy refuses a Protocol class for
+    # type[T] ("only concrete class", type-abstract). So ``provide`` checks its ``obj`` at run time.
+    def capability(self, kind: Callable[..., T]) -> T | None:
+        """What was offered as ``kind`` (the same class object), or None when nothing was."""
+        return cast("T | None", self.capabilities.get(kind))
 
 
 class SampleSink(Protocol):
@@ -94,11 +120,19 @@ class Link(Protocol):
         """Why the link is degraded, one short reason each (the MCU reports DEADMAN_STOPPED or
         an active fault, a held SafeStop is unacknowledged); empty when it is fine."""
         ...
-    def ended(self) -> str | None:
-        """The outcome once the robot's world has ended — a simulated course ("delivered",
-        "toppled", …); None while it goes on, and always for a real robot."""
-        ...
     async def close(self) -> None: ...
+
+
+@runtime_checkable
+class CourseOutcome(Protocol):
+    """A run that ends on its own: a course driven to an outcome. The plugin that knows it
+    offers it (``context.provide(CourseOutcome, obj)``), and ``trackd run --demo`` stops on it.
+    A run that nothing offers one for goes on until it is stopped."""
+
+    @property
+    def outcome(self) -> str | None:
+        """``"delivered"``, ``"toppled"``, …, once the course has ended; None while it goes on."""
+        ...
 
 
 @runtime_checkable
@@ -207,22 +241,6 @@ class FrameSink(Protocol):
     def stats(self) -> Mapping[str, Any]: ...
     async def run(self) -> None: ...
     async def close(self) -> None: ...
-
-
-class WorldPort(Protocol):
-    """The simulated world as a simulated MCU sees it: advance time, command, read sensors."""
-
-    @property
-    def time_s(self) -> float: ...
-    def advance(self, dt: float) -> None: ...
-    def set_motors(self, v_left: float, v_right: float) -> None: ...
-    def set_arm(self, primitive_index: int) -> None: ...
-    def read_imu(self) -> tuple[float, float, float] | None:
-        """(yaw, pitch, roll) in degrees, or None for a dropped sample."""
-        ...
-    def read_sonar(self) -> float:
-        """Distance in cm; NaN when no echo came back."""
-        ...
 
 
 Factory = Callable[[Any, PluginContext], Any]

@@ -9,7 +9,8 @@ import pytest
 from trackd.actions import PrimitiveTable
 from trackd.config import Config
 from trackd.errors import ConfigErrors
-from trackd.interfaces import Link, LinkState, PluginContext
+from trackd.interfaces import CourseOutcome, Link, LinkState, PluginContext
+from trackd.mcu.world import WorldPort
 from trackd.plugins import get_host
 from trackd.settings import parse_options
 
@@ -54,8 +55,10 @@ def test_sim_transport_shares_the_world_and_streams_over_its_pty(course):
                                 spawn=lambda name, coro: spawned.append(asyncio.create_task(coro, name=name)) or spawned[-1])
         link = entry.factory(options, context)
         assert isinstance(link, Link)
-        world = context.shared["sim.world"]
+        world = context.capability(WorldPort)
         assert link.mcu.world is world and spawned
+        # The link is the run's course outcome: none yet, and never on a stationary world.
+        assert context.capability(CourseOutcome) is link and link.outcome is None
         sink = RecordingSink()
         task = asyncio.create_task(link.run(sink))
         try:

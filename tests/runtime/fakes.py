@@ -84,9 +84,6 @@ class FakeLink:
     def health(self) -> list[str]:
         return list(self.health_reasons)
 
-    def ended(self) -> str | None:
-        return None
-
     async def safe_stop(self, timeout_s: float) -> bool:
         self.safe_stops += 1
         self.motors.append((0.0, 0.0))

@@ -70,9 +70,6 @@ class ReplayLink:
     def health(self):
         return []
 
-    def ended(self):
-        return None
-
     async def safe_stop(self, timeout_s):
         return True
 

@@ -5,6 +5,7 @@ import asyncio
 
 import pytest
 
+from trackd.mcu.world import WorldPort
 from trackd.runtime.daemon import Daemon
 
 from .fakes import make_config
@@ -29,7 +30,7 @@ async def test_faults_stop_the_simulated_mcu_and_shutdown_leaves_it_stopped(tmp_
     task = asyncio.create_task(daemon.run())
     try:
         await wait_for(lambda: daemon.ready.is_set())
-        world = daemon.context.shared["sim.world"]
+        world = daemon.context.capability(WorldPort)
         await wait_for(lambda: world.motors == (1.0, 1.0))  # the policy drives forward
 
         # A policy returning garbage: the MCU's motors are 0 within one tick (plus the wire).

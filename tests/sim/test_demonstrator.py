@@ -10,9 +10,10 @@ from trackd.config import Config
 from trackd.interfaces import PluginContext
 from trackd.learn.dataset import read_run
 from trackd.log.reader import LogReader
+from trackd.mcu.world import WorldPort
 from trackd.sim import build_world
 from trackd.sim.demonstrator import DemonstratorOptions, DemoTeleop, make_teleop, trackd_register_teleops
-from trackd.sim.session import SHARED_MISSION, SHARED_WORLD
+from trackd.sim.session import SHARED_MISSION
 
 
 def _marks(path):
@@ -81,7 +82,8 @@ def test_registered_as_a_teleop_source_that_reads_the_mode(sim_host):
     class Mission:
         mode = "manipulation"
 
-    context = PluginContext(Config(), sim_host.primitives(), shared={SHARED_WORLD: world, SHARED_MISSION: Mission()})
+    context = PluginContext(Config(), sim_host.primitives(), shared={SHARED_MISSION: Mission()})
+    context.provide(WorldPort, world)
     teleop = make_teleop(DemonstratorOptions(manipulation_window=4), context)
     assert isinstance(teleop, DemoTeleop)
     assert [teleop.poll(0.1 * i).action for i in range(3)] == [IDLE_ID] * 3  # the window fills first

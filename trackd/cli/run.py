@@ -185,8 +185,10 @@ class DemoProgress:
 
     def line(self) -> str:
         """One line: course position, mode, last action, elapsed against this pace's end."""
+        from trackd.mcu.world import WorldPort
+
         d = self.daemon
-        world = (d.context.shared if d.context is not None else {}).get("sim.world")
+        world = d.context.capability(WorldPort) if d.context is not None else None
         status = d.control.status()
         parts = []
         elapsed = getattr(world, "time_s", None)

@@ -97,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
         return serve_firmware(world, args.firmware, link=link, speed=args.speed, step_us=args.step_us,
                               imu_period_ms=args.imu_period_ms, until_outcome=args.until_outcome, rig=args.rig,
                               daemon=args.daemon)
-    mcu = SimulatedMcu(world, link_path=link, faults=faults, radio=radio,  # type: ignore[arg-type]
+    mcu = SimulatedMcu(world, link_path=link, faults=faults, radio=radio,
                        imu_period_ms=args.imu_period_ms, sonar_period_ms=args.sonar_period_ms)
 
     async def serve() -> None:

@@ -12,14 +12,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING, Any
 
 from trackd.mcu.elfsym import data_address, read_symbols
 from trackd.mcu.rig import RAMEND, Pins, Rig, RigError
 from trackd.mcu.rig_mpu import Mpu6050Model, MpuNoise, true_attitude
 
 if TYPE_CHECKING:
-    from trackd.interfaces import WorldPort
+    from trackd.mcu.world import WorldPort
 
 #: The firmware's sonar converts at 343 m/s (firmware/avr/sonar.c): 10 mm every 1/0.1715 us.
 ECHO_US_PER_CM = 10 / 0.1715
@@ -235,7 +235,7 @@ def still_yaw(elf: str, seconds: float, *, seed: int = 0, noise: MpuNoise | None
 
     encoder, stream = wire.FrameEncoder(), wire.MessageStream(to_mcu=False)
     yaw: list[tuple[float, int]] = []
-    world = cast("WorldPort", StationaryWorld())  # read_sonar may say None: a silent sensor
+    world = StationaryWorld()
     with FirmwareRig(world, elf, step_us=step_us, rig=rig, mpu_seed=seed, mpu_noise=noise) as fr:
         fr.run_for(0.05)  # boot
         frame = encoder.encode(wire.Hello(wire.PROTOCOL_VERSION, wire.SCHEMA_HASH))

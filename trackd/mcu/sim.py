@@ -22,7 +22,7 @@ from trackd.mcu.firmware import FirmwareModel
 from trackd.mcu.radio import Radio, RadioSettings
 
 if TYPE_CHECKING:
-    from trackd.interfaces import WorldPort
+    from trackd.mcu.world import WorldPort
 
 #: How many steps late a tick may come before a Heartbeat is more than 200 ms after the last.
 HEARTBEAT_MARGIN_STEPS = 4

@@ -1,13 +1,39 @@
-"""A world that stands still: the simulated MCU's sensors until (or instead of) the simulator.
+"""The world a simulated MCU drives (:class:`WorldPort`), and one that stands still.
 
-It implements :class:`trackd.interfaces.WorldPort`: constant readings, and it remembers what it
-was told to do, so tests can check what the MCU applied and when.
+:class:`WorldPort` is what the simulated MCU, its firmware model and the emulation rig need of a
+world. The simulator's plugins offer the world they build under it, for the others of the same
+process (``context.provide(WorldPort, world)``; the scripted expert, the web view's pose and
+``trackd run --demo``'s line read it with ``context.capability(WorldPort)``).
+
+:class:`StationaryWorld` implements it with constant readings, and it remembers what it was told
+to do, so tests can check what the MCU applied and when.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
+
+if TYPE_CHECKING:
+    from trackd.actions import PrimitiveTable
+
+
+@runtime_checkable
+class WorldPort(Protocol):
+    """The simulated world as a simulated MCU sees it: advance time, command, read sensors."""
+
+    @property
+    def time_s(self) -> float: ...
+    def advance(self, dt: float) -> None: ...
+    def set_motors(self, v_left: float, v_right: float) -> None: ...
+    def set_arm(self, primitive_index: int) -> None: ...
+    def read_imu(self) -> tuple[float, float, float] | None:
+        """(yaw, pitch, roll) in degrees, or None for a dropped sample."""
+        ...
+    def read_sonar(self) -> float | None:
+        """Distance in cm; NaN when no echo came back, None when the sensor does not answer."""
+        ...
 
 
 @dataclass
@@ -56,7 +82,7 @@ class StationaryWorld:
 STATIONARY = "stationary"
 
 
-def make_world(course: str = "paper-demo", seed: int = 0, primitives: object | None = None) -> object:
+def make_world(course: str = "paper-demo", seed: int = 0, primitives: PrimitiveTable | None = None) -> WorldPort:
     """The simulator's world on ``course`` (``trackd.sim.build_world``); ``"stationary"`` — or a
     tree without the simulator — gives a :class:`StationaryWorld`."""
     if course == STATIONARY:
@@ -66,5 +92,5 @@ def make_world(course: str = "paper-demo", seed: int = 0, primitives: object | N
     except ImportError:
         return StationaryWorld()
     if primitives is not None:
-        return build_world(course, seed, primitives=primitives)  # type: ignore[arg-type]
+        return build_world(course, seed, primitives=primitives)
     return build_world(course, seed)

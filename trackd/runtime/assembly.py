@@ -1,7 +1,7 @@
 """Builds a run's parts from the config: plugin options checked, factories called, in order.
 
-The one assembly of the daemon and the lockstep runner. The link comes first (the ``sim``
-transport puts the simulated world in ``context.shared``, which the scripted expert reads), then
+The one assembly of the daemon and the lockstep runner. The link comes first (what its factory
+offers with ``context.provide``, plugins built later may read with ``context.capability``), then
 the sensor and actuator plugins ``[channels]`` names, the mission controller (shared as
 ``context.shared["mission"]`` for a teleop source that must know the mode), the policies, the
 teleop source and the frame sinks. A start-up that fails half-way closes the link and the channel

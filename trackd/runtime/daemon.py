@@ -40,7 +40,7 @@ from trackd.core.plugin_errors import PluginErrors
 from trackd.core.ratekeeper import RateKeeper
 from trackd.core.tick import CommandGate, PolicyCall
 from trackd.errors import TrackdError
-from trackd.interfaces import LinkState, PluginContext
+from trackd.interfaces import CourseOutcome, LinkState, PluginContext
 from trackd.logsetup import get_logger
 from trackd.plugins import PluginHost, get_host
 from trackd.records import Event, Record
@@ -334,10 +334,16 @@ class Daemon:
         working = self.is_ready and not stalled and not worker_hung
         self.heartbeat.beat(now, working=working, status=status_text(self.controller))
         if self.stop_when_done and self.parts is not None:
-            outcome = self.parts.link.ended()
+            outcome = self.course_outcome()
             if outcome is not None:
                 self.result.outcome = outcome
                 self.request_stop(f"course ended: {outcome}")
+
+    def course_outcome(self) -> str | None:
+        """The run's :class:`CourseOutcome`, where a plugin offers one (the simulator's link):
+        None while the course goes on, and always on a real robot, where nothing offers one."""
+        course = self.context.capability(CourseOutcome) if self.context is not None else None
+        return None if course is None else course.outcome
 
     # -- records -------------------------------------------------------------------------------
 
@@ -413,4 +419,4 @@ class Daemon:
     def _finish_result(self) -> None:
         finish_result(self.result, self.clock(), self.keepers, self.tasks.crashes, self.controller, self._trips_at_ready)
         if self.result.outcome is None and self.parts is not None:
-            self.result.outcome = self.parts.link.ended()
+            self.result.outcome = self.course_outcome()

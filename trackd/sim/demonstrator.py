@@ -53,11 +53,12 @@ from trackd.actions import IDLE_ID
 from trackd.config import MissionSection
 from trackd.errors import TrackdError
 from trackd.interfaces import PluginContext, TeleopCommand
+from trackd.mcu.world import WorldPort
 from trackd.records import Event
 from trackd.settings import setting
 from trackd.sim.course import START_X_M
 from trackd.sim.expert import ExpertOptions, ScriptedExpert
-from trackd.sim.session import SHARED_MISSION, SHARED_WORLD
+from trackd.sim.session import SHARED_MISSION
 
 TURNS = (1, 7)  # middle, steer left/right, stopped
 #: Heading errors up to ARC_MAX_DEG are corrected on the move from ARC_START_DEG down to ARC_STOP_DEG.
@@ -284,7 +285,7 @@ class DemonstratorOptions:
 
 def make_teleop(options: DemonstratorOptions | None, context: PluginContext) -> DemoTeleop:
     o = options or DemonstratorOptions()
-    world = context.shared.get(SHARED_WORLD)
+    world = context.capability(WorldPort)
     if world is None:
         raise TrackdError('the demonstrator needs the simulated world: use [link] transport = "sim" or trackd sim record')
     seed = o.seed if o.seed >= 0 else world.seed

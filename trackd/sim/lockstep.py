@@ -127,9 +127,6 @@ class WorldLink:
     def health(self) -> list[str]:
         return []
 
-    def ended(self) -> str | None:
-        return self.world.outcome
-
     async def close(self) -> None:
         pass
 

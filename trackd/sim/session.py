@@ -16,7 +16,8 @@ from typing import TYPE_CHECKING, Any
 
 from trackd.config import Config, PolicySlot, TeleopSection
 from trackd.errors import TrackdError
-from trackd.interfaces import PluginContext
+from trackd.interfaces import CourseOutcome, PluginContext
+from trackd.mcu.world import WorldPort
 from trackd.plugins import get_host
 from trackd.records import MODES, Record
 from trackd.runtime.assembly import SHARED_MISSION as SHARED_MISSION
@@ -30,11 +31,6 @@ from trackd.sim.world import SimWorld
 if TYPE_CHECKING:
     from trackd.core.controller import Controller
     from trackd.runtime.assembly import Parts
-
-#: Shared-object keys of the simulator in :attr:`PluginContext.shared`.
-SHARED_WORLD = "sim.world"
-SHARED_EXPERT = "sim.expert"
-
 
 def sim_config(config: Config | None = None, *, policy: str | None = None,
                policy_options: dict[str, Any] | None = None, teleop: str | None = None,
@@ -97,14 +93,16 @@ class SimRun:
 def assemble(world: SimWorld, config: Config, *, emit: Callable[[Record], None] | None = None,
              host: Any = None, loop: Any = None) -> SimRun:
     """The daemon's parts and :class:`~trackd.core.controller.Controller` over ``world``, with
-    the world in ``context.shared["sim.world"]`` and as the link; records go to ``emit``.
+    the world offered as ``context.capability(WorldPort)`` and as the run's
+    :class:`~trackd.interfaces.CourseOutcome`, and as the link; records go to ``emit``.
     ``loop``: what the run's clock is (default a fresh :class:`VirtualTimeLoop`; a person at the
     sticks drives on :class:`trackd.sim.real_time.RealTimeLoop`, the wall clock).
     Raises :class:`~trackd.errors.TrackdError` with one line for a bad plugin choice."""
     host = host or get_host()
     loop = loop if loop is not None else VirtualTimeLoop()
-    context = PluginContext(config, host.primitives(), spawn=loop.spawn, emit=emit, clock=loop.time,
-                            shared={SHARED_WORLD: world})
+    context = PluginContext(config, host.primitives(), spawn=loop.spawn, emit=emit, clock=loop.time)
+    context.provide(WorldPort, world)
+    context.provide(CourseOutcome, world)
     try:
         parts = loop.run_until_complete(build_parts(config, host, context, link=WorldLink(world), sinks=False))
     except NothingToWaitFor:
