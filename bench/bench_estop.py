@@ -2,7 +2,7 @@
 
 One run, one table. The daemon runs as ``trackd run`` in a subprocess (soft RLIMIT_NOFILE 1024,
 as systemd gives a service by default) on the serial link to a simulated MCU in a second
-process. The MCU is :class:`trackd.mcu.sim.SimulatedMcu` with its firmware's ``receive``
+process. The MCU is :class:`trackd.sim.mcu.sim.SimulatedMcu` with its firmware's ``receive``
 wrapped to timestamp every MotorCommand and SafeStop as it arrives (CLOCK_MONOTONIC, shared by
 all processes), so latency is measured where it matters: at the MCU.
 
@@ -61,8 +61,8 @@ def serve_mcu(link: str, conn: Any) -> None:
     import asyncio
 
     from trackd.mcu import wire as p
-    from trackd.mcu.sim import SimulatedMcu
-    from trackd.mcu.world import make_world
+    from trackd.sim.mcu.sim import SimulatedMcu
+    from trackd.sim.mcu.world import make_world
 
     class RecordingMcu(SimulatedMcu):
         """Timestamps each motor command and safe stop the moment the MCU reads it."""

@@ -15,7 +15,7 @@ the MPU-6050 build's yaw drift standing still.
 3. The UART fuzz of tests/firmware/test_rig_fuzz.py at 10^5 frames, in session and out of it.
 4. Yaw drift of a still robot (the MPU-6050 build, firmware/build/trackd-fw.elf): ``--drift-minutes``
    of emulated time from power-up for each of ``--drift-seeds`` emulated parts (their own gyro
-   offset, noise and bias wander: trackd/mcu/rig_mpu.py), beside the baseline of an ideal part
+   offset, noise and bias wander: trackd/sim/mcu/rig_mpu.py), beside the baseline of an ideal part
    (no offset, no noise) in the same run, which shows what the filter itself adds.
 
 Needs the firmware (``make -C firmware``) and the rig (``make -C firmware/rig``).
@@ -37,10 +37,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from trackd.mcu import wire as p  # noqa: E402
-from trackd.mcu.rig_fuzz import run_fuzz  # noqa: E402
-from trackd.mcu.rig_mpu import MpuNoise  # noqa: E402
-from trackd.mcu.rig_world import FirmwareRig, still_yaw  # noqa: E402
-from trackd.mcu.world import StationaryWorld, make_world  # noqa: E402
+from trackd.sim.mcu.rig_fuzz import run_fuzz  # noqa: E402
+from trackd.sim.mcu.rig_mpu import MpuNoise  # noqa: E402
+from trackd.sim.mcu.rig_world import FirmwareRig, still_yaw  # noqa: E402
+from trackd.sim.mcu.world import StationaryWorld, make_world  # noqa: E402
 
 ELF = ROOT / "firmware" / "build" / "trackd-fw.elf"
 

@@ -29,8 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from trackd.interfaces import LinkState  # noqa: E402
 from trackd.mcu import wire as p  # noqa: E402
-from trackd.mcu.sim import SimulatedMcu  # noqa: E402
-from trackd.mcu.world import StationaryWorld  # noqa: E402
+from trackd.sim.mcu.sim import SimulatedMcu  # noqa: E402
+from trackd.sim.mcu.world import StationaryWorld  # noqa: E402
 from trackd_plugins.serial_link import SerialLink, SerialOptions  # noqa: E402
 
 LINK_BYTES_PER_S = 115200 / 10

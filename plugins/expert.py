@@ -15,8 +15,8 @@ from typing import Any
 from trackd import hookimpl
 from trackd.errors import TrackdError
 from trackd.interfaces import PluginContext, TeleopCommand
-from trackd.mcu.world import WorldPort
 from trackd.sim.expert import ExpertOptions, ScriptedExpert
+from trackd.sim.mcu.world import WorldPort
 
 
 def shared_expert(options: ExpertOptions | None, context: PluginContext) -> ScriptedExpert:

@@ -21,12 +21,12 @@ from typing import TYPE_CHECKING, Any
 
 from trackd import hookimpl
 from trackd.interfaces import CourseOutcome
-from trackd.mcu.faults import FaultSettings
 from trackd.mcu.port_holder import refuse_if_held
-from trackd.mcu.radio import RadioSettings
-from trackd.mcu.sim import SimulatedMcu
-from trackd.mcu.world import WorldPort, make_world
 from trackd.settings import setting
+from trackd.sim.mcu.faults import FaultSettings
+from trackd.sim.mcu.radio import RadioSettings
+from trackd.sim.mcu.sim import SimulatedMcu
+from trackd.sim.mcu.world import WorldPort, make_world
 from trackd_plugins.serial_link import SerialLink, SerialOptions
 
 if TYPE_CHECKING:

@@ -17,8 +17,8 @@ from typing import TYPE_CHECKING
 from trackd import hookimpl
 from trackd.ctl.access import resolve_group
 from trackd.errors import TrackdError
-from trackd.mcu.world import WorldPort
 from trackd.registry import OptionError
+from trackd.sim.mcu.world import WorldPort
 from trackd.web.options import WebOptions
 from trackd.web.token import TokenFile, check_token_path
 

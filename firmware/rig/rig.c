@@ -1,6 +1,6 @@
 /* trackd-rig: run the firmware's .elf on an emulated ATmega328P with its world on a socket.
  *
- * The Python side (trackd/mcu/rig.py) owns the world. Each request runs the core for a step of
+ * The Python side (trackd/sim/mcu/rig.py) owns the world. Each request runs the core for a step of
  * emulated time (or until the sonar is triggered, so the echo can answer from the world's
  * present) and is answered with the pins, the servo pulses and the counters. Time in here is
  * the cycle count; --speed real paces it to the wall clock, --speed max runs flat out.
@@ -45,7 +45,7 @@ static void usage(FILE *f)
 	fprintf(f,
 		"usage: trackd-rig [--ctl-fd N] [--uart pty|ctl] [--link PATH] [--speed real|max]\n"
 		"                  [--mcu NAME] [--freq HZ] FIRMWARE.elf\n"
-		"  --ctl-fd N     the control channel (a socket to trackd/mcu/rig.py); default 3\n"
+		"  --ctl-fd N     the control channel (a socket to trackd/sim/mcu/rig.py); default 3\n"
 		"  --uart pty     USART0 on a pseudo-terminal (its path is printed first), or\n"
 		"  --uart ctl     USART0 bytes inside the control channel (tests: exact emulated time)\n"
 		"  --link PATH    a symlink to the pty, replaced atomically, removed at exit\n"

@@ -1,6 +1,6 @@
 /* trackd-rig: the firmware's .elf on an emulated ATmega328P, its world over a control channel.
  *
- * The control channel (a socketpair with the Python side, trackd/mcu/rig.py) carries fixed
+ * The control channel (a socketpair with the Python side, trackd/sim/mcu/rig.py) carries fixed
  * little-endian records; both sides must agree on these layouts byte for byte.
  */
 #ifndef TRACKD_RIG_H
@@ -41,7 +41,7 @@ typedef struct rig_req {
 	uint16_t addr;     /* RIG_OP_READ */
 	uint16_t len;      /* RIG_OP_READ */
 	uint16_t reserved;
-	/* MPU-6050: what its sensors measure now, noise and bias included (trackd/mcu/rig_world.py);
+	/* MPU-6050: what its sensors measure now, noise and bias included (trackd/sim/mcu/rig_world.py);
 	 * the rig turns them into register counts at the full-scale ranges the firmware set. */
 	float accel_g[3];  /* specific force along x, y, z, in g (1 g up when level and still) */
 	float gyro_dps[3]; /* angular rate about x, y, z, degrees per second */

@@ -15,10 +15,10 @@ from pathlib import Path
 import pytest
 
 from trackd.mcu import wire as p
-from trackd.mcu.rig import have_tools
-from trackd.mcu.rig_fuzz import FW_STATS
-from trackd.mcu.rig_world import FirmwareRig
-from trackd.mcu.world import StationaryWorld
+from trackd.sim.mcu.rig import have_tools
+from trackd.sim.mcu.rig_fuzz import FW_STATS
+from trackd.sim.mcu.rig_world import FirmwareRig
+from trackd.sim.mcu.world import StationaryWorld
 
 ROOT = Path(__file__).resolve().parents[2]
 RIG_DIR = ROOT / "firmware" / "rig"

@@ -1,4 +1,4 @@
-"""The C firmware and trackd's Python model of it (trackd/mcu/firmware.py, the simulator's MCU)
+"""The C firmware and trackd's Python model of it (trackd/sim/mcu/firmware.py, the simulator's MCU)
 behave the same: fed the same frames at the same times, they send the same messages and drive the
 same motors and arm.
 
@@ -17,9 +17,9 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from trackd.mcu import firmware as model
 from trackd.mcu import wire as p
-from trackd.mcu.world import StationaryWorld
+from trackd.sim.mcu import firmware as model
+from trackd.sim.mcu.world import StationaryWorld
 
 HELLO = p.Hello(p.PROTOCOL_VERSION, p.SCHEMA_HASH)
 
@@ -187,7 +187,7 @@ def test_a_hello_is_followed_by_a_heartbeat_at_once_in_c_and_in_the_model(mcu, m
         pair.advance(120)
     start = len(pair.c_out)
     pair.send(HELLO)
-    # The main loop's pass that received it (the AVR's, trackd.mcu.sim's) polls in the same ms.
+    # The main loop's pass that received it (the AVR's, trackd.sim.mcu.sim's) polls in the same ms.
     pair._c(pair.c.poll(pair.t))
     pair._py(pair.py.step(float(pair.t)))
     pair.assert_same()

@@ -224,7 +224,7 @@ def test_rx_overflow_raises_fault_3_and_the_next_valid_frame_clears_it(mcu):
 
 
 def test_motor_duty_is_the_contracts_rule_over_the_whole_range(host_lib):
-    from trackd.mcu.firmware import pwm_duty
+    from trackd.sim.mcu.firmware import pwm_duty
 
     host_lib.host_pwm_duty.restype = __import__("ctypes").c_uint8
     host_lib.host_pwm_duty.argtypes = [__import__("ctypes").c_int16]

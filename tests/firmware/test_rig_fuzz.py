@@ -10,8 +10,8 @@ from __future__ import annotations
 import pytest
 
 from trackd.mcu import wire as p
-from trackd.mcu.firmware import pwm_duty
-from trackd.mcu.rig_fuzz import run_fuzz
+from trackd.sim.mcu.firmware import pwm_duty
+from trackd.sim.mcu.rig_fuzz import run_fuzz
 
 from .rig_helpers import open_session, rig_binary  # noqa: F401  (fixture)
 

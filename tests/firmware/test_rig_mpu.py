@@ -1,5 +1,5 @@
 """The MPU-6050 build (the default) on the emulation rig: the rig's MPU-6050 measures the world's
-attitude (gravity and body rates, with offset and noise: trackd/mcu/rig_mpu.py), and the
+attitude (gravity and body rates, with offset and noise: trackd/sim/mcu/rig_mpu.py), and the
 firmware's fused ImuReports follow the world in the protocol's signs."""
 
 from __future__ import annotations
@@ -9,9 +9,9 @@ import math
 import pytest
 
 from trackd.mcu import wire as p
-from trackd.mcu.rig_mpu import Mpu6050Model, MpuNoise
-from trackd.mcu.rig_world import still_yaw
-from trackd.mcu.world import StationaryWorld
+from trackd.sim.mcu.rig_mpu import Mpu6050Model, MpuNoise
+from trackd.sim.mcu.rig_world import still_yaw
+from trackd.sim.mcu.world import StationaryWorld
 
 from .rig_helpers import open_session, rig_binary  # noqa: F401  (fixture)
 

@@ -15,9 +15,9 @@ import pytest
 
 from trackd.errors import InputError
 from trackd.mcu import wire as p
-from trackd.mcu.rig import Rig
-from trackd.mcu.rig_world import ArmDecoder, euler_registers
-from trackd.mcu.world import StationaryWorld
+from trackd.sim.mcu.rig import Rig
+from trackd.sim.mcu.rig_world import ArmDecoder, euler_registers
+from trackd.sim.mcu.world import StationaryWorld
 
 from .rig_helpers import open_session, rig_binary  # noqa: F401  (fixture)
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import pytest
 
 from trackd.mcu import wire as p
-from trackd.mcu.firmware import pwm_duty
+from trackd.sim.mcu.firmware import pwm_duty
 
 from .rig_helpers import BYTE_S, open_session, rig_binary  # noqa: F401  (fixture)
 

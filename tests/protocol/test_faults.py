@@ -6,7 +6,7 @@ import subprocess
 import sys
 
 from trackd.mcu import wire as p
-from trackd.mcu.faults import FaultInjector, FaultSettings
+from trackd.sim.mcu.faults import FaultInjector, FaultSettings
 
 
 def test_same_seed_same_damage():

@@ -7,8 +7,8 @@ import math
 import pytest
 
 from trackd.mcu import wire as p
-from trackd.mcu.firmware import DEADMAN_S, FirmwareModel
-from trackd.mcu.world import StationaryWorld
+from trackd.sim.mcu.firmware import DEADMAN_S, FirmwareModel
+from trackd.sim.mcu.world import StationaryWorld
 
 
 def frames(*messages: p.Message) -> bytes:

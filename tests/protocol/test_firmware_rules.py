@@ -7,8 +7,8 @@ import re
 import pytest
 
 from trackd.mcu import wire as p
-from trackd.mcu.firmware import FirmwareModel, pwm_duty
-from trackd.mcu.world import StationaryWorld
+from trackd.sim.mcu.firmware import FirmwareModel, pwm_duty
+from trackd.sim.mcu.world import StationaryWorld
 
 from .test_firmware import decoded, drive, frames, linked, run
 from .test_vectors import SPEC

@@ -15,8 +15,8 @@ from collections.abc import Callable
 import pytest
 
 from trackd.interfaces import Link, LinkState
-from trackd.mcu.sim import SimulatedMcu
-from trackd.mcu.world import StationaryWorld
+from trackd.sim.mcu.sim import SimulatedMcu
+from trackd.sim.mcu.world import StationaryWorld
 from trackd_plugins.serial_link import SerialLink, SerialOptions
 
 pytestmark = pytest.mark.timeout(60)
@@ -144,7 +144,7 @@ def test_a_noisy_link_still_streams_and_counts_the_damage(tmp_path):
         await until(lambda: len(sink.imu) >= 10, 20)
         assert all(s.yaw_deg == -30.0 for s in sink.imu)  # nothing corrupted got through
 
-    from trackd.mcu.faults import FaultSettings
+    from trackd.sim.mcu.faults import FaultSettings
 
     run_link_against_mcu(tmp_path, scenario, faults=FaultSettings(flip_rate=0.003, garbage_per_s=4, seed=5))
 
@@ -211,7 +211,7 @@ def test_closing_the_link_reports_down_without_counting_a_loss(tmp_path):
 
 
 def test_scheduled_disconnects_are_survived(tmp_path):
-    from trackd.mcu.faults import FaultSettings
+    from trackd.sim.mcu.faults import FaultSettings
 
     async def scenario(mcu, link, sink, world):
         await until(lambda: link.counters()["reconnects"] >= 2 and link.state is LinkState.UP, 20)

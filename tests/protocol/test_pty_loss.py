@@ -18,8 +18,8 @@ import pytest
 
 from tests.protocol.test_pty_link import RecordingSink, until
 from trackd.interfaces import LinkState
-from trackd.mcu.sim import SimulatedMcu
-from trackd.mcu.world import StationaryWorld
+from trackd.sim.mcu.sim import SimulatedMcu
+from trackd.sim.mcu.world import StationaryWorld
 from trackd_plugins.serial_link import SerialLink, SerialOptions
 
 pytestmark = pytest.mark.timeout(60)

@@ -9,8 +9,8 @@ import pytest
 
 from trackd.errors import ConfigErrors
 from trackd.interfaces import LinkState
-from trackd.mcu.radio import Radio, RadioSettings
 from trackd.settings import parse_options
+from trackd.sim.mcu.radio import Radio, RadioSettings
 
 from .test_pty_link import run_link_against_mcu, until
 

@@ -1,4 +1,4 @@
-"""trackd's simulated MCU (trackd.mcu.sim) does what the firmware does where an independent
+"""trackd's simulated MCU (trackd.sim.mcu.sim) does what the firmware does where an independent
 implementation of docs/protocol.md found them apart: Heartbeats never more than 200 ms apart
 though its ticks come late, the at-once Heartbeat when a session opens, and fault 3 for an
 oversize frame that arrives in one read with a valid one. Driven on a clock of its own, through
@@ -13,8 +13,8 @@ import select
 import pytest
 
 from trackd.mcu import wire as p
-from trackd.mcu.sim import SimulatedMcu
-from trackd.mcu.world import StationaryWorld
+from trackd.sim.mcu.sim import SimulatedMcu
+from trackd.sim.mcu.world import StationaryWorld
 
 
 class Bench:

@@ -4,8 +4,8 @@ pinned on the firmware model (the C peer in tests/protocol/peer reads them the s
 from __future__ import annotations
 
 from trackd.mcu import wire as p
-from trackd.mcu.firmware import FirmwareModel
-from trackd.mcu.world import StationaryWorld
+from trackd.sim.mcu.firmware import FirmwareModel
+from trackd.sim.mcu.world import StationaryWorld
 
 from .test_firmware import decoded, frames, linked, run
 

@@ -5,8 +5,8 @@ import asyncio
 
 import pytest
 
-from trackd.mcu.world import WorldPort
 from trackd.runtime.daemon import Daemon
+from trackd.sim.mcu.world import WorldPort
 
 from .fakes import make_config
 

@@ -10,9 +10,9 @@ from trackd.config import Config
 from trackd.interfaces import PluginContext
 from trackd.learn.dataset import read_run
 from trackd.log.reader import LogReader
-from trackd.mcu.world import WorldPort
 from trackd.sim import build_world
 from trackd.sim.demonstrator import DemonstratorOptions, DemoTeleop, make_teleop, trackd_register_teleops
+from trackd.sim.mcu.world import WorldPort
 from trackd.sim.session import SHARED_MISSION
 
 

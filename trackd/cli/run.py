@@ -185,7 +185,7 @@ class DemoProgress:
 
     def line(self) -> str:
         """One line: course position, mode, last action, elapsed against this pace's end."""
-        from trackd.mcu.world import WorldPort
+        from trackd.sim.mcu.world import WorldPort
 
         d = self.daemon
         world = d.context.capability(WorldPort) if d.context is not None else None

@@ -62,11 +62,11 @@ def run(args: argparse.Namespace) -> int:
     import signal
 
     from trackd.errors import UsageError
-    from trackd.mcu.faults import FaultSettings
-    from trackd.mcu.radio import RadioSettings
-    from trackd.mcu.sim import SimulatedMcu
-    from trackd.mcu.world import make_world
     from trackd.settings import parse_options
+    from trackd.sim.mcu.faults import FaultSettings
+    from trackd.sim.mcu.radio import RadioSettings
+    from trackd.sim.mcu.sim import SimulatedMcu
+    from trackd.sim.mcu.world import make_world
 
     table = {"drop_rate": args.drop_rate, "flip_rate": args.flip_rate, "garbage_per_s": args.garbage_per_s,
              "stall_every_s": args.stall_every, "stall_s": args.stall_for,
@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError("--firmware runs the real firmware: fault injection and --radio spp are the Python MCU's; drop them")
         if not 100 <= args.step_us <= 100_000:
             raise UsageError(f"--step-us must lie in 100..100000, got {args.step_us}")
-        from trackd.mcu.rig_serve import serve_firmware
+        from trackd.sim.mcu.rig_serve import serve_firmware
 
         return serve_firmware(world, args.firmware, link=link, speed=args.speed, step_us=args.step_us,
                               imu_period_ms=args.imu_period_ms, until_outcome=args.until_outcome, rig=args.rig,

@@ -53,11 +53,11 @@ from trackd.actions import IDLE_ID
 from trackd.config import MissionSection
 from trackd.errors import TrackdError
 from trackd.interfaces import PluginContext, TeleopCommand
-from trackd.mcu.world import WorldPort
 from trackd.records import Event
 from trackd.settings import setting
 from trackd.sim.course import START_X_M
 from trackd.sim.expert import ExpertOptions, ScriptedExpert
+from trackd.sim.mcu.world import WorldPort
 from trackd.sim.session import SHARED_MISSION
 
 TURNS = (1, 7)  # middle, steer left/right, stopped

@@ -17,7 +17,6 @@ from typing import TYPE_CHECKING, Any
 from trackd.config import Config, PolicySlot, TeleopSection
 from trackd.errors import TrackdError
 from trackd.interfaces import CourseOutcome, PluginContext
-from trackd.mcu.world import WorldPort
 from trackd.plugins import get_host
 from trackd.records import MODES, Record
 from trackd.runtime.assembly import SHARED_MISSION as SHARED_MISSION
@@ -25,6 +24,7 @@ from trackd.runtime.assembly import build_parts, make_controller
 from trackd.sim import build_world
 from trackd.sim.course import Course
 from trackd.sim.lockstep import CourseResult, LockstepRunner, WorldLink
+from trackd.sim.mcu.world import WorldPort
 from trackd.sim.virtual_time import NothingToWaitFor, VirtualTimeLoop
 from trackd.sim.world import SimWorld
 

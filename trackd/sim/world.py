@@ -76,7 +76,7 @@ class RobotState:
 
 
 class SimWorld:
-    """Implements :class:`trackd.mcu.world.WorldPort`, plus outcome and privileged state."""
+    """Implements :class:`trackd.sim.mcu.world.WorldPort`, plus outcome and privileged state."""
 
     def __init__(self, course: Course, seed: int = 0, *, primitives: PrimitiveTable | None = None,
                  params: RobotParams | None = None, imu: ImuModel | None = None,

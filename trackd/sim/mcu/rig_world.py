@@ -1,11 +1,11 @@
 """The simulator's world on the far side of the emulation rig.
 
-:class:`FirmwareRig` steps a :class:`~trackd.mcu.rig.Rig` in small fixed steps of emulated
+:class:`FirmwareRig` steps a :class:`~trackd.sim.mcu.rig.Rig` in small fixed steps of emulated
 time and, after each, does what the board's parts would: the TB6612FNG's PWM and direction pins
 become the world's track speeds, the PCA9685's six pulse widths become an arm primitive, a
 falling TRIG is answered with the echo of the world's distance, the BNO055's Euler registers
 follow the world's attitude, and the MPU-6050's accelerometer and gyro measure it
-(:mod:`trackd.mcu.rig_mpu`: gravity and body rates, with bias and noise). The world advances by exactly the emulated time of each step.
+(:mod:`trackd.sim.mcu.rig_mpu`: gravity and body rates, with bias and noise). The world advances by exactly the emulated time of each step.
 """
 
 from __future__ import annotations
@@ -14,12 +14,12 @@ import math
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
-from trackd.mcu.elfsym import data_address, read_symbols
-from trackd.mcu.rig import RAMEND, Pins, Rig, RigError
-from trackd.mcu.rig_mpu import Mpu6050Model, MpuNoise, true_attitude
+from trackd.sim.mcu.elfsym import data_address, read_symbols
+from trackd.sim.mcu.rig import RAMEND, Pins, Rig, RigError
+from trackd.sim.mcu.rig_mpu import Mpu6050Model, MpuNoise, true_attitude
 
 if TYPE_CHECKING:
-    from trackd.mcu.world import WorldPort
+    from trackd.sim.mcu.world import WorldPort
 
 #: The firmware's sonar converts at 343 m/s (firmware/avr/sonar.c): 10 mm every 1/0.1715 us.
 ECHO_US_PER_CM = 10 / 0.1715
@@ -231,7 +231,7 @@ def still_yaw(elf: str, seconds: float, *, seed: int = 0, noise: MpuNoise | None
     build's yaw drift is what its bias calibration and the gyro's noise leave.
     """
     from trackd.mcu import wire
-    from trackd.mcu.world import StationaryWorld
+    from trackd.sim.mcu.world import StationaryWorld
 
     encoder, stream = wire.FrameEncoder(), wire.MessageStream(to_mcu=False)
     yaw: list[tuple[float, int]] = []

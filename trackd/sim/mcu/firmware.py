@@ -1,9 +1,9 @@
 """What the MCU firmware does, as docs/protocol.md specifies it, sans-IO.
 
 :class:`FirmwareModel` takes received bytes and the MCU's time and returns the frames to send;
-it applies commands to a :class:`~trackd.mcu.world.WorldPort`, enforces the handshake, the
+it applies commands to a :class:`~trackd.sim.mcu.world.WorldPort`, enforces the handshake, the
 300 ms dead-man rule and the 1 s session timeout, and schedules the periodic reports. The pty
-server (:mod:`trackd.mcu.sim`) drives it on the wall clock; tests drive it on virtual time.
+server (:mod:`trackd.sim.mcu.sim`) drives it on the wall clock; tests drive it on virtual time.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 from trackd.mcu import wire as p
 
 if TYPE_CHECKING:
-    from trackd.mcu.world import WorldPort
+    from trackd.sim.mcu.world import WorldPort
 
 DEADMAN_S = 0.300
 SESSION_TIMEOUT_S = 1.000

@@ -17,12 +17,12 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from trackd.errors import InputError
-from trackd.mcu.faults import FaultInjector, FaultSettings
-from trackd.mcu.firmware import FirmwareModel
-from trackd.mcu.radio import Radio, RadioSettings
+from trackd.sim.mcu.faults import FaultInjector, FaultSettings
+from trackd.sim.mcu.firmware import FirmwareModel
+from trackd.sim.mcu.radio import Radio, RadioSettings
 
 if TYPE_CHECKING:
-    from trackd.mcu.world import WorldPort
+    from trackd.sim.mcu.world import WorldPort
 
 #: How many steps late a tick may come before a Heartbeat is more than 200 ms after the last.
 HEARTBEAT_MARGIN_STEPS = 4

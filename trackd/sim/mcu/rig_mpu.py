@@ -15,7 +15,7 @@ calibration meet what a real part gives them:
 * **temperature**: 25 °C.
 
 The world's attitude is its ground truth (``world.robot`` for the simulator, the attributes of a
-:class:`~trackd.mcu.world.StationaryWorld`), not its BNO055-like noisy reading; the rates are its
+:class:`~trackd.sim.mcu.world.StationaryWorld`), not its BNO055-like noisy reading; the rates are its
 change between samples, turned into body rates with the same yaw–pitch–roll convention the
 firmware's filter inverts; a jump of the simulator's robot reaches the gyro spread at
 :data:`JUMP_RATE_DPS` (see there).

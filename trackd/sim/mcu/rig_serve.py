@@ -14,7 +14,7 @@ import sys
 import time
 from typing import Any
 
-from trackd.mcu.rig_world import FirmwareRig
+from trackd.sim.mcu.rig_world import FirmwareRig
 
 #: The rig slips (gives up) a lag beyond this, rather than racing the firmware to catch up.
 SLIP_US = 5000

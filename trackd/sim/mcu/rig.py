@@ -3,7 +3,7 @@
 The rig runs the firmware's .elf on simavr's ATmega328P. Over a socketpair this module sends it
 one request per step of emulated time (the sensors' inputs, and in ``uart="ctl"`` mode the bytes
 for the UART) and gets back the pins, the servo pulses and the rig's counters. The layouts are
-firmware/rig/rig.h's ``rig_req_t`` and ``rig_out_t``. :mod:`trackd.mcu.rig_world` puts a world
+firmware/rig/rig.h's ``rig_req_t`` and ``rig_out_t``. :mod:`trackd.sim.mcu.rig_world` puts a world
 on the other side.
 """
 
@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from trackd.errors import InputError
-from trackd.mcu.elfsym import check_avr_elf
+from trackd.sim.mcu.elfsym import check_avr_elf
 
 OP_STEP, OP_READ, OP_QUIT, OP_WATCHDOG = 1, 2, 3, 4
 IN_IMU_OK, IN_ARM_OK = 1, 2

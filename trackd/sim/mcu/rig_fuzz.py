@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 from trackd.mcu import wire as p
 from trackd.mcu.cobs import cobs_decode, cobs_encode
-from trackd.mcu.rig_world import FirmwareRig
+from trackd.sim.mcu.rig_world import FirmwareRig
 
 #: fw_stats in firmware/src/stats.h's order (uint32 each).
 FW_STATS = ("frames_ok", "frames_oversize", "frames_bad_cobs", "frames_bad_len", "frames_bad_crc",
