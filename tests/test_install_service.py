@@ -128,6 +128,17 @@ def test_a_trackd_the_units_hardening_would_hide_is_refused(tmp_path, where, cap
     assert "/opt/trackd" in done.stderr and list(tmp_path.iterdir()) == []
 
 
+def test_this_installs_trackd_is_refused_when_its_python_lives_where_the_unit_hides_it(tmp_path, monkeypatch):
+    script = tmp_path / "trackd"
+    script.write_text("#!/home/pi/.pyenv/versions/3.11.7/bin/python3.11 -I\nimport sys\n")
+    assert si.interpreter_of(str(script)) == "/home/pi/.pyenv/versions/3.11.7/bin/python3.11"
+    assert si.interpreter_of(str(tmp_path / "absent")) is None
+    monkeypatch.setattr(si, "interpreter_of", lambda path: "/home/pi/.pyenv/versions/3.11.7/bin/python3.11")
+    with pytest.raises(si.UsageError, match=r"^its Python is at /home/pi/.pyenv/versions/3.11.7/bin/python3.11, under /home,"):
+        si.check_trackd("/opt/trackd/bin/trackd", package_dir="/opt/trackd/lib/python3.11/site-packages/trackd")
+    si.check_trackd("/opt/trackd/bin/trackd", package_dir=None)  # named with --trackd: taken as given
+
+
 def test_on_the_running_system_it_needs_root(monkeypatch, capsys):
     monkeypatch.setattr("os.geteuid", lambda: 1000)
     assert main(["install-service", "--trackd", TRACKD]) == 2

@@ -83,11 +83,28 @@ def default_trackd() -> str:
     return str(Path(sys.executable).with_name("trackd"))
 
 
+def interpreter_of(script: str) -> str | None:
+    """The real path of the Python a console script starts (its #! line), or None."""
+    try:
+        with open(script, "rb") as f:
+            first = f.readline(4096)
+    except OSError:
+        return None
+    if not first.startswith(b"#!") or not first[2:].split():
+        return None
+    return os.path.realpath(first[2:].split()[0].decode("utf-8", "replace"))
+
+
 def check_trackd(path: str, *, package_dir: str | None) -> None:
-    """Refuse a trackd the unit could not run: relative, or under a folder the unit hides."""
+    """Refuse a trackd the unit could not run: relative, or under a folder the unit hides. For
+    this install's own trackd (``package_dir`` given), its package and its Python are checked too
+    (a venv in /opt over a pyenv Python in a home folder cannot start either)."""
     if not PurePosixPath(path).is_absolute():
         raise UsageError(f"--trackd {path}: must be an absolute path, as ExecStart= needs")
-    for what, where in (("trackd", path), ("its package", package_dir)):
+    places = [("trackd", path)]
+    if package_dir is not None:
+        places += [("its package", package_dir), ("its Python", interpreter_of(path))]
+    for what, where in places:
         if where is None:
             continue
         hidden = next((h for h in HIDDEN_FROM_THE_UNIT if where == h or where.startswith(h + "/")), None)

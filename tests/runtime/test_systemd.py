@@ -238,3 +238,23 @@ def test_the_udev_rule_names_the_bound_hc05_as_the_robot_configs_device(tmp_path
         pytest.skip("this udevadm has no verify (systemd < 253): the rule's syntax is checked above only")
     proc = subprocess.run(["udevadm", "verify", str(rules_file)], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+@pytest.mark.skipif(shutil.which("systemd-sysusers") is None or shutil.which("systemd-tmpfiles") is None,
+                    reason="systemd-sysusers / systemd-tmpfiles not installed")
+def test_the_installed_sysusers_and_tmpfiles_make_the_user_and_its_folders(tmp_path):
+    # What install-service runs on the robot, here against the staged tree (--root) instead of /.
+    root = tmp_path / "root"
+    staged_install(root)
+    for argv in (["systemd-sysusers", "--root", str(root)],
+                 ["systemd-tmpfiles", "--root", str(root), "--create", str(root / "etc/tmpfiles.d/trackd.conf")]):
+        done = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+        assert done.returncode == 0, done.stderr
+    users = {line.split(":")[0]: line.split(":") for line in (root / "etc/passwd").read_text().splitlines()}
+    groups = {line.split(":")[0]: line.split(":")[3].split(",") for line in (root / "etc/group").read_text().splitlines()}
+    uid = int(users["trackd"][2])
+    assert users["trackd"][5:] == ["/var/lib/trackd", "/usr/sbin/nologin"]
+    assert all("trackd" in groups[g] for g in ("dialout", "input", "i2c"))
+    for folder in ("run/trackd", "var/lib/trackd", "var/lib/trackd/logs"):
+        st = (root / folder).stat()
+        assert (st.st_uid, oct(st.st_mode & 0o777)) == (uid, "0o750"), folder

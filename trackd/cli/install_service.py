@@ -14,7 +14,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--root", default="/", metavar="DIR",
                         help="install under DIR instead of / (a staging tree or an SD card's root): files only, no command run")
     parser.add_argument("--trackd", default=None, metavar="PATH",
-                        help="the trackd the unit runs (default: the one beside this Python, i.e. this install's)")
+                        help="the trackd the unit runs (default: this install's, beside this Python, whose package and "
+                             "Python are checked to be visible to the unit; a PATH given is taken as it is)")
     parser.add_argument("--mcu-address", default=None, metavar="MAC",
                         help="the HC-05's Bluetooth address (bluetoothctl devices): writes /etc/trackd/rfcomm.conf, "
                              "which trackd-rfcomm.service binds as /dev/rfcomm0 at boot")
