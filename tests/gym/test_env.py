@@ -252,3 +252,22 @@ def test_an_env_dropped_without_close_ends_its_run() -> None:
     gc.collect()
     thread.join(timeout=30)
     assert not thread.is_alive()
+
+
+def test_a_config_agent_needs_a_policy_for_each_driven_mode_and_an_episode(tmp_path: Path) -> None:
+    from trackd.gym.agents import ConfigAgent
+
+    path = tmp_path / "manipulation-only.toml"
+    path.write_text('[policies.manipulation]\nplugin = "idle"\n')
+    with pytest.raises(InputError, match=r"manipulation-only.toml: no \[policies.mobility\]"):
+        ConfigAgent(DeliveryEnv(), path)
+    path.write_text('[policies.mobility]\nplugin = "idle"\n')
+    env = DeliveryEnv()
+    agent = ConfigAgent(env, path)
+    with pytest.raises(UsageError, match="call env.reset"):
+        agent.start()
+    obs, info = env.reset(seed=0)
+    agent.start()
+    assert agent.act(obs, info) == IDLE_ID
+    agent.close()
+    env.close()

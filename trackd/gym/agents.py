@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from trackd.config import Config, check_plugins, load_config
-from trackd.errors import InputError
+from trackd.errors import InputError, UsageError
 from trackd.sim.session import close_policies
 from trackd.sim.virtual_time import VirtualTimeLoop
 
@@ -46,6 +46,8 @@ class ConfigAgent:
     def start(self) -> None:
         """Fresh policies for the episode the environment has just reset to."""
         self.close()
+        if self.env.context is None:
+            raise UsageError("ConfigAgent.start() builds the policies of a running episode: call env.reset() first")
         host = self.env._host
         # The episode's own context: it offers the world (the expert reads it) and shares what
         # the run's plugins share (one expert per world, as in an evaluation).
