@@ -5,7 +5,9 @@ trackd` returns once the daemon said READY=1 against a `trackd sim-mcu` on a pse
 What this adds to tests/runtime/test_systemd.py (verify, security) and unit_confinement.py: the
 unit as systemd runs it: the user and groups made by sysusers at boot, the folders by tmpfiles,
 ProtectSystem=strict, the device ACL, Type=notify, the watchdog, and the staged shutdown on
-`systemctl stop`, which must end with the MCU's acknowledgement and exit status 0.
+`systemctl stop`, which must end with the MCU's acknowledgement and exit status 0; and udev's own
+parser over the installed rule (`udevadm test`, in the container's /dev and /run), which
+systemd 252 has instead of `udevadm verify`.
 
 Changed from what install-service writes, and why: the config's device is the stand-in MCU's pty
 (/run/sim-mcu/mcu), which the unit's device ACL must then allow (char-pts); where this
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -46,6 +49,7 @@ ProtectHome=read-only
 
 PROBE = """#!/bin/sh
 for dir in {parents}; do chmod o+x "$dir"; done  # the container's own folders, on its tmpfs
+udevadm test --action=add /sys/class/tty/tty0 > /out/udev 2>&1  # the container's /dev and /run only
 systemctl start trackd-sim-mcu.service
 for _ in $(seq 100); do [ -e /run/sim-mcu/mcu ] && break; sleep 0.1; done
 timeout 90 systemctl start trackd.service; echo "start=$?" > /out/start
@@ -74,10 +78,13 @@ def write(path: Path, text: str, mode: int = 0o644) -> None:
     path.chmod(mode)
 
 
-def test_systemctl_start_brings_the_installed_unit_to_ready_and_stop_ends_it_cleanly(tmp_path):
+@pytest.fixture(scope="module")
+def booted(tmp_path_factory) -> Path:
+    """Boot the container once; returns the folder its probe wrote into."""
     why = why_not()
     if why:
         pytest.skip(why)
+    tmp_path = tmp_path_factory.mktemp("boot")
     stage, out = tmp_path / "stage", tmp_path / "out"
     out.mkdir()
     done = subprocess.run([str(TRACKD), "install-service", "--root", str(stage), "--trackd", str(TRACKD)],
@@ -93,6 +100,10 @@ def test_systemctl_start_brings_the_installed_unit_to_ready_and_stop_ends_it_cle
         drop_in += "ProtectHome=read-only\n"
     write(etc / "systemd/system/trackd.service.d/stand-in-mcu.conf", drop_in)
     write(etc / "systemd/system/trackd-sim-mcu.service", SIM_MCU_UNIT)
+    # The rule as udev's own parser reads it, once as shipped and once on a device every container
+    # has (no rfcomm0 there), to see it make the link.
+    rule = (etc / "udev/rules.d/90-trackd.rules").read_text()
+    write(etc / "udev/rules.d/91-trackd-on-tty0.rules", rule.replace('KERNEL=="rfcomm0"', 'KERNEL=="tty0"'))
     write(etc / "systemd/system/probe.service",
           "[Unit]\nAfter=basic.target\n[Service]\nType=oneshot\nExecStart=/out/probe.sh\n")
     write(etc / "systemd/system/probe.target", "[Unit]\nRequires=basic.target probe.service\nAfter=basic.target\n")
@@ -107,6 +118,11 @@ def test_systemctl_start_brings_the_installed_unit_to_ready_and_stop_ends_it_cle
     if not (out / "start").exists():
         pytest.skip(f"no container booted here (systemd-nspawn exit {booted.returncode}): "
                     + " ".join((booted.stdout + booted.stderr).split())[-300:])
+    return out
+
+
+def test_systemctl_start_brings_the_installed_unit_to_ready_and_stop_ends_it_cleanly(booted):
+    out = booted
     journal = (out / "journal").read_text()
     assert (out / "start").read_text().strip() == "start=0", journal[-3000:]
     assert (out / "running").read_text().split() == ["ActiveState=active", "SubState=running"]
@@ -117,3 +133,11 @@ def test_systemctl_start_brings_the_installed_unit_to_ready_and_stop_ends_it_cle
     stopped = [json.loads(line) for line in journal.splitlines() if '"event": "trackd stopped"' in line]
     assert len(stopped) == 1 and stopped[0]["final_stop"] == "acknowledged" and stopped[0]["failed_stages"] == []
     assert "Traceback" not in journal
+
+
+def test_udev_reads_the_installed_rule_without_complaint_and_it_makes_dev_trackd_mcu(booted):
+    said = (booted / "udev").read_text().splitlines()
+    assert "Reading rules file: /etc/udev/rules.d/90-trackd.rules" in said
+    assert not [line for line in said if "trackd" in line and ("Invalid" in line or "ignoring" in line)], said
+    assert [line for line in said if re.fullmatch(r"tty0: /etc/udev/rules.d/91-trackd-on-tty0.rules:\d+ LINK 'trackd-mcu'", line)]
+    assert "DEVLINKS=/dev/trackd-mcu" in said
