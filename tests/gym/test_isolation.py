@@ -30,3 +30,16 @@ def test_the_gym_policy_is_only_the_environments() -> None:
     env = DeliveryEnv()
     assert "gym" in env._host.policies().names()
     assert "gym" not in PluginHost().policies().names()
+
+
+def test_without_gymnasium_the_import_says_which_extra_to_install() -> None:
+    probe = (
+        "import sys\n"
+        "sys.modules['gymnasium'] = None  # as if the gym extra were not installed\n"
+        "try:\n"
+        "    import trackd.gym\n"
+        "except ModuleNotFoundError as exc:\n"
+        "    print(exc)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert done.stdout.strip() == "trackd.gym needs Gymnasium: pip install 'trackd[gym]'"

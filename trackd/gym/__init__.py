@@ -15,7 +15,7 @@ from __future__ import annotations
 
 try:
     import gymnasium
-except ImportError as exc:  # pragma: no cover - the gym extra is installed wherever the tests run
+except ImportError as exc:
     raise ModuleNotFoundError("trackd.gym needs Gymnasium: pip install 'trackd[gym]'", name=exc.name) from None
 
 from trackd.gym.env import DEFAULT_REWARDS, DeliveryEnv
