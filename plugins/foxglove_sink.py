@@ -47,11 +47,11 @@ class FoxgloveOptions:
     def check(self) -> list[tuple[str, str]]:
         problem = host_problem(self.host)
         if problem:
-            return [("host", problem.replace("(docs/webview.md)", "(docs/webview.md, \"Foxglove\")"))]
+            return [("host", problem.replace("(docs/webview.md)", "(docs/webview.md, \"Foxglove, live\")"))]
         if not self.allow_remote and not is_loopback(self.host):
             return [("host", f"{self.host!r} is not a loopback address, and anyone who reaches the Foxglove server "
                              "watches the robot with no login; keep 127.0.0.1 and use an SSH tunnel "
-                             "(docs/webview.md, \"Foxglove\"), or set allow_remote = true on a trusted network")]
+                             "(docs/webview.md, \"Foxglove, live\"), or set allow_remote = true on a trusted network")]
         return []
 
 
@@ -66,7 +66,11 @@ def is_loopback(host: str) -> bool:
 
 def _require_sdk() -> None:
     # Looked up, not imported: `trackd config check` stays as light as the robot's install.
-    if importlib.util.find_spec("foxglove") is None:
+    try:
+        found = importlib.util.find_spec("foxglove") is not None
+    except (ImportError, ValueError):  # ValueError: blocked in sys.modules (None), as a test does
+        found = False
+    if not found:
         raise TrackdError("the foxglove sink needs foxglove-sdk: pip install 'trackd[foxglove]' "
                           "(or remove \"foxglove\" from [log] sinks)")
 
@@ -76,11 +80,9 @@ async def make_foxglove_sink(options: FoxgloveOptions | None, context: PluginCon
     from trackd.log.foxglove_live import FoxgloveLive
 
     options = options or FoxgloveOptions()
-    sink = FoxgloveLive(options.host, options.port, queue_records=options.queue_records,
-                        client_backlog=options.client_backlog)
-    if context.spawn is not None:  # outside the daemon (lockstep, checks) nothing listens
-        sink.start()
-    return sink
+    # Outside the daemon (lockstep, checks) nothing listens; in it, the sink listens at open.
+    return FoxgloveLive(options.host, options.port, queue_records=options.queue_records,
+                        client_backlog=options.client_backlog, listen=context.spawn is not None)
 
 
 def check_foxglove_sink(options: FoxgloveOptions | None, context: PluginContext) -> None:

@@ -95,15 +95,15 @@ def test_a_config_that_only_watches_keeps_no_log_and_is_refused(tmp_path):
 
 
 def test_without_the_sdk_the_check_says_which_extra_to_install(tmp_path, monkeypatch):
-    import importlib.util
+    from trackd.config import check_ready
 
-    from trackd.errors import TrackdError
-    from trackd_plugins import foxglove_sink
-
-    real = importlib.util.find_spec
-    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "foxglove" else real(name, *a))
-    with pytest.raises(TrackdError, match=r"pip install 'trackd\[foxglove\]'"):
-        foxglove_sink.check_foxglove_sink(None, None)
+    monkeypatch.setitem(sys.modules, "foxglove", None)  # as on a robot installed without the extra
+    host = get_host()
+    with pytest.raises(ConfigErrors) as caught:
+        check_ready(load_config(sim_config(tmp_path, ""), host), host)
+    (line,) = [ln for ln in str(caught.value).splitlines() if "foxglove" in ln]
+    assert line.endswith("log.sinks[1]: the foxglove sink needs foxglove-sdk: pip install 'trackd[foxglove]' "
+                         "(or remove \"foxglove\" from [log] sinks)"), line
 
 
 @pytest.mark.slow
@@ -249,3 +249,35 @@ def test_the_sdks_server_runs_and_serves_under_the_units_confinement(tmp_path):
     assert daemon.returncode == 0 and "Traceback" not in err, err[-2000:]
     ticks = [m.json()["tick"] for m in messages]
     assert ticks == list(range(ticks[0], ticks[0] + 5))
+
+
+async def test_a_daemon_whose_port_is_taken_refuses_its_start_in_one_line(tmp_path):
+    from trackd.errors import TrackdError
+    from trackd.runtime.daemon import Daemon
+
+    host = get_host()
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        port = held.getsockname()[1]
+        daemon = Daemon(load_config(sim_config(tmp_path, f"port = {port}"), host), host, install_signals=False)
+        with pytest.raises(TrackdError) as caught:
+            await asyncio.wait_for(daemon.run(), 60)
+    assert str(caught.value).startswith(f"foxglove sink: cannot listen on 127.0.0.1:{port}: Address already in use")
+
+
+@pytest.mark.parametrize("sinks", ['["msgpack", "foxglove"]', '["foxglove", "msgpack"]'])
+async def test_a_start_another_sink_refuses_leaves_nothing_listening(tmp_path, sinks):
+    from trackd.errors import TrackdError
+    from trackd.runtime.daemon import Daemon
+
+    (tmp_path / "not-a-folder").write_text("")
+    port = free_port()
+    path = sim_config(tmp_path, f"port = {port}", sinks=sinks)
+    path.write_text(path.read_text() + f'\n[log.options.msgpack]\ndirectory = "{tmp_path}/not-a-folder/logs"\n')
+    host = get_host()
+    daemon = Daemon(load_config(path, host), host, install_signals=False)
+    with pytest.raises(TrackdError, match="msgpack"):
+        await asyncio.wait_for(daemon.run(), 60)
+    with socket.socket() as again:  # nothing listens there any more
+        again.bind(("127.0.0.1", port))

@@ -101,8 +101,10 @@ class _Subscribers:
 class FoxgloveLive:
     """The ``foxglove`` frame sink (see :class:`trackd.interfaces.FrameSink`)."""
 
-    def __init__(self, host: str, port: int, *, queue_records: int, client_backlog: int) -> None:
+    def __init__(self, host: str, port: int, *, queue_records: int, client_backlog: int, listen: bool = True) -> None:
         self.host, self.port = host, port
+        #: Whether :meth:`open` starts the server (the daemon's); outside it nothing listens.
+        self.listen = listen
         self.queue_records = queue_records
         self.client_backlog = client_backlog
         self._pending: deque[Record] = deque()
@@ -131,7 +133,9 @@ class FoxgloveLive:
     # -- lifecycle ---------------------------------------------------------------------------
 
     def start(self) -> None:
-        """Listen (a port in use is one line) and start the sender: both before READY."""
+        """Listen (a port in use is one line) and start the sender."""
+        if self._server is not None:
+            return
         try:
             self._server = foxglove.start_server(
                 name="trackd", host=self.host, port=self.port, context=self._context, capabilities=[],
@@ -149,7 +153,10 @@ class FoxgloveLive:
         log.info("foxglove server", url=self.url)
 
     def open(self, header: Any) -> None:
-        pass
+        """Listen at open, not in the factory: a start refused by a sink opened after this one
+        closes this one too (the daemon closes what opened), and it is all before READY."""
+        if self.listen:
+            self.start()
 
     def write(self, record: Record) -> None:
         """On the control loop, for every record: one append; a full queue loses its oldest."""
