@@ -1,7 +1,13 @@
-"""The hard-course table of docs/results.md: the shipped controllers and the scripted expert on the
-same unseen random courses, difficulties 0.5, 0.8 and 1.0, on three seed sets of their own.
+"""The hard-course table of docs/results.md: the shipped controllers, the demonstrator they were
+taught by, and the scripted expert on the same unseen random courses, difficulties 0.5, 0.8 and
+1.0, on three seed sets of their own.
 
-``trackd reproduce --hard-courses`` (``make reproduce-hard``) drives both in lockstep through
+The demonstrator (trackd.sim.demonstrator, the driver of every demo and correction) steers on what
+the robot senses, the IMU's yaw with its drift; the expert also reads the robot's true lateral
+position, which no sensor of the paper's robot measures. So the demonstrator's row is the teacher's
+rate, what imitation of the robot's own observations aims at, and the expert's is not.
+
+``trackd reproduce --hard-courses`` (``make reproduce-hard``) drives all three in lockstep through
 ``trackd sim eval``'s function (:func:`trackd.sim.evaluate.evaluate`), writes
 ``docs/results/hard-courses.json`` and the page's hard-course block; ``make reproduce`` writes the
 same block from the saved file, so the two commands agree on the page. The seed sets were chosen
@@ -26,7 +32,9 @@ DIFFICULTIES = (0.5, 0.8, 1.0)
 #: First courses of the three seed sets: random:SEED … SEED+N−1 at each difficulty.
 SEED_SETS = (401_000, 502_000, 603_000)
 COURSES_PER_SET = 40
-DRIVERS = ("learned", "expert")
+DRIVERS = ("learned", "demonstrator", "expert")
+DRIVER_NAMES = {"learned": "shipped controllers", "demonstrator": "demonstrator (the teacher)",
+                "expert": "scripted expert"}
 BEGIN, END = "<!-- hard-courses:begin (make reproduce-hard) -->", "<!-- hard-courses:end -->"
 
 
@@ -36,8 +44,13 @@ def _driver_config(config_path: str, driver: str) -> Any:
     from trackd.sim.session import sim_config
 
     config = sim_config(load_config(config_path, get_host()), teleop="")
-    # The expert beside: the same mission, rates and filters, the expert in every mode.
-    return sim_config(config, policy="expert") if driver == "expert" else config
+    # The others beside: the same mission, rates and filters; the expert in every mode, or the
+    # demonstrator at the sticks (as `trackd sim record` drives it) over idle policies.
+    if driver == "expert":
+        return sim_config(config, policy="expert")
+    if driver == "demonstrator":
+        return sim_config(config, policy="idle", teleop="demonstrator")
+    return config
 
 
 def _job(config_path: str, driver: str, difficulty: float, seed: int, n: int) -> dict[str, Any]:
@@ -82,7 +95,7 @@ def run_hard_courses(config_path: Path, *, courses: int = COURSES_PER_SET, seed_
 
 
 def _job_line(r: dict[str, Any]) -> str:
-    return (f"  {r['driver']:>7} difficulty {r['difficulty']:g} random:{r['seed']}…: "
+    return (f"  {r['driver']:>12} difficulty {r['difficulty']:g} random:{r['seed']}…: "
             f"{r['delivered']}/{r['courses']} delivered")
 
 
@@ -91,28 +104,48 @@ def hard_block(data: dict[str, Any] | None) -> list[str]:
     if data is None:
         return [BEGIN, "Not measured yet: `make reproduce-hard` writes this table.", END]
     sets = ", ".join(f"`random:{s}` … `random:{s + data['courses_per_set'] - 1}`" for s in data["seed_sets"])
+    drivers = [d for d in DRIVERS if d in data["rows"]]
     lines = [BEGIN,
-             f"Both drivers on the same courses at each difficulty: three seed sets of {data['courses_per_set']} "
+             f"The drivers on the same courses at each difficulty: {len(data['seed_sets'])} seed sets of {data['courses_per_set']} "
              f"courses ({sets}; a course's difficulty is part of its name, so each difficulty is its own "
              f"{len(data['seed_sets']) * data['courses_per_set']} courses), chosen for this table and used "
-             "nowhere else. `learned` is the shipped configuration "
-             f"({data['config']}); `expert` the scripted expert under the same mission.",
+             "nowhere else. The shipped controllers are the shipped configuration "
+             f"({data['config']}); the demonstrator drives every demo and correction they learned from, on "
+             "what the robot senses (the IMU's yaw, its drift included); the scripted expert, under the same "
+             "mission, also reads the robot's true lateral position, which no sensor of the robot measures.",
              "",
-             "| difficulty | learned: delivered | per seed set | failures | expert: delivered | per seed set | failures |",
-             "| --- | --- | --- | --- | --- | --- | --- |"]
+             "| difficulty | driver | delivered | per seed set | failures |",
+             "| --- | --- | --- | --- | --- |"]
     for d in data["difficulties"]:
-        cells = [f"{d:g}"]
-        for driver in DRIVERS:
+        for driver in drivers:
             row = data["rows"][driver][f"{d:g}"]
             pct = 100 * row["delivered"] / max(1, row["courses"])
             fails = ", ".join(f"{k} {v}" for k, v in sorted(row["failures"].items(), key=lambda kv: -kv[1])) or "none"
-            cells += [f"{row['delivered']}/{row['courses']} ({pct:.1f}%)",
-                      " / ".join(str(n) for n in row["per_set"]), fails]
-        lines.append("| " + " | ".join(cells) + " |")
+            lines.append(f"| {d:g} | {DRIVER_NAMES.get(driver, driver)} | {row['delivered']}/{row['courses']} "
+                         f"({pct:.1f}%) | {' / '.join(str(n) for n in row['per_set'])} | {fails} |")
+    lines += teacher_note(data)
     workers = data["workers"]
     lines += ["", f"`make reproduce-hard` rewrites this block and docs/results/hard-courses.json ({workers} worker "
               f"process{'es' if workers > 1 else ''}, {data['total_s'] / 60:.1f} min on a shared 2-core machine).", END]
     return lines
+
+
+def teacher_note(data: dict[str, Any]) -> list[str]:
+    """What the rows say about the gap to the expert, from the numbers themselves."""
+    rows = data["rows"]
+    if not all(d in rows for d in DRIVERS):
+        return []
+
+    def pct(driver: str, d: float) -> float:
+        row = rows[driver][f"{d:g}"]
+        return 100 * row["delivered"] / max(1, row["courses"])
+
+    parts = [f"at {d:g} the shipped controllers deliver {pct('learned', d):.1f}%, their teacher "
+             f"{pct('demonstrator', d):.1f}%, the expert {pct('expert', d):.1f}%" for d in data["difficulties"]]
+    return ["", "Side by side: " + "; ".join(parts) + ". A controller cloned from the demonstrator learns "
+            "what it does with what the robot senses; the expert's margin over the demonstrator comes "
+            "from a sensor the robot lacks (docs/learning.md, \"How far imitation can go\", measures where "
+            "the demonstrator's corridor exits come from: `python bench/bench_teacher_ceiling.py`)."]
 
 
 def splice_hard(page: Path, data: dict[str, Any]) -> Path:
@@ -123,7 +156,7 @@ def splice_hard(page: Path, data: dict[str, Any]) -> Path:
     if a >= 0 and b > a:
         text = text[:a] + block + text[b + len(END):]
     else:
-        text = text.rstrip("\n") + "\n\n## Hard courses: the shipped controllers beside the expert\n\n" + block + "\n"
+        text = text.rstrip("\n") + "\n\n## Hard courses: the shipped controllers beside their teacher and the expert\n\n" + block + "\n"
     page.write_text(text)
     return page
 

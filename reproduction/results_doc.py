@@ -106,7 +106,7 @@ def render(res: dict[str, Any], study: dict[str, Any] | None = None, hard: dict[
             lines.append(f"- … and {len(failed) - 20} more (see results.json)")
     lines.append("")
 
-    lines += ["## Hard courses: the shipped controllers beside the expert", ""] + hard_block(hard) + [""]
+    lines += ["## Hard courses: the shipped controllers beside their teacher and the expert", ""] + hard_block(hard) + [""]
 
     dc = res.get("demo_course")
     if dc:
