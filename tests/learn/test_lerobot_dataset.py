@@ -53,7 +53,7 @@ def test_the_dataset_gives_the_windows_its_runs_give(tmp_path, capsys, logs, mod
 
 def test_the_runs_keep_their_ticks(tmp_path, logs):
     runs_from_logs = read_runs(logs)
-    runs = read_runs([export(logs, tmp_path / "ds")])
+    runs = read_runs([export(logs, tmp_path / "ds")], lerobot=True)
     assert [r.run_id for r in runs] == [r.run_id for r in runs_from_logs]
     for run, original in zip(runs, runs_from_logs):
         assert [(t.tick, t.mode, t.applied, t.source, t.proposed, t.t) for t in run.ticks] == [
@@ -126,7 +126,7 @@ def write_foreign(root, *, version="v3.0", names=("action_id",), tasks=("mobilit
 
 def test_a_dataset_without_trackd_columns_is_demonstrations(tmp_path, capsys):
     root = write_foreign(tmp_path / "theirs")
-    runs = read_runs([root])
+    runs = read_runs([root], lerobot=True)
     assert [r.name for r in runs] == ["theirs:episode-000000", "theirs:episode-000001"]
     assert all(t.source == "teleop" for r in runs for t in r.ticks)
     assert [t.tick for t in runs[1].ticks] == list(range(6)) and [t.applied for t in runs[1].ticks] == [1, 7] * 3
@@ -136,7 +136,7 @@ def test_a_dataset_without_trackd_columns_is_demonstrations(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("case,expected", [
-    ("no-info", "without meta/info.json"),
+    ("no-info", "is a directory, not a regular file"),  # as for any directory that is not a dataset
     ("not-json", "meta/info.json: not JSON"),
     ("old-version", "codebase_version 'v2.1'; trackd reads LeRobot's v3.0 layout"),
     ("no-action-id", "action has no 'action_id' among its names"),

@@ -72,11 +72,12 @@ def read_run(path: str | Path) -> Run:
     return Run(Path(path).name, dict(reader.header), records, [str(s) for s in reader.skipped], skip_summary(reader))
 
 
-def read_runs(paths: Iterable[str | Path]) -> list[Run]:
-    """Runs of log files; a directory is a LeRobot dataset, one run per episode."""
+def read_runs(paths: Iterable[str | Path], *, lerobot: bool = False) -> list[Run]:
+    """Runs of log files; with ``lerobot``, a directory holding meta/info.json is a LeRobot
+    dataset, one run per episode."""
     runs: list[Run] = []
     for p in paths:
-        if Path(p).is_dir():
+        if lerobot and (Path(p) / "meta" / "info.json").exists():
             from trackd.learn.lerobot_dataset import read_lerobot_runs
 
             runs.extend(read_lerobot_runs(p))

@@ -45,9 +45,6 @@ def _parquet(pa_parquet: Any, pa: Any, path: Path, columns: list[str] | None = N
 
 def _info(root: Path) -> dict[str, Any]:
     path = root / INFO_PATH
-    if not path.exists():
-        raise InputError(f"{root}: a directory without meta/info.json; give log files, a dataset file from "
-                         "`trackd learn dataset`, or a LeRobot dataset directory")
     try:
         info = json.loads(read_regular(path, INFO))
     except (ValueError, RecursionError) as exc:
