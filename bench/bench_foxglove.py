@@ -7,7 +7,8 @@ the 10 Hz tick, the ``foxglove`` frame sink on a free loopback port, its records
 ones: IMU, sonar, ticks, events). The phases take turns, ``--rounds`` times, ``--seconds`` each,
 so a noisy spell of a shared machine falls on all alike: no client, then each count of clients
 (in a child process, ``tests/log/foxglove_client.py``: each subscribes to every channel and reads
-every message, as the Foxglove app does). The figure is the interval between consecutive policy
+every message, as the Foxglove app does; at a lower priority, ``--client-nice``, since on a robot
+they run on the operator's laptop). The figure is the interval between consecutive policy
 ticks (target 100 ms): p50, p99 and max of |interval - 100 ms|, pooled per phase, and each p99's
 ratio to the no-client one's. Beside it: what the tick itself spends in the sink's ``write``, the
 sender thread's work per batch, and the process's threads.
@@ -104,7 +105,8 @@ async def measure(args: argparse.Namespace) -> dict[str, dict[str, list[float]]]
                 child = None
                 if name != "none":
                     phase["name"] = "connecting"
-                    child = subprocess.Popen([sys.executable, str(CLIENT), str(port), name])
+                    child = subprocess.Popen([sys.executable, str(CLIENT), str(port), name],
+                                             preexec_fn=lambda: os.nice(args.client_nice))
                     deadline = time.monotonic() + 30
                     while sink.stats()["clients"] < int(name):
                         if time.monotonic() > deadline or child.poll() is not None:
@@ -138,11 +140,15 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--clients", type=lambda s: [int(n) for n in s.split(",")], default=[1, 5])
+    parser.add_argument("--client-nice", type=int, default=10,
+                        help="niceness added to the clients' process (default 10): on a robot they run on the "
+                             "operator's laptop, so their own decoding must not count as the sink's cost; 0 to share")
     args = parser.parse_args()
     out = asyncio.run(measure(args))
     labels = {"none": "no client", **{str(n): f"{n} client{'s' if n > 1 else ''}" for n in args.clients}}
     print(f"tick interval error |interval - 100 ms|, ms ({args.rounds} rounds x {args.seconds:g} s per phase; "
-          f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f})")
+          f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}; the clients at nice +{args.client_nice} "
+          f"from the daemon's {os.nice(0)})")
     print(f"  {'phase':<12} {'ticks':>6} {'p50':>7} {'p99':>7} {'max':>7}  p99 ratio")
     base = figures(out["none"]["starts"], 0.1)
     for name, label in labels.items():

@@ -82,7 +82,8 @@ async def make_foxglove_sink(options: FoxgloveOptions | None, context: PluginCon
     options = options or FoxgloveOptions()
     # Outside the daemon (lockstep, checks) nothing listens; in it, the sink listens at open.
     return FoxgloveLive(options.host, options.port, queue_records=options.queue_records,
-                        client_backlog=options.client_backlog, listen=context.spawn is not None)
+                        client_backlog=options.client_backlog, listen=context.spawn is not None,
+                        remote=not is_loopback(options.host))
 
 
 def check_foxglove_sink(options: FoxgloveOptions | None, context: PluginContext) -> None:

@@ -216,3 +216,26 @@ async def test_clients_that_vanish_or_never_handshake_cost_one_log_line_per_kind
     finally:
         await client.close()
         await sink.close()
+
+
+@pytest.mark.parametrize(("host", "warned"), [("127.0.0.1", False), ("0.0.0.0", True)])
+async def test_the_plugin_listens_at_open_and_says_so_when_it_listens_beyond_loopback(logged, host, warned):
+    from types import SimpleNamespace
+
+    from trackd_plugins.foxglove_sink import FoxgloveOptions, make_foxglove_sink
+
+    options = FoxgloveOptions(host=host, port=0, allow_remote=True)
+    outside = await make_foxglove_sink(options, SimpleNamespace(spawn=None))  # lockstep, checks: never listens
+    outside.open({})
+    assert outside._server is None
+    await outside.close()
+    sink = await make_foxglove_sink(options, SimpleNamespace(spawn=lambda coro: None))
+    assert sink._server is None  # not yet: at open
+    sink.open({})
+    try:
+        client = await FoxgloveClient(f"ws://127.0.0.1:{sink.port}").connect()
+        await client.close()
+        assert [msg for level, msg, _ in logged if level == "warning" and "beyond loopback" in msg] == (
+            ["foxglove server listens beyond loopback: anyone who reaches the port can watch the robot"] if warned else [])
+    finally:
+        await sink.close()

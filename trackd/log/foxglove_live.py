@@ -101,8 +101,11 @@ class _Subscribers:
 class FoxgloveLive:
     """The ``foxglove`` frame sink (see :class:`trackd.interfaces.FrameSink`)."""
 
-    def __init__(self, host: str, port: int, *, queue_records: int, client_backlog: int, listen: bool = True) -> None:
+    def __init__(self, host: str, port: int, *, queue_records: int, client_backlog: int, listen: bool = True,
+                 remote: bool = False) -> None:
         self.host, self.port = host, port
+        #: ``host`` is not loopback (the config allowed it): said in the log at each start.
+        self.remote = remote
         #: Whether :meth:`open` starts the server (the daemon's); outside it nothing listens.
         self.listen = listen
         self.queue_records = queue_records
@@ -147,7 +150,7 @@ class FoxgloveLive:
         self.port = self._server.port
         self._sender = threading.Thread(target=self._send_loop, name="foxglove-sender", daemon=True)
         self._sender.start()
-        if self.host not in ("127.0.0.1", "::1", "localhost"):
+        if self.remote:
             log.warning("foxglove server listens beyond loopback: anyone who reaches the port can watch the robot",
                         host=self.host, port=self.port)
         log.info("foxglove server", url=self.url)
