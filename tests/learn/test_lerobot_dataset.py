@@ -175,3 +175,21 @@ def test_a_hostile_dataset_is_one_line(tmp_path, capsys, case, expected):
     assert code == 2 and expected in err, err
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
     assert not (tmp_path / "d.npz").exists()
+
+
+def test_courses_the_exported_runs_drove_are_refused_for_scoring(tmp_path, capsys):
+    from trackd.log.header import make_header
+    from trackd.log.writer import LogWriter
+
+    path = tmp_path / "demo.tlog"  # the name says nothing of the course; the header does
+    with LogWriter(path, make_header(None, course={"name": "random:1001"}, seed=1001)) as writer:
+        for record in sorted(demo_records(60), key=lambda r: r.t):
+            writer.write(record)
+    root = export([path], tmp_path / "ds")
+    (run,) = read_runs([root], lerobot=True)
+    assert run.header["course"] == {"name": "random:1001"} and run.header["seed"] == 1001
+    capsys.readouterr()
+    code = main(["learn", "train", str(root), *TINY, "--steps", "5", "--eval-courses", "5", "--eval-seed", "1000",
+                 "-o", str(tmp_path / "m.npz")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "random:1001" in err[0] and "--eval-seed" in err[0]

@@ -7,6 +7,7 @@ Nothing here imports torch: building the parser must not.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from typing import Any
 
@@ -98,8 +99,15 @@ def closed_loop_setup(args: argparse.Namespace, run_names: Any) -> Any:
     ``--eval-config`` or scoring courses the runs drove on are one line now."""
     from trackd.sim.scoring import closed_loop_config
 
-    paths = [path for path in args.runs if not path.endswith(".npz")]
-    return closed_loop_config(paths, run_names, args.eval_seed, args.eval_courses, args.eval_config)
+    datasets = [path for path in args.runs if os.path.isdir(path)]
+    paths = [path for path in args.runs if not path.endswith(".npz") and path not in datasets]
+    names = list(run_names)
+    if datasets:  # a LeRobot dataset keeps each run's header, and with it the course it drove
+        from trackd.learn.lerobot_dataset import read_headers
+        from trackd.sim.scoring import used_course_seeds
+
+        names += [f"random:{seed}" for seed in sorted(used_course_seeds(h for d in datasets for h in read_headers(d)))]
+    return closed_loop_config(paths, names, args.eval_seed, args.eval_courses, args.eval_config)
 
 
 def primitives() -> Any:

@@ -85,7 +85,7 @@ def _tasks(pq: Any, pa: Any, root: Path) -> dict[int, str]:
 def _episode_notes(pq: Any, pa: Any, root: Path) -> dict[int, dict[str, Any]]:
     """Per episode index, what the export recorded of its run (run id, files, what was skipped)."""
     notes: dict[int, dict[str, Any]] = {}
-    wanted = ["episode_index", "trackd/run_id", "trackd/files", "trackd/skipped"]
+    wanted = ["episode_index", "trackd/run_id", "trackd/files", "trackd/skipped", "trackd/header"]
     for path in sorted((root / EPISODES_DIR).glob("*/*.parquet")):
         table = _parquet(pq, pa, path)
         present = [c for c in wanted if c in table.column_names]
@@ -188,9 +188,26 @@ def _run(root: Path, episode: int, rows: list[dict[str, Any]], tasks: dict[int, 
         ))
     files = note.get("trackd/files") or []
     name = str(files[0]) if files else f"{root.name}:episode-{episode:06d}"
-    header = {"run_id": note.get("trackd/run_id") or f"{root.name}:episode-{episode:06d}",
-              "lerobot": {"dataset": str(root), "episode_index": episode}}
+    header = {**stored_header(note), "lerobot": {"dataset": str(root), "episode_index": episode}}
+    header["run_id"] = str(note.get("trackd/run_id") or header.get("run_id") or f"{root.name}:episode-{episode:06d}")
     skipped = str(note.get("trackd/skipped") or "")
     return Run(name, header, list(ticks), [skipped] if skipped else [],
                f"recorded with damage: {skipped}" if skipped else "")
 
+
+def stored_header(note: dict[str, Any]) -> dict[str, Any]:
+    """The run's header as the export kept it (``trackd/header``, JSON); {} when absent or unreadable
+    (a header only informs: provenance, and the courses a run drove on)."""
+    try:
+        header = json.loads(note.get("trackd/header") or "{}")
+    except (ValueError, RecursionError):
+        return {}
+    return header if isinstance(header, dict) else {}
+
+
+def read_headers(root: str | Path) -> list[dict[str, Any]]:
+    """The stored header of each episode of the dataset at ``root`` (for the courses its runs drove)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    return [stored_header(note) for _, note in sorted(_episode_notes(pq, pa, Path(root)).items())]

@@ -30,6 +30,7 @@ import numpy as np
 from trackd.actions import Action
 from trackd.errors import InputError, UsageError
 from trackd.log import lerobot_stats
+from trackd.log.format import json_safe
 from trackd.log.reader import LogReader
 from trackd.log.summary import skip_summary
 from trackd.records import OBSERVATION_FEATURES, Tick
@@ -84,6 +85,8 @@ class Episode:
 
     files: list[str]
     run_id: str
+    #: The first file's header (course, seed, config, edit history, provenance...).
+    header: dict[str, Any] = field(default_factory=dict)
     ticks: list[Tick] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
 
@@ -104,7 +107,7 @@ def read_episodes(paths: Sequence[str | Path], report: Callable[[LogReader], Non
             report(reader)
         run_id = str(reader.header.get("run_id") or "")
         if not (episodes and run_id and episodes[-1].run_id == run_id):
-            episodes.append(Episode([], run_id or f"file:{Path(path).name}"))
+            episodes.append(Episode([], run_id or f"file:{Path(path).name}", dict(reader.header)))
         episode = episodes[-1]
         episode.files.append(str(path))
         episode.ticks.extend(ticks)
@@ -189,7 +192,8 @@ def export_lerobot(paths: Sequence[str | Path], out: str | Path,
             row.update({f"stats/{key}/{k}": v for k, v in lerobot_stats.public(feature_stats).items()})
         row.update({"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,
                     "trackd/run_id": episode.run_id, "trackd/files": [Path(f).name for f in episode.files],
-                    "trackd/missing_ticks": episode.missing_ticks, "trackd/skipped": "; ".join(episode.skipped)})
+                    "trackd/missing_ticks": episode.missing_ticks, "trackd/skipped": "; ".join(episode.skipped),
+                    "trackd/header": json.dumps(json_safe(episode.header), sort_keys=True)})
         rows.append(row)
         data.append({"frames": frames, "stats": stats, "file": (chunk, file)})
         if episode.skipped or episode.missing_ticks:
