@@ -139,6 +139,8 @@ class RigPipe:
         self.bridge = bridge
         self.on_step = on_step
         self.closed = False
+        #: Every byte the firmware sent.
+        self.received = bytearray()
 
     def now(self) -> float:
         return float(self.bridge.time_s)
@@ -148,6 +150,7 @@ class RigPipe:
         out = bytearray(self.bridge.step(data))
         while self.bridge.time_s < end - 1e-9:
             out += self.bridge.step()
+        self.received += out
         if self.on_step is not None:
             self.on_step()
         return bytes(out)
