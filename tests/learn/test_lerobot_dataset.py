@@ -90,7 +90,7 @@ def test_a_damaged_run_says_so_when_read_back(tmp_path, capsys, logs):
     assert "trackd learn dataset: run0.tlog: recorded with damage: run0.tlog: skipped " in err
 
 
-def write_foreign(root, *, version="v3.0", names=("action_id",), tasks=("mobility",), action=None, info=None):
+def write_foreign(root, *, version="v3.0", names=("action_id",), tasks=("mobility",), action=None, info=None, fps=10):
     """A dataset another tool wrote: LeRobot's columns only, no trackd.* ones."""
     (root / "meta" / "episodes" / "chunk-000").mkdir(parents=True)
     (root / "data" / "chunk-000").mkdir(parents=True)
@@ -105,7 +105,7 @@ def write_foreign(root, *, version="v3.0", names=("action_id",), tasks=("mobilit
         "task_index": {"dtype": "int64", "shape": [1], "names": None},
     }
     (root / "meta" / "info.json").write_text(info if info is not None else json.dumps(
-        {"codebase_version": version, "fps": 10, "robot_type": "other", "features": features}))
+        {"codebase_version": version, "fps": fps, "robot_type": "other", "features": features}))
     rows = action or [[float(7 if i % 2 else 1)] + [0.0] * (len(names) - 1) for i in range(n)]
     table = pa.table({
         "observation.state": pa.array([[float(i), 0.0, 0.0, 100.0] for i in range(n)], pa.list_(pa.float32(), 4)),
@@ -140,6 +140,7 @@ def test_a_dataset_without_trackd_columns_is_demonstrations(tmp_path, capsys):
     ("not-json", "meta/info.json: not JSON"),
     ("old-version", "codebase_version 'v2.1'; trackd reads LeRobot's v3.0 layout"),
     ("no-action-id", "action has no 'action_id' among its names"),
+    ("no-fps", "fps None is not a rate in (0, 1000] Hz"),
     ("task-not-a-mode", "task 'pick up the cube' (task_index 0) is not a mission mode"),
     ("fractional-id", "action_id 1.5 is not an action ID"),
     ("decomposition-disagrees", "action track_left is 1.0 but action_id 1 means -1"),
@@ -156,6 +157,8 @@ def test_a_hostile_dataset_is_one_line(tmp_path, capsys, case, expected):
         write_foreign(root, version="v2.1")
     elif case == "no-action-id":
         write_foreign(root, names=("x",))
+    elif case == "no-fps":
+        write_foreign(root, fps=None)
     elif case == "task-not-a-mode":
         write_foreign(root, tasks=("pick up the cube",))
     elif case == "fractional-id":

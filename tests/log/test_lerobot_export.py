@@ -22,8 +22,11 @@ from .records_for_tests import a_demo_run, a_run, one_of_each
 pq = pytest.importorskip("pyarrow.parquet", reason="the lerobot extra (pyarrow) is not installed")
 
 
-def write(path, records, **header):
-    with LogWriter(path, make_header(None, **header)) as writer:
+def write(path, records, tick_hz=None, **extra):
+    header = make_header(None, **extra)
+    if tick_hz is not None:
+        header["config"] = {"tick": {"rate_hz": tick_hz}}
+    with LogWriter(path, header) as writer:
         for record in records:
             writer.write(record)
     return path
@@ -238,3 +241,21 @@ def test_action_decomposition_names_each_column():
     assert ACTION_NAMES == ("action_id", "track_left", "track_right", "arm")
     # 22: recover-left (arm 2), no steering, stop; 14: back (arm 1), forward
     assert [action_row(22), action_row(14)] == [[22.0, 0.0, 0.0, 2.0], [14.0, 1.0, 1.0, 1.0]]
+
+
+def test_fps_is_the_rate_the_runs_ticked_at(tmp_path, capsys):
+    fast = write(tmp_path / "fast.tdlog", a_run(5), tick_hz=20.0)
+    assert export(capsys, tmp_path / "ds", fast)[0] == 0
+    assert json.loads((tmp_path / "ds/meta/info.json").read_text())["fps"] == 20
+
+
+@pytest.mark.parametrize("rates,expected", [
+    ((10.0, 20.0), "the runs ticked at different rates (a.tdlog 10 Hz, b.tdlog 20 Hz); a LeRobot dataset has one fps"),
+    ((12.5,), "ticked at 12.5 Hz; a LeRobot dataset's fps is a whole number"),
+])
+def test_rates_a_dataset_cannot_hold_are_refused(tmp_path, capsys, rates, expected):
+    logs = [write(tmp_path / f"{name}.tdlog", a_run(3), tick_hz=rate)
+            for name, rate in zip("ab", rates)]
+    code, _, err = export(capsys, tmp_path / "ds", *logs)
+    assert code == 2 and expected in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "ds").exists()

@@ -112,6 +112,9 @@ def read_lerobot_runs(root: str | Path) -> list[Run]:
     features = info["features"]
     _check_features(root / INFO_PATH, features)
     action_names = [str(n) for n in features["action"]["names"]]
+    fps = info.get("fps")
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not 0 < fps <= 1000:
+        raise InputError(f"{root / INFO_PATH}: fps {fps!r} is not a rate in (0, 1000] Hz")
     tasks = _tasks(pq, pa, root)
     notes = _episode_notes(pq, pa, root)
     files = sorted((root / DATA_DIR).glob("*/*.parquet"))
@@ -132,7 +135,7 @@ def read_lerobot_runs(root: str | Path) -> list[Run]:
     names: set[str] = set()
     for episode in sorted(frames):
         note = notes.get(episode, {})
-        run = _run(root, episode, frames[episode], tasks, action_names, note)
+        run = _run(root, episode, frames[episode], tasks, action_names, note, fps)
         if run.name in names:
             run.name = f"{root.name}:episode-{episode:06d}"
         names.add(run.name)
@@ -141,7 +144,7 @@ def read_lerobot_runs(root: str | Path) -> list[Run]:
 
 
 def _run(root: Path, episode: int, rows: list[dict[str, Any]], tasks: dict[int, str], names: list[str],
-         note: dict[str, Any]) -> Run:
+         note: dict[str, Any], fps: float) -> Run:
     from trackd.log.lerobot_export import ACTION_NAMES, action_row
 
     action_column = names.index(ACTION_ID)
@@ -178,7 +181,7 @@ def _run(root: Path, episode: int, rows: list[dict[str, Any]], tasks: dict[int, 
         proposed = row.get("trackd.proposed", NO_PROPOSAL)
         tick = row.get("trackd.tick", i)
         age = row.get("trackd.obs_age_s") or [0.0] * width
-        t = row.get("trackd.t", row.get("timestamp", i / 10))
+        t = row.get("trackd.t", row.get("timestamp", i / fps))
         ticks.append(Tick(
             t=_number(path, "trackd.t", t, where), tick=int(_number(path, "trackd.tick", tick, where)), mode=mode,
             obs=obs, obs_age_s=[math.nan if v is None else float(v) for v in age],

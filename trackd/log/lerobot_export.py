@@ -36,7 +36,8 @@ from trackd.log.summary import skip_summary
 from trackd.records import OBSERVATION_FEATURES, Tick
 
 CODEBASE_VERSION = "v3.0"
-#: The policy tick's rate: [policy] rate_hz's default, the rate every shipped controller runs at.
+#: The policy tick's rate, [tick] rate_hz's default and every shipped controller's; a run whose
+#: header names another rate exports at that one.
 FPS = 10
 ROBOT_TYPE = "trackd"
 #: LeRobot's defaults (lerobot.datasets.utils), written to info.json as LeRobot writes them.
@@ -89,6 +90,14 @@ class Episode:
     header: dict[str, Any] = field(default_factory=dict)
     ticks: list[Tick] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
+
+    @property
+    def tick_hz(self) -> float:
+        """The rate the run ticked at, from its header's config (the default when it names none)."""
+        config = self.header.get("config")
+        tick = config.get("tick") if isinstance(config, dict) else None
+        rate = tick.get("rate_hz") if isinstance(tick, dict) else None
+        return float(rate) if isinstance(rate, (int, float)) and not isinstance(rate, bool) else float(FPS)
 
     @property
     def missing_ticks(self) -> int:
@@ -165,6 +174,7 @@ def export_lerobot(paths: Sequence[str | Path], out: str | Path,
     tasks: dict[str, int] = {}
     data: list[dict[str, Any]] = []
     rows: list[dict[str, Any]] = []
+    exported: list[Episode] = []
     index = 0
     for episode in read_episodes(paths, report):
         where = ", ".join(Path(f).name for f in episode.files)
@@ -195,6 +205,7 @@ def export_lerobot(paths: Sequence[str | Path], out: str | Path,
                     "trackd/missing_ticks": episode.missing_ticks, "trackd/skipped": "; ".join(episode.skipped),
                     "trackd/header": json.dumps(json_safe(episode.header), sort_keys=True)})
         rows.append(row)
+        exported.append(episode)
         data.append({"frames": frames, "stats": stats, "file": (chunk, file)})
         if episode.skipped or episode.missing_ticks:
             lost = f"{episode.missing_ticks} tick numbers missing" if episode.missing_ticks else "no tick missing"
@@ -203,11 +214,12 @@ def export_lerobot(paths: Sequence[str | Path], out: str | Path,
         index += n
     if not rows:
         raise InputError("no policy ticks in " + ", ".join(str(p) for p in paths) + "; nothing to export")
+    fps = _one_rate(exported)
 
     staging = out.with_name(f".{out.name}.partial-{os.getpid()}")
     shutil.rmtree(staging, ignore_errors=True)
     try:
-        _write(pa, staging, data, rows, tasks)
+        _write(pa, staging, data, rows, tasks, fps)
         if out.exists():
             out.rmdir()
         staging.rename(out)
@@ -231,7 +243,21 @@ def _hf_features() -> str:
     return json.dumps({"info": {"features": out}})
 
 
-def _write(pa: Any, root: Path, data: list[dict[str, Any]], rows: list[dict[str, Any]], tasks: dict[str, int]) -> None:
+def _one_rate(episodes: list[Episode]) -> int:
+    """The dataset's fps: LeRobot's is one integer for all its episodes."""
+    rates = {e.tick_hz: e for e in episodes}
+    if len(rates) > 1:
+        named = ", ".join(f"{Path(e.files[0]).name} {rate:g} Hz" for rate, e in rates.items())
+        raise UsageError(f"the runs ticked at different rates ({named}); a LeRobot dataset has one fps: "
+                         "export each rate to a dataset of its own")
+    (rate,) = rates
+    if not rate.is_integer():
+        raise UsageError(f"{episodes[0].files[0]}: ticked at {rate:g} Hz; a LeRobot dataset's fps is a whole number")
+    return int(rate)
+
+
+def _write(pa: Any, root: Path, data: list[dict[str, Any]], rows: list[dict[str, Any]], tasks: dict[str, int],
+           fps: int) -> None:
     import pyarrow.parquet as pq
 
     schema = pa.schema([pa.field(k, _arrow_type(pa, ft)) for k, ft in FEATURES.items()],
@@ -263,7 +289,7 @@ def _write(pa: Any, root: Path, data: list[dict[str, Any]], rows: list[dict[str,
         "codebase_version": CODEBASE_VERSION, "robot_type": ROBOT_TYPE,
         "total_episodes": len(rows), "total_frames": sum(r["length"] for r in rows), "total_tasks": len(tasks),
         "chunks_size": CHUNKS_SIZE, "data_files_size_in_mb": DATA_FILES_SIZE_IN_MB,
-        "video_files_size_in_mb": VIDEO_FILES_SIZE_IN_MB, "fps": FPS, "splits": {"train": f"0:{len(rows)}"},
+        "video_files_size_in_mb": VIDEO_FILES_SIZE_IN_MB, "fps": fps, "splits": {"train": f"0:{len(rows)}"},
         "data_path": DATA_PATH, "video_path": None, "features": FEATURES,
     }
     (root / "meta" / "info.json").write_text(json.dumps(info, indent=4) + "\n")
