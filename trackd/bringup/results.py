@@ -70,7 +70,7 @@ class Findings:
 
 def to_toml(findings: Findings) -> str:
     lines = [
-        f"# trackd bringup on {findings.device}, {findings.date}: {findings.summary()}.",
+        _comment(f"# trackd bringup on {findings.device}, {findings.date}: {findings.summary()}."),
         "# `trackd config check` reads this file; copy [link.options] and [bringup] into the robot's",
         "# config (/etc/trackd/trackd.toml) to drive with these track signs (docs/robot-setup.md).",
         "",
@@ -126,6 +126,11 @@ def write_results(findings: Findings, path: str | Path) -> Path:
     return path
 
 
+def _comment(text: str) -> str:
+    # A TOML comment may hold no control character; the text may carry the wire's bytes.
+    return "".join(c if c.isprintable() else "?" for c in text)
+
+
 def _value(value: object) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
@@ -135,5 +140,6 @@ def _value(value: object) -> str:
         return repr(round(value, 3)) if math.isfinite(value) else '"nan"'
     if isinstance(value, list):
         return "[" + ", ".join(_value(v) for v in value) + "]"
-    # JSON's string escapes are TOML's basic-string escapes.
-    return json.dumps(str(value), ensure_ascii=False)
+    # JSON's string escapes are TOML's basic-string escapes; TOML also refuses a bare DEL (an MCU's
+    # firmware id is bytes from the wire: anything may be in it).
+    return json.dumps(str(value), ensure_ascii=False).replace("\x7f", "\\u007f")
