@@ -10,15 +10,15 @@ Speed: the same courses, in turns (so both share the machine's load), by
   eval/learned   `sim eval --config etc/trackd-sim-learned.toml`
   env/learned    trackd/Delivery-v0's default: the env drives mobility with the shipped mobility
                  controller as its agent, the shipped manipulation controller inside the run
-  env/random     the env driving mobility with uniformly random actions (runs end early)
+  env/random     the env driving mobility with uniformly random actions (its runs end early: no ratio)
 
 Each env row's runs are checked to end as the eval row's. Figures: env steps per second, lockstep
 ticks per second (a step is a tick whose policy the env decides; env/learned's manipulation ticks
 run inside), by wall and by CPU time (all threads), medians of --repeats; the ratio is the env's
 ticks/s over the eval's for the same controllers.
 
---compare N: the delivery rate of the shipped controllers and of the expert over N courses from
---seed, through the env and by `sim eval`, and how many courses ended the same (docs/gym.md).
+--compare N: the delivery rate of the shipped controllers and of the expert (--controllers) over
+N courses from --seed, through the env and by `sim eval`, and how many courses ended the same (docs/gym.md).
 """
 
 from __future__ import annotations
@@ -118,20 +118,22 @@ def speed(args: argparse.Namespace) -> int:
     print(f"{'':14} {'steps/s':>9} {'ticks/s':>9} {'ticks/cpu-s':>12} {'ratio (wall)':>13} {'ratio (cpu)':>12}")
     for name, (steps_w, ticks_w, _steps_c, ticks_c) in med.items():
         base = med.get("eval/" + name.split("/")[1]) if name.startswith("env/") else None
-        if name == "env/random":
-            base = med["eval/learned"]
         ratio = "" if base is None else f"{ticks_w / base[1]:13.2f} {ticks_c / base[3]:12.2f}"
         steps = "" if name.startswith("eval/") else f"{steps_w:9.0f}"
         print(f"{name:14} {steps:>9} {ticks_w:9.0f} {ticks_c:12.0f} {ratio}")
-    print("ratio: the env's ticks/s over sim eval's with the same controllers (env/random: over eval/learned)")
+    print("ratio: the env's ticks/s over sim eval's with the same controllers (env/random: steps/s only, "
+          "its runs end early)")
     return 0
 
 
 def compare(args: argparse.Namespace) -> int:
     seeds = range(args.seed, args.seed + args.compare)
     status = 0
-    for label, config, env in (("shipped controllers", learned_config(), DeliveryEnv()),
-                               ("expert", expert_config(), DeliveryEnv(expert_config(), modes=BOTH))):
+    cases = {"learned": ("shipped controllers", learned_config, lambda: DeliveryEnv()),
+             "expert": ("expert", expert_config, lambda: DeliveryEnv(expert_config(), modes=BOTH))}
+    for name in args.controllers.split(","):
+        label, make_config, make_env = cases[name]
+        config, env = make_config(), make_env()
         report = evaluate(config, args.compare, args.seed, args.difficulty, workers=args.workers)
         agent = ConfigAgent(env)
         infos, _ = through_env(env, seeds, args.difficulty, agent)
@@ -154,6 +156,8 @@ def main() -> int:
     parser.add_argument("--compare", type=int, default=0, metavar="N",
                         help="instead of speed: delivery rates over N courses through the env and by sim eval")
     parser.add_argument("--workers", type=int, default=1, help="sim eval's processes for --compare (default 1)")
+    parser.add_argument("--controllers", default="learned,expert", choices=("learned,expert", "learned", "expert"),
+                        help="whose rates --compare measures (default both)")
     args = parser.parse_args()
     return compare(args) if args.compare else speed(args)
 
