@@ -148,7 +148,9 @@ class RigPipe:
     def exchange(self, data: bytes, wait_s: float) -> bytes:
         end = self.bridge.time_s + wait_s
         out = bytearray(self.bridge.step(data))
-        while self.bridge.time_s < end - 1e-9:
+        # Back as soon as the firmware said something, as select() returns on a port: the
+        # times the steps measure are the emulated ones, not the pump's slices.
+        while self.bridge.time_s < end - 1e-9 and not out:
             out += self.bridge.step()
         self.received += out
         if self.on_step is not None:

@@ -5,6 +5,8 @@ drives with."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from tests.firmware.conftest import firmware_elf  # noqa: F401  (fixture)
@@ -57,6 +59,13 @@ def test_a_wrongly_wired_robot_is_caught_by_the_yaw_and_left_track_steps(firmwar
     assert findings.step("left-track").hint.startswith("left track turned backwards: swap its motor leads")
     assert findings.exit_stop == "acknowledged" and world.motors == (0.0, 0.0)
 
+    # docs/robot-setup.md shows this run: the same steps, the same verdicts, the same fixes.
+    shown = _doc_sample()
+    assert [line.split(":")[0] for line in shown if line.startswith("[")] == \
+        [s.line().split(":")[0] for s in findings.steps]
+    assert [line.strip() for line in shown if line.strip().startswith("fix:")] == \
+        [f"fix: {s.hint}" for s in findings.steps if s.hint]
+
     # The file is a config: config check reads it and notes the failures; the link takes its signs.
     path = write_results(findings, tmp_path / "bringup.toml")
     assert main(["config", "check", str(path)]) == 0
@@ -85,3 +94,9 @@ def test_ctrl_c_while_the_left_track_turns_leaves_the_firmware_safe_stopped(firm
     acks = [i for i, m in enumerate(said) if isinstance(m, p.SafeStopAck)]
     beats = [m.state for m in said[acks[-1]:] if isinstance(m, p.Heartbeat)]
     assert acks and beats and set(beats) == {p.MCU_SAFE_STOPPED}
+
+
+def _doc_sample() -> list[str]:
+    text = (Path(__file__).resolve().parents[2] / "docs" / "robot-setup.md").read_text(encoding="utf-8")
+    block = text.split("<!-- bringup-sample -->", 1)[1].split("```", 2)[1]
+    return block.strip().splitlines()
