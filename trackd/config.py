@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from trackd.bringup.record import BringupSection
 from trackd.configpaths import (
     config_folder,
     directory_problem,
@@ -226,24 +227,6 @@ class LogSection:
         # A sink listed twice gets the same run id twice: its second copy finds its file taken.
         return [(f"sinks[{i}]", f"{name!r} is listed twice; name each sink once")
                 for i, name in enumerate(self.sinks) if name in self.sinks[:i]]
-
-
-@dataclass
-class BringupSection:
-    """What ``trackd bringup`` found on this robot (docs/robot-setup.md, "Bring-up"): a record
-    for the builder, which ``config check`` notes where a step failed; the daemon reads none of it."""
-
-    date: str = ""
-    device: str = ""
-    firmware_id: str = ""
-    passed: list[str] = setting([])
-    failed: list[str] = setting([])
-    skipped: list[str] = setting([])
-    aborted: str = ""
-    exit_stop: str = ""
-    details: dict[str, Any] = setting({})
-    hints: dict[str, Any] = setting({})
-    measured: dict[str, Any] = setting({})
 
 
 @dataclass
@@ -462,11 +445,7 @@ def check_ready(config: Config, host: PluginHost) -> list[str]:
         for key, path in sockets:  # the default e-stop socket lies beside the control socket: one line
             if problem := socket_parent_problem(path):
                 errors.append(ConfigError(file, f"control.{key}", problem))
-    for step in config.bringup.failed:
-        notes.append(f"bringup: {step} failed on {config.bringup.date or 'an earlier run'}: "
-                     f"{config.bringup.hints.get(step) or config.bringup.details.get(step) or 'run trackd bringup again'}")
-    if config.bringup.aborted:
-        notes.append(f"bringup: stopped early ({config.bringup.aborted}); run trackd bringup again")
+    notes += config.bringup.notes()
     if not [name for name in config.log.sinks if name not in LOGLESS_SINKS]:
         errors.append(ConfigError(file, "log.sinks", (
             f"no sink keeps a log of the run ([{', '.join(map(json.dumps, config.log.sinks))}]); add \"msgpack\": "
