@@ -132,6 +132,9 @@ async def measure(args: argparse.Namespace) -> dict[str, dict[str, list[float]]]
           f"dropped {stats['dropped_queue_full']}, errors {stats['errors']}", file=sys.stderr)
     for name in phases:
         out[name]["starts"] = [b - a for run in runs[name] for a, b in zip(run, run[1:])]
+        # Each round's worst: one noisy spell of a shared machine shows as one round, not as the sink.
+        out[name]["round_max"] = [max((abs(b - a - 0.1) * 1000 for a, b in zip(run, run[1:])), default=math.nan)
+                                  for run in runs[name]]
     return out
 
 
@@ -149,12 +152,15 @@ def main() -> None:
     print(f"tick interval error |interval - 100 ms|, ms ({args.rounds} rounds x {args.seconds:g} s per phase; "
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}; the clients at nice +{args.client_nice} "
           f"from the daemon's {os.nice(0)})")
-    print(f"  {'phase':<12} {'ticks':>6} {'p50':>7} {'p99':>7} {'max':>7}  p99 ratio")
+    print(f"  {'phase':<12} {'ticks':>6} {'p50':>7} {'p95':>7} {'p99':>7} {'max':>7}  p99 ratio   each round's max")
     base = figures(out["none"]["starts"], 0.1)
     for name, label in labels.items():
         p50, p99, worst = figures(out[name]["starts"], 0.1)
+        p95 = pick(sorted(abs(i - 0.1) * 1000 for i in out[name]["starts"]), 0.95)
         ratio = p99 / base[1] if base[1] > 0 else math.nan
-        print(f"  {label:<12} {len(out[name]['starts']):>6} {p50:>7.2f} {p99:>7.2f} {worst:>7.2f}  {ratio:>5.2f}x")
+        rounds = " ".join(f"{m:.1f}" for m in out[name]["round_max"])
+        print(f"  {label:<12} {len(out[name]['starts']):>6} {p50:>7.2f} {p95:>7.2f} {p99:>7.2f} {worst:>7.2f}  "
+              f"{ratio:>5.2f}x      {rounds}")
     print("the sink's write (on the loop, every record), us; the sender's batch (its thread, every 20 ms), ms; threads")
     for name, label in labels.items():
         w, b = sorted(out[name]["write"]), sorted(out[name]["batch"])
