@@ -59,7 +59,8 @@ def wait_for(condition, seconds, what):
         time.sleep(0.01)
 
 
-def test_trackd_bringup_answered_on_stdin_stops_the_tracks_on_ctrl_c(tmp_path):
+@pytest.mark.parametrize(("signum", "said"), [(signal.SIGINT, "Ctrl-C"), (signal.SIGHUP, "SIGHUP")])
+def test_trackd_bringup_answered_on_stdin_stops_the_tracks_on_ctrl_c_or_a_closed_terminal(tmp_path, signum, said):
     world = StationaryWorld()
     link = str(tmp_path / "mcu")
     out = tmp_path / "bringup.toml"
@@ -73,17 +74,17 @@ def test_trackd_bringup_answered_on_stdin_stops_the_tracks_on_ctrl_c(tmp_path):
             proc.stdin.flush()
             wait_for(lambda: world.motors != (0.0, 0.0), 60, "the left track turning")
             assert world.motors[0] > 0 and world.motors[1] == 0  # the left track alone, forward
-            proc.send_signal(signal.SIGINT)
+            proc.send_signal(signum)
             stdout, stderr = proc.communicate(timeout=30)
         finally:
             if proc.poll() is None:
                 proc.kill()
                 proc.communicate()
         state = mcu.firmware.state
-    assert proc.returncode == 130, stderr
+    assert proc.returncode == 128 + signum, stderr
     assert world.motors == (0.0, 0.0) and state == p.MCU_SAFE_STOPPED
     assert "Traceback" not in stderr
     assert "[FAIL] imu-yaw: yaw changed by only" in stdout
     text = out.read_text()
-    assert 'aborted = "interrupted (Ctrl-C)"' in text and 'exit_stop = "acknowledged"' in text
+    assert f'aborted = "interrupted ({said})"' in text and 'exit_stop = "acknowledged"' in text
     assert 'failed = ["imu-yaw", "imu-pitch", "sonar"]' in text

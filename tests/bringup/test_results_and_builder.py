@@ -101,3 +101,24 @@ def test_the_terminal_builder_says_which_question_the_input_ended_on():
     builder = TerminalBuilder(io.StringIO(""), io.StringIO())
     with pytest.raises(BringupError, match="the input ended before an answer to: On a stand"):
         builder.ask(Question("stand", "On a stand?", YES_NO), lambda s: None)
+
+
+def test_a_port_that_is_not_there_is_a_failed_step_in_the_file_and_status_1(tmp_path, capsys):
+    from trackd.cli import main
+
+    out = tmp_path / "bringup.toml"
+    assert main(["bringup", "--port", str(tmp_path / "rfcomm0"), "--out", str(out)]) == 1
+    printed = capsys.readouterr().out
+    assert f"[FAIL] port: cannot open {tmp_path / 'rfcomm0'}: no such device" in printed
+    data = tomllib.loads(out.read_text())
+    assert data["bringup"]["failed"] == ["port"] and "bind the HC-05 first" in data["bringup"]["hints"]["port"]
+
+
+@pytest.mark.parametrize(("option", "value"), [("--duty", "0.9"), ("--duty", "0"), ("--hand-cm", "500")])
+def test_settings_a_bring_up_refuses_are_one_line_before_the_port_opens(tmp_path, capsys, option, value):
+    from trackd.cli import main
+
+    assert main(["bringup", "--port", "/dev/null", "--out", str(tmp_path / "x.toml"), option, value]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"trackd: error: {option} must lie in")
+    assert not (tmp_path / "x.toml").exists()

@@ -9,7 +9,9 @@ the MCU acknowledges it.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime
+import signal
 
 from trackd.actions import PrimitiveTable
 from trackd.bringup import motion, sensors
@@ -53,12 +55,28 @@ def run(args: argparse.Namespace) -> int:
         builder.say(findings.steps[0].line())
         pipe = None
     if pipe is not None:
-        findings = run_bringup(pipe, builder, device=args.port, hand_cm=args.hand_cm, duty=args.duty)
+        # A closed terminal (SIGHUP: the ssh session dropped) or a `kill` ends the run as Ctrl-C
+        # does, through the SafeStop, instead of leaving the tracks to the MCU's dead-man.
+        old = {sig: signal.signal(sig, _terminated) for sig in (signal.SIGTERM, signal.SIGHUP)}
+        try:
+            findings = run_bringup(pipe, builder, device=args.port, hand_cm=args.hand_cm, duty=args.duty)
+        finally:
+            for sig, handler in old.items():
+                signal.signal(sig, handler)
     path = write_results(findings, args.out)
-    builder.say(f"\n{findings.summary()}. Results in {path}: check them with `trackd config check {path}`.")
+    with contextlib.suppress(OSError):  # the terminal may be gone: the file says it all
+        builder.say(f"\n{findings.summary()}. Results in {path}: check them with `trackd config check {path}`.")
     if findings.interrupted:
-        return 130
+        return 128 + findings.interrupted
     return 0 if findings.passed else 1
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP, raised where the run is, so that it ends as Ctrl-C ends it."""
+
+
+def _terminated(signum: int, frame: object) -> None:
+    raise Terminated(signum)
 
 
 def run_bringup(pipe: Pipe, builder: Builder, *, device: str, hand_cm: float = 20.0, duty: float = 0.25,
@@ -84,9 +102,11 @@ def run_bringup(pipe: Pipe, builder: Builder, *, device: str, hand_cm: float = 2
         else:
             for name in step_names(primitives)[2:]:
                 bench.record(StepResult(name, SKIP, "skipped: no session with the MCU"))
-    except KeyboardInterrupt:
-        findings.aborted = "interrupted (Ctrl-C)"
-        findings.interrupted = True
+    except KeyboardInterrupt as exc:
+        signum = exc.args[0] if isinstance(exc, Terminated) else signal.SIGINT
+        name = "Ctrl-C" if signum == signal.SIGINT else signal.Signals(signum).name
+        findings.aborted = f"interrupted ({name})"
+        findings.interrupted = int(signum)
     except BringupError as exc:
         findings.aborted = str(exc)
         builder.say(f"stopped: {exc}")

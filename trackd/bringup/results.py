@@ -49,7 +49,8 @@ class Findings:
     link_options: dict[str, bool] = field(default_factory=dict)
     #: How the run ended when it did not end by itself ("interrupted", a lost link).
     aborted: str = ""
-    interrupted: bool = False
+    #: The signal that ended the run (SIGINT for Ctrl-C), 0 when none did.
+    interrupted: int = 0
     #: How the last SafeStop on the way out went.
     exit_stop: str = ""
 
