@@ -62,7 +62,7 @@ def median_angle(reports: list[p.ImuReport], axis: str) -> float | None:
     if axis != "pitch":
         first = values[0]
         values = [first + wrap_deg(v - first) for v in values]
-    return statistics.median(values)
+    return float(statistics.median(values))
 
 
 def wrap_deg(angle: float) -> float:

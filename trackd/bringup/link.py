@@ -153,7 +153,8 @@ class RobotLink:
             if data:
                 self._receive(data)
             if not self.session.port_open or (self._opened and not self.session.in_session):
-                raise LinkLost(f"the link to the MCU dropped: {self.session.reason}")
+                raise LinkLost(f"the session with the MCU ended ({self.session.reason}); check the link and "
+                               "the MCU's power, then run trackd bringup again")
             if self.now() >= end - 1e-6:  # a clock of float sums never lands on the end exactly
                 return
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 from trackd.actions import PrimitiveTable
 from trackd.bringup.bench import Bench
 from trackd.bringup.builder import YES_NO, Question
+from trackd.bringup.link import Heard
 from trackd.bringup.results import FAIL, PASS, SKIP, StepResult
 from trackd.mcu import wire as p
 
@@ -151,7 +152,7 @@ def dead_man(bench: Bench) -> None:
     bench.record(StepResult("dead-man", PASS, text, measured=measured))
 
 
-def _deadman_reports(bench: Bench, since: float) -> list:
+def _deadman_reports(bench: Bench, since: float) -> list[Heard]:
     return [h for h in bench.link.of(p.FaultReport, since) if h.message.code == p.FAULT_DEADMAN]  # type: ignore[attr-defined]
 
 

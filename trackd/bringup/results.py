@@ -12,6 +12,7 @@ import json
 import math
 import os
 import tempfile
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,7 +30,7 @@ class StepResult:
     #: What to do about a failure, in one line.
     hint: str = ""
     #: Figures worth keeping (rates, distances, times), under the step's name in the file.
-    measured: dict[str, float | int | str] = field(default_factory=dict)
+    measured: Mapping[str, float | int | str] = field(default_factory=dict)
 
     def line(self) -> str:
         mark = {PASS: "PASS", FAIL: "FAIL", SKIP: "skip"}[self.status]
