@@ -112,7 +112,7 @@ def test_a_refused_handshake_says_why_and_skips_the_rest():
     handshake = findings.step("handshake")
     assert handshake.status == FAIL and "schema 0x12345678" in handshake.detail and "flash the firmware" in handshake.hint
     assert findings.of(SKIP) == step_names()[2:]
-    assert world.motor_log == [] and findings.exit_stop == "acknowledged"  # no session: nothing ever ran
+    assert world.motor_log == [] and findings.exit_stop == "not needed: no session was opened, so nothing moved"
 
 
 class SilentPipe(ModelPipe):
@@ -207,3 +207,20 @@ def test_a_bug_in_a_step_still_stops_the_motors_before_it_propagates(monkeypatch
     with pytest.raises(RuntimeError, match="a bug"):
         run_bringup(pipe, ScriptedBuilder(world), device="model")
     assert pipe.model.state == p.MCU_SAFE_STOPPED and world.motors == (0.0, 0.0) and pipe.closed
+
+
+def test_an_mcu_that_resets_mid_run_ends_it_with_the_session_lost():
+    world = StationaryWorld()
+    builder = ScriptedBuilder(world)
+    pipe = ModelPipe(FirmwareModel(Wiring(world)))
+
+    def reset(question):
+        if question.id == "stand":  # a brown-out: the MCU starts over, silent, waiting for a Hello
+            pipe.model = FirmwareModel(Wiring(world), now=pipe.t)
+
+    builder.before_answer = reset
+    findings, *_ = bring_up(world=world, builder=builder, pipe=pipe)
+    assert findings.aborted.startswith("the session with the MCU ended (no valid frame for ")
+    assert findings.exit_stop.startswith("not sent: the session had ended")
+    assert "left-track" not in [s.name for s in findings.steps if s.status == PASS]
+    assert world.motors == (0.0, 0.0)

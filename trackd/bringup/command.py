@@ -126,7 +126,7 @@ def step_names(primitives: PrimitiveTable | None = None) -> list[str]:
 def _stop_on_exit(link: RobotLink, builder: Builder) -> str:
     """MotorCommand(0, 0) and SafeStop until acknowledged; says how it went, in one line."""
     try:
-        acked = link.stop_on_exit()
+        how = link.stop_on_exit()
     except KeyboardInterrupt:
         # A second Ctrl-C: the stop goes out once more, without waiting for its answer.
         try:
@@ -139,9 +139,15 @@ def _stop_on_exit(link: RobotLink, builder: Builder) -> str:
                    f"command it heard ({exc})")
         builder.say(f"final SafeStop {message}")
         return message
-    if acked:
-        return "acknowledged"
-    message = "not acknowledged in 0.5 s; the MCU's dead-man stops the tracks 300 ms after the last command"
+    if how == "acknowledged":
+        return how
+    if how == "no session":
+        if not link.opened:
+            return "not needed: no session was opened, so nothing moved"
+        message = ("not sent: the session had ended, and an MCU ends a session with its motors stopped "
+                   "(its dead-man stops them 300 ms after the last command too)")
+    else:
+        message = "not acknowledged in 0.5 s; the MCU's dead-man stops the tracks 300 ms after the last command"
     builder.say(f"final SafeStop {message}")
     return message
 

@@ -140,6 +140,11 @@ class RobotLink:
     def now(self) -> float:
         return self.pipe.now()
 
+    @property
+    def opened(self) -> bool:
+        """A session was opened in this run."""
+        return self._opened
+
     # -- bytes and time --------------------------------------------------------------------------
 
     def pump(self, seconds: float) -> None:
@@ -248,19 +253,18 @@ class RobotLink:
     def release_stop(self) -> None:
         self.session.release_stop()
 
-    def stop_on_exit(self, timeout_s: float = EXIT_STOP_TIMEOUT_S) -> bool:
+    def stop_on_exit(self, timeout_s: float = EXIT_STOP_TIMEOUT_S) -> str:
         """Motors 0 and SafeStop until acknowledged: every way out of the bring-up ends here.
 
-        True once the MCU acknowledged, or when no session was ever open (nothing moves before
-        a handshake); False when it did not answer in time (its dead-man stops it 300 ms after
-        the last command either way).
+        "acknowledged"; "unacknowledged" when no answer came in time (the MCU's dead-man stops
+        it 300 ms after the last command either way); "no session" when none is open (the MCU
+        is then waiting for a Hello, and by docs/protocol.md its motors are stopped).
         """
         if not self.session.in_session:
-            # No session: the MCU is in AWAITING_HELLO, where its motors are stopped by the spec.
-            return True
+            return "no session"
         start = self.hold_stop()
         while self.now() - start < timeout_s:
             if self.of(p.SafeStopAck, start):
-                return True
+                return "acknowledged"
             self.pump(POLL_S)
-        return bool(self.of(p.SafeStopAck, start))
+        return "acknowledged" if self.of(p.SafeStopAck, start) else "unacknowledged"
