@@ -146,7 +146,8 @@ def test_plot_of_a_log_with_ticks_only_and_no_policy(tmp_path):
         for i in range(20):
             writer.write(Tick(i * 0.1, i, "mobility", [0.0, 1.0, 2.0, 50.0 - i], [0.0] * 4, None, 4, "teleop"))
     drawn = plot_run([path], tmp_path / "ticks.png")
-    assert drawn == {"ticks": 20, "imu": 0, "sonar": 0, "differ": 0, "actions": [4], "events": 0, "events_drawn": 0}
+    assert drawn == {"ticks": 20, "imu": 0, "sonar": 0, "differ": 0, "actions": [4], "events": 0, "events_drawn": 0,
+                     "no_echo": 0}
 
 
 def test_a_missing_file_is_a_clear_error(tmp_path, capsys):

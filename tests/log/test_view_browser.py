@@ -65,7 +65,7 @@ def errors(driver):
 def test_it_renders_every_run_without_a_script_error(browser):
     assert browser.execute_script("return document.body.dataset.ready") == "1"
     rows = browser.find_elements("css selector", "tr.run")
-    assert [r.find_elements("tag name", "td")[1].text.split()[0] for r in rows] == ["delivered", "not"]
+    assert [r.find_elements("tag name", "td")[1].text.split()[0] for r in rows] == ["delivered", "no"]  # "no outcome in the log"
     assert len(browser.find_elements("css selector", "#plots canvas")) == 6  # 4 signals, cuts, actions
     assert browser.find_element("id", "path").is_displayed()
     assert errors(browser) == []
