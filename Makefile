@@ -19,6 +19,19 @@ $(STAMP): $(BIN)/python pyproject.toml reproduction/pyproject.toml
 
 venv: $(STAMP)
 
+# LeRobot's own LeRobotDataset class loads `log export --format lerobot`'s output in
+# tests/log/test_lerobot_loads.py. lerobot 0.4.4 pins torch<2.11, so it lives in a venv of its own,
+# installed without its dependencies over the same CPU torch, with only what loading a dataset needs
+# (docs/lerobot.md); its torchvision import is served by the test's stand-in.
+LEROBOT_STAMP := .venv-lerobot/.installed
+$(LEROBOT_STAMP):
+	$(PYTHON) -m venv .venv-lerobot
+	.venv-lerobot/bin/pip install --quiet torch==2.13.0
+	.venv-lerobot/bin/pip install --quiet --no-deps lerobot==0.4.4
+	.venv-lerobot/bin/pip install --quiet torch==2.13.0 'datasets>=4.0,<5' 'huggingface-hub>=0.34.2,<0.36' \
+	    'accelerate>=1.10,<2' 'av>=15,<16' 'packaging>=24.2,<26' pyarrow==25.0.1 pillow
+	touch $(LEROBOT_STAMP)
+
 # The learned controllers shipped in trackd/data/policies/ drive the daemon on the simulator,
 # through the serial protocol, over a course no demonstration used. To watch the scripted
 # expert drive instead: $(BIN)/trackd run --config etc/trackd-sim.toml --demo
@@ -50,7 +63,7 @@ lint: $(STAMP)
 
 # The firmware, rig, unit and browser tests need Debian packages: .ci/system-packages installs the
 # missing ones when it may (root, or sudo without a password), or names the apt-get command.
-test: $(STAMP)
+test: $(STAMP) $(LEROBOT_STAMP)
 	@bash .ci/system-packages
 	$(BIN)/python -m pytest -q
 
@@ -79,4 +92,4 @@ bench-transfer: $(STAMP)
 	$(BIN)/python bench/long_transfer_size.py $(BENCH_FLAGS)
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache
+	rm -rf $(VENV) .venv-lerobot build *.egg-info .pytest_cache
