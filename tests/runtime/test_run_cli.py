@@ -47,7 +47,14 @@ def test_run_for_a_duration_logs_the_run(tmp_path, capsys):
     records = list(LogReader(logs[0]))
     kinds = {r.TYPE for r in records}
     assert {"imu", "sonar", "tick", "event"} <= kinds
-    assert any(r.TYPE == "event" and r.kind == "shutdown" for r in records)
+    shutdown = next(r for r in records if r.TYPE == "event" and r.kind == "shutdown")
+    assert shutdown.data["outcome"] is None  # no course ended it
+    capsys.readouterr()
+    assert main(["log", "info", "--json", str(logs[0])]) == 0
+    import json
+
+    outcome = json.loads(capsys.readouterr().out)["outcome"]
+    assert outcome == {"outcome": "stopped", "reason": shutdown.message} and "1.5" in outcome["reason"]
 
 
 def test_demo_summary_says_not_delivered_on_a_course_without_one(tmp_path, capsys):

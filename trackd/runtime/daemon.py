@@ -408,7 +408,9 @@ class Daemon:
             dropped = {} if self.driver is None else dict(self.driver.dropped)
             self._emit(Event(self.clock(), "channels", "samples dropped per source", {
                 "providers": dict(self.parts.channel_names), "dropped": dropped}))
-        self._emit(Event(self.clock(), "shutdown", self.result.reason, {"ticks": self.result.ticks}))
+        # The outcome too (a simulated course's, None on the robot): `log info` names how it ended.
+        self._emit(Event(self.clock(), "shutdown", self.result.reason,
+                         {"ticks": self.result.ticks, "outcome": self.result.outcome}))
         # Pushed in reverse, so they run in config order: each sink's close, then its paths.
         assert self.sinks is not None
         for name, sink in reversed(self.sinks.opened):
