@@ -9,6 +9,7 @@ import pytest
 
 from trackd.cli import main
 from trackd.learn.dataset import WindowSet, read_runs
+from trackd.learn.lerobot_dataset import read_dataset_dir
 from trackd.records import SOURCE_POLICY, Tick
 
 from .conftest import demo_records, write_log
@@ -53,7 +54,7 @@ def test_the_dataset_gives_the_windows_its_runs_give(tmp_path, capsys, logs, mod
 
 def test_the_runs_keep_their_ticks(tmp_path, logs):
     runs_from_logs = read_runs(logs)
-    runs = read_runs([export(logs, tmp_path / "ds")], lerobot=True)
+    runs = read_runs([export(logs, tmp_path / "ds")], directory=read_dataset_dir)
     assert [r.run_id for r in runs] == [r.run_id for r in runs_from_logs]
     for run, original in zip(runs, runs_from_logs):
         assert [(t.tick, t.mode, t.applied, t.source, t.proposed, t.t) for t in run.ticks] == [
@@ -126,7 +127,7 @@ def write_foreign(root, *, version="v3.0", names=("action_id",), tasks=("mobilit
 
 def test_a_dataset_without_trackd_columns_is_demonstrations(tmp_path, capsys):
     root = write_foreign(tmp_path / "theirs")
-    runs = read_runs([root], lerobot=True)
+    runs = read_runs([root], directory=read_dataset_dir)
     assert [r.name for r in runs] == ["theirs:episode-000000", "theirs:episode-000001"]
     assert all(t.source == "teleop" for r in runs for t in r.ticks)
     assert [t.tick for t in runs[1].ticks] == list(range(6)) and [t.applied for t in runs[1].ticks] == [1, 7] * 3
@@ -189,7 +190,7 @@ def test_courses_the_exported_runs_drove_are_refused_for_scoring(tmp_path, capsy
         for record in sorted(demo_records(60), key=lambda r: r.t):
             writer.write(record)
     root = export([path], tmp_path / "ds")
-    (run,) = read_runs([root], lerobot=True)
+    (run,) = read_runs([root], directory=read_dataset_dir)
     assert run.header["course"] == {"name": "random:1001"} and run.header["seed"] == 1001
     capsys.readouterr()
     code = main(["learn", "train", str(root), *TINY, "--steps", "5", "--eval-courses", "5", "--eval-seed", "1000",

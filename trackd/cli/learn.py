@@ -159,7 +159,9 @@ def _windows(args: argparse.Namespace) -> Any:
         if not len(ws):
             raise InputError(f"{args.runs[0]}: the dataset holds no windows; rebuild it from runs with teleop ticks")
         return ws, table
-    runs = read_runs(args.runs, lerobot=True)
+    from trackd.learn.lerobot_dataset import read_dataset_dir
+
+    runs = read_runs(args.runs, directory=read_dataset_dir)
     say_skipped(args.learn_command, runs)
     ws = build_windows(runs, mode=args.mode, window=_window(args), classes=table.num_classes)
     return require_windows(ws, runs), table

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -72,15 +72,14 @@ def read_run(path: str | Path) -> Run:
     return Run(Path(path).name, dict(reader.header), records, [str(s) for s in reader.skipped], skip_summary(reader))
 
 
-def read_runs(paths: Iterable[str | Path], *, lerobot: bool = False) -> list[Run]:
-    """Runs of log files; with ``lerobot``, a directory holding meta/info.json is a LeRobot
-    dataset, one run per episode."""
+def read_runs(paths: Iterable[str | Path], *, directory: Callable[[Path], list[Run] | None] | None = None) -> list[Run]:
+    """Runs of log files. ``directory(path)``, when given, reads a path that is a dataset of its own
+    (None: not one), e.g. :func:`trackd.learn.lerobot_dataset.read_dataset_dir`."""
     runs: list[Run] = []
     for p in paths:
-        if lerobot and (Path(p) / "meta" / "info.json").exists():
-            from trackd.learn.lerobot_dataset import read_lerobot_runs
-
-            runs.extend(read_lerobot_runs(p))
+        read = directory(Path(p)) if directory is not None else None
+        if read is not None:
+            runs.extend(read)
         else:
             runs.append(read_run(p))
     if not runs:

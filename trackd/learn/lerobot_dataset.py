@@ -102,6 +102,12 @@ def _number(path: Path, key: str, value: Any, where: str) -> float:
     return float(value)
 
 
+def read_dataset_dir(path: Path) -> list[Run] | None:
+    """``path``'s episodes when it is a LeRobot dataset (a directory holding meta/info.json), else
+    None: what :func:`trackd.learn.dataset.read_runs` takes as ``directory``."""
+    return read_lerobot_runs(path) if (path / "meta" / "info.json").exists() else None
+
+
 def read_lerobot_runs(root: str | Path) -> list[Run]:
     """The episodes of the dataset at ``root``, one run each, in episode order."""
     import pyarrow as pa
