@@ -236,3 +236,10 @@ def test_the_firmware_says_a_watchdog_reset_once_in_the_next_session(firmware_el
         assert not [r for r in fw.of(p.FaultReport, again) if r.message.code == p.FAULT_WATCHDOG_RESET]
     finally:
         fw.bridge.close()
+
+
+def test_the_default_rig_is_the_one_make_builds():
+    from tests.firmware.rig_helpers import RIG
+    from trackd.sim.mcu.rig import DEFAULT_RIG
+
+    assert DEFAULT_RIG == RIG.resolve()

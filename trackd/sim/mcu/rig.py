@@ -36,7 +36,7 @@ _OUT = struct.Struct("<BBHQ8B6HIIIIIIIHH")
 _MPU_LEVEL = (0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 25.0)
 
 #: Where ``make -C firmware/rig`` puts the rig, in a source checkout.
-DEFAULT_RIG = Path(__file__).resolve().parents[2] / "firmware" / "rig" / "build" / "trackd-rig"
+DEFAULT_RIG = Path(__file__).resolve().parents[3] / "firmware" / "rig" / "build" / "trackd-rig"
 
 
 class RigError(InputError):
