@@ -41,7 +41,7 @@ def test_trackd_bash_completion_registers_and_completes_subcommands_options_and_
     assert registered == "complete -o bashdefault -F _shtab_trackd trackd"
     assert replies == ["log"]
     assert complete(tmp_path, source, "trackd", ["trackd", "log", "v"])[1] == ["verify", "view"]
-    assert complete(tmp_path, source, "trackd", ["trackd", "log", "export", "--format", ""])[1] == ["npz", "mcap"]
+    assert complete(tmp_path, source, "trackd", ["trackd", "log", "export", "--format", ""])[1] == ["npz", "mcap", "lerobot"]
     (tmp_path / "run-7.tdlog").write_bytes(b"")
     assert complete(tmp_path, source, "trackd", ["trackd", "log", "view", "run-"])[1] == ["run-7.tdlog"]
     assert "completion" in complete(tmp_path, source, "trackd", ["trackd", "c"])[1]
