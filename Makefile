@@ -56,7 +56,8 @@ demo-firmware: $(STAMP)
 		--link runs/firmware-mcu --daemon etc/trackd-firmware-learned.toml || [ $$? -eq 1 ]
 
 # ruff (pyflakes, import order) over the tree and mypy over the package, strict on core, runtime,
-# mcu and inference (pyproject.toml's [tool.ruff] and [tool.mypy]); .ci/run runs it before the tests.
+# the robot link (mcu), the simulated MCU and rig (sim/mcu), inference and bringup (pyproject.toml's
+# [tool.ruff] and [tool.mypy]); .ci/run runs it before the tests.
 lint: $(STAMP)
 	$(BIN)/ruff check trackd plugins reproduction tests bench examples
 	$(BIN)/mypy
