@@ -4,7 +4,6 @@ it tells them to import, every constructor it shows and every register() keyword
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import inspect
 import re
 import typing
@@ -19,30 +18,30 @@ ROOT = Path(__file__).resolve().parents[1]
 GUIDE = (ROOT / "docs" / "plugins.md").read_text()
 
 
-def _names_table() -> list[tuple[str, str]]:
-    """(module, name) for every name of the guide's 'The names an author uses' table."""
+def _names_table() -> list[str]:
+    """Every name of the guide's 'The names an author uses' table (all imported from trackd.api)."""
     section = GUIDE.split("## The names an author uses", 1)[1].split("\n## ", 1)[0]
-    pairs = []
+    assert "`trackd.api`" in section, "the table must say which module its names come from"
+    names = []
     for row in section.splitlines():
-        if not row.startswith("| `"):
-            continue
-        cells = [c.strip() for c in row.strip("|").split("|")]
-        module = re.search(r"from ([\w.]+) import", cells[1])
-        assert module, f"no 'from ... import' in row {row!r}"
-        for name in re.findall(r"`(\w+)", cells[0]):
-            pairs.append((module.group(1), name))
-    return pairs
+        if row.startswith("| `"):
+            cells = [c.strip() for c in row.strip("|").split("|")]
+            names += re.findall(r"`(\w+)", cells[0])
+    return names
 
 
-def test_every_name_in_the_guides_table_imports_from_where_it_says():
-    missing = [f"{m}.{n}" for m, n in _names_table() if not hasattr(importlib.import_module(m), n)]
-    assert not missing, f"docs/plugins.md names these, but they do not exist there: {missing}"
+def test_every_name_in_the_guides_table_is_in_the_plugin_api():
+    import trackd.api
+
+    missing = [n for n in _names_table() if n not in trackd.api.__all__]
+    assert not missing, f"docs/plugins.md names these, but trackd.api has none of them: {missing}"
+    assert set(trackd.api.__all__) <= set(_names_table()), "the table leaves out names of trackd.api"
 
 
 def test_every_protocol_a_factory_returns_is_in_the_guides_table():
     # What a factory returns is "a structural protocol in trackd/interfaces.py": an author who
     # writes a mission, teleop or sink needs its protocol's name as much as one who writes a policy.
-    listed = {n for m, n in _names_table() if m == "trackd.interfaces"}
+    listed = set(_names_table())
     protocols = {
         name for name, obj in vars(interfaces).items()
         if inspect.isclass(obj) and getattr(obj, "_is_protocol", False) and obj.__module__ == interfaces.__name__

@@ -8,8 +8,7 @@ The entry point names :data:`plugin`, the declaration: trackd reads it without r
 the plugin's code, and imports :data:`PRIMITIVES` when it builds the action table.
 """
 
-from trackd.actions import ArmPrimitive
-from trackd.plugin_declaration import PluginDeclaration
+from trackd.api import ArmPrimitive, PluginDeclaration
 
 WAVE = ArmPrimitive(
     name="wave",
