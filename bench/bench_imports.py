@@ -52,7 +52,7 @@ def _report():
 atexit.register(_report)
 module = {module!r}
 if module == "trackctl":
-    from trackd.ctl.cli import main
+    from trackd.cli.trackctl import main
 else:
     from trackd.cli import main
 try:

@@ -9,7 +9,7 @@ import subprocess
 import pytest
 
 from trackd.cli import main as trackd_main
-from trackd.ctl.cli import main as trackctl_main
+from trackd.cli.trackctl import main as trackctl_main
 
 BASH = shutil.which("bash")
 

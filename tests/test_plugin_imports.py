@@ -73,7 +73,7 @@ def test_trackd_run_help_on_the_robots_config_imports_no_plugin_and_no_simulator
 
 def test_trackctl_status_imports_no_plugin_and_no_simulator(tmp_path):
     # No daemon listens there: the command fails as an operator's first try does (exit 3).
-    modules = _modules_after(_cli("trackd.ctl.cli", ["--config", str(ROBOT), "--socket", str(tmp_path / "ctl.sock"), "status"]))
+    modules = _modules_after(_cli("trackd.cli.trackctl", ["--config", str(ROBOT), "--socket", str(tmp_path / "ctl.sock"), "status"]))
     assert _simulator(modules) == []
     assert [m for m in modules if m.startswith("trackd_plugins.")] == ["trackd_plugins.declarations"]
 

@@ -39,7 +39,7 @@ def sim_config(directory: Path) -> Path:
 
 def trackctl(config: Path, *argv: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "trackd.ctl.cli", "--config", str(config), *argv],
+        [sys.executable, "-m", "trackd.cli.trackctl", "--config", str(config), *argv],
         capture_output=True, text=True, timeout=30, cwd=REPO,
     )
 
@@ -155,7 +155,7 @@ def test_watch_follows_the_running_daemon_in_tmux(daemon: tuple[Path, subprocess
     config, _ = daemon
     tmux = Tmux()
     try:
-        tmux.start(f"cd {REPO} && {sys.executable} -m trackd.ctl.cli --config {config} watch; echo EXIT_STATUS=$?; sleep 60")
+        tmux.start(f"cd {REPO} && {sys.executable} -m trackd.cli.trackctl --config {config} watch; echo EXIT_STATUS=$?; sleep 60")
         screen = tmux.wait_for(lambda s: "link      up" in s and "watchdog" in s, "the daemon's status")
         assert "mode      auto" in screen
         assert trackctl(config, "mode", "hold").returncode == 0

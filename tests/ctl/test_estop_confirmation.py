@@ -91,7 +91,7 @@ def test_a_forger_cannot_even_send_to_the_reply_address_of_a_client_talking_to_a
 
 
 def test_trackctl_estop_with_no_daemon_says_plainly_that_nothing_confirmed_it(socket_dir: Path) -> None:
-    result = subprocess.run([sys.executable, "-m", "trackd.ctl.cli", "--socket", str(socket_dir / "ctl.sock"),
+    result = subprocess.run([sys.executable, "-m", "trackd.cli.trackctl", "--socket", str(socket_dir / "ctl.sock"),
                              "estop", "nobody there", "--timeout", "0.5"],
                             capture_output=True, text=True, timeout=30, cwd=REPO, check=False)
     assert result.returncode == 3 and result.stdout == ""

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from trackd.ctl.cli import main
+from trackd.cli.trackctl import main
 from trackd.ctl.client import ControlClient
 from trackd.ctl.estop_client import send_estop
 from trackd.ctl.protocol import E_FORBIDDEN, encode_request

@@ -56,7 +56,7 @@ def tmux() -> Iterator[Tmux]:
 
 
 def watch_command(socket_path: str) -> str:
-    cli = f"{sys.executable} -m trackd.ctl.cli --socket {socket_path} watch --interval 0.2"
+    cli = f"{sys.executable} -m trackd.cli.trackctl --socket {socket_path} watch --interval 0.2"
     # The shell reports how watch ended, then keeps the pane for the test to read.
     return f"{cli}; echo EXIT_STATUS=$?; sleep 60"
 
@@ -100,7 +100,7 @@ def test_watch_with_no_daemon_exits_3_before_taking_the_screen(socket_dir: Path,
 
 def test_watch_without_a_terminal_is_a_usage_error(served: ServedDaemon) -> None:
     result = subprocess.run(
-        [sys.executable, "-m", "trackd.ctl.cli", "--socket", served.path, "watch"],
+        [sys.executable, "-m", "trackd.cli.trackctl", "--socket", served.path, "watch"],
         capture_output=True, text=True, timeout=30, stdin=subprocess.DEVNULL,
     )
     assert result.returncode == 2 and "status --json" in result.stderr

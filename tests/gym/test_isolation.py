@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_the_daemon_the_cli_and_the_simulator_never_import_gymnasium() -> None:
     probe = (
         "import sys\n"
-        "import trackd.cli, trackd.cli.run, trackd.cli.sim, trackd.runtime.daemon, trackd.ctl.cli\n"
+        "import trackd.cli, trackd.cli.run, trackd.cli.sim, trackd.runtime.daemon, trackd.cli.trackctl\n"
         "import trackd.sim.session, trackd.sim.evaluate, trackd.testing\n"
         "import trackd_plugins.lstm_policy, trackd_plugins.delivery, trackd_plugins.expert\n"
         "print(sorted(m for m in sys.modules if m.split('.')[0] == 'gymnasium' or m.startswith('trackd.gym')))\n"

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from trackd.cli import main
-from trackd.log.cli import add_arguments
+from trackd.cli.log import add_arguments
 from trackd.log.header import make_header
 from trackd.log.writer import LogWriter
 from trackd.records import Event, Tick
