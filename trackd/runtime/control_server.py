@@ -1,5 +1,5 @@
 """The control socket: a filesystem Unix socket that serves :mod:`trackd.ctl.protocol`, and the
-e-stop datagram socket beside it (:mod:`trackd.ctl.estop_socket`).
+e-stop datagram socket beside it (:mod:`trackd.runtime.estop_server`).
 
 Who may connect is decided twice: the socket file's mode and group (``[control] mode``, ``group``)
 let the kernel refuse outsiders at connect(), and every accepted connection's peer credentials
@@ -38,7 +38,6 @@ from trackd.ctl.access import (  # noqa: F401  (re-exported: the server's public
     read_peer_credentials,
     resolve_group,
 )
-from trackd.ctl.estop_socket import EstopDatagramServer
 from trackd.ctl.protocol import (
     E_BUSY,
     E_FORBIDDEN,
@@ -56,6 +55,7 @@ from trackd.ctl.protocol import (
 )
 from trackd.ctl.socket_file import bind_socket_file, unlink_own
 from trackd.logsetup import get_logger
+from trackd.runtime.estop_server import EstopDatagramServer
 from trackd.runtime.fds import BUDGET, FD_RESERVE, raise_fd_limit  # noqa: F401  (re-exported)
 
 if TYPE_CHECKING:
