@@ -127,10 +127,10 @@ def rss_mb(pid: int | str = "self") -> tuple[float, float]:
 
 
 def write_paper_size_policies(directory: Path) -> dict[str, Path]:
-    from trackd.actions import PrimitiveTable
     from trackd.inference.policyfile import write_policy_file
     from trackd.inference.sliding import LstmWeights
-    from trackd.records import OBSERVATION_FEATURES
+    from trackd.model.actions import PrimitiveTable
+    from trackd.model.records import OBSERVATION_FEATURES
 
     rng = np.random.default_rng(0)
     hidden, classes, features = 800, 45, len(OBSERVATION_FEATURES)

@@ -256,7 +256,7 @@ def percentile(values: list[float], q: float) -> float:
 
 
 def latency_run(path: str, wire: Wire, cycles: int, timeout_s: float) -> tuple[list[float], list[float], int]:
-    from trackd.actions import action_id
+    from trackd.model.actions import action_id
 
     forward = action_id(0, 0, 1)
     rng = random.Random(0)

@@ -61,8 +61,8 @@ def figures(intervals: list[float], period: float) -> tuple[float, float, float]
 
 async def measure(args: argparse.Namespace) -> dict[str, dict[str, list[float]]]:
     from trackd.config import load_config
+    from trackd.model.records import Tick
     from trackd.plugins import get_host
-    from trackd.records import Tick
     from trackd.runtime.daemon import Daemon
 
     folder = Path(tempfile.mkdtemp(prefix="bench-foxglove-"))

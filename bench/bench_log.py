@@ -30,7 +30,7 @@ from trackd.log.format import RecordEncoder  # noqa: E402
 from trackd.log.reader import LogReader  # noqa: E402
 from trackd.log.sink import MsgpackLogOptions, MsgpackLogSink  # noqa: E402
 from trackd.log.writer import LogWriter  # noqa: E402
-from trackd.records import ImuSample, SonarSample, Tick  # noqa: E402
+from trackd.model.records import ImuSample, SonarSample, Tick  # noqa: E402
 
 
 def one_tick(i: int) -> list:

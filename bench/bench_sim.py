@@ -41,10 +41,10 @@ def _one_core() -> str:
 def _random_policy_file(path: Path, hidden: int, window: int = 25) -> Path:
     import numpy as np
 
-    from trackd.actions import PrimitiveTable
     from trackd.inference.policyfile import write_policy_file
     from trackd.inference.sliding import LstmWeights
-    from trackd.records import OBSERVATION_FEATURES
+    from trackd.model.actions import PrimitiveTable
+    from trackd.model.records import OBSERVATION_FEATURES
 
     rng = np.random.default_rng(0)
     table = PrimitiveTable.default()

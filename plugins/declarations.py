@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from trackd.plugin_declaration import Implementation, PluginDeclaration
 
-primitives = PluginDeclaration(primitives="trackd.actions:DEFAULT_PRIMITIVES")
+primitives = PluginDeclaration(primitives="trackd.model.actions:DEFAULT_PRIMITIVES")
 
 idle = PluginDeclaration(
     Implementation("policy", "idle", "trackd_plugins.idle:make_idle",

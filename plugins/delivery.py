@@ -16,9 +16,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from trackd import hookimpl
+from trackd.config.settings import setting
 from trackd.interfaces import MissionStep, PluginContext
-from trackd.records import MODE_MANIPULATION, MODE_MOBILITY
-from trackd.settings import setting
+from trackd.model.records import MODE_MANIPULATION, MODE_MOBILITY
 
 DISTANCE = 3  # index of distance_cm in o_t
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from trackd.logsetup import get_logger
-from trackd.records import Event
+from trackd.model.records import Event
 
 #: As ``trackctl mark``'s labels.
 MAX_LABEL_CHARS = 200

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from trackd import hookimpl
+from trackd.config.settings import setting
 from trackd.errors import TrackdError
-from trackd.settings import setting
 from trackd.web.options import host_problem
 
 if TYPE_CHECKING:

@@ -31,11 +31,11 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol
 
 from trackd import hookimpl
+from trackd.config.settings import setting
 from trackd.errors import TrackdError
 from trackd.logsetup import get_logger
-from trackd.records import Event, ImuSample
+from trackd.model.records import Event, ImuSample
 from trackd.registry import OptionError
-from trackd.settings import setting
 
 if TYPE_CHECKING:
     from trackd.interfaces import PluginContext, SampleSink

@@ -6,8 +6,8 @@ from collections.abc import Callable
 from typing import Any
 
 from trackd import hookimpl
-from trackd.actions import IDLE_ID
 from trackd.interfaces import PluginContext
+from trackd.model.actions import IDLE_ID
 
 
 class IdlePolicy:

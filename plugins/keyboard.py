@@ -36,11 +36,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from trackd import hookimpl
-from trackd.actions import IDLE_ID, action_id
-from trackd.configpaths import path_setting
+from trackd.config.paths import path_setting
+from trackd.config.settings import setting
 from trackd.interfaces import PluginContext, TeleopCommand
 from trackd.logsetup import get_logger
-from trackd.settings import setting
+from trackd.model.actions import IDLE_ID, action_id
 from trackd_plugins.estop_relay import EstopRelay
 
 #: (move, steer) of each key position: forward-left, forward, forward-right, turn left, turn right,

@@ -5,7 +5,7 @@ Each tick's action is the argmax of the LSTM run over the last m observations fr
 
 Before m observations have arrived — after start-up and after every ``reset()`` (the mission
 switches mode) — there is no complete window yet, and the policy answers the idle action
-(``trackd.actions.IDLE_ID``: arm middle, no steering, stopped), the one state the robot is stable in.
+(``trackd.model.actions.IDLE_ID``: arm middle, no steering, stopped), the one state the robot is stable in.
 
 The file is checked against the running config: observation features, number of classes and the
 primitive table fingerprint, and optionally the window and mode the config names. A mismatch or a
@@ -35,15 +35,15 @@ from typing import Any
 import numpy as np
 
 from trackd import hookimpl
-from trackd.actions import IDLE_ID
+from trackd.config.settings import setting
 from trackd.errors import InputError
 from trackd.inference.policyfile import check_schema, load_policy_file
 from trackd.inference.sliding import SlidingWindowLSTM
 from trackd.inference.threads import limit_blas_threads
 from trackd.interfaces import PluginContext
-from trackd.records import OBSERVATION_FEATURES
+from trackd.model.actions import IDLE_ID
+from trackd.model.records import OBSERVATION_FEATURES
 from trackd.registry import OptionError
-from trackd.settings import setting
 
 
 @dataclass

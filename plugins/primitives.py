@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from trackd import hookimpl
-from trackd.actions import DEFAULT_PRIMITIVES, ArmPrimitive
+from trackd.model.actions import DEFAULT_PRIMITIVES, ArmPrimitive
 
 
 @hookimpl

@@ -24,12 +24,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from trackd import hookimpl
-from trackd.actions import IDLE_ID, PrimitiveTable, action_id
-from trackd.configpaths import path_setting
+from trackd.config.paths import path_setting
+from trackd.config.settings import setting
 from trackd.errors import InputError, TrackdError
 from trackd.interfaces import PluginContext, TeleopCommand
 from trackd.logsetup import get_logger
-from trackd.settings import setting
+from trackd.model.actions import IDLE_ID, PrimitiveTable, action_id
 from trackd_plugins.estop_relay import EstopRelay, MarkRelay, label_problem
 
 # Linux input ABI (linux/input-event-codes.h): stable numbers, so replaying needs no evdev.

@@ -25,12 +25,12 @@ import serial
 from serial_asyncio_fast import connection_for_serial
 
 from trackd import hookimpl
+from trackd.config.settings import setting
 from trackd.interfaces import LinkState
 from trackd.logsetup import get_logger
 from trackd.mcu.port_holder import device_holder, holder_words, refuse_if_held
 from trackd.mcu.session import LinkSession
-from trackd.records import Event
-from trackd.settings import setting
+from trackd.model.records import Event
 
 if TYPE_CHECKING:
     from trackd.interfaces import PluginContext, SampleSink

@@ -20,9 +20,9 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from trackd import hookimpl
+from trackd.config.settings import setting
 from trackd.interfaces import CourseOutcome
 from trackd.mcu.port_holder import refuse_if_held
-from trackd.settings import setting
 from trackd.sim.mcu.faults import FaultSettings
 from trackd.sim.mcu.radio import RadioSettings
 from trackd.sim.mcu.sim import SimulatedMcu

@@ -100,7 +100,7 @@ def policy_vs_expert_figure(t: np.ndarray, obs: np.ndarray, expert: np.ndarray, 
     from trackd.colors import ACTION_ALPHA, SIGNAL_COLOUR, action_colour
     from trackd.log.plot import OBSERVATION_LABELS as LABELS
     from trackd.log.plot import runs
-    from trackd.records import OBSERVATION_FEATURES
+    from trackd.model.records import OBSERVATION_FEATURES
 
     present = sorted(set(expert.tolist()) | set(policy.tolist()))
     colour = {a: action_colour(a) for a in present}

@@ -17,7 +17,7 @@ import numpy as np
 
 from trackd.inference.sliding import LstmWeights
 from trackd.learn.dataset import Run, class_weights, normalisation, segments
-from trackd.records import OBSERVATION_FEATURES, SOURCE_TELEOP
+from trackd.model.records import OBSERVATION_FEATURES, SOURCE_TELEOP
 
 
 @dataclass

@@ -72,7 +72,7 @@ def relative_spans(run: Any, spans: list[tuple[float, float]]) -> list[tuple[flo
 
 def last_idle_time(run: Any) -> float:
     """Seconds from the run's start to its last idle tick (where a merged demo may end)."""
-    from trackd.actions import IDLE_ID
+    from trackd.model.actions import IDLE_ID
 
     origin = min(r.t for r in run.records)
     idle = [t.t for t in run.ticks if t.applied == IDLE_ID]

@@ -1,6 +1,7 @@
 import pytest
 
-from trackd.actions import (
+from trackd.errors import InputError, UnknownNameError
+from trackd.model.actions import (
     DEFAULT_PRIMITIVES,
     IDLE,
     IDLE_ID,
@@ -11,7 +12,6 @@ from trackd.actions import (
     action_id,
     mix,
 )
-from trackd.errors import InputError, UnknownNameError
 
 # The paper's Table "Definition of The Used Actions": ID -> (arm, steering, movement).
 PAPER_TABLE = {

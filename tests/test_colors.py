@@ -11,7 +11,7 @@ import pytest
 from matplotlib.colors import to_hex
 
 from trackd.colors import FEATURE_LABELS, ROLE_STYLES, action_colour, action_colours, palette, run_colour
-from trackd.records import Event, Tick
+from trackd.model.records import Event, Tick
 
 pytest.importorskip("matplotlib")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -28,7 +28,7 @@ def legend_colours(legend) -> dict[str, str]:
 
 
 def test_every_action_has_one_colour_and_the_paper_actions_differ():
-    from trackd.actions import PAPER_ACTION_IDS
+    from trackd.model.actions import PAPER_ACTION_IDS
 
     colours = action_colours()
     assert len(colours) == 45 and all(c.startswith("#") and len(c) == 7 for c in colours.values())
@@ -122,7 +122,7 @@ def figures():
 def test_reproduction_figures_share_the_colours_and_start_accuracy_at_zero(figures):
     import numpy as np
 
-    from trackd.actions import PrimitiveTable
+    from trackd.model.actions import PrimitiveTable
 
     t = np.arange(30) * 0.1
     obs = np.zeros((30, 4))

@@ -5,8 +5,8 @@ import pytest
 
 from trackd import hookimpl
 from trackd.config import check_plugins, load_config, parse_config
+from trackd.config.settings import parse_options, setting
 from trackd.errors import ConfigErrors, InputError
-from trackd.settings import parse_options, setting
 
 
 def write(tmp_path, text, name="t.toml"):

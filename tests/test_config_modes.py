@@ -5,7 +5,7 @@ import tomllib
 
 from trackd.cli import main
 from trackd.config import Config
-from trackd.settings import octal_keys
+from trackd.config.settings import octal_keys
 
 
 def test_every_file_mode_setting_is_marked_octal():

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from trackd import hookspecs, interfaces, records
+from trackd import hookspecs, interfaces
+from trackd.model import records
 from trackd.registry import Registry
 
 ROOT = Path(__file__).resolve().parents[1]

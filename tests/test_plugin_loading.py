@@ -227,7 +227,7 @@ def test_a_chosen_declared_plugin_that_fails_to_import_is_one_line(declared_site
 def test_a_plugin_written_before_declarations_still_loads(tmp_path):
     # An entry point naming a module of @hookimpl functions, as docs/plugins.md once showed.
     site = tmp_path / "site"
-    source = ("from trackd import hookimpl\nfrom trackd.actions import ArmPrimitive\n\n@hookimpl\n"
+    source = ("from trackd import hookimpl\nfrom trackd.model.actions import ArmPrimitive\n\n@hookimpl\n"
               "def trackd_register_primitives(register):\n"
               "    register(ArmPrimitive('wave', (90, 100, 80, 90, 60, 40), moving_time_s=0.5, duration_s=1.5))\n")
     dist(site, "old-wave", "wave", "old_wave", source)

@@ -9,8 +9,8 @@ import pluggy
 import pytest
 
 from trackd import hookimpl
-from trackd.actions import ArmPrimitive
 from trackd.errors import TrackdError, UnknownNameError
+from trackd.model.actions import ArmPrimitive
 from trackd.plugins import PluginFilter, PluginHost, get_host
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -139,7 +139,7 @@ def test_importing_trackd_and_listing_plugins_does_not_import_torch():
     code = textwrap.dedent(
         """
         import sys
-        import trackd, trackd.cli, trackd.config, trackd.actions
+        import trackd, trackd.cli, trackd.config, trackd.model.actions
         from trackd.plugins import PluginHost
         host = PluginHost()
         host.describe(); host.primitives(); host.policies(); host.transports(); host.commands("trackd")

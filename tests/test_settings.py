@@ -3,8 +3,8 @@ from typing import Any
 
 import pytest
 
+from trackd.config.settings import Parser, parse_options, setting, to_plain
 from trackd.errors import ConfigErrors
-from trackd.settings import Parser, parse_options, setting, to_plain
 
 
 @dataclass

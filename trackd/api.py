@@ -8,7 +8,7 @@
 
 Each name is imported from its home module when first asked for (PEP 562), so a declaration
 module that takes ``PluginDeclaration`` from here loads nothing else, and the daemon's start stays
-as light as the plugins it chose. The home modules (``trackd.interfaces``, ``trackd.records``, ...)
+as light as the plugins it chose. The home modules (``trackd.interfaces``, ``trackd.model.records``, ...)
 are the implementation; what is listed here is the contract this project keeps stable.
 """
 
@@ -41,28 +41,28 @@ _HOMES: dict[str, str] = {
     "TeleopSource": "trackd.interfaces",
     "FrameSink": "trackd.interfaces",
     # the data a plugin reads and writes
-    "ImuSample": "trackd.records",
-    "SonarSample": "trackd.records",
-    "Tick": "trackd.records",
-    "Event": "trackd.records",
-    "Record": "trackd.records",
-    "MODES": "trackd.records",
-    "OBSERVATION_FEATURES": "trackd.records",
+    "ImuSample": "trackd.model.records",
+    "SonarSample": "trackd.model.records",
+    "Tick": "trackd.model.records",
+    "Event": "trackd.model.records",
+    "Record": "trackd.model.records",
+    "MODES": "trackd.model.records",
+    "OBSERVATION_FEATURES": "trackd.model.records",
     # the motion primitives
-    "Action": "trackd.actions",
-    "ArmPrimitive": "trackd.actions",
-    "PrimitiveTable": "trackd.actions",
-    "action_id": "trackd.actions",
-    "mix": "trackd.actions",
-    "IDLE_ID": "trackd.actions",
-    "MOVE_BACK": "trackd.actions",
-    "MOVE_STOP": "trackd.actions",
-    "MOVE_FORWARD": "trackd.actions",
-    "STEER_LEFT": "trackd.actions",
-    "STEER_NONE": "trackd.actions",
-    "STEER_RIGHT": "trackd.actions",
+    "Action": "trackd.model.actions",
+    "ArmPrimitive": "trackd.model.actions",
+    "PrimitiveTable": "trackd.model.actions",
+    "action_id": "trackd.model.actions",
+    "mix": "trackd.model.actions",
+    "IDLE_ID": "trackd.model.actions",
+    "MOVE_BACK": "trackd.model.actions",
+    "MOVE_STOP": "trackd.model.actions",
+    "MOVE_FORWARD": "trackd.model.actions",
+    "STEER_LEFT": "trackd.model.actions",
+    "STEER_NONE": "trackd.model.actions",
+    "STEER_RIGHT": "trackd.model.actions",
     # options and errors
-    "setting": "trackd.settings",
+    "setting": "trackd.config.settings",
     "TrackdError": "trackd.errors",
     "OptionError": "trackd.registry",
     "Command": "trackd.registry",
@@ -89,20 +89,7 @@ def __dir__() -> list[str]:
 
 if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eagerly
     from trackd import hookimpl
-    from trackd.actions import (
-        IDLE_ID,
-        MOVE_BACK,
-        MOVE_FORWARD,
-        MOVE_STOP,
-        STEER_LEFT,
-        STEER_NONE,
-        STEER_RIGHT,
-        Action,
-        ArmPrimitive,
-        PrimitiveTable,
-        action_id,
-        mix,
-    )
+    from trackd.config.settings import setting
     from trackd.errors import TrackdError
     from trackd.interfaces import (
         Arm,
@@ -120,8 +107,21 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
         TeleopSource,
         Tracks,
     )
+    from trackd.model.actions import (
+        IDLE_ID,
+        MOVE_BACK,
+        MOVE_FORWARD,
+        MOVE_STOP,
+        STEER_LEFT,
+        STEER_NONE,
+        STEER_RIGHT,
+        Action,
+        ArmPrimitive,
+        PrimitiveTable,
+        action_id,
+        mix,
+    )
+    from trackd.model.records import MODES, OBSERVATION_FEATURES, Event, ImuSample, Record, SonarSample, Tick
     from trackd.plugin_declaration import CommandDeclaration, DeclarationError, Implementation, PluginDeclaration
-    from trackd.records import MODES, OBSERVATION_FEATURES, Event, ImuSample, Record, SonarSample, Tick
     from trackd.registry import Command, OptionError
-    from trackd.settings import setting
     from trackd.testing import bare_host, run_on_course

@@ -9,7 +9,7 @@ in one that does not.
 
 from __future__ import annotations
 
-from trackd.actions import CLASSES_PER_PRIMITIVE
+from trackd.model.actions import CLASSES_PER_PRIMITIVE
 
 #: The actions of the paper's table, and the few others the demos use, chosen to stay apart.
 _ACTION_COLOURS: dict[int, str] = {

@@ -22,7 +22,7 @@ from trackd import PROJECT_NAME
 if TYPE_CHECKING:
     from collections.abc import Callable
 
-    from trackd.actions import ArmPrimitive
+    from trackd.model.actions import ArmPrimitive
     from trackd.registry import Command
 
 hookspec = pluggy.HookspecMarker(PROJECT_NAME)
@@ -101,7 +101,7 @@ def trackd_register_primitives(register: Callable[[ArmPrimitive], None]) -> None
     Each primitive appends one ``u_a`` value and 9 action classes. The built-in five come first;
     other plugins' primitives follow in plugin-name order, so the table is the same on every run.
 
-    :param register: ``register(primitive)`` with a :class:`trackd.actions.ArmPrimitive`.
+    :param register: ``register(primitive)`` with a :class:`trackd.model.actions.ArmPrimitive`.
     """
 
 

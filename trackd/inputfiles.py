@@ -143,9 +143,9 @@ def nesting_depth(value: Any, limit: int) -> int:
 
 
 def decode_toml_bounded(raw: bytes, where: str, *, max_depth: int = MAX_TOML_DEPTH) -> dict[str, Any]:
-    """:func:`trackd.settings.decode_toml`, refusing nesting deeper than ``max_depth`` (arrays,
+    """:func:`trackd.config.settings.decode_toml`, refusing nesting deeper than ``max_depth`` (arrays,
     inline tables, dotted keys and table headers alike) with one line naming ``where``."""
-    from trackd.settings import decode_toml
+    from trackd.config.settings import decode_toml
 
     deep = InputError(f"{where}: nested deeper than {max_depth} levels (arrays, tables or dotted keys); "
                       "no trackd file nests like that: is this the file you meant?")

@@ -20,9 +20,9 @@ if TYPE_CHECKING:  # keep imports of this module cheap
 
     import numpy as np
 
-    from trackd.actions import PrimitiveTable
     from trackd.config import Config
-    from trackd.records import ImuSample, Record, SonarSample
+    from trackd.model.actions import PrimitiveTable
+    from trackd.model.records import ImuSample, Record, SonarSample
 
 
 class LinkState(enum.Enum):
@@ -42,7 +42,7 @@ class PluginContext:
     config: Config
     primitives: PrimitiveTable
     spawn: Callable[[str, Coroutine[Any, Any, Any]], asyncio.Task[Any]] | None = None
-    #: Record what happened (an :class:`~trackd.records.Event`; the runtime's own records go the same way).
+    #: Record what happened (an :class:`~trackd.model.records.Event`; the runtime's own records go the same way).
     emit: Callable[[Record], None] | None = None
     #: Latch the daemon's e-stop now, from any task on the loop (a teleop source's e-stop
     #: button calls it as the press arrives, not at the next tick). Never refuses, never raises.
@@ -140,8 +140,8 @@ class Sensor(Protocol):
     """A sensor channel outside the MCU link (an IMU on the companion computer's I2C bus).
 
     ``run`` reads the device until cancelled and delivers each reading into the sink — the same
-    :class:`SampleSink` the link feeds — as an :class:`~trackd.records.ImuSample` or
-    :class:`~trackd.records.SonarSample` stamped with the host's ``time.monotonic()``. A failed
+    :class:`SampleSink` the link feeds — as an :class:`~trackd.model.records.ImuSample` or
+    :class:`~trackd.model.records.SonarSample` stamped with the host's ``time.monotonic()``. A failed
     read is counted (``counters()``) and reported (``health()``), never raised: a reading that
     does not come makes the channel stale, and the watchdog stops the motors, exactly as for the
     link's samples. ``on_link_state`` is never called on this sink: the link alone reports it.
@@ -184,10 +184,10 @@ class Policy(Protocol):
     """Maps observations, one per policy tick, to action IDs.
 
     ``step`` gets o_t = [yaw − yaw_ref, pitch, roll, distance] (see
-    :data:`trackd.records.OBSERVATION_FEATURES`) as a numpy float32 array of shape (4,), every
+    :data:`trackd.model.records.OBSERVATION_FEATURES`) as a numpy float32 array of shape (4,), every
     value finite (no policy runs before each feature has been measured; a sonar with no echo
     reads as ``[sonar] max_cm``), and returns an action ID of the primitive table (see
-    :func:`trackd.actions.action_id`). ``reset`` forgets the history (called when the mission
+    :func:`trackd.model.actions.action_id`). ``reset`` forgets the history (called when the mission
     switches mode).
     """
 

@@ -119,7 +119,7 @@ class CommandDeclaration:
 class PluginDeclaration:
     """What one entry point offers: implementations, arm primitives, and hooks.
 
-    ``primitives``: ``"module:attribute"`` of a sequence of :class:`trackd.actions.ArmPrimitive`,
+    ``primitives``: ``"module:attribute"`` of a sequence of :class:`trackd.model.actions.ArmPrimitive`,
     imported whenever the action table is built (nearly every command: keep that module light).
     ``hooks``: a module of ``@trackd.hookimpl`` functions (``trackd_register_commands`` for extra
     subcommands), imported when the plugin is loaded, as a plugin without a declaration is.

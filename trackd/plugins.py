@@ -32,10 +32,10 @@ from typing import Any
 import pluggy
 
 from trackd import PROJECT_NAME, hookimpl, hookspecs
-from trackd.actions import ArmPrimitive, PrimitiveTable
 from trackd.errors import TrackdError
 from trackd.inputfiles import CONFIG, read_toml
 from trackd.logsetup import get_logger
+from trackd.model.actions import ArmPrimitive, PrimitiveTable
 from trackd.plugin_declaration import KIND_REGISTRIES, PluginDeclaration
 from trackd.registry import (
     ACTUATOR_CHANNELS,

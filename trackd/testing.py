@@ -27,7 +27,7 @@ from trackd_plugins import declarations
 
 if TYPE_CHECKING:
     from trackd.config import Config
-    from trackd.records import Record, Tick
+    from trackd.model.records import Record, Tick
     from trackd.runtime.assembly import Parts
     from trackd.sim.lockstep import CourseResult
 
@@ -82,7 +82,7 @@ class CourseRun:
 
     @property
     def ticks(self) -> list[Tick]:
-        from trackd.records import Tick
+        from trackd.model.records import Tick
 
         return [r for r in self.records if isinstance(r, Tick)]
 
@@ -101,7 +101,7 @@ def run_on_course(plugins: Iterable[object] = (), config: Config | Mapping[str, 
     from dataclasses import replace
 
     from trackd.config import Config, PolicySlot, parse_config
-    from trackd.records import MODES
+    from trackd.model.records import MODES
     from trackd.sim import build_world
     from trackd.sim.session import assemble
 

@@ -14,8 +14,8 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
-from trackd.actions import PrimitiveTable
 from trackd.bringup.builder import Question
+from trackd.model.actions import PrimitiveTable
 from trackd.sim.mcu.firmware import FirmwareModel
 from trackd.sim.mcu.world import StationaryWorld
 

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from trackd.actions import PrimitiveTable
 from trackd.config import Config
 from trackd.core.controller import Controller
 from trackd.interfaces import LinkState, TeleopCommand
-from trackd.records import Event, ImuSample, SonarSample, Tick
+from trackd.model.actions import PrimitiveTable
+from trackd.model.records import Event, ImuSample, SonarSample, Tick
 from trackd_plugins.delivery import DeliveryMission
 
 FORWARD = 5  # arm middle, no steer, forward

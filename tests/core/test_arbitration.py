@@ -1,7 +1,7 @@
 import pytest
 
 from trackd.interfaces import TeleopCommand
-from trackd.records import SOURCE_ESTOP, SOURCE_OVERRIDE, SOURCE_POLICY, SOURCE_TELEOP
+from trackd.model.records import SOURCE_ESTOP, SOURCE_OVERRIDE, SOURCE_POLICY, SOURCE_TELEOP
 
 from .harness import FORWARD, ScriptedTeleop, make_rig
 

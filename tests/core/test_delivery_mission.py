@@ -2,8 +2,8 @@ import pytest
 
 from trackd.config import Config
 from trackd.interfaces import PluginContext
+from trackd.model.records import MODE_MANIPULATION, MODE_MOBILITY
 from trackd.plugins import PluginHost
-from trackd.records import MODE_MANIPULATION, MODE_MOBILITY
 from trackd_plugins.delivery import DeliveryMission, DeliveryOptions, MobilityOnlyMission
 
 from .harness import ScriptedPolicy, make_rig
@@ -74,8 +74,8 @@ def test_missions_are_registered_and_options_validated():
     missions = host.missions()
     assert {"delivery", "mobility-only"} <= set(missions.names())
     entry = missions.get("delivery")
+    from trackd.config.settings import parse_options
     from trackd.errors import ConfigErrors
-    from trackd.settings import parse_options
 
     opts = parse_options(entry.options, {"wall_cm": 20.0, "hold_ticks": 2}, "mission.options")
     mission = entry.factory(opts, PluginContext(Config(), host.primitives()))

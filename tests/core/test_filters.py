@@ -6,7 +6,7 @@ import pytest
 from trackd.core.filters import ButterworthLowPass, SonarFilter, YawUnwrapper, wrap_deg
 from trackd.core.observation import ObservationBuilder
 from trackd.errors import InputError
-from trackd.records import ImuSample, SonarSample
+from trackd.model.records import ImuSample, SonarSample
 
 
 def test_wrap_deg_folds_into_half_open_range():

@@ -4,7 +4,7 @@ import pytest
 
 from trackd.core import watchdog as wd
 from trackd.interfaces import LinkState
-from trackd.records import SOURCE_POLICY, SOURCE_SAFE_STOP
+from trackd.model.records import SOURCE_POLICY, SOURCE_SAFE_STOP
 
 from .harness import ScriptedPolicy, make_rig
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import asyncio
 import os
 
-from trackd.actions import IDLE_ID, PrimitiveTable, action_id
 from trackd.config import Config
 from trackd.interfaces import PluginContext
+from trackd.model.actions import IDLE_ID, PrimitiveTable, action_id
 from trackd_plugins.keyboard import ENGAGED, RELEASED, KeyboardOptions, KeyState, key_map, make_keyboard
 
 

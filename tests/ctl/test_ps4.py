@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from trackd.actions import PrimitiveTable, action_id
+from trackd.config.settings import parse_options
 from trackd.errors import InputError, UnknownNameError
-from trackd.settings import parse_options
+from trackd.model.actions import PrimitiveTable, action_id
 from trackd_plugins import ps4
 from trackd_plugins.ps4 import EV_ABS, EV_KEY, EV_SYN, SYN_DROPPED, SYN_REPORT, PadMapping, PadState, Ps4Options, Ps4Teleop
 
@@ -472,7 +472,7 @@ def test_a_press_writes_the_record_trackctl_mark_writes_into_the_runs_log(tmp_pa
     from trackd.log.header import make_header
     from trackd.log.summary import summarise
     from trackd.log.writer import LogWriter
-    from trackd.records import Event
+    from trackd.model.records import Event
 
     path = tmp_path / "demo.tdlog"
     with LogWriter(path, make_header(Config())) as writer:

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from trackd.actions import action_id
 from trackd.cli.trackctl import main
 from trackd.ctl.client import DEFAULT_SOCKET, ENV_SOCKET, resolve_socket
 from trackd.ctl.render import render_status
+from trackd.model.actions import action_id
 
 from .conftest import ServedDaemon
 

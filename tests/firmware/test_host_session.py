@@ -235,7 +235,7 @@ def test_motor_duty_is_the_contracts_rule_over_the_whole_range(host_lib):
 def test_the_firmware_primitive_table_is_trackds(host_lib):
     import ctypes
 
-    from trackd.actions import DEFAULT_PRIMITIVES
+    from trackd.model.actions import DEFAULT_PRIMITIVES
 
     for i, prim in enumerate(DEFAULT_PRIMITIVES):
         joints = (ctypes.c_uint16 * 7)()

@@ -13,11 +13,11 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import trackd.gym
-from trackd.actions import IDLE_ID, Action
 from trackd.config import load_config
 from trackd.errors import InputError, TrackdError, UsageError
 from trackd.gym import DEFAULT_REWARDS, DeliveryEnv
 from trackd.gym.configs import learned_tables, shipped_policy
+from trackd.model.actions import IDLE_ID, Action
 
 ROOT = Path(__file__).resolve().parents[2]
 FORWARD = Action(arm=0, steer=0, move=1).id  # arm middle, no steering, full ahead

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from trackd.actions import PrimitiveTable
-from trackd.records import OBSERVATION_FEATURES
+from trackd.model.actions import PrimitiveTable
+from trackd.model.records import OBSERVATION_FEATURES
 
 
 def tiny_net(window: int = 5, hidden: int = 8, layers: int = 2, seed: int = 0, classes: int | None = None):
@@ -64,8 +64,8 @@ def demo_records(n: int = 120, seed: int = 0, mode: str = "mobility", t0: float 
 
     The action depends on the current observation only, so a tiny LSTM learns it quickly.
     """
-    from trackd.actions import IDLE_ID, action_id
-    from trackd.records import Event, ImuSample, Tick
+    from trackd.model.actions import IDLE_ID, action_id
+    from trackd.model.records import Event, ImuSample, Tick
 
     rng = np.random.default_rng(seed)
     records = []

@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trackd.actions import action_id
 from trackd.cli import main
 from trackd.config import TeleopSection, load_config
 from trackd.inference.policyfile import load_policy_file
@@ -18,7 +17,8 @@ from trackd.inference.sliding import window_logits
 from trackd.interfaces import TeleopCommand
 from trackd.learn.corrections import accepted_windows, count_corrections
 from trackd.learn.dataset import build_windows, read_run
-from trackd.records import SOURCE_TELEOP
+from trackd.model.actions import action_id
+from trackd.model.records import SOURCE_TELEOP
 
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = ROOT / "trackd" / "data" / "policies" / "mobility.npz"

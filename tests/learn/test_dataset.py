@@ -5,7 +5,7 @@ import pytest
 
 from trackd.errors import InputError
 from trackd.learn.dataset import WindowSet, build_windows, class_weights, read_run, split_runs
-from trackd.records import Tick
+from trackd.model.records import Tick
 
 from .conftest import demo_records, make_run, write_log
 

@@ -2,11 +2,11 @@
 
 import pytest
 
-from trackd.actions import IDLE_ID
 from trackd.errors import InputError, UsageError
 from trackd.learn.dataset import read_run
 from trackd.learn.edit import keep_span, merge_runs, parse_span, remove_spans, write_run
-from trackd.records import Event, Tick
+from trackd.model.actions import IDLE_ID
+from trackd.model.records import Event, Tick
 
 from .conftest import make_run
 
@@ -46,7 +46,7 @@ def test_cut_by_mark_labels():
 def test_cut_with_a_non_idle_end_is_refused_naming_the_action():
     run = idle_run()
     with pytest.raises(InputError, match=r"refusing to cut at 1.50 s.*tick 15 applied action 5:middle/none/forward"):
-        from trackd.actions import PrimitiveTable
+        from trackd.model.actions import PrimitiveTable
 
         remove_spans(run, [(1.5, 2.5)], PrimitiveTable.default())
     with pytest.raises(InputError, match="not idle"):

@@ -10,7 +10,7 @@ import pytest
 from trackd.cli import main
 from trackd.learn.dataset import WindowSet, read_runs
 from trackd.learn.lerobot_dataset import read_dataset_dir
-from trackd.records import SOURCE_POLICY, Tick
+from trackd.model.records import SOURCE_POLICY, Tick
 
 from .conftest import demo_records, write_log
 

@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 import torch
 
-from trackd.actions import IDLE_ID, ArmPrimitive, PrimitiveTable
 from trackd.config import Config
+from trackd.config.settings import parse_options
 from trackd.errors import InputError
 from trackd.inference.policyfile import load_policy_file, write_policy_file
 from trackd.interfaces import PluginContext, Policy
-from trackd.records import OBSERVATION_FEATURES
-from trackd.settings import parse_options
+from trackd.model.actions import IDLE_ID, ArmPrimitive, PrimitiveTable
+from trackd.model.records import OBSERVATION_FEATURES
 
 from .conftest import observations, tiny_net
 
@@ -207,7 +207,7 @@ def test_model_option_is_required(lstm_host):
 def test_daemon_side_never_imports_torch(exported):
     code = (
         "import sys, numpy as np\n"
-        "from trackd.actions import PrimitiveTable\n"
+        "from trackd.model.actions import PrimitiveTable\n"
         "from trackd.config import Config\n"
         "from trackd.interfaces import PluginContext\n"
         "from trackd_plugins.lstm_policy import LstmOptions, make_lstm\n"

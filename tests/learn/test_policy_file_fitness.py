@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from trackd.config import Config
+from trackd.config.settings import parse_options
 from trackd.errors import InputError
 from trackd.inference.policyfile import META_KEY, content_hash, load_policy_file
 from trackd.interfaces import PluginContext
-from trackd.settings import parse_options
 
 from .conftest import observations
 

@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from trackd.actions import PrimitiveTable
 from trackd.learn.report import format_report, metrics
+from trackd.model.actions import PrimitiveTable
 
 
 def test_the_majority_baseline_is_the_share_of_the_most_common_true_class():

@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 import torch
 
-from trackd.actions import PrimitiveTable
 from trackd.errors import InputError
 from trackd.inference.policyfile import load_policy_file
 from trackd.learn.dataset import build_windows
@@ -12,6 +11,7 @@ from trackd.learn.export import export_policy, load_init_weights
 from trackd.learn.report import format_report
 from trackd.learn.train import TrainSettings, check_bf16, load_checkpoint, net_from_checkpoint, train
 from trackd.learn.transfer import compare_transfer
+from trackd.model.actions import PrimitiveTable
 
 from .conftest import make_run
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from trackd.records import Event, ImuSample, SonarSample, Tick
+from trackd.model.records import Event, ImuSample, SonarSample, Tick
 
 
 def one_of_each() -> list:

@@ -17,7 +17,7 @@ import pytest
 from trackd.log.reader import HEADER_LOST, TORN_PREAMBLE, TORN_TAIL, LogReader
 from trackd.log.sink import MsgpackLogOptions, MsgpackLogSink
 from trackd.log.writer import LogWriter
-from trackd.records import ImuSample
+from trackd.model.records import ImuSample
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork")
 

@@ -13,7 +13,7 @@ from trackd.log import format as fmt
 from trackd.log.header import make_header
 from trackd.log.reader import LogReader, read_log
 from trackd.log.writer import LogWriter
-from trackd.records import RECORD_TYPES, SCHEMA_VERSION, Event, ImuSample, Tick
+from trackd.model.records import RECORD_TYPES, SCHEMA_VERSION, Event, ImuSample, Tick
 
 from .records_for_tests import one_of_each, same
 

@@ -15,7 +15,7 @@ import pytest
 from trackd.errors import TrackdError
 from trackd.log.channels import json_schema
 from trackd.log.foxglove_live import FoxgloveLive
-from trackd.records import RECORD_TYPES, Tick
+from trackd.model.records import RECORD_TYPES, Tick
 
 from .foxglove_client import FoxgloveClient
 from .records_for_tests import a_demo_run, one_of_each

@@ -18,8 +18,8 @@ import pytest
 from trackd.config import check_plugins, load_config
 from trackd.errors import ConfigErrors
 from trackd.log.reader import read_log
+from trackd.model.records import Tick
 from trackd.plugins import get_host
-from trackd.records import Tick
 
 from .foxglove_client import FoxgloveClient
 from .test_foxglove_live import plain, until

@@ -15,7 +15,7 @@ from trackd.log.format import TYPE_CODES, RecordEncoder, frame, preamble
 from trackd.log.header import make_header
 from trackd.log.reader import LogReader
 from trackd.log.writer import LogWriter
-from trackd.records import Tick
+from trackd.model.records import Tick
 
 from .records_for_tests import a_run
 
@@ -92,7 +92,7 @@ def test_reading_a_frame_with_any_field_value_never_raises_and_names_the_field(t
 
 
 def good_fields_names(kind):
-    from trackd.records import RECORD_TYPES
+    from trackd.model.records import RECORD_TYPES
 
     return [f.name for f in dataclasses.fields(RECORD_TYPES[kind])]
 

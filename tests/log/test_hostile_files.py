@@ -14,7 +14,7 @@ from trackd.cli import main
 from trackd.cli.log import add_arguments
 from trackd.log.header import make_header
 from trackd.log.writer import LogWriter
-from trackd.records import Event, Tick
+from trackd.model.records import Event, Tick
 
 from .records_for_tests import a_run
 

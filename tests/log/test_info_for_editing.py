@@ -2,11 +2,11 @@
 
 import json
 
-from trackd.actions import IDLE_ID
 from trackd.cli import main
 from trackd.log.summary import idle_spans
 from trackd.log.writer import LogWriter
-from trackd.records import Event, Tick
+from trackd.model.actions import IDLE_ID
+from trackd.model.records import Event, Tick
 
 
 def tick(n, applied):

@@ -8,14 +8,14 @@ import sys
 import numpy as np
 import pytest
 
-from trackd.actions import Action
 from trackd.cli import main
 from trackd.log.header import make_header
 from trackd.log.lerobot_export import ACTION_NAMES, FEATURES, action_row
 from trackd.log.lerobot_stats import QUANTILE_KEYS
 from trackd.log.reader import LogReader
 from trackd.log.writer import LogWriter
-from trackd.records import OBSERVATION_FEATURES, Event, Tick
+from trackd.model.actions import Action
+from trackd.model.records import OBSERVATION_FEATURES, Event, Tick
 
 from .records_for_tests import a_demo_run, a_run, one_of_each
 

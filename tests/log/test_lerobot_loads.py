@@ -17,12 +17,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trackd.actions import Action
 from trackd.cli import main
 from trackd.log.header import make_header
 from trackd.log.lerobot_export import FEATURES
 from trackd.log.writer import LogWriter
-from trackd.records import Tick
+from trackd.model.actions import Action
+from trackd.model.records import Tick
 
 from .records_for_tests import a_demo_run, a_run, one_of_each
 

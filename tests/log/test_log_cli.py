@@ -9,7 +9,7 @@ from trackd.cli import main
 from trackd.log.header import make_header
 from trackd.log.reader import LogReader
 from trackd.log.writer import LogWriter
-from trackd.records import Tick
+from trackd.model.records import Tick
 
 from .records_for_tests import a_demo_run
 

@@ -8,7 +8,7 @@ from trackd.cli import main
 from trackd.log.header import make_header
 from trackd.log.reader import LogReader
 from trackd.log.writer import LogWriter
-from trackd.records import RECORD_TYPES
+from trackd.model.records import RECORD_TYPES
 
 from .records_for_tests import a_demo_run, one_of_each
 

@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from trackd.records import SonarSample, Tick
+from trackd.model.records import SonarSample, Tick
 
 matplotlib = pytest.importorskip("matplotlib")
 

@@ -14,7 +14,7 @@ import trackd.log.reader as reader_module
 from trackd.log.format import MARKER, RecordEncoder, frame, preamble
 from trackd.log.header import make_header
 from trackd.log.reader import UNCHECKED, LogReader
-from trackd.records import Event
+from trackd.model.records import Event
 
 from .records_for_tests import a_run
 

@@ -8,14 +8,14 @@ import threading
 import pytest
 
 from trackd.config import Config
+from trackd.config.settings import parse_options
 from trackd.errors import ConfigErrors
 from trackd.interfaces import PluginContext
 from trackd.log.reader import LogReader
 from trackd.log.sink import MsgpackLogOptions, MsgpackLogSink, segment_due
 from trackd.log.writer import open_new_file
+from trackd.model.records import Event, ImuSample
 from trackd.plugins import get_host
-from trackd.records import Event, ImuSample
-from trackd.settings import parse_options
 
 from .records_for_tests import a_run, same
 

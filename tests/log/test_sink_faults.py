@@ -9,7 +9,7 @@ from trackd.cli import main
 from trackd.log.reader import LogReader
 from trackd.log.sink import MsgpackLogOptions, MsgpackLogSink
 from trackd.log.writer import LogWriter, open_new_file
-from trackd.records import Event, ImuSample
+from trackd.model.records import Event, ImuSample
 
 from .test_sink import FakeClock
 

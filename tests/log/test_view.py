@@ -15,7 +15,7 @@ from trackd.log.header import make_header
 from trackd.log.reader import LogReader
 from trackd.log.summary import summarise
 from trackd.log.writer import LogWriter
-from trackd.records import Event, Tick
+from trackd.model.records import Event, Tick
 
 from .records_for_tests import a_demo_run
 

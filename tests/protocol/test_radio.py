@@ -7,9 +7,9 @@ import sys
 
 import pytest
 
+from trackd.config.settings import parse_options
 from trackd.errors import ConfigErrors
 from trackd.interfaces import LinkState
-from trackd.settings import parse_options
 from trackd.sim.mcu.radio import Radio, RadioSettings
 
 from .test_pty_link import run_link_against_mcu, until

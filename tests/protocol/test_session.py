@@ -9,7 +9,7 @@ import pytest
 from trackd.interfaces import LinkState
 from trackd.mcu import wire as p
 from trackd.mcu.session import REOPEN_AFTER_S, LinkSession
-from trackd.records import ImuSample, SonarSample
+from trackd.model.records import ImuSample, SonarSample
 from trackd.sim.mcu.faults import FaultInjector, FaultSettings
 from trackd.sim.mcu.firmware import FirmwareModel
 from trackd.sim.mcu.world import StationaryWorld

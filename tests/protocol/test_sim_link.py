@@ -6,12 +6,12 @@ import asyncio
 
 import pytest
 
-from trackd.actions import PrimitiveTable
 from trackd.config import Config
+from trackd.config.settings import parse_options
 from trackd.errors import ConfigErrors
 from trackd.interfaces import CourseOutcome, Link, LinkState, PluginContext
+from trackd.model.actions import PrimitiveTable
 from trackd.plugins import get_host
-from trackd.settings import parse_options
 from trackd.sim.mcu.world import WorldPort
 
 from .test_pty_link import RecordingSink, until

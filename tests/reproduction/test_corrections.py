@@ -5,11 +5,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from types import SimpleNamespace
 
-from trackd.actions import IDLE_ID
 from trackd.config import load_config
 from trackd.learn.dataset import build_windows, read_run
+from trackd.model.actions import IDLE_ID
+from trackd.model.records import SOURCE_TELEOP
 from trackd.plugins import get_host
-from trackd.records import SOURCE_TELEOP
 from trackd.sim.demonstrator import CorrectingTeleop
 from trackd.sim.session import sim_config
 from trackd_reproduction.courses import demo_course

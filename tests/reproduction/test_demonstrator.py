@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from trackd.actions import IDLE_ID
 from trackd.config import load_config
 from trackd.learn.dataset import read_run
 from trackd.learn.edit import remove_spans
+from trackd.model.actions import IDLE_ID
 from trackd.plugins import get_host
 from trackd.sim.course import parse_course
 from trackd.sim.generator import random_course

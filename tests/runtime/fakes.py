@@ -9,7 +9,7 @@ from collections.abc import Mapping
 from trackd import hookimpl
 from trackd.config import Config, parse_config
 from trackd.interfaces import LinkState, SampleSink
-from trackd.records import ImuSample, SonarSample
+from trackd.model.records import ImuSample, SonarSample
 
 
 class FakeLink:

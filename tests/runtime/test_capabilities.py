@@ -7,9 +7,9 @@ import asyncio
 
 import pytest
 
-from trackd.actions import PrimitiveTable
 from trackd.config import Config
 from trackd.interfaces import CourseOutcome, Link, MissionController, PluginContext
+from trackd.model.actions import PrimitiveTable
 from trackd.runtime.daemon import Daemon
 
 from .fakes import FakeLink, make_config

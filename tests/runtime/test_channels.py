@@ -11,7 +11,7 @@ import pytest
 import trackd_plugins.i2c_imu as i2c_imu
 from trackd import hookimpl
 from trackd.errors import TrackdError
-from trackd.records import Event
+from trackd.model.records import Event
 from trackd.runtime.daemon import Daemon
 
 from .fakes import FakeI2cBus, make_config

@@ -7,7 +7,7 @@ import pytest
 
 from trackd import hookimpl
 from trackd.errors import TrackdError
-from trackd.records import Event, Tick
+from trackd.model.records import Event, Tick
 from trackd.runtime.daemon import Daemon
 from trackd.runtime.notify import Notifier
 

@@ -19,8 +19,8 @@ from trackd import hookimpl
 from trackd.config import ChannelsSection, load_config
 from trackd.core.tick import call_policy
 from trackd.interfaces import LinkState
+from trackd.model.records import ImuSample, SonarSample, Tick
 from trackd.plugins import PluginHost
-from trackd.records import ImuSample, SonarSample, Tick
 from trackd.runtime.daemon import Daemon
 from trackd.sim import build_world
 from trackd.sim.session import assemble

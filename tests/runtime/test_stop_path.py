@@ -9,7 +9,7 @@ import pytest
 from trackd import hookimpl
 from trackd.errors import TrackdError
 from trackd.logsetup import configure_logging
-from trackd.records import Event, Tick
+from trackd.model.records import Event, Tick
 from trackd.runtime.daemon import Daemon
 
 from .fakes import make_config

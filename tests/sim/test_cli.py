@@ -8,7 +8,7 @@ import pytest
 
 from trackd.cli import main
 from trackd.log.reader import LogReader
-from trackd.records import Tick
+from trackd.model.records import Tick
 
 
 def test_record_writes_a_demonstration_log(tmp_path, capsys):
@@ -90,10 +90,10 @@ def test_errors_are_one_line(argv, message, capsys):
 
 
 def test_expert_outside_the_simulator_says_what_to_do():
-    from trackd.actions import PrimitiveTable
     from trackd.config import Config
     from trackd.errors import TrackdError
     from trackd.interfaces import PluginContext
+    from trackd.model.actions import PrimitiveTable
     from trackd_plugins.expert import make_teleop
 
     with pytest.raises(TrackdError, match='transport = "sim"'):

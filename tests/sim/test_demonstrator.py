@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import pytest
 
-from trackd.actions import IDLE_ID
 from trackd.cli import main
 from trackd.config import Config
 from trackd.interfaces import PluginContext
 from trackd.learn.dataset import read_run
 from trackd.log.reader import LogReader
+from trackd.model.actions import IDLE_ID
 from trackd.sim import build_world
 from trackd.sim.demonstrator import DemonstratorOptions, DemoTeleop, make_teleop, trackd_register_teleops
 from trackd.sim.mcu.world import WorldPort

@@ -6,7 +6,7 @@ from collections import Counter
 
 import pytest
 
-from trackd.actions import PAPER_ACTION_IDS, action_id
+from trackd.model.actions import PAPER_ACTION_IDS, action_id
 from trackd.sim import build_world
 from trackd.sim.course import Feature
 from trackd.sim.expert import ExpertOptions, ScriptedExpert, drive_with_expert
@@ -32,7 +32,7 @@ def test_expert_completes_the_shipped_courses_with_the_papers_actions(course):
     while world.outcome is None:
         ident = expert.act()
         used.add(ident)
-        from trackd.actions import Action
+        from trackd.model.actions import Action
 
         a = Action.from_id(ident)
         world.set_motors(*a.motors())
@@ -77,7 +77,7 @@ def test_recovery_starts_after_a_human_reaction_time():
             if ident == action_id(3, 0, 0):
                 delays.append(world.time_s - toppled_at)
                 break
-            from trackd.actions import Action
+            from trackd.model.actions import Action
 
             a = Action.from_id(ident)
             world.set_motors(*a.motors())

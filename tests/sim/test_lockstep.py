@@ -10,7 +10,7 @@ from trackd.config import Config
 from trackd.log.header import make_header
 from trackd.log.reader import LogReader
 from trackd.log.writer import LogWriter
-from trackd.records import Event, ImuSample, SonarSample, Tick
+from trackd.model.records import Event, ImuSample, SonarSample, Tick
 from trackd.sim import build_world
 from trackd.sim.lockstep import LockstepRunner
 from trackd.sim.session import run_course, sim_config

@@ -12,7 +12,7 @@ import pytest
 
 from trackd import hookimpl
 from trackd.errors import TrackdError
-from trackd.records import ImuSample
+from trackd.model.records import ImuSample
 from trackd.sim import build_world
 from trackd.sim.virtual_time import NothingToWaitFor, VirtualTimeLoop
 from trackd.testing import run_on_course

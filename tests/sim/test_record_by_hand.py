@@ -17,11 +17,11 @@ from pathlib import Path
 
 import pytest
 
-from trackd.actions import PrimitiveTable, action_id
 from trackd.cli import main
 from trackd.learn.dataset import build_windows, read_run
 from trackd.log.reader import LogReader
-from trackd.records import Event, Tick
+from trackd.model.actions import PrimitiveTable, action_id
+from trackd.model.records import Event, Tick
 
 ROOT = Path(__file__).resolve().parents[2]
 SHORT_COURSE = "name = 'short'\nlength_m = 3\ntime_limit_s = 4\n"

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from trackd.actions import action_id
+from trackd.model.actions import action_id
 from trackd.sim import build_world
 from trackd.sim.course import Feature
 from trackd.sim.world import (

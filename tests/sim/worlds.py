@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from trackd.actions import Action
+from trackd.model.actions import Action
 from trackd.sim.course import Course, Feature, build_blocks
 from trackd.sim.world import SimWorld
 

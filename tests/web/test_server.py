@@ -102,7 +102,7 @@ async def _read_event(reader: asyncio.StreamReader) -> dict:
 
 
 async def test_a_page_gets_the_history_then_frames(view):
-    from trackd.records import Tick
+    from trackd.model.records import Tick
 
     view.write(Tick(1.0, 1, "mobility", [1.0, 2.0, 3.0, 40.0], [0.0] * 4, 4, 5, "teleop"))
     view.publish()  # nobody watching: only the history grows

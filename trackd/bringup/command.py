@@ -13,12 +13,12 @@ import contextlib
 import datetime
 import signal
 
-from trackd.actions import PrimitiveTable
 from trackd.bringup import motion, sensors
 from trackd.bringup.bench import Bench
 from trackd.bringup.builder import Builder, TerminalBuilder
 from trackd.bringup.link import BringupError, Pipe, RobotLink
 from trackd.bringup.results import FAIL, PASS, SKIP, Findings, StepResult, write_results
+from trackd.model.actions import PrimitiveTable
 
 DEFAULT_OUT = "trackd-bringup.toml"
 

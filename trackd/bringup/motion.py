@@ -8,12 +8,12 @@ on the MCU's reports alone, with the motors at 0 throughout.
 
 from __future__ import annotations
 
-from trackd.actions import PrimitiveTable
 from trackd.bringup.bench import Bench
 from trackd.bringup.builder import YES_NO, Question
 from trackd.bringup.link import Heard
 from trackd.bringup.results import FAIL, PASS, SKIP, StepResult
 from trackd.mcu import wire as p
+from trackd.model.actions import PrimitiveTable
 
 #: The MCU's dead-man (docs/protocol.md) and the slack its FaultReport may take to arrive here.
 DEADMAN_MS = 300

@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
         for note in notes:
             print(f"# note: {note}")
         from trackd.config import Config
-        from trackd.settings import octal_keys
+        from trackd.config.settings import octal_keys
 
         print(to_toml(data, octal=octal_keys(Config)).rstrip())
     return 0

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 
 from trackd.errors import UsageError
 from trackd.log.summary import skip_summary
-from trackd.records import RECORD_TYPES
+from trackd.model.records import RECORD_TYPES
 
 COMMAND = "log"
 HELP = "inspect, verify, export and plot frame logs"

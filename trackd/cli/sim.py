@@ -109,7 +109,7 @@ def _policy_options(policy: str, items: list[str], host: Any) -> dict[str, Any]:
     resolves against the working directory, not against --config's folder."""
     from pathlib import Path
 
-    from trackd.configpaths import resolve_options
+    from trackd.config.paths import resolve_options
 
     options = _parse_options(items)
     resolve_options([("policies", policy, "", options)], Path.cwd(), host)

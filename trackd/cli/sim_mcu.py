@@ -61,8 +61,8 @@ def run(args: argparse.Namespace) -> int:
     import contextlib
     import signal
 
+    from trackd.config.settings import parse_options
     from trackd.errors import UsageError
-    from trackd.settings import parse_options
     from trackd.sim.mcu.faults import FaultSettings
     from trackd.sim.mcu.radio import RadioSettings
     from trackd.sim.mcu.sim import SimulatedMcu

@@ -86,7 +86,7 @@ def cmd_watch(args: argparse.Namespace) -> int:
 
 
 def cmd_override(args: argparse.Namespace) -> int:
-    from trackd.actions import action_id
+    from trackd.model.actions import action_id
     table = get_host().primitives()
     arm = table.index(args.arm) if args.arm else 0  # UnknownNameError lists the known ones (exit 2)
     ident = action_id(arm, STEERS[args.steer], MOVES[args.move])

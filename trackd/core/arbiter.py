@@ -12,10 +12,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from trackd.actions import IDLE_ID
 from trackd.core.operator_modes import OPERATOR_AUTO, OPERATOR_HOLD, OPERATOR_TELEOP
 from trackd.interfaces import TeleopCommand
-from trackd.records import SOURCE_ESTOP, SOURCE_OVERRIDE, SOURCE_POLICY, SOURCE_SAFE_STOP, SOURCE_TELEOP
+from trackd.model.actions import IDLE_ID
+from trackd.model.records import SOURCE_ESTOP, SOURCE_OVERRIDE, SOURCE_POLICY, SOURCE_SAFE_STOP, SOURCE_TELEOP
 
 
 @dataclass(frozen=True, slots=True)

@@ -18,7 +18,6 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from trackd.actions import PrimitiveTable
 from trackd.config import Config
 from trackd.core.actuation import Actuation
 from trackd.core.arbiter import Arbiter, Decision
@@ -36,7 +35,8 @@ from trackd.core.watchdog import (
     WatchdogReport,
 )
 from trackd.interfaces import LinkState, MissionController, Policy, TeleopCommand, TeleopSource
-from trackd.records import (
+from trackd.model.actions import PrimitiveTable
+from trackd.model.records import (
     MODE_MOBILITY,
     MODES,
     Event,

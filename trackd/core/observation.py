@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from trackd.core.filters import ButterworthLowPass, SonarFilter, YawUnwrapper, wrap_deg
-from trackd.records import ImuSample, SonarSample
+from trackd.model.records import ImuSample, SonarSample
 
 NAN = float("nan")
 
@@ -20,7 +20,7 @@ NAN = float("nan")
 @dataclass(frozen=True, slots=True)
 class Observation:
     values: list[float]
-    """o_t in the order of :data:`trackd.records.OBSERVATION_FEATURES`; NaN where never measured."""
+    """o_t in the order of :data:`trackd.model.records.OBSERVATION_FEATURES`; NaN where never measured."""
     ages_s: list[float]
     """How old each feature is at ``now`` (inf when never measured)."""
 

@@ -16,8 +16,8 @@ from typing import Any
 
 from trackd.config import Config, PolicySlot, load_config, parse_config
 from trackd.errors import InputError
+from trackd.model.records import MODE_MANIPULATION, MODES
 from trackd.plugins import PluginFilter, PluginHost
-from trackd.records import MODE_MANIPULATION, MODES
 from trackd.sim.session import sim_config
 
 

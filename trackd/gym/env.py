@@ -24,7 +24,7 @@ from trackd.config import Config
 from trackd.errors import UsageError
 from trackd.gym.configs import episode_config, load_host_and_config
 from trackd.gym.episode import GYM_POLICY, Decision, Episode, GymPolicies, Seat
-from trackd.records import MODE_MOBILITY, MODES
+from trackd.model.records import MODE_MOBILITY, MODES
 from trackd.sim import build_world
 from trackd.sim.course_files import load_course
 from trackd.sim.generator import DEFAULT_DIFFICULTY, random_course

@@ -28,9 +28,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from trackd import hookimpl
+from trackd.config.settings import setting
 from trackd.errors import TrackdError
-from trackd.records import MODES
-from trackd.settings import setting
+from trackd.model.records import MODES
 
 if TYPE_CHECKING:
     from trackd.config import Config

@@ -10,7 +10,7 @@ runtime multiplies by; ``lstm.{l}.b_ih``, ``lstm.{l}.b_hh``, ``fc.w``, ``fc.b``,
 - ``format`` = "trackd-policy", ``format_version``;
 - ``spec``: classes, window (m), hidden, layers, features (the observation feature names);
 - ``mode``: the mission mode it was trained for (mobility / manipulation);
-- ``primitives``: :meth:`trackd.actions.PrimitiveTable.fingerprint` of the table it was trained on;
+- ``primitives``: :meth:`trackd.model.actions.PrimitiveTable.fingerprint` of the table it was trained on;
 - ``provenance``: training runs, their hashes, steps, seed, accuracies, ... (free-form);
 - ``sha256``: hash of everything else (meta without this key, then each array by sorted name,
   with its dtype and shape), so a damaged or edited file is refused.

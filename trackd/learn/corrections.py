@@ -36,7 +36,7 @@ import numpy as np
 
 from trackd.errors import UsageError
 from trackd.learn.dataset import Run, WindowSet
-from trackd.records import SOURCE_POLICY, SOURCE_TELEOP
+from trackd.model.records import SOURCE_POLICY, SOURCE_TELEOP
 
 __all__ = ["CorrectionRuns", "accepted_windows", "accuracy", "count_corrections", "joined", "load_init", "predict",
            "split_by_kind"]
@@ -165,7 +165,7 @@ def load_init(path: str, table: Any) -> tuple[Any, Any, np.ndarray]:
     it does not fit the running primitive table."""
     from trackd.inference.policyfile import check_schema, load_policy_file
     from trackd.learn.model import ModelSpec, PolicyNet
-    from trackd.records import OBSERVATION_FEATURES
+    from trackd.model.records import OBSERVATION_FEATURES
 
     if not path.endswith(".npz"):
         raise UsageError(f"--init {path}: expected the policy file (.npz) that drove the correction runs")

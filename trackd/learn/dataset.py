@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from trackd.errors import InputError
-from trackd.records import OBSERVATION_FEATURES, SOURCE_TELEOP, Event, Record, Tick
+from trackd.model.records import OBSERVATION_FEATURES, SOURCE_TELEOP, Event, Record, Tick
 
 
 @dataclass

@@ -21,10 +21,10 @@ import secrets
 from collections.abc import Sequence
 from typing import Any
 
-from trackd.actions import IDLE_ID, PrimitiveTable
 from trackd.errors import InputError, UsageError
 from trackd.learn.dataset import Run
-from trackd.records import Record, Tick
+from trackd.model.actions import IDLE_ID, PrimitiveTable
+from trackd.model.records import Record, Tick
 
 #: Gap left between merged runs, in tick periods (so the tick clock stays regular).
 MERGE_GAP_TICKS = 1

@@ -5,10 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from trackd.actions import PrimitiveTable
 from trackd.errors import InputError
 from trackd.inference.policyfile import write_policy_file
 from trackd.learn.model import PolicyNet
+from trackd.model.actions import PrimitiveTable
 
 
 def export_policy(net: PolicyNet, path: str | Path, *, mode: str, primitives: PrimitiveTable,

@@ -22,7 +22,7 @@ from typing import Any
 from trackd.errors import InputError
 from trackd.inputfiles import DATASET, FileKind, read_regular
 from trackd.learn.dataset import Run
-from trackd.records import MODES, OBSERVATION_FEATURES, SOURCE_TELEOP, SOURCES, Tick
+from trackd.model.records import MODES, OBSERVATION_FEATURES, SOURCE_TELEOP, SOURCES, Tick
 
 INFO_PATH = Path("meta") / "info.json"
 TASKS_PATH = Path("meta") / "tasks.parquet"

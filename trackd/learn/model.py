@@ -13,7 +13,7 @@ import torch
 from torch import nn
 
 from trackd.inference.sliding import LstmWeights
-from trackd.records import OBSERVATION_FEATURES
+from trackd.model.records import OBSERVATION_FEATURES
 
 #: Paper size: 800 hidden units per layer; windows of 25 (mobility) and 55 (manipulation) ticks.
 PAPER_HIDDEN = 800

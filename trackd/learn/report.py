@@ -12,7 +12,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from trackd.actions import PrimitiveTable
+from trackd.model.actions import PrimitiveTable
 
 
 def confusion(labels: np.ndarray, predicted: np.ndarray, classes: int) -> np.ndarray:

@@ -17,7 +17,7 @@ from dataclasses import fields
 from typing import Any
 
 from trackd.log.format import json_safe
-from trackd.records import RECORD_TYPES, Record
+from trackd.model.records import RECORD_TYPES, Record
 
 TOPIC_PREFIX = "/trackd/"
 SCHEMA_ENCODING = "jsonschema"
@@ -58,7 +58,7 @@ def _json_type(annotation: Any) -> dict[str, Any]:
 
 
 def json_schema(record_type: str) -> dict[str, Any]:
-    """The JSON schema of one record type's messages, from :mod:`trackd.records`."""
+    """The JSON schema of one record type's messages, from :mod:`trackd.model.records`."""
     cls = RECORD_TYPES[record_type]
     hints = typing.get_type_hints(cls)
     props = {f.name: _json_type(hints[f.name]) for f in fields(cls)}  # type: ignore[arg-type]

@@ -16,7 +16,7 @@ from typing import Any
 
 from trackd.log.format import json_safe
 from trackd.log.reader import LogReader
-from trackd.records import RECORD_TYPES, Record
+from trackd.model.records import RECORD_TYPES, Record
 
 MISSING_INT = -1
 

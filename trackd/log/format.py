@@ -25,7 +25,7 @@ from typing import Any
 import msgpack
 
 from trackd.log.validate import CHECKS, positional_builder
-from trackd.records import RECORD_TYPES, Record
+from trackd.model.records import RECORD_TYPES, Record
 
 MAGIC = b"TRKDLOG\x00"
 #: Bumped when the bytes change in a way an older reader cannot follow.

@@ -27,7 +27,7 @@ import foxglove
 from trackd.errors import TrackdError
 from trackd.log.channels import MESSAGE_ENCODING, SCHEMA_ENCODING, message_data, schema_data, schema_name, time_ns, topic
 from trackd.logsetup import get_logger
-from trackd.records import RECORD_TYPES, Record
+from trackd.model.records import RECORD_TYPES, Record
 
 log = get_logger("trackd.foxglove")
 

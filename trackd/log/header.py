@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 from trackd import __version__
 from trackd.log.format import CRC_NAME, FORMAT_VERSION, schema
-from trackd.records import SCHEMA_VERSION
+from trackd.model.records import SCHEMA_VERSION
 
 if TYPE_CHECKING:
     from trackd.config import Config

@@ -27,13 +27,13 @@ from typing import Any
 
 import numpy as np
 
-from trackd.actions import Action
 from trackd.errors import InputError, UsageError
 from trackd.log import lerobot_stats
 from trackd.log.format import json_safe
 from trackd.log.reader import LogReader
 from trackd.log.summary import skip_summary
-from trackd.records import OBSERVATION_FEATURES, Tick
+from trackd.model.actions import Action
+from trackd.model.records import OBSERVATION_FEATURES, Tick
 
 CODEBASE_VERSION = "v3.0"
 #: The policy tick's rate, [tick] rate_hz's default and every shipped controller's; a run whose

@@ -30,7 +30,7 @@ from trackd.log.channels import (  # noqa: F401  (json_schema, topic: this modul
 from trackd.log.export import read_records
 from trackd.log.format import json_safe
 from trackd.log.reader import LogReader
-from trackd.records import RECORD_TYPES
+from trackd.model.records import RECORD_TYPES
 
 HEADER_METADATA = "trackd.header"
 PROFILE = ""  # no ROS profile: plain JSON channels

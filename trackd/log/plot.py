@@ -14,13 +14,13 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from trackd.actions import ArmPrimitive, PrimitiveTable
 from trackd.colors import ACTION_ALPHA, EVENT_COLOURS, MODE_COLOURS, SIGNAL_COLOUR, UNKNOWN_MODE, action_colour
 from trackd.log.export import read_records
 from trackd.log.reader import LogReader
-from trackd.records import Event, ImuSample, Record, SonarSample, Tick
+from trackd.model.actions import ArmPrimitive, PrimitiveTable
+from trackd.model.records import Event, ImuSample, Record, SonarSample, Tick
 
-#: Axis labels of the observation features (trackd.records.OBSERVATION_FEATURES).
+#: Axis labels of the observation features (trackd.model.records.OBSERVATION_FEATURES).
 OBSERVATION_LABELS = {"yaw_rel_deg": "yaw − ref (°)", "pitch_deg": "pitch (°)", "roll_deg": "roll (°)",
                       "distance_cm": "distance (cm)"}
 MARKED_EVENTS = ("estop", "mark", "fault", "override", "safe-stop")

@@ -34,7 +34,7 @@ from trackd.log.format import (
     RecordDecoder,
 )
 from trackd.log.validate import FieldError, describe
-from trackd.records import Record
+from trackd.model.records import Record
 
 _CRC_LENGTH = struct.Struct("<II")
 
@@ -172,7 +172,7 @@ class SkippedRange:
 
 
 class LogReader:
-    """``for record in LogReader(path)`` yields :mod:`trackd.records` objects in file order.
+    """``for record in LogReader(path)`` yields :mod:`trackd.model.records` objects in file order.
 
     ``header`` is the run's header dict ({} when it was lost; records are then read with this
     version's schema). ``skipped`` lists what the last full iteration could not read.

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from trackd.interfaces import LinkState
-from trackd.records import Event, ImuSample, Record, SonarSample, Tick
+from trackd.model.records import Event, ImuSample, Record, SonarSample, Tick
 
 #: Tick times of log and replay agree to this (both are n / rate on virtual time).
 TIME_TOLERANCE_S = 1e-6

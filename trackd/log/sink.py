@@ -29,7 +29,7 @@ from trackd.log.format import RecordEncoder
 from trackd.log.sink_options import FILE_SUFFIX, MsgpackLogOptions
 from trackd.log.writer import LogWriter, OpenFile, open_new_file
 from trackd.logsetup import get_logger
-from trackd.records import Event, Record
+from trackd.model.records import Event, Record
 
 #: Errors creating the first file that a config causes (a path, a name, a permission): the run
 #: is refused rather than run with no log. A full or failing disk (ENOSPC, EIO) is not one of

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-from trackd.settings import setting
+from trackd.config.settings import setting
 
 FILE_SUFFIX = ".tdlog"
 #: The smallest ``rotate_bytes`` but 0. A file starts with its header (the whole config, plugin

@@ -12,9 +12,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from trackd.actions import IDLE_ID
 from trackd.log.reader import LogReader, SkippedRange
-from trackd.records import Event, ImuSample, SonarSample, Tick
+from trackd.model.actions import IDLE_ID
+from trackd.model.records import Event, ImuSample, SonarSample, Tick
 
 #: A gap is an interval this many times the type's median interval (and at least MIN_GAP_S).
 GAP_FACTOR = 3.0

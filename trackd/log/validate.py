@@ -23,7 +23,7 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-from trackd.records import OBSERVATION_FEATURES
+from trackd.model.records import OBSERVATION_FEATURES
 
 #: Beyond these a value is taken as corrupt rather than measured (and float32/int64 conversions,
 #: plots and JSON stay exact).
@@ -138,7 +138,7 @@ def _map(v: Any) -> str | None:
 
 Check = Callable[[Any], "str | None"]
 
-#: Per record type, each field's rule (every field of trackd.records, by name).
+#: Per record type, each field's rule (every field of trackd.model.records, by name).
 FIELD_RULES: dict[str, dict[str, Check]] = {
     "imu": {"t": _time, "t_mcu_ms": _int, "yaw_deg": _value, "pitch_deg": _value, "roll_deg": _value},
     "sonar": {"t": _time, "t_mcu_ms": _int, "distance_cm": _value},

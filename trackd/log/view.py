@@ -21,7 +21,7 @@ from typing import Any
 
 from trackd.errors import InputError
 from trackd.log.reader import LogReader
-from trackd.records import OBSERVATION_FEATURES, Event, Record, Tick
+from trackd.model.records import OBSERVATION_FEATURES, Event, Record, Tick
 
 #: An event's message or a mark's label as the page shows it (trackd.log.plot.clip_label says how
 #: long it was): a record may hold megabytes of text, which no row of the page can show.

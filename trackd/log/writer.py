@@ -17,7 +17,7 @@ from types import TracebackType
 from typing import Any, BinaryIO
 
 from trackd.log.format import RecordEncoder, frame, preamble
-from trackd.records import Record
+from trackd.model.records import Record
 
 OpenFile = Callable[[Path], BinaryIO]
 

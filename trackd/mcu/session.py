@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 from trackd.interfaces import LinkState
 from trackd.mcu import wire as p
-from trackd.records import ImuSample, SonarSample
+from trackd.model.records import ImuSample, SonarSample
 
 HELLO_INTERVAL_S = 0.25
 HEARTBEAT_INTERVAL_S = 0.25

@@ -38,8 +38,8 @@ from trackd.interfaces import (
     Tracks,
 )
 from trackd.logsetup import get_logger
+from trackd.model.records import ImuSample, SonarSample
 from trackd.plugins import PluginHost
-from trackd.records import ImuSample, SonarSample
 from trackd.registry import LINK_CHANNEL, SENSOR_CHANNELS
 
 log = get_logger("trackd.assembly")

@@ -42,8 +42,8 @@ from trackd.core.tick import CommandGate, PolicyCall
 from trackd.errors import TrackdError
 from trackd.interfaces import CourseOutcome, LinkState, PluginContext
 from trackd.logsetup import get_logger
+from trackd.model.records import Event, Record
 from trackd.plugins import PluginHost, get_host
-from trackd.records import Event, Record
 from trackd.runtime.assembly import Parts, build_parts, make_controller
 from trackd.runtime.control_target import DaemonControl
 from trackd.runtime.frame_sinks import FrameSinks

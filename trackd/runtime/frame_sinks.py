@@ -14,7 +14,7 @@ from typing import Any
 from trackd.core.plugin_errors import PluginErrors
 from trackd.errors import TrackdError
 from trackd.logsetup import get_logger
-from trackd.records import Record
+from trackd.model.records import Record
 
 log = get_logger("trackd.daemon")
 

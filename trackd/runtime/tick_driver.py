@@ -27,7 +27,7 @@ if TYPE_CHECKING:
     from trackd.core.controller import PolicyRequest
     from trackd.core.tick import CommandGate, PolicyCall
     from trackd.interfaces import SampleSink
-    from trackd.records import Tick
+    from trackd.model.records import Tick
 
 
 class TickDriver:

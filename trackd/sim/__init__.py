@@ -8,7 +8,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from trackd.actions import PrimitiveTable
+    from trackd.model.actions import PrimitiveTable
     from trackd.sim.course import Course
     from trackd.sim.world import SimWorld
 

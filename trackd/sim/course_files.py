@@ -12,9 +12,9 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
+from trackd.config.settings import decode_toml
 from trackd.errors import InputError
 from trackd.inputfiles import COURSE, read_toml
-from trackd.settings import decode_toml
 from trackd.sim.course import Course, parse_course
 from trackd.sim.generator import parse_random_spec
 

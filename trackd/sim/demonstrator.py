@@ -49,12 +49,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from trackd import hookimpl
-from trackd.actions import IDLE_ID
 from trackd.config import MissionSection
+from trackd.config.settings import setting
 from trackd.errors import TrackdError
 from trackd.interfaces import PluginContext, TeleopCommand
-from trackd.records import Event
-from trackd.settings import setting
+from trackd.model.actions import IDLE_ID
+from trackd.model.records import Event
 from trackd.sim.course import START_X_M
 from trackd.sim.expert import ExpertOptions, ScriptedExpert
 from trackd.sim.mcu.world import WorldPort
@@ -239,7 +239,7 @@ class DemoTeleop(_ModeClock):
             self._episode_start, self._episode_bad = None, False
 
 
-#: What the ``deliver`` primitive takes (trackd.actions.DELIVER.duration_s).
+#: What the ``deliver`` primitive takes (trackd.model.actions.DELIVER.duration_s).
 DELIVER_S = 5.0
 
 

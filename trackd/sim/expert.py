@@ -15,8 +15,8 @@ import math
 import random
 from dataclasses import dataclass
 
-from trackd.actions import IDLE_ID, action_id
-from trackd.settings import setting
+from trackd.config.settings import setting
+from trackd.model.actions import IDLE_ID, action_id
 from trackd.sim.world import SimWorld
 
 
@@ -220,7 +220,7 @@ def _arm_regions(world: SimWorld) -> list[tuple[float, float, bool]]:
 def drive_with_expert(world: SimWorld, expert: ScriptedExpert, tick_hz: float = 10.0) -> str:
     """The expert's hands straight on the world, no daemon in between: a quick check that a
     course can be done. Lockstep runs through the controller are :mod:`trackd.sim.lockstep`'s."""
-    from trackd.actions import Action
+    from trackd.model.actions import Action
 
     dt = 1.0 / tick_hz
     while world.outcome is None:

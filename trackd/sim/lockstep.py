@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 from trackd.core.tick import CommandGate
 from trackd.errors import TrackdError
 from trackd.interfaces import LinkState, SampleSink
-from trackd.records import Event, ImuSample, SonarSample, Tick
+from trackd.model.records import Event, ImuSample, SonarSample, Tick
 from trackd.runtime.tick_driver import TickDriver
 from trackd.sim.world import SimWorld
 

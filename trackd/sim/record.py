@@ -162,8 +162,8 @@ def record_by_hand(course: Course, seed: int, config: Config, path: str | Path, 
 
     from trackd.log.header import make_header
     from trackd.log.writer import LogWriter
+    from trackd.model.records import SOURCE_POLICY, SOURCE_TELEOP, Tick
     from trackd.plugins import get_host
-    from trackd.records import SOURCE_POLICY, SOURCE_TELEOP, Tick
     from trackd.sim import build_world
     from trackd.sim.real_time import RealTimeLoop, drive_line, pace, show
     from trackd.sim.session import assemble, sim_config

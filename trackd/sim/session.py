@@ -17,8 +17,8 @@ from typing import TYPE_CHECKING, Any
 from trackd.config import Config, PolicySlot, TeleopSection
 from trackd.errors import TrackdError
 from trackd.interfaces import CourseOutcome, PluginContext
+from trackd.model.records import MODES, Record
 from trackd.plugins import get_host
-from trackd.records import MODES, Record
 from trackd.runtime.assembly import SHARED_MISSION as SHARED_MISSION
 from trackd.runtime.assembly import build_parts, make_controller
 from trackd.sim import build_world

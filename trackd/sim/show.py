@@ -154,7 +154,7 @@ def _trajectory(ax: Any, result: CourseResult) -> None:
 
 
 def _action_name(result: CourseResult, ident: int) -> str:
-    from trackd.actions import PrimitiveTable
+    from trackd.model.actions import PrimitiveTable
 
     try:
         return PrimitiveTable.default().describe(ident)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from trackd.actions import PrimitiveTable
+from trackd.model.actions import PrimitiveTable
 from trackd.sim.course import START_X_M, Block, Course, Feature
 from trackd.sim.sensors import ImuModel, SonarModel
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from trackd.logsetup import get_logger
-from trackd.records import Event, Record, Tick
+from trackd.model.records import Event, Record, Tick
 
 log = get_logger("trackd.web")
 

@@ -6,8 +6,8 @@ from __future__ import annotations
 import ipaddress
 from dataclasses import dataclass
 
-from trackd.configpaths import path_setting
-from trackd.settings import setting
+from trackd.config.paths import path_setting
+from trackd.config.settings import setting
 
 #: Names a browser on the robot itself (or through an SSH tunnel) puts in the Host header.
 LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1")

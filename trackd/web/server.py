@@ -27,7 +27,7 @@ from aiohttp import web
 from trackd.ctl.protocol import clean_reason
 from trackd.errors import TrackdError
 from trackd.logsetup import get_logger
-from trackd.records import Record
+from trackd.model.records import Record
 from trackd.runtime.fds import BUDGET
 from trackd.web.feed import Clients, Feed, course_of, pose_of
 from trackd.web.guard import Guard, Refusal

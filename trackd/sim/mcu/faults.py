@@ -9,7 +9,7 @@ from __future__ import annotations
 import random
 from dataclasses import dataclass
 
-from trackd.settings import setting
+from trackd.config.settings import setting
 
 
 @dataclass

@@ -15,7 +15,7 @@ import random
 from collections import deque
 from dataclasses import dataclass
 
-from trackd.settings import setting
+from trackd.config.settings import setting
 
 RADIO_KINDS = ("direct", "spp")
 

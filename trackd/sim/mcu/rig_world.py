@@ -126,7 +126,7 @@ class FirmwareRig:
         self.imu_period_s = imu_period_ms / 1000
         primitives = getattr(world, "primitives", None)
         if primitives is None:
-            from trackd.actions import PrimitiveTable
+            from trackd.model.actions import PrimitiveTable
 
             primitives = PrimitiveTable.default()
         self.arm = ArmDecoder([p.joints for p in primitives])

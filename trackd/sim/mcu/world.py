@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 if TYPE_CHECKING:
-    from trackd.actions import PrimitiveTable
+    from trackd.model.actions import PrimitiveTable
 
 
 @runtime_checkable

@@ -16,8 +16,8 @@ import types
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from trackd.config.settings import setting
 from trackd.errors import UnknownNameError
-from trackd.settings import setting
 
 if TYPE_CHECKING:
     from trackd.plugins import PluginHost

@@ -1,8 +1,7 @@
 """The ``[bringup]`` table of a config: what ``trackd bringup`` found on this robot.
 
 A record for the builder (docs/robot-setup.md, "Bring-up"), which ``trackd config check`` notes
-where a step failed; the daemon reads none of it. It lives here, beside the command that writes
-it, and the config only names it.
+where a step failed; the daemon reads none of it. ``trackd bringup`` (trackd/bringup) writes it.
 """
 
 from __future__ import annotations
@@ -10,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from trackd.settings import setting
+from trackd.config.settings import setting
 
 
 @dataclass

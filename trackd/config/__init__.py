@@ -5,7 +5,7 @@ plugin name it picks and each plugin's own ``options`` table. Every problem is o
 the file, the key path and what was expected (:class:`~trackd.errors.ConfigErrors`).
 
 Every relative path in a config file resolves against the file's folder, never the working
-directory: ``parse_config`` makes them absolute as the file is read (:mod:`trackd.configpaths`).
+directory: ``parse_config`` makes them absolute as the file is read (:mod:`trackd.config.paths`).
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from trackd.bringup.record import BringupSection
-from trackd.configpaths import (
+from trackd.config.bringup import BringupSection
+from trackd.config.paths import (
     config_folder,
     directory_problem,
     is_path,
@@ -29,10 +29,10 @@ from trackd.configpaths import (
     resolve_options,
     socket_parent_problem,
 )
+from trackd.config.settings import Parser, parse_options, setting, to_plain
 from trackd.errors import ConfigError, ConfigErrors, TrackdError, UnknownNameError
-from trackd.records import MODES
+from trackd.model.records import MODES
 from trackd.registry import ACTUATOR_CHANNELS, LINK_CHANNEL, SENSOR_CHANNELS
-from trackd.settings import Parser, parse_options, setting, to_plain
 
 if TYPE_CHECKING:
     from trackd.plugins import PluginHost
