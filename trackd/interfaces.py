@@ -50,8 +50,9 @@ class PluginContext:
     #: The run's clock, in seconds: stamp samples with it (``time.monotonic`` in the daemon,
     #: virtual time in lockstep, where the running loop's ``time()`` is the same clock).
     clock: Callable[[], float] = time.monotonic
-    #: Objects one plugin offers another of the same process by name (the mission controller
-    #: is ``shared["mission"]``); a typed offer goes through :meth:`provide` instead.
+    #: Objects plugins of the same process pass one another by a name they agree on; the
+    #: runtime puts nothing here (what it offers, the mission controller among them, goes
+    #: through :meth:`provide`).
     shared: dict[str, Any] = field(default_factory=dict)
     #: The daemon's control target, what the control socket drives
     #: (:class:`trackd.runtime.control_target.DaemonControl`: ``status()``, ``resume()``,

@@ -114,3 +114,31 @@ async def test_a_demo_run_with_no_course_on_offer_goes_on_until_its_duration(tmp
     result = await asyncio.wait_for(daemon.run(), 10)
     assert result.reason == "duration 0.5 s reached"
     assert result.outcome is None
+
+
+def test_a_teleop_source_finds_the_mission_controller_the_run_drives_by():
+    from trackd import hookimpl
+    from trackd.testing import run_on_course
+
+    seen = []
+
+    class Watcher:
+        async def run(self) -> None:
+            await asyncio.Event().wait()
+
+        def poll(self, now):
+            return None
+
+    class Plugin:
+        @hookimpl
+        def trackd_register_teleops(self, register):
+            def make(options, ctx):
+                seen.append(ctx.capability(MissionController))
+                return Watcher()
+
+            register("watcher", make)
+
+    run = run_on_course([Plugin()], {"teleop": {"source": "watcher"}}, seconds=0.5)
+    (mission,) = seen
+    assert mission is not None and mission.mode == "mobility"
+    assert run.result.ticks > 0

@@ -6,14 +6,13 @@ import pytest
 
 from trackd.cli import main
 from trackd.config import Config
-from trackd.interfaces import PluginContext
+from trackd.interfaces import MissionController, PluginContext
 from trackd.learn.dataset import read_run
 from trackd.log.reader import LogReader
 from trackd.model.actions import IDLE_ID
 from trackd.sim import build_world
 from trackd.sim.demonstrator import DemonstratorOptions, DemoTeleop, make_teleop, trackd_register_teleops
 from trackd.sim.mcu.world import WorldPort
-from trackd.sim.session import SHARED_MISSION
 
 
 def _marks(path):
@@ -82,7 +81,8 @@ def test_registered_as_a_teleop_source_that_reads_the_mode(sim_host):
     class Mission:
         mode = "manipulation"
 
-    context = PluginContext(Config(), sim_host.primitives(), shared={SHARED_MISSION: Mission()})
+    context = PluginContext(Config(), sim_host.primitives())
+    context.provide(MissionController, Mission())
     context.provide(WorldPort, world)
     teleop = make_teleop(DemonstratorOptions(manipulation_window=4), context)
     assert isinstance(teleop, DemoTeleop)

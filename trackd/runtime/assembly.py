@@ -3,7 +3,7 @@
 The one assembly of the daemon and the lockstep runner. The link comes first (what its factory
 offers with ``context.provide``, plugins built later may read with ``context.capability``), then
 the sensor and actuator plugins ``[channels]`` names, the mission controller (shared as
-``context.shared["mission"]`` for a teleop source that must know the mode), the policies, the
+``context.capability(MissionController)`` for a teleop source that must know the mode), the policies, the
 teleop source and the frame sinks. A start-up that fails half-way closes the link and the channel
 plugins already built. A factory may be a coroutine function (an
 :data:`trackd.interfaces.AsyncFactory`): it is awaited.
@@ -46,7 +46,6 @@ log = get_logger("trackd.assembly")
 
 #: The mission controller in :attr:`PluginContext.shared`, put there before the policies and the
 #: teleop source are built (the demonstrator holds idle while a fresh policy window fills).
-SHARED_MISSION = "mission"
 
 
 @dataclass
@@ -198,7 +197,7 @@ async def _build_rest(
     mission = await _make(
         host.missions(), config.mission.controller, options["mission.controller"], context, "mission controller"
     )
-    context.shared[SHARED_MISSION] = mission
+    context.provide(MissionController, mission)  # for a teleop source that must know the mode
     policies: dict[str, Policy] = {}
     names: dict[str, str] = {}
     for mode, slot in config.policies.items():

@@ -52,13 +52,12 @@ from trackd import hookimpl
 from trackd.config import MissionSection
 from trackd.config.settings import setting
 from trackd.errors import TrackdError
-from trackd.interfaces import PluginContext, TeleopCommand
+from trackd.interfaces import MissionController, PluginContext, TeleopCommand
 from trackd.model.actions import IDLE_ID
 from trackd.model.records import Event
 from trackd.sim.course import START_X_M
 from trackd.sim.expert import ExpertOptions, ScriptedExpert
 from trackd.sim.mcu.world import WorldPort
-from trackd.sim.session import SHARED_MISSION
 
 TURNS = (1, 7)  # middle, steer left/right, stopped
 #: Heading errors up to ARC_MAX_DEG are corrected on the move from ARC_START_DEG down to ARC_STOP_DEG.
@@ -289,7 +288,7 @@ def make_teleop(options: DemonstratorOptions | None, context: PluginContext) -> 
     if world is None:
         raise TrackdError('the demonstrator needs the simulated world: use [link] transport = "sim" or trackd sim record')
     seed = o.seed if o.seed >= 0 else world.seed
-    return DemoTeleop(BracedExpert(world, demonstrator_options(seed, o.mistakes)), context.shared.get(SHARED_MISSION),
+    return DemoTeleop(BracedExpert(world, demonstrator_options(seed, o.mistakes)), context.capability(MissionController),
                       {"mobility": o.mobility_window, "manipulation": o.manipulation_window}, emit=context.emit)
 
 

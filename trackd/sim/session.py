@@ -19,7 +19,6 @@ from trackd.errors import TrackdError
 from trackd.interfaces import CourseOutcome, PluginContext
 from trackd.model.records import MODES, Record
 from trackd.plugins import get_host
-from trackd.runtime.assembly import SHARED_MISSION as SHARED_MISSION
 from trackd.runtime.assembly import build_parts, make_controller
 from trackd.sim import build_world
 from trackd.sim.course import Course
