@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from trackd.ctl import access, estop_socket
+from trackd.ctl import access
 from trackd.ctl.access import AccessPolicy, GroupMembers, PeerCredentials
 from trackd.ctl.protocol import E_FORBIDDEN, encode_request
-from trackd.runtime import control_server
+from trackd.runtime import control_server, estop_server
 
 from .conftest import ServedDaemon
 from .test_control_server import needs_root, raw_connection, read_all
@@ -104,8 +104,8 @@ def test_the_members_are_resolved_ahead_and_a_failed_refresh_keeps_them(monkeypa
 def stranger_datagrams(monkeypatch):
     """Every datagram's sender reads as uid 4242, whose /proc and databases cannot be read."""
     lookups: list[int] = []
-    monkeypatch.setattr(estop_socket, "parse_ancillary", lambda ancdata: STRANGER)
-    monkeypatch.setattr(estop_socket, "process_groups", lambda pid, uid: lookups.append(uid))
+    monkeypatch.setattr(estop_server, "parse_ancillary", lambda ancdata: STRANGER)
+    monkeypatch.setattr(estop_server, "process_groups", lambda pid, uid: lookups.append(uid))
     monkeypatch.setattr(access, "lookup_account_groups", lambda uid: lookups.append(uid))
     return lookups
 
@@ -113,7 +113,7 @@ def stranger_datagrams(monkeypatch):
 def test_a_datagram_whose_sender_cannot_be_looked_up_latches_logged_once_and_counted(
         served: ServedDaemon, stranger_datagrams, monkeypatch) -> None:
     warnings: list[str] = []
-    monkeypatch.setattr(estop_socket.log, "warning", lambda msg, **kw: warnings.append(msg))
+    monkeypatch.setattr(estop_server.log, "warning", lambda msg, **kw: warnings.append(msg))
     for _ in range(3):
         answer = datagram(str(served.server.estop_path), b"stop it")
         assert answer is not None and answer["ok"] and answer["result"] == {"latched": True}
@@ -123,8 +123,8 @@ def test_a_datagram_whose_sender_cannot_be_looked_up_latches_logged_once_and_cou
 
 
 def test_a_datagram_from_a_known_non_member_is_still_refused(served: ServedDaemon, monkeypatch) -> None:
-    monkeypatch.setattr(estop_socket, "parse_ancillary", lambda ancdata: STRANGER)
-    monkeypatch.setattr(estop_socket, "process_groups", lambda pid, uid: (4242, 27))
+    monkeypatch.setattr(estop_server, "parse_ancillary", lambda ancdata: STRANGER)
+    monkeypatch.setattr(estop_server, "process_groups", lambda pid, uid: (4242, 27))
     answer = datagram(str(served.server.estop_path), b"stop it")
     assert answer is not None and answer["error"]["code"] == E_FORBIDDEN
     assert estops(served) == [] and served.server.counters["estop_refused_peers"] == 1
@@ -180,7 +180,7 @@ def test_a_resolved_member_without_kernel_groups_is_served_in_full(served: Serve
 def test_a_supplementary_member_no_database_knows_gets_its_estop_latched(socket_dir: Path, monkeypatch) -> None:
     """A uid without a passwd entry, in the daemon's group only by its process's groups, with
     /proc out of reach (ProtectProc=invisible): what no lookup can tell latches."""
-    monkeypatch.setattr(estop_socket, "process_groups", lambda pid, uid: None)
+    monkeypatch.setattr(estop_server, "process_groups", lambda pid, uid: None)
     ghost = next(uid for uid in range(64999, 60000, -1) if not _has_passwd_entry(uid))
     with ServedDaemon(socket_dir) as daemon:  # 0660, root's group
         read_end, write_end = os.pipe()
