@@ -100,3 +100,18 @@ def test_logging_follows_a_replaced_stderr(capsys):
     get_logger("t").info("second")  # the stream captured above is gone; this must not raise
     assert "second" in capsys.readouterr().err
     configure_logging("warning")
+
+
+def test_the_parser_is_built_where_no_temporary_folder_is_writable(monkeypatch):
+    # A hardened unit's /tmp may be read-only: no command may need one just to parse its arguments.
+    import tempfile
+
+    from trackd.cli import build_parser
+
+    def no_temp_dir():
+        raise FileNotFoundError("No usable temporary directory found")
+
+    monkeypatch.setattr(tempfile, "gettempdir", no_temp_dir)
+    monkeypatch.delenv("XDG_RUNTIME_DIR", raising=False)
+    parser = build_parser(["run", "--config", "x.toml"])
+    assert parser.parse_args(["run", "--config", "x.toml"]).config == "x.toml"

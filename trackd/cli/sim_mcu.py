@@ -17,8 +17,11 @@ def default_link_path() -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    # The default is named, not computed: every `trackd` command builds this parser, and finding
+    # a temporary folder fails where none is writable (a hardened unit's read-only /tmp).
     parser.add_argument("--link", default=None, metavar="PATH",
-                        help=f"symlink that always points at the current pty (default {default_link_path()})")
+                        help="symlink that always points at the current pty (default "
+                             "$XDG_RUNTIME_DIR/trackd-sim-mcu-UID, else the same in the temporary folder)")
     parser.add_argument("--course", default="paper-demo",
                         help='simulator course (name, TOML path, random:SEED) or "stationary"')
     parser.add_argument("--seed", type=int, default=0, help="sensor-noise and fault seed")
