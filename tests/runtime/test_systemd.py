@@ -163,13 +163,24 @@ def test_the_daemon_runs_under_the_units_confinement(tmp_path):
     assert modes["logs"] == "0o750" and all(mode == "0o640" for name, mode in modes.items() if name.endswith(".tdlog"))
 
 
+#: Where docs/robot-setup.md installs trackd: install-service stages the unit for it.
+ROBOT_TRACKD = "/opt/trackd/bin/trackd"
+
+
 def staged_install(root: Path) -> Path:
-    """`trackd install-service --root ROOT`, its unit pointed at this checkout's trackd; returns the unit folder."""
+    """`trackd install-service --root ROOT`, its unit then pointed at this checkout's trackd;
+    returns the unit folder. install-service refuses a trackd the unit would hide, and a checkout
+    may well live under /tmp or /home (CI's does): so the tree is staged for /opt/trackd's, as on
+    a robot, and only ExecStart's path is changed afterwards, for systemd-analyze to find it."""
     trackd = Path(sys.executable).with_name("trackd")
-    done = subprocess.run([str(trackd), "install-service", "--root", str(root), "--trackd", str(trackd),
+    done = subprocess.run([str(trackd), "install-service", "--root", str(root), "--trackd", ROBOT_TRACKD,
                            "--mcu-address", "98:D3:31:F5:1A:2B"], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
-    return root / "etc" / "systemd" / "system"
+    units = root / "etc" / "systemd" / "system"
+    unit = units / "trackd.service"
+    assert unit.read_text().count(f"ExecStart={ROBOT_TRACKD} ") == 1
+    unit.write_text(unit.read_text().replace(f"ExecStart={ROBOT_TRACKD} ", f"ExecStart={trackd} "))
+    return units
 
 
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")

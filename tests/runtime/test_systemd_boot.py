@@ -12,7 +12,8 @@ systemd 252 has instead of `udevadm verify`.
 Changed from what install-service writes, and why: the config's device is the stand-in MCU's pty
 (/run/sim-mcu/mcu), which the unit's device ACL must then allow (char-pts); where this
 machine's Python lives under /root or /home, the drop-in also relaxes ProtectHome= to read-only,
-since the unit would otherwise hide the interpreter (a robot's trackd lives in /opt,
+and where the checkout lives under /tmp, PrivateTmp= to no, since the unit would otherwise hide
+the interpreter or the checkout (a robot's trackd lives in /opt,
 docs/robot-setup.md). The container's root is a tmpfs (--volatile=yes) with the host's /usr, the
 checkout and the interpreter bound read-only, and it has no network (--private-network).
 """
@@ -32,6 +33,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 TRACKD = Path(sys.executable).with_name("trackd")
 HIDDEN = ("/home/", "/root/", "/run/user/")
+HIDDEN_TMP = ("/tmp/", "/var/tmp/")
+ROBOT_TRACKD = "/opt/trackd/bin/trackd"
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 
@@ -87,10 +90,14 @@ def booted(tmp_path_factory) -> Path:
     tmp_path = tmp_path_factory.mktemp("boot")
     stage, out = tmp_path / "stage", tmp_path / "out"
     out.mkdir()
-    done = subprocess.run([str(TRACKD), "install-service", "--root", str(stage), "--trackd", str(TRACKD)],
+    # Staged for /opt/trackd's trackd, as on a robot (install-service refuses one the unit would
+    # hide, and this checkout may live under /tmp or /home), then pointed at this checkout's.
+    done = subprocess.run([str(TRACKD), "install-service", "--root", str(stage), "--trackd", ROBOT_TRACKD],
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     etc = stage / "etc"
+    unit = etc / "systemd/system/trackd.service"
+    unit.write_text(unit.read_text().replace(f"ExecStart={ROBOT_TRACKD} ", f"ExecStart={TRACKD} "))
     config = etc / "trackd" / "trackd.toml"
     config.write_text(config.read_text().replace('device = "/dev/trackd-mcu"', 'device = "/run/sim-mcu/mcu"'))
     interpreter = Path(os.path.realpath(sys.executable))
@@ -98,6 +105,8 @@ def booted(tmp_path_factory) -> Path:
     drop_in = "[Service]\nDeviceAllow=char-pts rw\n"
     if any(b.startswith(HIDDEN) for b in binds):
         drop_in += "ProtectHome=read-only\n"
+    if any(b.startswith(HIDDEN_TMP) for b in binds):
+        drop_in += "PrivateTmp=no\n"  # a checkout under /tmp: the unit's private /tmp would hide it
     write(etc / "systemd/system/trackd.service.d/stand-in-mcu.conf", drop_in)
     write(etc / "systemd/system/trackd-sim-mcu.service", SIM_MCU_UNIT)
     # The rule as udev's own parser reads it, once as shipped and once on a device every container
