@@ -75,6 +75,9 @@ def test_trackd_bringup_answered_on_stdin_stops_the_tracks_on_ctrl_c_or_a_closed
             wait_for(lambda: world.motors != (0.0, 0.0), 60, "the left track turning")
             assert world.motors[0] > 0 and world.motors[1] == 0  # the left track alone, forward
             proc.send_signal(signum)
+            # Its stdin stays open until it has exited: closing it first would race the signal
+            # with an input that ends (a different way out, status 1).
+            proc.wait(timeout=30)
             stdout, stderr = proc.communicate(timeout=30)
         finally:
             if proc.poll() is None:

@@ -82,7 +82,7 @@ def test_tiny_pipeline_runs_every_stage_and_writes_the_results_page(tmp_path, mo
     assert "93.58%" in page and "95.37%" in page
     assert "## Corrections" in page
     # No hard-course table in this folder yet: the block is there, saying how to measure it.
-    assert "## Hard courses: the shipped controllers beside the expert" in page
+    assert "## Hard courses: the shipped controllers beside their teacher and the expert" in page
     assert "Not measured yet: `make reproduce-hard` writes this table." in page
     assert any("evaluate" in line for line in lines)
 
