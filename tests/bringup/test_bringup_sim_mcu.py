@@ -65,9 +65,12 @@ def test_trackd_bringup_answered_on_stdin_stops_the_tracks_on_ctrl_c_or_a_closed
     link = str(tmp_path / "mcu")
     out = tmp_path / "bringup.toml"
     with simulated_mcu_on_pty(world, link) as mcu:
+        # SIG_DFL for SIGINT in the child, as in a builder's terminal: a test run started in the
+        # background (`make test &`) has SIGINT ignored, and a child inherits that.
         proc = subprocess.Popen([sys.executable, "-m", "trackd", "bringup", "--port", link, "--out", str(out)],
                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                cwd=tmp_path, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                                cwd=tmp_path, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         try:
             # Nobody turns this robot: Enter at each IMU and sonar question, yes to the stand.
             proc.stdin.write("\n\n\n\n\ny\n")
