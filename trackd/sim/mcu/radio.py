@@ -11,6 +11,7 @@ Seeded, so a run repeats.
 
 from __future__ import annotations
 
+import math
 import random
 from collections import deque
 from dataclasses import dataclass
@@ -82,6 +83,11 @@ class Radio:
         while queue and queue[0][0] <= now:
             out.append(queue.popleft()[1])
         return b"".join(out)
+
+    def next_due(self, direction: str) -> float:
+        """When the oldest chunk in flight ``direction`` arrives; inf with none in flight."""
+        queue = self._queues[direction]
+        return queue[0][0] if queue else math.inf
 
     def clear(self) -> None:
         """The device vanished: what was in flight is lost."""

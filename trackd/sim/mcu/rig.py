@@ -16,6 +16,7 @@ import socket
 import struct
 import subprocess
 import tempfile
+import time
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -161,6 +162,10 @@ class Rig:
         #: The pty's path in ``uart="pty"`` mode.
         self.pty = first if uart == "pty" else None
         self.pins: Pins | None = None
+        #: Wall seconds spent in exchanges with the rig (simavr's emulation and the socket's
+        #: round trips), and their count: what a bench weighs against the Python side.
+        self.call_wall_s = 0.0
+        self.calls = 0
 
     def _death(self) -> str:
         code = self.proc.wait(timeout=10)
@@ -175,6 +180,7 @@ class Rig:
               euler: tuple[int, int, int] = (0, 0, 0), addr: int = 0, length: int = 0,
               uart: bytes = b"", mpu: tuple[float, ...] = _MPU_LEVEL) -> tuple[Pins, bytes]:
         req = _REQ.pack(op, flags, len(uart), step_us, echo_us, *euler, addr, length, 0, *mpu)
+        start = time.perf_counter()
         try:
             self.sock.sendall(req + uart)
             head = self._recv(_OUT.size)
@@ -182,6 +188,8 @@ class Rig:
             raise RigError(self._death()) from None
         f = _OUT.unpack(head)
         data = self._recv(f[2]) if f[2] else b""
+        self.call_wall_s += time.perf_counter() - start
+        self.calls += 1
         values: tuple[Any, ...] = (f[1], f[3], *f[4:12], tuple(f[12:18]), *f[18:])
         pins = Pins(**dict(zip(_PIN_FIELDS, values, strict=True)))
         return pins, data

@@ -145,8 +145,9 @@ class FirmwareRig:
     def pty(self) -> str | None:
         return self.rig.pty
 
-    def step(self, uart: bytes = b"") -> bytes:
-        """One step (``step_us``, or less when TRIG fell); returns the UART's output (ctl mode)."""
+    def step(self, uart: bytes = b"", step_us: int | None = None) -> bytes:
+        """One step (``step_us``, by default the rig's, or less when TRIG fell); returns the
+        UART's output (ctl mode)."""
         if self.time_s >= self._next_imu:
             reading = self.world.read_imu()
             # A dropped sample is a chip that does not answer this period.
@@ -159,7 +160,7 @@ class FirmwareRig:
         arm_ok = not getattr(self.world, "arm_fault", False)
         mpu = self.mpu
         mpu.update(self.time_s, true_attitude(self.world))
-        pins, out = self.rig.step(self.step_us, uart=uart, echo_us=self._echo, euler=self._euler,
+        pins, out = self.rig.step(self.step_us if step_us is None else step_us, uart=uart, echo_us=self._echo, euler=self._euler,
                                   imu_ok=self._imu_ok, arm_ok=arm_ok, mpu=(*mpu.accel_g, *mpu.gyro_dps, mpu.temp_c))
         if pins.crashed:
             raise RigError(f"{self.elf}: the emulated core stopped at {pins.time_s:.6f} s "
