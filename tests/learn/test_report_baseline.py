@@ -24,3 +24,24 @@ def test_the_report_shows_the_baseline_and_the_exported_step():
     assert "to export: the weights of step 250, the best validation accuracy" in text
     single = format_report({"mode": "mobility", "steps": 300, "stopped": "steps", "best_step": None, "train": val}, table)
     assert "to export: the weights of the last step (300; no validation to choose by)" in single
+
+
+def test_a_skill_shown_to_one_side_only_is_named_with_its_missing_mirror():
+    """Demos with a topple to the right but none to the left train a controller that lies on its
+    left side until the course times out: the report names the recovery it cannot learn."""
+    table = PrimitiveTable.default()
+    right, left = table.index("recover-right"), table.index("recover-left")
+    forward, turn_left, turn_right = 14, 11, 17  # back/none/forward, back/left/forward, back/right/forward
+    one_side = np.array([forward] * 80 + [turn_left] * 10 + [turn_right] * 5 + [right * 9 + 4] * 5)
+    text = format_report({"mode": "mobility", "steps": 10, "stopped": "steps", "best_step": None,
+                          "train": metrics(one_side, one_side, 45)}, table)
+    assert "train lacks recover-left, the mirror of recover-right" in text and "--course teach" in text
+    assert "right turn" not in text and "left turn" not in text
+    both = np.concatenate([one_side, [left * 9 + 4] * 5])
+    text = format_report({"mode": "mobility", "steps": 10, "stopped": "steps", "best_step": None,
+                          "train": metrics(both, both, 45)}, table)
+    assert "lacks" not in text
+    lefts = np.array([forward] * 80 + [turn_left] * 10)
+    text = format_report({"mode": "mobility", "steps": 10, "stopped": "steps", "best_step": None,
+                          "train": metrics(lefts, lefts, 45)}, table)
+    assert "train lacks a right turn, the mirror of a left turn" in text

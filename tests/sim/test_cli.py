@@ -29,6 +29,18 @@ def test_record_several_runs_with_mistakes(tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["demo-random-2-d0.5-s0.tdlog", "demo-random-2-d0.5-s1.tdlog"]
 
 
+def test_record_on_teaching_courses_spreads_a_difficulty_range_over_the_runs(tmp_path, capsys):
+    out = tmp_path / "demos"
+    assert main(["sim", "record", "--course", "teach", "--seed", "5", "--runs", "2", "--difficulty", "0..0.2",
+                 "-o", str(out)]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["demo-teach-5-d0-s5.tdlog", "demo-teach-6-d0.2-s6.tdlog"]
+    header = LogReader(out / names[1]).header
+    assert header["course"]["name"] == "teach-6-d0.2" and header["seed"] == 6
+    sides = {f["side"] for f in header["course"]["feature"] if f["kind"] == "topple"}
+    assert sides == {"left", "right"}
+
+
 def test_eval_expert_prints_a_success_rate(capsys):
     assert main(["sim", "eval", "--policy", "expert", "-n", "3", "--seed", "10"]) == 0
     out = capsys.readouterr().out
@@ -77,6 +89,10 @@ def test_show_with_a_config_draws_that_configs_policies_not_the_expert(tmp_path,
     (["sim", "eval", "--policy", "expert", "--option", "mistakes=7", "-n", "1"], "mistakes"),
     (["sim", "eval", "--policy", "expert", "--option", "novalue", "-n", "1"], "expected KEY=VALUE"),
     (["sim", "eval", "--difficulty", "3"], "--difficulty must lie in 0..1"),
+    (["sim", "record", "-o", "x", "--difficulty", "0.5"], "--difficulty is for --course random or teach"),
+    (["sim", "record", "-o", "x", "--course", "teach", "--difficulty", "hard"], "expected a number in 0..1 or a range"),
+    (["sim", "record", "-o", "x", "--course", "random", "--difficulty", "0.9..0.2"], "LO no more than HI"),
+    (["sim", "record", "-o", "x", "--course", "teach", "--difficulty", "0..1.5"], "difficulties lie in 0..1"),
     (["sim", "eval", "--config", "/nonexistent.toml"], "no such config file"),
 ])
 def test_errors_are_one_line(argv, message, capsys):

@@ -6,7 +6,7 @@ import pytest
 
 from trackd.errors import InputError
 from trackd.sim.course_files import course_names, load_course
-from trackd.sim.generator import random_course
+from trackd.sim.generator import random_course, teach_course
 
 
 def test_paper_demo_is_the_papers_combined_demo_in_order():
@@ -128,3 +128,33 @@ def test_a_bare_name_that_is_only_a_local_file_says_how_to_name_it(tmp_path, mon
     with pytest.raises(InputError, match=r"unknown course 'mine'.*the file here is \./mine") as info:
         load_course("mine")
     assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("difficulty", [0.0, 0.5, 1.0])
+def test_a_teaching_course_holds_every_skill_to_both_sides_whatever_its_seed(difficulty):
+    """Five random courses can hold no topple to one side, and a controller never shown one
+    cannot learn it: a teaching course holds each skill, a topple and a push to each side."""
+    for seed in range(40):
+        course = load_course(f"teach:{seed}:{difficulty:g}")
+        kinds = [f.kind for f in course.features]
+        assert {"stair", "large", "slip"} <= set(kinds) and kinds.count("stair") == 1
+        assert {f.side for f in course.features if f.kind == "topple"} == {"left", "right"}
+        pushes = [f.turn_deg for f in course.features if f.kind == "push"]
+        assert min(pushes) < 0 < max(pushes)
+        assert len(course.features) >= max(7, 3 + round(7 * difficulty))  # a random course's count, or more
+        assert course.name == f"teach-{seed}-d{difficulty:g}" and course == teach_course(seed, difficulty)
+
+
+def test_teaching_courses_differ_by_seed_and_random_ones_are_as_they_were():
+    assert teach_course(1) != teach_course(2)
+    assert [f.kind for f in teach_course(1).features] != [f.kind for f in teach_course(2).features]
+    # random:SEED is every figure's course: the generator's new kind must not move one of them.
+    assert [(f.kind, f.x_m) for f in random_course(3).features] == [
+        ("large", 0.8), ("small", 1.974), ("topple", 3.277), ("small", 4.53), ("small", 5.446),
+        ("topple", 6.726), ("push", 7.875), ("small", 9.076)]
+
+
+@pytest.mark.parametrize("spec", ["teach:", "teach:x", "teach:1:hard"])
+def test_bad_teach_spec_says_the_form(spec):
+    with pytest.raises(InputError, match="teach:SEED"):
+        load_course(spec)

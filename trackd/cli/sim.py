@@ -32,8 +32,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     _course_arguments(record)
     record.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for the .tdlog files")
     record.add_argument("--runs", type=int, default=1,
-                        help="how many runs (seeds SEED, SEED+1, ...; with --course random each on its own "
-                             "course random:SEED+i)")
+                        help="how many runs (seeds SEED, SEED+1, ...; with --course random or teach each on its "
+                             "own course random:SEED+i or teach:SEED+i)")
+    record.add_argument("--difficulty", default=None, metavar="D|LO..HI",
+                        help="with --course random or teach: the runs' difficulty, or a range spread evenly over "
+                             "the runs (e.g. 0.3..1; default 0.5)")
     record.add_argument("--driver", choices=DRIVERS, default="demonstrator",
                         help="who drives: demonstrator (default: senses what a policy senses), expert (the stock "
                              "scripted expert, which sees the world's ground truth; its demos teach poorly), or "
@@ -76,7 +79,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _course_arguments(parser: argparse.ArgumentParser, seed_help: str = "sensor noise and expert seed (default 0)") -> None:
     parser.add_argument("--course", default="paper-demo",
                         help="shipped course name, a file (a path with / or ending in .toml), random:SEED[:DIFFICULTY], "
-                             "or random: the course random:SEED of each run's seed (default paper-demo)")
+                             "teach:SEED[:DIFFICULTY] (a random course that holds every skill once: topples to "
+                             "both sides, a stair, pushes both ways, ...), or random or teach: the course of that "
+                             "kind of each run's seed (default paper-demo)")
     parser.add_argument("--seed", type=int, default=None, help=seed_help)
     parser.add_argument("--config", metavar="FILE", help="trackd config for rates, filters and the mission")
 
@@ -127,10 +132,39 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any]:
     return Config(), get_host()
 
 
-def _course_for(name: str, seed: int) -> Any:
+#: ``--course`` names that stand for one generated course per run, on the run's seed.
+PER_RUN = ("random", "teach")
+
+
+def _course_for(name: str, seed: int, difficulty: float | None = None) -> Any:
     from trackd.sim.course_files import load_course
 
-    return load_course(f"random:{seed}" if name == "random" else name)
+    if name in PER_RUN:
+        return load_course(f"{name}:{seed}" + ("" if difficulty is None else f":{difficulty:g}"))
+    return load_course(name)
+
+
+def record_difficulties(text: str | None, course: str, runs: int) -> list[float | None]:
+    """Each run's difficulty from ``--difficulty D`` or ``LO..HI`` (spread evenly over the runs,
+    LO first, HI last); None where it was not given (the generator's default)."""
+    from trackd.errors import UsageError
+
+    if text is None:
+        return [None] * runs
+    if course not in PER_RUN:
+        raise UsageError(f"--difficulty is for --course random or teach (one generated course per run); "
+                         f"{course} has its own: drop --difficulty")
+    lo_text, sep, hi_text = text.partition("..")
+    try:
+        lo = float(lo_text)
+        hi = float(hi_text) if sep else lo
+    except ValueError:
+        raise UsageError(f"--difficulty {text}: expected a number in 0..1 or a range LO..HI, e.g. 0.5 or 0.3..1") from None
+    if not (0.0 <= lo <= 1.0 and 0.0 <= hi <= 1.0 and lo <= hi):
+        raise UsageError(f"--difficulty {text}: difficulties lie in 0..1, LO no more than HI")
+    if runs == 1:
+        return [lo]
+    return [round(lo + (hi - lo) * i / (runs - 1), 3) for i in range(runs)]
 
 
 def _record(args: argparse.Namespace) -> int:
@@ -186,9 +220,10 @@ def _record(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"{out}: cannot create the output folder: {exc.strerror}") from None
+    difficulties = record_difficulties(args.difficulty, args.course, args.runs)
     for i in range(args.runs):
         seed = (args.seed or 0) + i
-        course = _course_for(args.course, seed)
+        course = _course_for(args.course, seed, difficulties[i])
         name = f"{'corrections' if args.correct else 'demo'}-{course.name}-s{seed}.tdlog"
         if by_hand is not None:
             made = by_hand(course, seed, out / name)
@@ -312,7 +347,7 @@ def show_seed(course: str, seed: int | None) -> int:
     if seed is not None:
         return seed
     parts = course.split(":")
-    if parts[0] == "random" and len(parts) in (2, 3) and parts[1].strip().isdigit():
+    if parts[0] in PER_RUN and len(parts) in (2, 3) and parts[1].strip().isdigit():
         return int(parts[1])
     return 0
 

@@ -69,6 +69,10 @@ def format_report(report: dict[str, Any], table: PrimitiveTable | None = None) -
                      "these accuracies say nothing of the policy; check it in closed loop instead, that the "
                      "mission's manipulation phase completes: `trackd sim eval --config CONFIG` (failures "
                      "by kind) or `learn train --eval-courses N`")
+    for held, lacking in unmirrored(labelled, table):
+        lines.append(f"train lacks {lacking}, the mirror of {held}: no window shows it, so the controller cannot "
+                     f"learn it; demonstrate it too (on the simulator, `sim record --course teach` courses hold "
+                     f"each skill to both sides)")
     missing = report.get("val_missing_actions")
     if missing:
         lines.append("val   lacks " + ", ".join(name(c) for c in missing) + " (only in training runs): their "
@@ -99,6 +103,27 @@ def format_report(report: dict[str, Any], table: PrimitiveTable | None = None) -
         for c, row in zip(part["classes"], part["confusion"]):
             lines.append(f"  {c:>3} " + " ".join(f"{v:5d}" for v in row))
     return "\n".join(lines)
+
+
+def unmirrored(labelled: list[int], table: PrimitiveTable | None) -> list[tuple[str, str]]:
+    """(held, lacking) for each arm primitive or steering direction the labels ``labelled`` hold
+    on one side only: ``recover-right`` without ``recover-left`` (a topple to the left would go
+    unanswered), a left turn without a right one. The robot is symmetric; its demos must be too."""
+    if table is None or not labelled:
+        return []
+    actions = [table.decode(c) for c in labelled if c < table.num_classes]
+    used = {table[a.arm].name for a in actions}
+    out = []
+    for name in sorted(used):
+        for side, other in (("left", "right"), ("right", "left")):
+            mirror = name.replace(side, other)
+            if side in name and mirror in table.names and mirror not in used:
+                out.append((name, mirror))
+    steers = {a.steer for a in actions}
+    if steers & {-1, 1} and not {-1, 1} <= steers:
+        held = "a left turn" if -1 in steers else "a right turn"
+        out.append((held, "a right turn" if held == "a left turn" else "a left turn"))
+    return out
 
 
 class ProgressBar:

@@ -29,23 +29,25 @@ def is_course_file(name_or_path: str | Path) -> bool:
     """Whether ``load_course`` reads this as a file rather than a shipped name or random spec."""
     if isinstance(name_or_path, Path):
         return True
-    return not name_or_path.startswith("random:") and ("/" in name_or_path or name_or_path.endswith(".toml"))
+    return not name_or_path.startswith(("random:", "teach:")) and ("/" in name_or_path or name_or_path.endswith(".toml"))
 
 
 def load_course(name_or_path: str | Path) -> Course:
-    """A shipped course by name (``paper-demo``), ``random:SEED[:DIFFICULTY]``, or a TOML file."""
+    """A shipped course by name (``paper-demo``), ``random:SEED[:DIFFICULTY]``,
+    ``teach:SEED[:DIFFICULTY]`` (a random course holding every skill), or a TOML file."""
     text = str(name_or_path)
     if is_course_file(name_or_path):
         path = Path(text)
         return parse_course(read_toml(path, COURSE), str(path))  # a regular file, bounded in size and nesting
-    if text.startswith("random:"):
+    if text.startswith(("random:", "teach:")):
         return parse_random_spec(text)
     resource = resources.files("trackd.sim") / "courses" / f"{text}.toml"
     if not resource.is_file():
         hint = f"; the file here is ./{text}" if Path(text).is_file() else ""
         raise InputError(
             f"unknown course {text!r}; shipped: {', '.join(course_names())}; "
-            f"or give a file (a path with / or ending in .toml) or random:SEED[:DIFFICULTY]{hint}"
+            f"or give a file (a path with / or ending in .toml), random:SEED[:DIFFICULTY] "
+            f"or teach:SEED[:DIFFICULTY]{hint}"
         )
     where = f"{text}.toml"
     return parse_course(decode_toml(resource.read_bytes(), where), where)
