@@ -6,7 +6,8 @@
 # round of corrections (random:B+301 ...) through `learn correct`, gated on the same scoring
 # courses, and the same evaluations again; the scripted expert on the same courses beside them.
 #   bash bench/teach_loop.sh 210000 runs/teach-210000      # about 8 minutes on 2 busy cores
-# Each file DIR/eval-*.txt holds one evaluation; DIR/correct-K.log says whether round K was kept.
+# Each file DIR/eval-*.txt holds one evaluation (eval-after-K-*: after round K, when it was kept);
+# DIR/correct-K.log says whether round K was kept.
 #
 # The levers of docs/results.md's ablation, each an environment variable (the guide's value first):
 #   COURSE=teach|random     the demos' courses: every skill on each (teach), or drawn (random)
@@ -64,12 +65,12 @@ for k in $(seq 1 "$ROUNDS"); do
   out=policies/mobility-corrected-$k.npz
   $TRACKD learn correct corrections-*/*.tdlog trimmed/*.tdlog --init "$current" --class-weight-power "$CWP" --eval-courses 20 --eval-seed $((B+800)) --no-progress --out "$out" > "correct-$k.log" 2>&1
   echo "correct exit $?" >> "correct-$k.log"
-  if [ -f "$out" ]; then current=$out; fi
+  if [ -f "$out" ]; then
+    current=$out
+    config "corrected-$k.toml" "$current"
+    evaluate "corrected-$k.toml" "after-$k"
+  fi
 done
-if [ "$current" != policies/mobility.npz ]; then
-  config my-sim-corrected.toml "$current"
-  evaluate my-sim-corrected.toml after
-fi
 if [ "$EXPERT" = 1 ]; then
   $TRACKD sim eval --policy expert -n 50 --seed $((B+600)) > eval-expert-05.txt 2>&1
   $TRACKD sim eval --policy expert -n 40 --seed $((B+700)) --difficulty 1 > eval-expert-10.txt 2>&1
