@@ -21,6 +21,8 @@ from trackd_reproduction.markdown import spread as _spread
 from trackd_reproduction.markdown import steps as _steps
 from trackd_reproduction.markdown import table as _table
 from trackd_reproduction.study_doc import load_study, study_block
+from trackd_reproduction.teach_loop_doc import block as teach_block
+from trackd_reproduction.teach_loop_doc import load as load_teach
 
 
 def _by(value: float | None, target: float, higher: bool = True, unit: str = "pp") -> str:
@@ -63,7 +65,8 @@ def _eval_row(name: str, ev: dict[str, Any], acc: float | None = None) -> list[s
             "—" if not t else f"{t['median']:.1f} s"]
 
 
-def render(res: dict[str, Any], study: dict[str, Any] | None = None, hard: dict[str, Any] | None = None) -> str:
+def render(res: dict[str, Any], study: dict[str, Any] | None = None, hard: dict[str, Any] | None = None,
+           teach: dict[str, Any] | None = None) -> str:
     """The page from a pipeline's results and, for its transfer blocks, the transfer study's
     (trackd_reproduction.transfer_study; None: not run yet, and the blocks say so); the hard-course
     block from ``hard`` (trackd_reproduction.hard_courses), likewise."""
@@ -107,6 +110,7 @@ def render(res: dict[str, Any], study: dict[str, Any] | None = None, hard: dict[
     lines.append("")
 
     lines += ["## Hard courses: the shipped controllers beside their teacher and the expert", ""] + hard_block(hard) + [""]
+    lines += ["## The teach loop, on seed sets of its own", ""] + teach_block(teach) + [""]
 
     dc = res.get("demo_course")
     if dc:
@@ -272,7 +276,7 @@ def _shipped_size_transfer(res: dict[str, Any]) -> list[str]:
 def write_results(res: dict[str, Any], docs: Path) -> Path:
     docs.mkdir(parents=True, exist_ok=True)
     path = docs / "results.md"
-    path.write_text(render(res, load_study(docs), load_hard(docs)))
+    path.write_text(render(res, load_study(docs), load_hard(docs), load_teach(docs)))
     return path
 
 

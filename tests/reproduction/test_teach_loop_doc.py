@@ -1,0 +1,64 @@
+"""The results page's teach-loop block says what the loops' own evaluation files say."""
+
+from __future__ import annotations
+
+import json
+
+from trackd_reproduction.teach_loop_doc import BEGIN, END, block, load, main
+
+
+def _eval(folder, tag, delivered, courses, failures="left-corridor 1"):
+    (folder / f"eval-{tag}.txt").write_text(
+        f"sim eval: {courses}/{courses} courses\npolicy mobility=lstm on {courses} courses\n"
+        f"success rate: {100 * delivered / courses:.1f}% ({delivered}/{courses} delivered)\nfailures: {failures}\n")
+
+
+def _loop(root, name, seed, levers, rounds):
+    folder = root / f"{name}-{seed}"
+    folder.mkdir()
+    (folder / "levers.txt").write_text(levers + "\n")
+    _eval(folder, "before-05", 20, 50)
+    _eval(folder, "before-10", 11, 40)
+    for k, (kept, delivered) in enumerate(rounds, 1):
+        (folder / f"correct-{k}.log").write_text(
+            f"closed loop: policies/x.npz delivered on 9 of 20 courses random:{seed + 800} … {seed + 819}\n"
+            f"closed loop: step 900 (val accuracy 95.1%) delivered on {12 if kept else 8} of 20 courses\n"
+            f"correct exit {0 if kept else 1}\n")
+        if kept:
+            _eval(folder, f"after-{k}-05", delivered, 50)
+            _eval(folder, f"after-{k}-10", delivered - 10, 40)
+    (folder / "done.txt").write_text("total 480 s\n")
+    return folder
+
+
+def test_the_block_pools_each_lever_setting_over_its_seed_sets_from_the_loops_own_files(tmp_path):
+    docs = tmp_path / "docs"
+    docs.mkdir()
+    (docs / "results.md").write_text("# Results\n\nkept text\n")
+    a = _loop(tmp_path, "A", 1130000, "COURSE=random DIFFICULTY=0.5 MISTAKES=0 ROUNDS=1 CWP=0.5", [(True, 40)])
+    _eval(a, "expert-05", 50, 50, "none")
+    _eval(a, "expert-10", 40, 40, "none")
+    b = _loop(tmp_path, "B", 1240000, "COURSE=random DIFFICULTY=0.5 MISTAKES=0 ROUNDS=2 CWP=0.5", [(True, 45), (False, 0)])
+    c = _loop(tmp_path, "T", 1130000, "COURSE=teach DIFFICULTY=0.5 MISTAKES=0 ROUNDS=1 CWP=0.5", [(False, 0)])
+    assert main([str(a), str(b), str(c), "--docs", str(docs)]) == 0
+    page = (docs / "results.md").read_text()
+    assert page.startswith("# Results\n\nkept text\n") and page.count(BEGIN) == 1 and page.count(END) == 1
+    assert "| random courses | 1130000 | 20/50 / 11/40 | ✓ | 40/50 / 30/40 | — | — |" in page
+    assert "| random courses | 1240000 | 20/50 / 11/40 | ✓✗ | 45/50 / 35/40 | kept the last | — |" in page
+    assert "| teach courses | 1130000 | 20/50 / 11/40 | ✗ | kept the last | — | — |" in page
+    # Pooled: each loop's last kept controller (a refused round keeps the one before it).
+    assert "| random courses | 40/100 (40.0%) | 22/80 (27.5%) | 85/100 (85.0%) | 65/80 (81.2%) |" in page
+    assert "| teach courses | 20/50 (40.0%) | 11/40 (27.5%) | 20/50 (40.0%) | 11/40 (27.5%) |" in page
+    assert "50/50 and 40/40" in page
+    saved = json.loads((docs / "results" / "teach-loop.json").read_text())
+    assert load(docs) == saved and "\n".join(block(saved)) in page
+    # Run again: the block is replaced, not added.
+    assert main([str(a), "--docs", str(docs)]) == 0
+    assert (docs / "results.md").read_text().count(BEGIN) == 1
+
+
+def test_a_folder_that_is_no_teach_loop_is_one_line(tmp_path, capsys):
+    assert main([str(tmp_path), "--docs", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "no levers.txt, not a bench/teach_loop.sh folder" in err[0]
+    assert block(None)[1].startswith("Not measured yet")
