@@ -117,6 +117,8 @@ def test_correct_trains_from_the_policy_that_drove_toward_the_operators_labels(r
         "trackd learn correct: untouched.tdlog: no operator ticks in mobility (201 driven by the policy); it adds no windows",
         f"trackd learn correct: only correction runs: the new policy learns only the corrected moments; give the demos "
         f"{SHIPPED} learned from too, or --accepted",
+        "trackd learn correct: the demos and corrections lack a left turn, the mirror of a right turn: the new policy "
+        "cannot learn it; demonstrate it too (`sim record --course teach` courses hold each skill to both sides)",
         f"trackd learn correct: not compared with {SHIPPED} in closed loop (--eval-courses 0): evaluate {new} beside "
         "it with `trackd sim eval` before you deploy it",
     ]

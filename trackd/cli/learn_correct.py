@@ -22,6 +22,7 @@ from trackd.learn.corrections import (
     split_by_kind,
 )
 from trackd.learn.dataset import build_windows
+from trackd.learn.report import unmirrored
 
 
 def correct_command(args: argparse.Namespace) -> int:
@@ -67,6 +68,10 @@ def correct_command(args: argparse.Namespace) -> int:
                                     classes=table.num_classes)
         ws = joined(ws, accepted)
     tr, va = ws.subset(train_idx), (ws.subset(val_idx) if val_idx else None)
+    for held, lacking in unmirrored(sorted({int(c) for c in tr.y}), table):
+        print(f"trackd learn correct: the demos and corrections lack {lacking}, the mirror of {held}: the new policy "
+              "cannot learn it; demonstrate it too (`sim record --course teach` courses hold each skill to both sides)",
+              file=sys.stderr)
     settings = replace(train_settings(args, keep_best=TOP_K if eval_config is not None else 1),
                        hidden=policy.weights.hidden, layers=policy.weights.layers)
     bar = ProgressBar(settings.steps) if not args.no_progress else None
