@@ -45,6 +45,39 @@ def test_a_jump_of_the_simulated_robot_reaches_the_gyro_whole_at_its_full_scale_
     assert turned == pytest.approx(37.0)
 
 
+def _rotate(r: list[list[float]], w_deg: tuple[float, ...]) -> list[list[float]]:
+    """r times the rotation of the body by the rotation vector w (degrees, body axes)."""
+    angle = math.radians(math.sqrt(sum(x * x for x in w_deg)))
+    if angle == 0:
+        return r
+    kx, ky, kz = (math.radians(x) / angle for x in w_deg)
+    c, s, v = math.cos(angle), math.sin(angle), 1 - math.cos(angle)
+    step = [[c + kx * kx * v, kx * ky * v - kz * s, kx * kz * v + ky * s],
+            [ky * kx * v + kz * s, c + ky * ky * v, ky * kz * v - kx * s],
+            [kz * kx * v - ky * s, kz * ky * v + kx * s, c + kz * kz * v]]
+    return [[sum(r[i][k] * step[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+
+
+def test_a_jump_on_two_axes_at_once_turns_the_body_to_where_the_world_went():
+    # The simulator's recovery rights a toppled robot and kicks its yaw in one step: spread at
+    # the gyro's full-scale rate, the turn must stay one turn about one axis, so that the rates
+    # the firmware integrates end where the world did (clipping each axis on its own took the
+    # body along another path, and the MPU-6050 build's yaw kept some 4 degrees of it).
+    from trackd.sim.mcu.rig_mpu import _matrix
+
+    m = Mpu6050Model(noise=MpuNoise.none())
+    m.update(0.0, (0.0, 0.0, -85.0))
+    body = _matrix(0.0, 0.0, -85.0)
+    for k in range(1, 20):
+        m.update(k * 0.01, (-32.0, 0.0, 0.0))
+        assert max(abs(g) for g in m.gyro_dps) <= 1900.0 + 1e-6
+        body = _rotate(body, tuple(g * 0.01 for g in m.gyro_dps))
+    want = _matrix(-32.0, 0.0, 0.0)
+    trace = sum(body[k][i] * want[k][i] for i in range(3) for k in range(3))  # trace of body^T want
+    off_deg = math.degrees(math.acos(max(-1.0, min(1.0, (trace - 1) / 2))))
+    assert off_deg < 0.5, off_deg
+
+
 def test_the_mpu6050_builds_reports_follow_the_world(firmware_elf, rig_binary):  # noqa: F811
     # Power-up facing -135.5 degrees: with no magnetometer, yaw counts from where it started.
     world = StationaryWorld(yaw_deg=-135.5, pitch_deg=0.0, roll_deg=0.0)

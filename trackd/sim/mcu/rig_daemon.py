@@ -63,6 +63,9 @@ class CourseRun:
     world_wall_s: float = 0.0
     rig_calls: int = 0
     motor_log: list[tuple[float, int, int]] = field(default_factory=list)
+    #: With ``keep_attitude``: (t, the tick's observed yaw, pitch, roll, the world's true yaw,
+    #: pitch, roll) at each tick, degrees; the observed yaw is relative to the run's reference.
+    attitude: list[tuple[float, ...]] = field(default_factory=list)
 
     @property
     def delivered(self) -> bool:
@@ -169,10 +172,11 @@ def _charged_inference() -> Iterator[None]:
 
 def drive_course(config: Path, elf: str, course: str, seed: int, *, radio: RadioSettings | None = None,
                  step_max_us: int = STEP_MAX_US, rig: str | None = None, mpu_seed: int = 0,
-                 keep_ticks: bool = False, max_emulated_s: float | None = None,
-                 dead_link_at_s: float | None = None) -> CourseRun:
+                 keep_ticks: bool = False, keep_attitude: bool = False, max_emulated_s: float | None = None,
+                 dead_link_at_s: float | None = None, boot_s: float = 0.05) -> CourseRun:
     """Drive ``course`` once; ``config`` from :func:`bench_config`. ``max_emulated_s`` stops
-    the run early (a test's short run); ``dead_link_at_s`` kills the radio then."""
+    the run early (a test's short run); ``dead_link_at_s`` kills the radio then; ``boot_s``:
+    how long the firmware runs, the robot still, before the daemon starts."""
     from trackd.config import load_config
     from trackd.plugins import PluginHost
     from trackd.runtime.daemon import Daemon
@@ -194,9 +198,9 @@ def drive_course(config: Path, elf: str, course: str, seed: int, *, radio: Radio
             with _charged_inference():
                 daemon = Daemon(cfg, host, clock=loop.time, control=False, install_signals=False,
                                 stop_when_done=max_emulated_s is None)
-                _watch(daemon, run, keep_ticks)
+                _watch(daemon, run, keep_ticks, world if keep_attitude else None)
                 bridge.after_step = lambda: world.outcome is not None or fr.time_s >= limit
-                fr.run_for(0.05)  # the firmware boots before the host opens the port
+                fr.run_for(boot_s)  # the firmware boots before the host opens the port
                 stopper = loop.call_at(limit, daemon.request_stop, "emulated time limit")
                 result = loop.run_until_complete(daemon.run())
                 stopper.cancel()
@@ -224,15 +228,20 @@ def drive_course(config: Path, elf: str, course: str, seed: int, *, radio: Radio
     return run
 
 
-def _watch(daemon: Any, run: CourseRun, keep_ticks: bool) -> None:
-    """Keep the safe stops (after READY, before the stop was asked for) and the tick times."""
+def _watch(daemon: Any, run: CourseRun, keep_ticks: bool, world: Any = None) -> None:
+    """Keep the safe stops (after READY, before the stop was asked for), the tick times and,
+    with a ``world``, the observed and the true attitude."""
     emit = daemon._emit
 
     def record(r: Any) -> None:
         if isinstance(r, Event) and r.kind == "safe-stop" and daemon.is_ready and not daemon._stop_requested.is_set():
             run.safe_stops.append((r.t, r.message))
-        elif keep_ticks and isinstance(r, Tick):
-            run.tick_times.append(r.t)
+        elif isinstance(r, Tick):
+            if keep_ticks:
+                run.tick_times.append(r.t)
+            if world is not None and len(r.obs) >= 3:
+                robot = world.robot
+                run.attitude.append((r.t, *r.obs[:3], robot.yaw_deg, robot.pitch_deg, robot.roll_deg))
         emit(r)
 
     daemon._emit = record

@@ -122,12 +122,15 @@ class Mpu6050Model:
         body = _rotation_vector(_matrix(*last), _matrix(*attitude))
         _, pitch, roll = (math.radians(a) for a in attitude)
         up = (math.sin(pitch), math.sin(roll) * math.cos(pitch), math.cos(roll) * math.cos(pitch))
-        rates = []
-        for i, w in enumerate(body):
-            want = math.degrees(w) / SAMPLE_S + self._carry[i] / SAMPLE_S
-            rate = max(-JUMP_RATE_DPS, min(JUMP_RATE_DPS, want))
-            self._carry[i] = (want - rate) * SAMPLE_S
-            rates.append(rate)
+        # What is still to turn, spread over as many samples as it takes at JUMP_RATE_DPS on its
+        # fastest axis: the whole rotation scaled at once, so that it stays a turn about one axis
+        # (clipping each axis on its own would turn the body along another path, to another
+        # attitude: a roll righted and a yaw kicked in one jump came out some 4° off in yaw).
+        want = [math.degrees(w) / SAMPLE_S + c / SAMPLE_S for w, c in zip(body, self._carry)]
+        fastest = max(abs(x) for x in want)
+        scale = min(1.0, JUMP_RATE_DPS / fastest) if fastest > 0 else 1.0
+        rates = [x * scale for x in want]
+        self._carry = [(x - r) * SAMPLE_S for x, r in zip(want, rates)]
         self.gyro_dps = tuple(r + b + (g(0.0, n.gyro_noise_dps) if n.gyro_noise_dps else 0.0)
                               for r, b in zip(rates, self.gyro_bias))  # type: ignore[assignment]
         self.accel_g = tuple(u + b + (g(0.0, n.accel_noise_g) if n.accel_noise_g else 0.0)
