@@ -24,7 +24,9 @@ FAILURES = re.compile(r"^failures: (.*)$", re.M)
 STUDY = (("old", "the round as it was: 3000 steps, nothing held out"),
          ("held-out", "a quarter of each kind of run held out, early stopping"),
          ("unweighted", "nothing held out, plain cross-entropy"),
-         ("fixes-only", "nothing held out, the corrections without the demos"))
+         ("fixes-only", "nothing held out, the corrections without the demos"),
+         ("old-seed1", "the round as it was, from training seed 1"),
+         ("old-seed2", "the round as it was, from training seed 2"))
 
 
 def _eval(path: Path) -> dict[str, Any] | None:
