@@ -110,3 +110,17 @@ def test_a_failing_policy_fails_its_future_not_the_loop():
     loop.run_until(1.0)
     assert isinstance(task.result(), ValueError)
     assert loop.crashes == []
+
+
+@pytest.mark.slow
+def test_the_daemon_delivers_on_the_demo_course_on_the_firmwares_clock(tmp_path, firmware_elf_bno055, rig_binary):  # noqa: F811
+    # test_rig_daemon.py's course, on the emulated clock instead of the wall clock: it cannot
+    # fall behind on a loaded machine, and it takes a fraction of the course's time.
+    config = bench_config(CONFIG, tmp_path)
+    run = drive_course(config, str(firmware_elf_bno055), COURSE, SEED, rig=str(rig_binary),
+                       radio=RadioSettings(kind="direct"))
+    print(f"{run.outcome} at {run.emulated_s:.1f} s emulated in {run.wall_s:.1f} s wall; stops {run.safe_stops}")
+    assert run.outcome == "delivered", (run.reason, run.safe_stops)
+    assert run.final_stop_acked is True
+    assert (run.resets, run.uart_lost, run.reopens, run.crashed_tasks) == (0, 0, 0, [])
+    assert 150 <= run.stack_high_water <= 384
