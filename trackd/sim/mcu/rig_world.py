@@ -72,9 +72,14 @@ class ArmDecoder:
         self.last: tuple[float, ...] | None = None
         self.changed_at = 0.0
         self.current: int | None = None
+        self._last_us: tuple[int, ...] | None = None
 
     def feed(self, servo_us: Sequence[int], now: float) -> int | None:
         """The primitive now running or reached, once recognised; None while unknown."""
+        pulses = tuple(servo_us[:6])
+        if pulses == self._last_us and self.start is not None and self.start == self.last:
+            return self.current  # at rest and settled: nothing can change (most steps)
+        self._last_us = pulses
         if any(us == 0 for us in servo_us[:6]):
             return self.current  # not driven yet (nothing is written before the first command)
         pose = tuple((us - SERVO_MIN_US) * 180.0 / SERVO_SPAN_US for us in servo_us[:6])
