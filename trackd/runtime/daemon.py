@@ -89,8 +89,11 @@ class Daemon:
         control: bool = True,
         install_signals: bool = True,
         on_ready: Callable[[Daemon], None] | None = None,
+        policy_worker: Callable[[], Any] = PolicyWorker,
     ) -> None:
-        """``on_ready`` is called once, when the link is up and the first tick has acted."""
+        """``on_ready`` is called once, when the link is up and the first tick has acted.
+        ``policy_worker`` makes the thread inference runs in: on an emulated clock (the firmware
+        rig's) a worker that runs inline and charges its wall time as emulated time."""
         self.config = config
         self.host = host or get_host(config.plugins.allow, config.plugins.deny)
         self.duration_s = duration_s
@@ -100,6 +103,7 @@ class Daemon:
         self.control_enabled = control and bool(config.control.socket)
         self.install_signals = install_signals
         self.on_ready = on_ready
+        self._policy_worker = policy_worker
         self.lock = RuntimeLock(config.daemon.runtime_dir)
         self.plugin_errors = PluginErrors()
         self.tasks = TaskSupervisor(on_crash=self._on_task_crash)
@@ -205,7 +209,7 @@ class Daemon:
         self.driver.sources = self.result.sources
         import numpy  # noqa: F401  (o_t becomes an array each tick: import it now, not in the first tick)
 
-        self.worker = PolicyWorker()
+        self.worker = self._policy_worker()
         self.cleanups.push("stop the policy thread", self.worker.close, stage=False)
         now = self.clock()
         rates = {"tick": config.tick.rate_hz, "watchdog": config.watchdog.rate_hz}

@@ -14,10 +14,9 @@ Used by bench/bench_hour_in_loop.py and tests/firmware/test_rig_clock.py.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import tempfile
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -157,19 +156,6 @@ def bench_config(source: Path, directory: Path, *, sinks: str = "[]", stale_peri
     return out
 
 
-@contextlib.contextmanager
-def _charged_inference() -> Iterator[None]:
-    """The daemon's policy thread replaced by :class:`ChargedPolicyWorker` for this run."""
-    import trackd.runtime.daemon as daemon_module
-
-    original = getattr(daemon_module, "PolicyWorker")
-    setattr(daemon_module, "PolicyWorker", ChargedPolicyWorker)
-    try:
-        yield
-    finally:
-        setattr(daemon_module, "PolicyWorker", original)
-
-
 def drive_course(config: Path, elf: str, course: str, seed: int, *, radio: RadioSettings | None = None,
                  step_max_us: int = STEP_MAX_US, rig: str | None = None, mpu_seed: int = 0,
                  keep_ticks: bool = False, keep_attitude: bool = False, max_emulated_s: float | None = None,
@@ -195,16 +181,15 @@ def drive_course(config: Path, elf: str, course: str, seed: int, *, radio: Radio
         limit = max_emulated_s if max_emulated_s is not None else world.course.time_limit_s + OVERTIME_S
         run = CourseRun(course, None, "", 0.0, 0.0, 0)
         try:
-            with _charged_inference():
-                daemon = Daemon(cfg, host, clock=loop.time, control=False, install_signals=False,
-                                stop_when_done=max_emulated_s is None)
-                _watch(daemon, run, keep_ticks, world if keep_attitude else None)
-                bridge.after_step = lambda: world.outcome is not None or fr.time_s >= limit
-                fr.run_for(boot_s)  # the firmware boots before the host opens the port
-                stopper = loop.call_at(limit, daemon.request_stop, "emulated time limit")
-                result = loop.run_until_complete(daemon.run())
-                stopper.cancel()
-                run.inference_wall_s = getattr(daemon.worker, "charged_s", 0.0)
+            daemon = Daemon(cfg, host, clock=loop.time, control=False, install_signals=False,
+                            stop_when_done=max_emulated_s is None, policy_worker=ChargedPolicyWorker)
+            _watch(daemon, run, keep_ticks, world if keep_attitude else None)
+            bridge.after_step = lambda: world.outcome is not None or fr.time_s >= limit
+            fr.run_for(boot_s)  # the firmware boots before the host opens the port
+            stopper = loop.call_at(limit, daemon.request_stop, "emulated time limit")
+            result = loop.run_until_complete(daemon.run())
+            stopper.cancel()
+            run.inference_wall_s = getattr(daemon.worker, "charged_s", 0.0)
         finally:
             _close(loop)
         pins = fr.pins
