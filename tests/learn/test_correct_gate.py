@@ -28,7 +28,10 @@ def test_a_round_that_does_not_beat_init_writes_nothing_and_exits_1(runs, tmp_pa
     (line,) = [x for x in err.splitlines() if "closed loop" in x]
     assert line.startswith(f"trackd learn correct: no corrected checkpoint beat {SHIPPED} in closed loop: the best "
                            "delivered on ")
-    assert line.endswith(f"{SHIPPED} on 2; {new} was not written, keep {SHIPPED}")
+    # It delivered on both: the line says that no round can beat it there, and where one could.
+    assert line.endswith(f"{SHIPPED} on 2; it delivered on every one, so nothing can beat it there: score on more "
+                         f"or harder courses (--eval-courses 50, --eval-difficulty 1); {new} was not written, "
+                         f"keep {SHIPPED}")
     assert "exported" not in out
 
 
@@ -64,8 +67,30 @@ def test_a_round_that_beats_init_is_written_with_both_scores(runs, tmp_path, cap
     assert f"{new}: exported (sha256 " in out
 
 
+def test_the_gate_scores_both_on_courses_of_the_asked_difficulty(runs, tmp_path, capsys, monkeypatch):  # noqa: F811
+    import trackd.sim.scoring as scoring
+
+    asked: list[float] = []
+    real_init, real_candidates = scoring.score_policy_file, scoring.score_candidates
+
+    def init(path, **kw):
+        asked.append(kw["difficulty"])
+        return real_init(path, **kw)
+
+    def candidates(*a, **kw):
+        asked.append(kw["difficulty"])
+        return real_candidates(*a, **kw)
+
+    monkeypatch.setattr(scoring, "score_policy_file", init)
+    monkeypatch.setattr(scoring, "score_candidates", candidates)
+    main(["learn", "correct", str(runs["corrected"]), str(runs["untouched"]), "--init", str(SHIPPED),
+          "--out", str(tmp_path / "x.npz"), *GATE, "--eval-courses", "1", "--eval-difficulty", "1"])
+    assert asked == [1.0, 1.0]
+
+
 @pytest.mark.parametrize(("args", "message"), [
     (["--eval-courses", "-1"], "--eval-courses must be 0 or more, got -1"),
+    (["--eval-difficulty", "2"], "--eval-difficulty must lie in 0..1, got 2"),
     (["--val-fraction", "1.5"], "--val-fraction must be at least 0 and below 1, got 1.5"),
 ])
 def test_bad_selection_options_are_one_line(runs, tmp_path, capsys, args, message):  # noqa: F811

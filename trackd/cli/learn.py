@@ -360,7 +360,7 @@ def _closed_loop(args: argparse.Namespace, result: Any, table: Any, config: Any)
     from trackd.sim.scoring import select_by_delivery
 
     select_by_delivery(result, mode=args.mode, table=table, config=config, courses=args.eval_courses,
-                       seed=args.eval_seed, say=lambda line: print(line, flush=True))
+                       seed=args.eval_seed, difficulty=args.eval_difficulty, say=lambda line: print(line, flush=True))
 
 
 def _export(args: argparse.Namespace) -> int:

@@ -98,9 +98,11 @@ def correct_command(args: argparse.Namespace) -> int:
     print(format_correction_report(report, args.init, args.out))
     if closed is not None and not closed["beats_init"]:
         best, init = closed["chosen"], closed["init"]
+        saturated = ("; it delivered on every one, so nothing can beat it there: score on more or harder courses "
+                     "(--eval-courses 50, --eval-difficulty 1)" if init["delivered"] == init["courses"] else "")
         print(f"trackd learn correct: no corrected checkpoint beat {args.init} in closed loop: the best delivered on "
               f"{best['delivered']} of {best['courses']} courses random:{closed['first_seed']}…, {args.init} on "
-              f"{init['delivered']}; {args.out} was not written, keep {args.init}", file=sys.stderr)
+              f"{init['delivered']}{saturated}; {args.out} was not written, keep {args.init}", file=sys.stderr)
         return 1
     if closed is None:
         print(f"trackd learn correct: not compared with {args.init} in closed loop (--eval-courses 0): evaluate "
@@ -122,7 +124,6 @@ def closed_loop_gate(args: argparse.Namespace, result: Any, mode: str, table: An
     """Drive ``--init`` and then the best checkpoints on the same ``--eval-courses`` courses; load
     the one that delivers most into ``result.net``. Beating ``--init`` means delivering on more of
     them: a tie is no evidence that the round helped."""
-    from trackd.sim.generator import DEFAULT_DIFFICULTY
     from trackd.sim.scoring import score_policy_file, select_by_delivery
 
     say = lambda line: print(line, flush=True)  # noqa: E731
@@ -130,11 +131,12 @@ def closed_loop_gate(args: argparse.Namespace, result: Any, mode: str, table: An
         val = (result.report.get("val") or {}).get("accuracy") or 0.0
         result.candidates = [(result.report["steps"], val, {k: v.clone() for k, v in result.net.state_dict().items()})]
     init = score_policy_file(args.init, mode=mode, config=config, courses=args.eval_courses, seed=args.eval_seed,
-                             difficulty=DEFAULT_DIFFICULTY)
+                             difficulty=args.eval_difficulty)
     say(f"closed loop: {args.init} delivered on {init['delivered']} of {args.eval_courses} courses "
         f"random:{args.eval_seed} … {args.eval_seed + args.eval_courses - 1}")
     closed = select_by_delivery(result, mode=mode, table=table, config=config, courses=args.eval_courses,
-                                seed=args.eval_seed, say=say, chosen_as="best corrected checkpoint")
+                                seed=args.eval_seed, difficulty=args.eval_difficulty, say=say,
+                                chosen_as="best corrected checkpoint")
     chosen = next(s for s in closed["scores"] if s["step"] == closed["exported_step"])
     return {**closed, "init": init, "chosen": chosen, "beats_init": chosen["delivered"] > init["delivered"]}
 
