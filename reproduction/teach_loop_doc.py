@@ -26,7 +26,8 @@ STUDY = (("old", "the round as it was: 3000 steps, nothing held out"),
          ("unweighted", "nothing held out, plain cross-entropy"),
          ("fixes-only", "nothing held out, the corrections without the demos"),
          ("old-seed1", "the round as it was, from training seed 1"),
-         ("old-seed2", "the round as it was, from training seed 2"))
+         ("old-seed2", "the round as it was, from training seed 2"),
+         ("held-out-unweighted", "held out and early stopping, plain cross-entropy"))
 
 
 def _eval(path: Path) -> dict[str, Any] | None:
@@ -108,7 +109,7 @@ def block(data: dict[str, Any] | None) -> list[str]:
         for r in sorted(rows, key=lambda r: r["seed"]):
             kept = "".join("✓" if x["kept"] else "✗" for x in r["rounds"]) or "—"
             after = [f"{_rate(r['evals'].get(f'after-{k}-05'))} / {_rate(r['evals'].get(f'after-{k}-10'))}"
-                     if f"after-{k}-05" in r["evals"] else ("kept the last" if k <= len(r["rounds"]) else "—")
+                     if f"after-{k}-05" in r["evals"] else ("refused: the one before kept" if k <= len(r["rounds"]) else "—")
                      for k in (1, 2, 3)]
             lines.append(f"| {name} | {r['seed']} | {_rate(r['evals'].get('before-05'))} / "
                          f"{_rate(r['evals'].get('before-10'))} | {kept} | " + " | ".join(after) + " |")
@@ -128,7 +129,7 @@ def block(data: dict[str, Any] | None) -> list[str]:
         lines.append(f"| {name} | {_pooled(rows, 'before-05')} | {_pooled(rows, 'before-10')} | {pooled[0]} | {pooled[1]} |")
     studied = [r for r in loops if any(k.startswith("study-") for k in r["evals"])]
     if studied:
-        lines += ["", "One correction round trained again, ungated, four ways on the same demos and corrections "
+        lines += ["", "One correction round trained again, ungated, in several ways on the same demos and corrections "
                   "(`bash bench/correction_round_study.sh SEED DIR`), against the controller it corrected and the "
                   "gated round; unseen courses at 0.5 / 1.0:", "",
                   "| seed set | corrected controller | gated round | " + " | ".join(v for v, _ in STUDY) + " |",
@@ -147,7 +148,7 @@ def block(data: dict[str, Any] | None) -> list[str]:
 
 
 def _lever_name(levers: dict[str, str]) -> str:
-    parts = [f"{levers.get('COURSE', 'random')} courses"]
+    parts = [{"teach": "teaching courses"}.get(levers.get("COURSE", "random"), f"{levers.get('COURSE', 'random')} courses")]
     if levers.get("DIFFICULTY", "0.5") != "0.5":
         parts.append(f"difficulty {levers['DIFFICULTY']}")
     if levers.get("MISTAKES", "0") not in ("0", "0.0"):

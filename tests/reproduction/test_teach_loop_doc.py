@@ -44,11 +44,11 @@ def test_the_block_pools_each_lever_setting_over_its_seed_sets_from_the_loops_ow
     page = (docs / "results.md").read_text()
     assert page.startswith("# Results\n\nkept text\n") and page.count(BEGIN) == 1 and page.count(END) == 1
     assert "| random courses | 1130000 | 20/50 / 11/40 | ✓ | 40/50 / 30/40 | — | — |" in page
-    assert "| random courses | 1240000 | 20/50 / 11/40 | ✓✗ | 45/50 / 35/40 | kept the last | — |" in page
-    assert "| teach courses | 1130000 | 20/50 / 11/40 | ✗ | kept the last | — | — |" in page
+    assert "| random courses | 1240000 | 20/50 / 11/40 | ✓✗ | 45/50 / 35/40 | refused: the one before kept | — |" in page
+    assert "| teaching courses | 1130000 | 20/50 / 11/40 | ✗ | refused: the one before kept | — | — |" in page
     # Pooled: each loop's last kept controller (a refused round keeps the one before it).
     assert "| random courses | 40/100 (40.0%) | 22/80 (27.5%) | 85/100 (85.0%) | 65/80 (81.2%) |" in page
-    assert "| teach courses | 20/50 (40.0%) | 11/40 (27.5%) | 20/50 (40.0%) | 11/40 (27.5%) |" in page
+    assert "| teaching courses | 20/50 (40.0%) | 11/40 (27.5%) | 20/50 (40.0%) | 11/40 (27.5%) |" in page
     assert "50/50 and 40/40" in page
     saved = json.loads((docs / "results" / "teach-loop.json").read_text())
     assert load(docs) == saved and "\n".join(block(saved)) in page
