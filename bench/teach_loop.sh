@@ -1,16 +1,16 @@
 #!/usr/bin/env bash
 # The teach loop of docs/learning.md on one seed set B, in folder DIR, with the trackd on PATH
-# (TRACKD=... for another): 5 demos by the demonstrator (courses teach:B+1 ...), trimmed, a mobility
+# (TRACKD=... for another): 5 demos by the demonstrator (courses random:B+1 ...), trimmed, a mobility
 # controller trained with 20 closed-loop scoring courses (random:B+800 ...), evaluated on 50 unseen
 # courses at difficulty 0.5 (random:B+600 ...) and 40 at difficulty 1.0 (random:B+700 ...); one
 # round of corrections (random:B+301 ...) through `learn correct`, gated on the same scoring
 # courses, and the same evaluations again; the scripted expert on the same courses beside them.
-#   bash bench/teach_loop.sh 210000 runs/teach-210000      # about 8 minutes on 2 busy cores
+#   bash bench/teach_loop.sh 1130000 runs/teach-1130000    # 10-35 minutes on 2 busy cores
 # Each file DIR/eval-*.txt holds one evaluation (eval-after-K-*: after round K, when it was kept);
 # DIR/correct-K.log says whether round K was kept.
 #
 # The levers of docs/results.md's ablation, each an environment variable (the guide's value first):
-#   COURSE=teach|random     the demos' courses: every skill on each (teach), or drawn (random)
+#   COURSE=random|teach     the demos' courses: drawn (random), or every skill on each (teach)
 #   DIFFICULTY=0.5|LO..HI   the demos' difficulty, or a range spread over them
 #   MISTAKES=0|P            the demonstrator's mistakes per decision while demonstrating (DART-like)
 #   ROUNDS=1|K              correction rounds, each on everything so far (DAgger), 5 runs each
@@ -20,7 +20,7 @@
 set -u
 if [ $# -ne 2 ]; then echo "usage: bash bench/teach_loop.sh SEED DIR" >&2; exit 2; fi
 B=$1; DIR=$2; TRACKD=${TRACKD:-trackd}
-COURSE=${COURSE:-teach}; DIFFICULTY=${DIFFICULTY:-0.5}; MISTAKES=${MISTAKES:-0}; ROUNDS=${ROUNDS:-1}
+COURSE=${COURSE:-random}; DIFFICULTY=${DIFFICULTY:-0.5}; MISTAKES=${MISTAKES:-0}; ROUNDS=${ROUNDS:-1}
 CORRECT_COURSE=${CORRECT_COURSE:-random}; CWP=${CWP:-0.5}; EXPERT=${EXPERT:-1}
 mkdir -p "$DIR" && cd "$DIR" || exit 2
 t0=$(date +%s)
