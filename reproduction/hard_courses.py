@@ -150,15 +150,9 @@ def teacher_note(data: dict[str, Any]) -> list[str]:
 
 def splice_hard(page: Path, data: dict[str, Any]) -> Path:
     """Replace the page's hard-course block with ``data``'s, or add it as a section at the end."""
-    text = page.read_text() if page.exists() else "# Results\n"
-    block = "\n".join(hard_block(data))
-    a, b = text.find(BEGIN), text.find(END)
-    if a >= 0 and b > a:
-        text = text[:a] + block + text[b + len(END):]
-    else:
-        text = text.rstrip("\n") + "\n\n## Hard courses: the shipped controllers beside their teacher and the expert\n\n" + block + "\n"
-    page.write_text(text)
-    return page
+    from trackd_reproduction.markdown import splice
+
+    return splice(page, BEGIN, END, hard_block(data), "Hard courses: the shipped controllers beside their teacher and the expert")
 
 
 def write_hard(data: dict[str, Any], docs: Path) -> Path:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 
@@ -25,3 +26,18 @@ def steps(n: Any) -> str:
 
 def spread(fractions: list[float | None]) -> str:
     return ", ".join("not reached" if f is None else pct(f, 0) for f in fractions)
+
+
+def splice(page: Path, begin: str, end: str, block: list[str], section: str) -> Path:
+    """Replace the part of ``page`` from the marker ``begin`` to ``end`` with ``block`` (which
+    carries both markers), or add it at the end under the heading ``section``; the rest of the
+    page is kept as it is."""
+    text = page.read_text() if page.exists() else "# Results\n"
+    joined = "\n".join(block)
+    a, b = text.find(begin), text.find(end)
+    if a >= 0 and b > a:
+        text = text[:a] + joined + text[b + len(end):]
+    else:
+        text = text.rstrip("\n") + f"\n\n## {section}\n\n" + joined + "\n"
+    page.write_text(text)
+    return page

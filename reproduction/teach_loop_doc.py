@@ -162,15 +162,9 @@ def _lever_name(levers: dict[str, str]) -> str:
 
 def splice(page: Path, data: dict[str, Any]) -> Path:
     """Replace the page's teach-loop block with ``data``'s, or add it as a section at the end."""
-    text = page.read_text() if page.exists() else "# Results\n"
-    text_block = "\n".join(block(data))
-    a, b = text.find(BEGIN), text.find(END)
-    if a >= 0 and b > a:
-        text = text[:a] + text_block + text[b + len(END):]
-    else:
-        text = text.rstrip("\n") + "\n\n## The teach loop, on seed sets of its own\n\n" + text_block + "\n"
-    page.write_text(text)
-    return page
+    from trackd_reproduction.markdown import splice as splice_block
+
+    return splice_block(page, BEGIN, END, block(data), "The teach loop, on seed sets of its own")
 
 
 def load(docs: Path) -> dict[str, Any] | None:
