@@ -133,8 +133,7 @@ class InlinePolicyCall:
 
 
 @pytest.fixture
-def setup(tmp_path, monkeypatch):
-    monkeypatch.setattr("trackd.runtime.daemon.PolicyWorker", InlinePolicyCall)
+def setup(tmp_path):
     plugins = Plugins()
     host = PluginHost()
     host.register(plugins, "one-driver-test")
@@ -168,7 +167,7 @@ def run_daemon(config, host, tmp_path, stream, plugins):
     records: list = []
     try:
         daemon = Daemon(daemon_config, host, duration_s=SECONDS + 0.05, install_signals=False,
-                        clock=loop.time, control=False)
+                        clock=loop.time, control=False, policy_worker=InlinePolicyCall)
         original = daemon._emit
         daemon._emit = lambda record: (records.append(record), original(record))[1]
         loop.run_until_complete(daemon.run())
