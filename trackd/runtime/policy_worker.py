@@ -79,7 +79,7 @@ class PolicyWorker:
             finally:
                 self.busy_since = None
             try:
-                loop.call_soon_threadsafe(_resolve, future, result, error)
+                loop.call_soon_threadsafe(resolve_future, future, result, error)
             except RuntimeError:
                 return  # the loop is closed: the daemon is gone
 
@@ -87,7 +87,8 @@ class PolicyWorker:
         self._inbox.put(_STOP)
 
 
-def _resolve(future: asyncio.Future[Any], result: Any, error: BaseException | None) -> None:
+def resolve_future(future: asyncio.Future[Any], result: Any, error: BaseException | None) -> None:
+    """Settle a call's future with its result or error, unless it was settled (cancelled) already."""
     if future.done():
         return
     if error is not None:

@@ -32,6 +32,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from trackd.runtime.policy_worker import resolve_future
 from trackd.sim.mcu.radio import Radio
 from trackd.sim.mcu.rig_world import FirmwareRig
 
@@ -191,15 +192,6 @@ class RigClockLoop(asyncio.SelectorEventLoop):
         return self.bridge.time_s
 
 
-def _resolve(future: asyncio.Future[Any], result: Any, error: BaseException | None) -> None:
-    if future.done():
-        return
-    if error is not None:
-        future.set_exception(error)
-    else:
-        future.set_result(result)
-
-
 class ChargedPolicyWorker:
     """The daemon's policy worker on emulated time: each call runs inline and its result is
     ready after the wall time it took, as emulated time (``charge`` times it), so the tick waits
@@ -226,7 +218,7 @@ class ChargedPolicyWorker:
         took = time.perf_counter() - start
         self.charged_s += took
         self.calls += 1
-        loop.call_later(took * self.charge, _resolve, future, result, error)
+        loop.call_later(took * self.charge, resolve_future, future, result, error)
         return future
 
     async def call_within(self, policy: Any, observation: Any, budget_s: float) -> tuple[Any, float | None]:
