@@ -16,19 +16,22 @@
 #   ROUNDS=1|K              correction rounds, each on everything so far (DAgger), 5 runs each
 #   CORRECT_COURSE=random|teach   the correction runs' courses
 #   CWP=0.5|P               class weight power of every training
+#   EVAL_DIFFICULTY=0.5|D   the difficulty of the 20 scoring courses of every training and round
+#   OBS_NOISE=0|S           observation-noise augmentation of every training (learn train --obs-noise S)
 #   EXPERT=1|0              also evaluate the scripted expert on the same courses
 set -u
 if [ $# -ne 2 ]; then echo "usage: bash bench/teach_loop.sh SEED DIR" >&2; exit 2; fi
 B=$1; DIR=$2; TRACKD=${TRACKD:-trackd}
 COURSE=${COURSE:-random}; DIFFICULTY=${DIFFICULTY:-0.5}; MISTAKES=${MISTAKES:-0}; ROUNDS=${ROUNDS:-1}
 CORRECT_COURSE=${CORRECT_COURSE:-random}; CWP=${CWP:-0.5}; EXPERT=${EXPERT:-1}
+EVAL_DIFFICULTY=${EVAL_DIFFICULTY:-0.5}; OBS_NOISE=${OBS_NOISE:-0}
 mkdir -p "$DIR" && cd "$DIR" || exit 2
 t0=$(date +%s)
-echo "COURSE=$COURSE DIFFICULTY=$DIFFICULTY MISTAKES=$MISTAKES ROUNDS=$ROUNDS CORRECT_COURSE=$CORRECT_COURSE CWP=$CWP" > levers.txt
+echo "COURSE=$COURSE DIFFICULTY=$DIFFICULTY MISTAKES=$MISTAKES ROUNDS=$ROUNDS CORRECT_COURSE=$CORRECT_COURSE CWP=$CWP EVAL_DIFFICULTY=$EVAL_DIFFICULTY OBS_NOISE=$OBS_NOISE" > levers.txt
 $TRACKD sim record --course "$COURSE" --difficulty "$DIFFICULTY" --mistakes "$MISTAKES" --seed $((B+1)) --runs 5 -o demos > record.log 2>&1
 mkdir -p trimmed policies
 for demo in demos/*.tdlog; do $TRACKD learn edit "$demo" --cut-marks oversteer:ok --snap -o "trimmed/$(basename "$demo")" >/dev/null 2>&1; done
-$TRACKD learn train trimmed/*.tdlog --mode mobility --class-weight-power "$CWP" --eval-courses 20 --eval-seed $((B+800)) --no-progress -o policies/mobility.npz > train.log 2>&1
+$TRACKD learn train trimmed/*.tdlog --mode mobility --class-weight-power "$CWP" --obs-noise "$OBS_NOISE" --eval-courses 20 --eval-seed $((B+800)) --eval-difficulty "$EVAL_DIFFICULTY" --no-progress -o policies/mobility.npz > train.log 2>&1
 $TRACKD learn train trimmed/*.tdlog --mode manipulation --hidden 32 --steps 300 --no-progress -o policies/manipulation.npz > train-man.log 2>&1
 config() {  # config FILE MOBILITY_POLICY
   cat > "$1" <<TOML
@@ -63,7 +66,7 @@ for k in $(seq 1 "$ROUNDS"); do
   config "round-$k.toml" "$current"
   $TRACKD sim record --correct --config "round-$k.toml" --course "$CORRECT_COURSE" --seed $((B+300+10*k+1)) --runs 5 -o "corrections-$k" > "correct-record-$k.log" 2>&1
   out=policies/mobility-corrected-$k.npz
-  $TRACKD learn correct corrections-*/*.tdlog trimmed/*.tdlog --init "$current" --class-weight-power "$CWP" --eval-courses 20 --eval-seed $((B+800)) --no-progress --out "$out" > "correct-$k.log" 2>&1
+  $TRACKD learn correct corrections-*/*.tdlog trimmed/*.tdlog --init "$current" --class-weight-power "$CWP" --obs-noise "$OBS_NOISE" --eval-courses 20 --eval-seed $((B+800)) --eval-difficulty "$EVAL_DIFFICULTY" --no-progress --out "$out" > "correct-$k.log" 2>&1
   echo "correct exit $?" >> "correct-$k.log"
   if [ -f "$out" ]; then
     current=$out

@@ -37,9 +37,10 @@ def test_the_pipeline_settings_name_the_same_values():
 
 
 def test_the_cli_options_change_the_settings():
-    changed = _cli_settings("--steps", "10", "--class-weight-power", "1", "--threads", "0", "--clip-grad-norm", "0")
+    changed = _cli_settings("--steps", "10", "--class-weight-power", "1", "--threads", "0", "--clip-grad-norm", "0",
+                            "--obs-noise", "0.2")
     assert dataclasses.replace(TrainSettings(), steps=10, class_weight_power=1.0, threads=None,
-                               clip_grad_norm=None) == changed
+                               clip_grad_norm=None, obs_noise=0.2) == changed
 
 
 def test_the_closed_loop_constants_match_the_cli():

@@ -197,3 +197,47 @@ def test_bad_clipping_norm_is_a_clear_error():
     for bad in (0.0, -1.0):
         with pytest.raises(InputError, match="gradient clipping norm must be > 0"):
             train(tr, va, TrainSettings(steps=2, clip_grad_norm=bad, **SMALL))
+
+
+def _first_training_batch(monkeypatch, settings):
+    from trackd.learn.model import PolicyNet
+
+    seen = []
+    forward = PolicyNet.forward
+
+    def recording_forward(self, x):
+        if self.training and not seen:
+            seen.append(x.detach().clone())
+        return forward(self, x)
+
+    monkeypatch.setattr(PolicyNet, "forward", recording_forward)
+    tr, va = sets()
+    result = train(tr, va, settings)
+    monkeypatch.setattr(PolicyNet, "forward", forward)
+    return seen[0], result
+
+
+def test_observation_noise_adds_the_asked_share_of_each_features_spread(monkeypatch):
+    clean, plain = _first_training_batch(monkeypatch, TrainSettings(steps=20, **SMALL))
+    noisy, augmented = _first_training_batch(monkeypatch, TrainSettings(steps=20, obs_noise=0.5, **SMALL))
+    std = augmented.net.norm_std
+    ratio = ((noisy - clean) / std).reshape(-1, clean.shape[-1]).std(dim=0)
+    assert torch.all((ratio > 0.35) & (ratio < 0.65)), ratio  # 0.5 standard deviations, feature by feature
+    assert augmented.report["settings"]["obs_noise"] == 0.5
+    assert not torch.equal(params(plain.net), params(augmented.net))
+    _, again = _first_training_batch(monkeypatch, TrainSettings(steps=20, obs_noise=0.5, **SMALL))
+    assert torch.equal(params(augmented.net), params(again.net))  # drawn from the seeded batch generator
+
+
+def test_no_observation_noise_trains_exactly_as_before():
+    tr, va = sets()
+    default = train(tr, va, TrainSettings(steps=20, **SMALL))
+    zero = train(tr, va, TrainSettings(steps=20, obs_noise=0.0, **SMALL))
+    assert torch.equal(params(default.net), params(zero.net))
+
+
+def test_bad_observation_noise_is_a_clear_error():
+    tr, va = sets()
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(InputError, match="observation noise must be >= 0 standard deviations"):
+            train(tr, va, TrainSettings(steps=2, obs_noise=bad, **SMALL))

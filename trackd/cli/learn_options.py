@@ -16,7 +16,7 @@ from trackd.plugins import get_host
 #: trackd.learn.train.TrainSettings' defaults (not imported: building the parser must not import torch;
 #: tests/learn/test_defaults.py holds them equal).
 TRAIN_DEFAULTS = {"steps": 3000, "batch": 64, "lr": 1e-3, "seed": 0, "layers": 2, "val_every": 100, "patience": 15,
-                  "class_weight_power": 0.5, "clip_grad_norm": 5.0, "threads": 1}
+                  "class_weight_power": 0.5, "clip_grad_norm": 5.0, "threads": 1, "obs_noise": 0.0}
 #: trackd.sim.scoring.TOP_K and DEFAULT_EVAL_SEED, for the same reason.
 TOP_K, DEFAULT_EVAL_SEED = 3, 70_000
 
@@ -44,6 +44,9 @@ def add_train_options(p: argparse.ArgumentParser) -> None:
                    help="learning rate over the run: constant (the paper's, default) or cosine down to zero")
     p.add_argument("--clip-grad-norm", type=float, default=d["clip_grad_norm"], metavar="N",
                    help="scale a step's gradient down to total norm N when it is larger (default 5; 0: never)")
+    p.add_argument("--obs-noise", type=float, default=d["obs_noise"], metavar="S",
+                   help="observation-noise augmentation: add Gaussian noise of S standard deviations of each "
+                        "feature (yaw, pitch, roll, distance) to every training window (default 0: none)")
     p.add_argument("--threads", type=int, default=d["threads"],
                    help="torch threads (default 1: on a shared machine one thread is often several times faster; "
                         "0: torch's own, all cores)")
@@ -60,7 +63,7 @@ def train_settings(args: argparse.Namespace, **extra: Any) -> Any:
                          val_every=args.val_every, patience=args.patience, threads=args.threads or None,
                          device=args.device, class_weighted=not args.no_class_weights,
                          class_weight_power=args.class_weight_power, schedule=args.schedule, bf16=args.bf16,
-                         clip_grad_norm=args.clip_grad_norm or None, **extra)
+                         clip_grad_norm=args.clip_grad_norm or None, obs_noise=args.obs_noise, **extra)
 
 
 def add_selection_options(p: argparse.ArgumentParser, *, eval_courses: int, val_fraction: float) -> None:

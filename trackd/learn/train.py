@@ -84,6 +84,10 @@ class TrainSettings:
     #: spike knocked validation accuracy down by up to 6 pp; at 5 only the top tenth of steps is
     #: touched, and validation swings half as much.
     clip_grad_norm: float | None = 5.0
+    #: Observation-noise augmentation: Gaussian noise of this many of each feature's training
+    #: standard deviations, drawn afresh for every element of every batch from the batch
+    #: generator (0: none, and the batch stream is the same as without the option).
+    obs_noise: float = 0.0
 
 
 @dataclass
@@ -159,6 +163,8 @@ def train(train_set: WindowSet, val_set: WindowSet | None, settings: TrainSettin
         raise InputError(f"schedule must be one of {', '.join(SCHEDULES)}, got {settings.schedule!r}")
     if settings.clip_grad_norm is not None and not settings.clip_grad_norm > 0:
         raise InputError(f"gradient clipping norm must be > 0, got {settings.clip_grad_norm:g} (0 on the command line: no clipping)")
+    if not (math.isfinite(settings.obs_noise) and settings.obs_noise >= 0.0):
+        raise InputError(f"observation noise must be >= 0 standard deviations, got {settings.obs_noise:g}")
     rank, world = _distributed()
     if settings.threads:
         torch.set_num_threads(settings.threads)
@@ -198,13 +204,17 @@ def train(train_set: WindowSet, val_set: WindowSet | None, settings: TrainSettin
         state.update(saved["state"])
     x_all = torch.from_numpy(train_set.x)
     y_all = torch.from_numpy(train_set.y)
+    noise_std = net.norm_std.detach().cpu() * settings.obs_noise
     val_acc: float | None = None
     while state["step"] < settings.steps:
         if settings.schedule == "cosine":
             for group in optim.param_groups:
                 group["lr"] = settings.lr * 0.5 * (1.0 + math.cos(math.pi * state["step"] / settings.steps))
         idx = torch.randint(len(train_set), (settings.batch,), generator=gen)
-        x, y = x_all[idx].to(device), y_all[idx].to(device)
+        x, y = x_all[idx], y_all[idx]
+        if settings.obs_noise > 0:
+            x = x + torch.randn(x.shape, generator=gen) * noise_std
+        x, y = x.to(device), y.to(device)
         optim.zero_grad(set_to_none=True)
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=settings.bf16):
             logits = model(x).float()
