@@ -15,28 +15,43 @@
 #   MISTAKES=0|P            the demonstrator's mistakes per decision while demonstrating (DART-like)
 #   ROUNDS=1|K              correction rounds, each on everything so far (DAgger), 5 runs each
 #   CORRECT_COURSE=random|teach   the correction runs' courses
+#   CORRECT_DIFFICULTY=0.5|LO..HI the correction runs' difficulty, or a range spread over them
 #   CWP=0.5|P               class weight power of every training
 #   EVAL_DIFFICULTY=0.5|D   the difficulty of the 20 scoring courses of every training and round
 #   OBS_NOISE=0|S           observation-noise augmentation of every training (learn train --obs-noise S)
+#   RADIO=direct|spp        the link between robot and host in every run of the loop (demos,
+#                           scoring, corrections, evaluations): a wire, or the Bluetooth SPP model
 #   EXPERT=1|0              also evaluate the scripted expert on the same courses
 set -u
 if [ $# -ne 2 ]; then echo "usage: bash bench/teach_loop.sh SEED DIR" >&2; exit 2; fi
 B=$1; DIR=$2; TRACKD=${TRACKD:-trackd}
 COURSE=${COURSE:-random}; DIFFICULTY=${DIFFICULTY:-0.5}; MISTAKES=${MISTAKES:-0}; ROUNDS=${ROUNDS:-1}
 CORRECT_COURSE=${CORRECT_COURSE:-random}; CWP=${CWP:-0.5}; EXPERT=${EXPERT:-1}
-EVAL_DIFFICULTY=${EVAL_DIFFICULTY:-0.5}; OBS_NOISE=${OBS_NOISE:-0}
+EVAL_DIFFICULTY=${EVAL_DIFFICULTY:-0.5}; OBS_NOISE=${OBS_NOISE:-0}; CORRECT_DIFFICULTY=${CORRECT_DIFFICULTY:-0.5}
+RADIO=${RADIO:-direct}
 mkdir -p "$DIR" && cd "$DIR" || exit 2
 t0=$(date +%s)
-echo "COURSE=$COURSE DIFFICULTY=$DIFFICULTY MISTAKES=$MISTAKES ROUNDS=$ROUNDS CORRECT_COURSE=$CORRECT_COURSE CWP=$CWP EVAL_DIFFICULTY=$EVAL_DIFFICULTY OBS_NOISE=$OBS_NOISE" > levers.txt
-$TRACKD sim record --course "$COURSE" --difficulty "$DIFFICULTY" --mistakes "$MISTAKES" --seed $((B+1)) --runs 5 -o demos > record.log 2>&1
+echo "COURSE=$COURSE DIFFICULTY=$DIFFICULTY MISTAKES=$MISTAKES ROUNDS=$ROUNDS CORRECT_COURSE=$CORRECT_COURSE CORRECT_DIFFICULTY=$CORRECT_DIFFICULTY CWP=$CWP RADIO=$RADIO EVAL_DIFFICULTY=$EVAL_DIFFICULTY OBS_NOISE=$OBS_NOISE" > levers.txt
+radio() {  # the link of every run: [link] and its radio
+  printf '[link]\ntransport = "sim"\n[link.options.radio]\nkind = "%s"\n' "$RADIO"
+}
+DEMO_CONFIG=(); SCORING_CONFIG=()
+if [ "$RADIO" != direct ]; then  # the demos and the scoring courses over the radio too
+  PY=$(dirname "$(command -v "$TRACKD")")/python; [ -x "$PY" ] || PY=python3
+  SHIPPED=$("$PY" -c 'import pathlib, trackd; print(pathlib.Path(trackd.__file__).parent / "data/policies")')
+  { radio; printf '[mission]\ncontroller = "delivery"\n[mission.options]\nwall_cm = 15.0\nhold_ticks = 3\nmanipulation_s = 10.5\n'; } > demo.toml
+  { cat demo.toml
+    printf '[policies.manipulation]\nplugin = "lstm"\n[policies.manipulation.options]\nmodel = "%s/manipulation.npz"\nmode = "manipulation"\n' "$SHIPPED"; } > scoring.toml
+  DEMO_CONFIG=(--config demo.toml); SCORING_CONFIG=(--eval-config scoring.toml)
+fi
+$TRACKD sim record "${DEMO_CONFIG[@]}" --course "$COURSE" --difficulty "$DIFFICULTY" --mistakes "$MISTAKES" --seed $((B+1)) --runs 5 -o demos > record.log 2>&1
 mkdir -p trimmed policies
 for demo in demos/*.tdlog; do $TRACKD learn edit "$demo" --cut-marks oversteer:ok --snap -o "trimmed/$(basename "$demo")" >/dev/null 2>&1; done
-$TRACKD learn train trimmed/*.tdlog --mode mobility --class-weight-power "$CWP" --obs-noise "$OBS_NOISE" --eval-courses 20 --eval-seed $((B+800)) --eval-difficulty "$EVAL_DIFFICULTY" --no-progress -o policies/mobility.npz > train.log 2>&1
+$TRACKD learn train trimmed/*.tdlog --mode mobility --class-weight-power "$CWP" --obs-noise "$OBS_NOISE" --eval-courses 20 --eval-seed $((B+800)) --eval-difficulty "$EVAL_DIFFICULTY" "${SCORING_CONFIG[@]}" --no-progress -o policies/mobility.npz > train.log 2>&1
 $TRACKD learn train trimmed/*.tdlog --mode manipulation --hidden 32 --steps 300 --no-progress -o policies/manipulation.npz > train-man.log 2>&1
 config() {  # config FILE MOBILITY_POLICY
   cat > "$1" <<TOML
-[link]
-transport = "sim"
+$(radio)
 [mission]
 controller = "delivery"
 [mission.options]
@@ -64,7 +79,7 @@ evaluate my-sim.toml before
 current=policies/mobility.npz
 for k in $(seq 1 "$ROUNDS"); do
   config "round-$k.toml" "$current"
-  $TRACKD sim record --correct --config "round-$k.toml" --course "$CORRECT_COURSE" --seed $((B+300+10*k+1)) --runs 5 -o "corrections-$k" > "correct-record-$k.log" 2>&1
+  $TRACKD sim record --correct --config "round-$k.toml" --course "$CORRECT_COURSE" --difficulty "$CORRECT_DIFFICULTY" --seed $((B+300+10*k+1)) --runs 5 -o "corrections-$k" > "correct-record-$k.log" 2>&1
   out=policies/mobility-corrected-$k.npz
   $TRACKD learn correct corrections-*/*.tdlog trimmed/*.tdlog --init "$current" --class-weight-power "$CWP" --obs-noise "$OBS_NOISE" --eval-courses 20 --eval-seed $((B+800)) --eval-difficulty "$EVAL_DIFFICULTY" --no-progress --out "$out" > "correct-$k.log" 2>&1
   echo "correct exit $?" >> "correct-$k.log"

@@ -10,13 +10,22 @@ so ``[channels]`` routes the samples and the command gate sends the actuation as
 At one instant the link's IMU sample comes first, then its sonar sample, then the tasks due, then
 the tick. Nothing here sleeps or reads a clock, so a run is a pure function of its course, seed
 and configuration.
+
+With a radio (:class:`~trackd.sim.mcu.radio.Radio`, the ``[link.options.radio]`` of the ``sim``
+transport: a Bluetooth SPP link's latency and gaps), the link's samples and commands travel it
+as they would over the wire: a sample is read from the world at its instant and reaches the
+host (stamped with its arrival, as the serial link stamps it) when the radio delivers it, and a
+command or a safe stop reaches the world when the radio delivers it, in order. Deliveries due at
+an instant come before everything else there, commands first.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections import deque
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from functools import partial
 from typing import TYPE_CHECKING, Any, Protocol
 
 from trackd.core.tick import CommandGate
@@ -28,6 +37,7 @@ from trackd.sim.world import SimWorld
 
 if TYPE_CHECKING:
     from trackd.runtime.assembly import Parts
+    from trackd.sim.mcu.radio import Radio
     from trackd.sim.virtual_time import VirtualTimeLoop
 
 
@@ -94,6 +104,24 @@ class WorldLink:
     def __init__(self, world: SimWorld) -> None:
         self.world = world
         self.held = False
+        #: With a radio: the commands on their way to the world, (arrival, what it does).
+        self.radio: Radio | None = None
+        self.in_flight: deque[tuple[float, Callable[[], None]]] = deque()
+        self.now = 0.0  # the runner's instant, for the radio's delivery times
+
+    def _command(self, apply: Callable[[], None]) -> None:
+        if self.radio is None:
+            apply()
+        else:
+            self.in_flight.append((self.radio.schedule("to_mcu", self.now), apply))
+
+    def deliver(self, now: float) -> None:
+        """Apply the commands the radio has delivered by ``now``, in the order they were sent."""
+        while self.in_flight and self.in_flight[0][0] <= now:
+            self.in_flight.popleft()[1]()
+
+    def next_due(self) -> float:
+        return self.in_flight[0][0] if self.in_flight else math.inf
 
     @property
     def state(self) -> LinkState:
@@ -107,15 +135,18 @@ class WorldLink:
 
     def send_motors(self, v_left: float, v_right: float) -> None:
         if not self.held:
-            self.world.set_motors(v_left, v_right)
+            world = self.world
+            self._command(lambda: world.set_motors(v_left, v_right))
 
     def send_arm(self, primitive_index: int) -> None:
         if not self.held:
-            self.world.set_arm(primitive_index)
+            world = self.world
+            self._command(lambda: world.set_arm(primitive_index))
 
     def stop_now(self) -> None:
         self.held = True
-        self.world.set_motors(0.0, 0.0)
+        world = self.world
+        self._command(lambda: world.set_motors(0.0, 0.0))
 
     def release_stop(self) -> None:
         self.held = False  # the next tick's commands drive again
@@ -134,23 +165,34 @@ class WorldLink:
 class LockstepRunner:
     def __init__(self, world: SimWorld, controller: LockstepController, *, imu_hz: float = 30.0,
                  sonar_hz: float = 20.0, tick_hz: float = 10.0, trace: bool = False,
-                 parts: Parts | None = None, loop: VirtualTimeLoop | None = None) -> None:
+                 parts: Parts | None = None, loop: VirtualTimeLoop | None = None,
+                 radio: Radio | None = None) -> None:
         """``parts`` (from :func:`trackd.runtime.assembly.build_parts`, its link a
         :class:`WorldLink`) and ``loop`` (where they were built): the run's sensor and actuator
-        plugins; without them the world is every channel."""
+        plugins; without them the world is every channel. ``radio``: what lies between the
+        world's MCU and the host (None or a direct one: nothing)."""
         self.world = world
         self.controller = controller
         self.rates = (imu_hz, sonar_hz, tick_hz)
         self.keep_trace = trace
         self.parts = parts
         self.loop = loop
+        self.radio = radio if radio is not None and not radio.direct else None
+        self._own_link: WorldLink | None = None
         #: The run's tick driver, once :meth:`run` has started.
         self.driver: TickDriver | None = None
+
+    def _world_link(self) -> WorldLink | None:
+        link = self.parts.link if self.parts is not None else None
+        return link if isinstance(link, WorldLink) else None
 
     def _driver(self) -> TickDriver:
         parts, ctl = self.parts, self.controller
         if parts is None:
-            return TickDriver(ctl, CommandGate(WorldLink(self.world)))
+            own = WorldLink(self.world)
+            own.radio = self.radio
+            self._own_link = own
+            return TickDriver(ctl, CommandGate(own))
         errors = getattr(ctl, "plugin_errors", None)
         record = errors.record if errors is not None else (lambda kind, name, exc: None)
         return TickDriver(ctl, parts.command_gate(record), parts.channel_names, health=lambda: parts.health(record))
@@ -173,29 +215,58 @@ class LockstepRunner:
         imu_hz, sonar_hz, tick_hz = self.rates
         trace: list[TracePoint] = []
         ticks = 0
+        self._own_link = None
         driver = self.driver = self._driver()
         link = driver.for_link()
+        radio = self.radio
+        wire = self._world_link() or self._own_link
+        if wire is not None:
+            wire.radio = radio
+        # Samples on their way to the host: (arrival, the sample once it has arrived).
+        to_host: deque[tuple[float, Callable[[float], None]]] = deque()
+
+        def report(now: float, hand: Callable[[float], None]) -> None:
+            if radio is None:
+                hand(now)
+            else:
+                to_host.append((radio.schedule("to_host", now), hand))
+
+        def imu_arrives(at: float, *, ms: int, reading: tuple[float, ...]) -> None:
+            link.on_imu(ImuSample(at, ms, *reading))
+
+        def sonar_arrives(at: float, *, ms: int, distance: float) -> None:
+            link.on_sonar(SonarSample(at, ms, distance))
+
         link.on_link_state(LinkState.UP, "lockstep simulation")
         self._start_tasks(driver)
         while world.outcome is None:
             t_imu, t_sonar, t_tick = counts[0] / imu_hz, counts[1] / sonar_hz, counts[2] / tick_hz
             t_tasks = loop.next_due() if loop is not None else math.inf
-            now = min(t_imu, t_sonar, t_tick, t_tasks)
+            t_mcu = wire.next_due() if wire is not None else math.inf
+            t_host = to_host[0][0] if to_host else math.inf
+            now = min(t_imu, t_sonar, t_tick, t_tasks, t_mcu, t_host)
             if now > limit:
                 break
             if now > world.time_s:
                 world.advance(now - world.time_s)
                 if world.outcome is not None:
                     break
+            if wire is not None:
+                wire.now = now
             ms = int(round(now * 1000))
-            if now == t_imu:
+            if now == t_mcu and wire is not None:
+                wire.deliver(now)
+            elif now == t_host:
+                while to_host and to_host[0][0] <= now:
+                    to_host.popleft()[1](now)
+            elif now == t_imu:
                 counts[0] += 1
                 reading = world.read_imu()
                 if reading is not None:
-                    link.on_imu(ImuSample(now, ms, *reading))
+                    report(now, partial(imu_arrives, ms=ms, reading=reading))
             elif now == t_sonar:
                 counts[1] += 1
-                link.on_sonar(SonarSample(now, ms, world.read_sonar()))
+                report(now, partial(sonar_arrives, ms=ms, distance=world.read_sonar()))
             elif now == t_tasks and loop is not None:
                 loop.run_until(now)
                 if loop.crashes:

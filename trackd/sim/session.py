@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 from trackd.config import Config, PolicySlot, TeleopSection
+from trackd.config.settings import parse_options
 from trackd.errors import TrackdError
 from trackd.interfaces import CourseOutcome, PluginContext
 from trackd.model.records import MODES, Record
@@ -23,6 +24,7 @@ from trackd.runtime.assembly import build_parts, make_controller
 from trackd.sim import build_world
 from trackd.sim.course import Course
 from trackd.sim.lockstep import CourseResult, LockstepRunner, WorldLink
+from trackd.sim.mcu.radio import Radio, RadioSettings
 from trackd.sim.mcu.world import WorldPort
 from trackd.sim.virtual_time import NothingToWaitFor, VirtualTimeLoop
 from trackd.sim.world import SimWorld
@@ -45,6 +47,18 @@ def sim_config(config: Config | None = None, *, policy: str | None = None,
     return config
 
 
+def lockstep_radio(config: Config, seed: int) -> Radio | None:
+    """The radio of ``config``'s ``sim`` transport (``[link.options.radio]``) for a lockstep run
+    with sensor seed ``seed``, its own seed mixed with the run's so that every course draws its
+    own gaps; None for a wire, or for another transport."""
+    if config.link.transport != "sim" or "radio" not in config.link.options:
+        return None
+    settings = parse_options(RadioSettings, config.link.options["radio"], "link.options.radio", config.source or "<config>")
+    if settings is None or settings.kind == "direct":
+        return None
+    return Radio(replace(settings, seed=settings.seed * 1_000_003 + seed))
+
+
 @dataclass
 class SimRun:
     """An assembled lockstep run: its world, parts, controller and the loop they were built on."""
@@ -60,7 +74,8 @@ class SimRun:
     def runner(self, trace: bool = False) -> LockstepRunner:
         c = self.config
         self._runner = LockstepRunner(self.world, self.controller, imu_hz=c.imu.rate_hz, sonar_hz=c.sonar.rate_hz,
-                                      tick_hz=c.tick.rate_hz, trace=trace, parts=self.parts, loop=self.loop)
+                                      tick_hz=c.tick.rate_hz, trace=trace, parts=self.parts, loop=self.loop,
+                                      radio=lockstep_radio(c, self.world.seed))
         return self._runner
 
     def estop(self, reason: str) -> None:

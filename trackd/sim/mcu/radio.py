@@ -66,6 +66,11 @@ class Radio:
 
     def send(self, direction: str, data: bytes, now: float) -> None:
         """Hand ``data`` to the radio at ``now``, going ``to_host`` or ``to_mcu``."""
+        self._queues[direction].append((self.schedule(direction, now), data))
+
+    def schedule(self, direction: str, now: float) -> float:
+        """When a chunk handed in at ``now`` going ``direction`` arrives (what :meth:`send` queues
+        it for; the lockstep runner keeps its own messages in flight by it)."""
         self._advance(now)
         s = self.settings
         at = now + self.rng.uniform(s.latency_min_ms, s.latency_max_ms) / 1000
@@ -75,7 +80,7 @@ class Radio:
         at = max(at, self._last[direction])
         self._last[direction] = at
         self.counters["delayed_chunks"] += 1
-        self._queues[direction].append((at, data))
+        return at
 
     def due(self, direction: str, now: float) -> bytes:
         """Everything that has arrived by ``now``, in the order it was sent."""
