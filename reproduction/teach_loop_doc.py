@@ -41,12 +41,27 @@ def _eval(path: Path) -> dict[str, Any] | None:
     return {"delivered": int(m.group(1)), "courses": int(m.group(2)), "failures": f.group(1) if f else "none"}
 
 
+def read_levers(path: Path) -> dict[str, str]:
+    """levers.txt's KEY=VALUE words; anything else is one line naming the file and the word."""
+    from trackd.errors import InputError
+
+    try:
+        words = path.read_text().split()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: cannot read it ({exc.__class__.__name__}); rerun bench/teach_loop.sh") from None
+    bad = [w for w in words if "=" not in w or not w.split("=", 1)[0]]
+    if bad:
+        raise InputError(f"{path}: {bad[0][:40]!r} is not KEY=VALUE; this file is written by bench/teach_loop.sh, rerun it")
+    return dict(w.split("=", 1) for w in words)
+
+
 def read_loop(folder: Path) -> dict[str, Any]:
     """One finished teach loop: its levers, its evaluations and what each round's gate decided."""
-    levers = dict(kv.split("=", 1) for kv in (folder / "levers.txt").read_text().split())
+    levers = read_levers(folder / "levers.txt")
     seed = int(folder.name.rsplit("-", 1)[-1])
     row: dict[str, Any] = {"folder": folder.name, "seed": seed, "levers": levers, "evals": {}, "rounds": []}
-    for tag in ["before", "expert"] + [f"after-{k}" for k in range(1, 10)] + [f"study-{v}" for v, _ in STUDY]:
+    tags = ["before", "expert"] + [f"after-{k}" for k in range(1, 10)] + [f"study-{v}" for v, _ in STUDY]
+    for tag in tags + [f"spp-{t}" for t in tags[:3]]:
         for d in ("05", "10"):
             ev = _eval(folder / f"eval-{tag}-{d}.txt")
             if ev is not None:
@@ -127,6 +142,21 @@ def block(data: dict[str, Any] | None) -> list[str]:
             got, of = sum(e["delivered"] for e in evs), sum(e["courses"] for e in evs)  # type: ignore[index]
             pooled.append(f"{got}/{of} ({100 * got / of:.1f}%)")
         lines.append(f"| {name} | {_pooled(rows, 'before-05')} | {_pooled(rows, 'before-10')} | {pooled[0]} | {pooled[1]} |")
+    radio = [r for r in loops if "spp-before-05" in r["evals"]]
+    if radio:
+        lines += ["", "The same controllers (trained over a wire) driven over the Bluetooth SPP link model "
+                  "(`[link.options.radio] kind = \"spp\"`: 10–60 ms each way, a 150–250 ms gap every 30 s on "
+                  "average), on the same unseen courses, 0.5 / 1.0:", "",
+                  "| levers | seed set | demos only, wire | over SPP | after round 1, wire | over SPP |",
+                  "| --- | --- | --- | --- | --- | --- |"]
+        for r in sorted(radio, key=lambda r: (_lever_name(r["levers"]), r["seed"])):
+            ev = r["evals"]
+            cells = [f"{_rate(ev.get(f'{t}-05'))} / {_rate(ev.get(f'{t}-10'))}"
+                     for t in ("before", "spp-before", "after-1", "spp-after-1")]
+            lines.append(f"| {_lever_name(r['levers'])} | {r['seed']} | " + " | ".join(cells) + " |")
+        lines.append("")
+        lines.append("Pooled: " + "; ".join(f"{label} {_pooled(radio, t + '-05')} at 0.5, {_pooled(radio, t + '-10')} at 1.0"
+                                             for label, t in (("wire", "after-1"), ("SPP", "spp-after-1"))) + ".")
     studied = [r for r in loops if any(k.startswith("study-") for k in r["evals"])]
     if studied:
         lines += ["", "One correction round trained again, ungated, in several ways on the same demos and corrections "
@@ -157,6 +187,16 @@ def _lever_name(levers: dict[str, str]) -> str:
         parts.append(f"class weight power {levers['CWP']}")
     if levers.get("CORRECT_COURSE", "random") != "random":
         parts.append(f"corrections on {levers['CORRECT_COURSE']} courses")
+    if levers.get("CORRECT_DIFFICULTY", "0.5") != "0.5":
+        parts.append(f"corrections at difficulty {levers['CORRECT_DIFFICULTY']}")
+    if levers.get("EVAL_DIFFICULTY", "0.5") != "0.5":
+        parts.append(f"scored at difficulty {levers['EVAL_DIFFICULTY']}")
+    if levers.get("OBS_NOISE", "0") not in ("0", "0.0"):
+        parts.append(f"observation noise {levers['OBS_NOISE']}")
+    if levers.get("RADIO", "direct") != "direct":
+        parts.append(f"everything over the {levers['RADIO'].upper()} link")
+    if levers.get("ROUNDS", "1") != "1":
+        parts.append(f"{levers['ROUNDS']} rounds")
     return ", ".join(parts)
 
 
@@ -190,7 +230,14 @@ def main(argv: list[str] | None = None) -> int:
     if missing:
         print(f"teach_loop_doc: {missing[0]}: no levers.txt, not a bench/teach_loop.sh folder", file=sys.stderr)
         return 2
-    data = {"loops": [read_loop(p) for p in args.loops],
+    from trackd.errors import InputError
+
+    try:
+        loops = [read_loop(p) for p in args.loops]
+    except InputError as exc:
+        print(f"teach_loop_doc: {exc}", file=sys.stderr)
+        return 2
+    data = {"loops": loops,
             "finding": args.finding.read_text().splitlines() if args.finding else []}
     (args.docs / "results").mkdir(parents=True, exist_ok=True)
     (args.docs / "results" / "teach-loop.json").write_text(json.dumps(data, indent=1) + "\n")

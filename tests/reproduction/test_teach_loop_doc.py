@@ -44,10 +44,11 @@ def test_the_block_pools_each_lever_setting_over_its_seed_sets_from_the_loops_ow
     page = (docs / "results.md").read_text()
     assert page.startswith("# Results\n\nkept text\n") and page.count(BEGIN) == 1 and page.count(END) == 1
     assert "| random courses | 1130000 | 20/50 / 11/40 | ✓ | 40/50 / 30/40 | — | — |" in page
-    assert "| random courses | 1240000 | 20/50 / 11/40 | ✓✗ | 45/50 / 35/40 | refused: the one before kept | — |" in page
+    assert "| random courses, 2 rounds | 1240000 | 20/50 / 11/40 | ✓✗ | 45/50 / 35/40 | refused: the one before kept | — |" in page
     assert "| teaching courses | 1130000 | 20/50 / 11/40 | ✗ | refused: the one before kept | — | — |" in page
     # Pooled: each loop's last kept controller (a refused round keeps the one before it).
-    assert "| random courses | 40/100 (40.0%) | 22/80 (27.5%) | 85/100 (85.0%) | 65/80 (81.2%) |" in page
+    assert "| random courses | 20/50 (40.0%) | 11/40 (27.5%) | 40/50 (80.0%) | 30/40 (75.0%) |" in page
+    assert "| random courses, 2 rounds | 20/50 (40.0%) | 11/40 (27.5%) | 45/50 (90.0%) | 35/40 (87.5%) |" in page
     assert "| teaching courses | 20/50 (40.0%) | 11/40 (27.5%) | 20/50 (40.0%) | 11/40 (27.5%) |" in page
     assert "50/50 and 40/40" in page
     saved = json.loads((docs / "results" / "teach-loop.json").read_text())
@@ -62,3 +63,31 @@ def test_a_folder_that_is_no_teach_loop_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and "no levers.txt, not a bench/teach_loop.sh folder" in err[0]
     assert block(None)[1].startswith("Not measured yet")
+
+
+def test_each_lever_is_named_and_the_spp_evaluations_get_their_own_table(tmp_path):
+    docs = tmp_path / "docs"
+    docs.mkdir()
+    (docs / "results.md").write_text("# Results\n")
+    d = _loop(tmp_path, "D", 1130000, "COURSE=random DIFFICULTY=0.3..1 MISTAKES=0.15 ROUNDS=1 CWP=0.5 RADIO=spp "
+              "EVAL_DIFFICULTY=1 OBS_NOISE=0.2 CORRECT_DIFFICULTY=0.3..1", [(True, 44)])
+    w = _loop(tmp_path, "A", 1240000, "COURSE=random DIFFICULTY=0.5 MISTAKES=0 ROUNDS=1 CWP=0.5 RADIO=direct", [(True, 46)])
+    for tag, got in (("spp-before-05", 10), ("spp-before-10", 5), ("spp-after-1-05", 30), ("spp-after-1-10", 20)):
+        _eval(w, tag, got, 50 if tag.endswith("05") else 40)
+    assert main([str(d), str(w), "--docs", str(docs)]) == 0
+    page = (docs / "results.md").read_text()
+    assert ("| random courses, difficulty 0.3..1, mistakes 0.15, corrections at difficulty 0.3..1, scored at difficulty 1, "
+            "observation noise 0.2, everything over the SPP link | 1130000 |") in page
+    assert "| random courses | 1240000 | 20/50 / 11/40 | 10/50 / 5/40 | 46/50 / 36/40 | 30/50 / 20/40 |" in page
+    assert "Pooled: wire 46/50 (92.0%) at 0.5, 36/40 (90.0%) at 1.0; SPP 30/50 (60.0%) at 0.5, 20/40 (50.0%) at 1.0." in page
+
+
+def test_a_damaged_levers_file_is_one_line(tmp_path, capsys):
+    folder = _loop(tmp_path, "A", 1130000, "COURSE=random", [(True, 40)])
+    (folder / "levers.txt").write_text("COURSE=random DIFFICULTY\n")
+    assert main([str(folder), "--docs", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "levers.txt: 'DIFFICULTY' is not KEY=VALUE" in err[0]
+    (folder / "levers.txt").write_bytes(b"\xff\xfe=")
+    assert main([str(folder), "--docs", str(tmp_path)]) == 2
+    assert "cannot read it" in capsys.readouterr().err
