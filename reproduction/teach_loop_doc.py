@@ -92,10 +92,18 @@ def _pooled(rows: list[dict[str, Any]], tag: str) -> str:
     return f"{got}/{of} ({100 * got / of:.1f}%)"
 
 
-def _last_after(row: dict[str, Any], d: str) -> dict[str, Any] | None:
-    """The controller the loop ends with: after its last kept round, else the demos' own."""
-    kept = [k for k in range(1, 10) if f"after-{k}-{d}" in row["evals"]]
+def _last_after(row: dict[str, Any], d: str, upto: int = 9) -> dict[str, Any] | None:
+    """The controller the loop has after round ``upto`` (default: the one it ends with): after
+    its last kept round by then, else the demos' own."""
+    kept = [k for k in range(1, upto + 1) if f"after-{k}-{d}" in row["evals"]]
     return row["evals"][f"after-{kept[-1]}-{d}"] if kept else row["evals"].get(f"before-{d}")
+
+
+def _pooled_evals(evs: list[dict[str, Any] | None]) -> str:
+    if not evs or any(e is None for e in evs):
+        return "—"
+    got, of = sum(e["delivered"] for e in evs), sum(e["courses"] for e in evs)  # type: ignore[index]
+    return f"{got}/{of} ({100 * got / of:.1f}%)"
 
 
 def block(data: dict[str, Any] | None) -> list[str]:
@@ -128,20 +136,16 @@ def block(data: dict[str, Any] | None) -> list[str]:
                      for k in (1, 2, 3)]
             lines.append(f"| {name} | {r['seed']} | {_rate(r['evals'].get('before-05'))} / "
                          f"{_rate(r['evals'].get('before-10'))} | {kept} | " + " | ".join(after) + " |")
-    lines += ["", "Pooled over the seed sets, the controller each loop ends with (after its last kept round):", "",
-              "| levers | demos only, 0.5 | demos only, 1.0 | at the end, 0.5 | at the end, 1.0 |",
-              "| --- | --- | --- | --- | --- |"]
+    lines += ["", "Pooled over the seed sets: the demos' controller, the one after the first round (the demos' own "
+              "where the round was refused) and the one each loop ends with (after its last kept round):", "",
+              "| levers | seed sets | demos only, 0.5 | demos only, 1.0 | after round 1, 0.5 | after round 1, 1.0 "
+              "| at the end, 0.5 | at the end, 1.0 |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for name, rows in groups.items():
-        ends = {d: [_last_after(r, d) for r in rows] for d in ("05", "10")}
-        pooled = []
-        for d in ("05", "10"):
-            evs = ends[d]
-            if any(e is None for e in evs):
-                pooled.append("—")
-                continue
-            got, of = sum(e["delivered"] for e in evs), sum(e["courses"] for e in evs)  # type: ignore[index]
-            pooled.append(f"{got}/{of} ({100 * got / of:.1f}%)")
-        lines.append(f"| {name} | {_pooled(rows, 'before-05')} | {_pooled(rows, 'before-10')} | {pooled[0]} | {pooled[1]} |")
+        first = [_pooled_evals([_last_after(r, d, 1) for r in rows]) for d in ("05", "10")]
+        ends = [_pooled_evals([_last_after(r, d) for r in rows]) for d in ("05", "10")]
+        lines.append(f"| {name} | {len(rows)} | {_pooled(rows, 'before-05')} | {_pooled(rows, 'before-10')} | "
+                     f"{first[0]} | {first[1]} | {ends[0]} | {ends[1]} |")
     radio = [r for r in loops if "spp-before-05" in r["evals"]]
     if radio:
         lines += ["", "The same controllers (trained over a wire) driven over the Bluetooth SPP link model "
@@ -195,8 +199,6 @@ def _lever_name(levers: dict[str, str]) -> str:
         parts.append(f"observation noise {levers['OBS_NOISE']}")
     if levers.get("RADIO", "direct") != "direct":
         parts.append(f"everything over the {levers['RADIO'].upper()} link")
-    if levers.get("ROUNDS", "1") != "1":
-        parts.append(f"{levers['ROUNDS']} rounds")
     return ", ".join(parts)
 
 

@@ -44,12 +44,13 @@ def test_the_block_pools_each_lever_setting_over_its_seed_sets_from_the_loops_ow
     page = (docs / "results.md").read_text()
     assert page.startswith("# Results\n\nkept text\n") and page.count(BEGIN) == 1 and page.count(END) == 1
     assert "| random courses | 1130000 | 20/50 / 11/40 | ✓ | 40/50 / 30/40 | — | — |" in page
-    assert "| random courses, 2 rounds | 1240000 | 20/50 / 11/40 | ✓✗ | 45/50 / 35/40 | refused: the one before kept | — |" in page
+    assert "| random courses | 1240000 | 20/50 / 11/40 | ✓✗ | 45/50 / 35/40 | refused: the one before kept | — |" in page
     assert "| teaching courses | 1130000 | 20/50 / 11/40 | ✗ | refused: the one before kept | — | — |" in page
     # Pooled: each loop's last kept controller (a refused round keeps the one before it).
-    assert "| random courses | 20/50 (40.0%) | 11/40 (27.5%) | 40/50 (80.0%) | 30/40 (75.0%) |" in page
-    assert "| random courses, 2 rounds | 20/50 (40.0%) | 11/40 (27.5%) | 45/50 (90.0%) | 35/40 (87.5%) |" in page
-    assert "| teaching courses | 20/50 (40.0%) | 11/40 (27.5%) | 20/50 (40.0%) | 11/40 (27.5%) |" in page
+    assert ("| random courses | 2 | 40/100 (40.0%) | 22/80 (27.5%) | 85/100 (85.0%) | 65/80 (81.2%) | 85/100 (85.0%) | "
+            "65/80 (81.2%) |") in page
+    assert ("| teaching courses | 1 | 20/50 (40.0%) | 11/40 (27.5%) | 20/50 (40.0%) | 11/40 (27.5%) | 20/50 (40.0%) | "
+            "11/40 (27.5%) |") in page
     assert "50/50 and 40/40" in page
     saved = json.loads((docs / "results" / "teach-loop.json").read_text())
     assert load(docs) == saved and "\n".join(block(saved)) in page
@@ -91,3 +92,16 @@ def test_a_damaged_levers_file_is_one_line(tmp_path, capsys):
     (folder / "levers.txt").write_bytes(b"\xff\xfe=")
     assert main([str(folder), "--docs", str(tmp_path)]) == 2
     assert "cannot read it" in capsys.readouterr().err
+
+
+def test_the_pooled_table_shows_the_first_round_and_the_last_kept_one(tmp_path):
+    docs = tmp_path / "docs"
+    docs.mkdir()
+    (docs / "results.md").write_text("# Results\n")
+    a = _loop(tmp_path, "E", 1130000, "COURSE=random ROUNDS=2", [(True, 40), (True, 46)])
+    b = _loop(tmp_path, "E", 1240000, "COURSE=random ROUNDS=2", [(False, 0), (True, 44)])
+    assert main([str(a), str(b), "--docs", str(docs)]) == 0
+    page = (docs / "results.md").read_text()
+    # after round 1: 40 (kept) + 20 (refused: the demos' controller); at the end: 46 + 44
+    assert ("| random courses | 2 | 40/100 (40.0%) | 22/80 (27.5%) | 60/100 (60.0%) | 41/80 (51.2%) | 90/100 (90.0%) | "
+            "70/80 (87.5%) |") in page
