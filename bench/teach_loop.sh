@@ -81,7 +81,7 @@ for k in $(seq 1 "$ROUNDS"); do
   config "round-$k.toml" "$current"
   $TRACKD sim record --correct --config "round-$k.toml" --course "$CORRECT_COURSE" --difficulty "$CORRECT_DIFFICULTY" --seed $((B+300+10*k+1)) --runs 5 -o "corrections-$k" > "correct-record-$k.log" 2>&1
   out=policies/mobility-corrected-$k.npz
-  $TRACKD learn correct corrections-*/*.tdlog trimmed/*.tdlog --init "$current" --class-weight-power "$CWP" --obs-noise "$OBS_NOISE" --eval-courses 20 --eval-seed $((B+800)) --eval-difficulty "$EVAL_DIFFICULTY" --no-progress --out "$out" > "correct-$k.log" 2>&1
+  $TRACKD learn correct corrections-*/*.tdlog trimmed/*.tdlog --init "$current" --class-weight-power "$CWP" --obs-noise "$OBS_NOISE" --eval-courses 20 --eval-seed $((B+800)) --eval-difficulty "$EVAL_DIFFICULTY" "${SCORING_CONFIG[@]}" --no-progress --out "$out" > "correct-$k.log" 2>&1
   echo "correct exit $?" >> "correct-$k.log"
   if [ -f "$out" ]; then
     current=$out
