@@ -49,7 +49,7 @@ ELF = {"bno055": ROOT / "firmware" / "build" / "bno055" / "trackd-fw.elf",
 FIRST_SEED = 260001
 #: docs/protocol.md, "Safety against availability": spurious safe stops per 10 minutes on the
 #: simulated SPP link, by staleness limit in IMU periods.
-DOC_STOPS_PER_10MIN = {3.0: 24.0, 9.0: 1.0}
+DOC_STOPS_PER_10MIN = {3.0: 26.0, 9.0: 1.0}
 
 
 def rig_alone(elf: Path, seconds: float) -> float:
