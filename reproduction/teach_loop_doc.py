@@ -99,6 +99,18 @@ def _last_after(row: dict[str, Any], d: str, upto: int = 9) -> dict[str, Any] | 
     return row["evals"][f"after-{kept[-1]}-{d}"] if kept else row["evals"].get(f"before-{d}")
 
 
+def _tagged(row: dict[str, Any], tag: str, d: str) -> dict[str, Any] | None:
+    """An evaluation of ``row``'s controller: ``end`` is the one the loop ends with,
+    ``spp-end`` that controller's evaluation over the SPP link (``spp-after-K``, or
+    ``spp-before`` when no round was kept)."""
+    if tag == "end":
+        return _last_after(row, d)
+    if tag == "spp-end":
+        kept = [k for k in range(1, 10) if f"after-{k}-{d}" in row["evals"]]
+        return row["evals"].get(f"spp-after-{kept[-1]}-{d}" if kept else f"spp-before-{d}")
+    return row["evals"].get(f"{tag}-{d}")  # type: ignore[no-any-return]
+
+
 def _pooled_evals(evs: list[dict[str, Any] | None]) -> str:
     if not evs or any(e is None for e in evs):
         return "—"
@@ -151,16 +163,18 @@ def block(data: dict[str, Any] | None) -> list[str]:
         lines += ["", "The same controllers (trained over a wire) driven over the Bluetooth SPP link model "
                   "(`[link.options.radio] kind = \"spp\"`: 10–60 ms each way, a 150–250 ms gap every 30 s on "
                   "average), on the same unseen courses, 0.5 / 1.0:", "",
-                  "| levers | seed set | demos only, wire | over SPP | after round 1, wire | over SPP |",
+                  "| levers | seed set | demos only, wire | over SPP | at the end, wire | over SPP |",
                   "| --- | --- | --- | --- | --- | --- |"]
         for r in sorted(radio, key=lambda r: (_lever_name(r["levers"]), r["seed"])):
-            ev = r["evals"]
-            cells = [f"{_rate(ev.get(f'{t}-05'))} / {_rate(ev.get(f'{t}-10'))}"
-                     for t in ("before", "spp-before", "after-1", "spp-after-1")]
+            cells = [f"{_rate(_tagged(r, t, '05'))} / {_rate(_tagged(r, t, '10'))}"
+                     for t in ("before", "spp-before", "end", "spp-end")]
             lines.append(f"| {_lever_name(r['levers'])} | {r['seed']} | " + " | ".join(cells) + " |")
         lines.append("")
-        lines.append("Pooled: " + "; ".join(f"{label} {_pooled(radio, t + '-05')} at 0.5, {_pooled(radio, t + '-10')} at 1.0"
-                                             for label, t in (("wire", "after-1"), ("SPP", "spp-after-1"))) + ".")
+        lines.append("Pooled: " + "; ".join(
+            f"{label} {_pooled_evals([_tagged(r, t, '05') for r in radio])} at 0.5, "
+            f"{_pooled_evals([_tagged(r, t, '10') for r in radio])} at 1.0"
+            for label, t in (("demos only over a wire", "before"), ("over SPP", "spp-before"),
+                             ("at the end over a wire", "end"), ("over SPP", "spp-end"))) + ".")
     studied = [r for r in loops if any(k.startswith("study-") for k in r["evals"])]
     if studied:
         lines += ["", "One correction round trained again, ungated, in several ways on the same demos and corrections "
