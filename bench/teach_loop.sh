@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The teach loop of docs/learning.md on one seed set B, in folder DIR, with the trackd on PATH
-# (TRACKD=... for another): 5 demos by the demonstrator (courses random:B+1 ...), trimmed, a mobility
+# (TRACKD=... for another): 5 demos by the demonstrator (courses random:B+1 ..., difficulties spread
+# over 0.3..1), trimmed, a mobility
 # controller trained with 20 closed-loop scoring courses (random:B+800 ...), evaluated on 50 unseen
 # courses at difficulty 0.5 (random:B+600 ...) and 40 at difficulty 1.0 (random:B+700 ...); one
 # round of corrections (random:B+301 ...) through `learn correct`, gated on the same scoring
@@ -11,7 +12,7 @@
 #
 # The levers of docs/results.md's ablation, each an environment variable (the guide's value first):
 #   COURSE=random|teach     the demos' courses: drawn (random), or every skill on each (teach)
-#   DIFFICULTY=0.5|LO..HI   the demos' difficulty, or a range spread over them
+#   DIFFICULTY=0.3..1|D|LO..HI   the demos' difficulty range spread over them (the guide's), or one for all
 #   MISTAKES=0|P            the demonstrator's mistakes per decision while demonstrating (DART-like)
 #   ROUNDS=1|K              correction rounds, each on everything so far (DAgger), 5 runs each
 #   CORRECT_COURSE=random|teach   the correction runs' courses
@@ -25,7 +26,7 @@
 set -u
 if [ $# -ne 2 ]; then echo "usage: bash bench/teach_loop.sh SEED DIR" >&2; exit 2; fi
 B=$1; DIR=$2; TRACKD=${TRACKD:-trackd}
-COURSE=${COURSE:-random}; DIFFICULTY=${DIFFICULTY:-0.5}; MISTAKES=${MISTAKES:-0}; ROUNDS=${ROUNDS:-1}
+COURSE=${COURSE:-random}; DIFFICULTY=${DIFFICULTY:-0.3..1}; MISTAKES=${MISTAKES:-0}; ROUNDS=${ROUNDS:-1}
 CORRECT_COURSE=${CORRECT_COURSE:-random}; CWP=${CWP:-0.5}; EXPERT=${EXPERT:-1}
 EVAL_DIFFICULTY=${EVAL_DIFFICULTY:-0.5}; OBS_NOISE=${OBS_NOISE:-0}; CORRECT_DIFFICULTY=${CORRECT_DIFFICULTY:-0.5}
 RADIO=${RADIO:-direct}

@@ -44,7 +44,7 @@ def test_the_guide_runs_at_its_tiny_size(tmp_path):
     done = subprocess.run(["bash", "-c", script], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     tail = (done.stdout + done.stderr)[-4000:]
     assert done.returncode == 0, tail
-    for made in ("demos", "trimmed/demo-random-1001-d0.5-s1001.tdlog", "demo-1001.png", "policies/mobility.npz",
+    for made in ("demos", "trimmed/demo-random-1001-d0.3-s1001.tdlog", "demo-1001.png", "policies/mobility.npz",
                  "policies/manipulation.npz", "mobility.json", "run-80000.png", "policies/mobility-transfer.npz"):
         assert (tmp_path / made).exists(), made
     assert "closed loop: step" in done.stdout and "success rate:" in done.stdout
