@@ -134,7 +134,11 @@ def block(data: dict[str, Any] | None) -> list[str]:
              "expert delivers "
              + ", ".join(f"{_rate(r['evals'].get('expert-05'))} and {_rate(r['evals'].get('expert-10'))}"
                          for r in loops if "expert-05" in r["evals"])
-             + " of the same courses (0.5 and 1.0, per seed set).", ""]
+             + " of the same courses (0.5 and 1.0, per seed set).", "",
+             "Each row names the levers it changes from the loop this ablation started from: demos all at "
+             "difficulty 0.5 on random courses, no mistakes, scoring and corrections at 0.5, one round, class weight "
+             "power 0.5, no observation noise, over a wire (`levers.txt` in each folder). The guide now records its "
+             "demos across difficulties 0.3 to 1 (the rows \"difficulty 0.3..1\").", ""]
     lines += ["| levers | seed set | demos only, 0.5 / 1.0 | rounds kept | after round 1 | after round 2 | after round 3 |",
               "| --- | --- | --- | --- | --- | --- | --- |"]
     groups: dict[str, list[dict[str, Any]]] = {}
