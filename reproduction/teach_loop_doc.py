@@ -173,12 +173,18 @@ def block(data: dict[str, Any] | None) -> list[str]:
             cells = [f"{_rate(_tagged(r, t, '05'))} / {_rate(_tagged(r, t, '10'))}"
                      for t in ("before", "spp-before", "end", "spp-end")]
             lines.append(f"| {_lever_name(r['levers'])} | {r['seed']} | " + " | ".join(cells) + " |")
+        by_levers: dict[str, list[dict[str, Any]]] = {}
+        for r in radio:
+            by_levers.setdefault(_lever_name(r["levers"]), []).append(r)
         lines.append("")
-        lines.append("Pooled: " + "; ".join(
-            f"{label} {_pooled_evals([_tagged(r, t, '05') for r in radio])} at 0.5, "
-            f"{_pooled_evals([_tagged(r, t, '10') for r in radio])} at 1.0"
-            for label, t in (("demos only over a wire", "before"), ("over SPP", "spp-before"),
-                             ("at the end over a wire", "end"), ("over SPP", "spp-end"))) + ".")
+        for name, rows in by_levers.items():
+            lines.append(f"Pooled, {name}: " + "; ".join(
+                f"{label} {_pooled_evals([_tagged(r, t, '05') for r in rows])} at 0.5, "
+                f"{_pooled_evals([_tagged(r, t, '10') for r in rows])} at 1.0"
+                for label, t in (("demos only over a wire", "before"), ("over SPP", "spp-before"),
+                                 ("at the end over a wire", "end"), ("over SPP", "spp-end"))) + ".")
+            lines.append("")
+        lines.pop()
     studied = [r for r in loops if any(k.startswith("study-") for k in r["evals"])]
     if studied:
         lines += ["", "One correction round trained again, ungated, in several ways on the same demos and corrections "

@@ -80,7 +80,7 @@ def test_each_lever_is_named_and_the_spp_evaluations_get_their_own_table(tmp_pat
     assert ("| random courses, difficulty 0.3..1, mistakes 0.15, corrections at difficulty 0.3..1, scored at difficulty 1, "
             "observation noise 0.2, everything over the SPP link | 1130000 |") in page
     assert "| random courses | 1240000 | 20/50 / 11/40 | 10/50 / 5/40 | 46/50 / 36/40 | 30/50 / 20/40 |" in page
-    assert ("Pooled: demos only over a wire 20/50 (40.0%) at 0.5, 11/40 (27.5%) at 1.0; over SPP 10/50 (20.0%) at 0.5, "
+    assert ("Pooled, random courses: demos only over a wire 20/50 (40.0%) at 0.5, 11/40 (27.5%) at 1.0; over SPP 10/50 (20.0%) at 0.5, "
             "5/40 (12.5%) at 1.0; at the end over a wire 46/50 (92.0%) at 0.5, 36/40 (90.0%) at 1.0; over SPP 30/50 "
             "(60.0%) at 0.5, 20/40 (50.0%) at 1.0.") in page
     # A refused round: the controller at the end is the demos' own, over either link.
