@@ -85,11 +85,7 @@ def _rate(ev: dict[str, Any] | None) -> str:
 
 
 def _pooled(rows: list[dict[str, Any]], tag: str) -> str:
-    evs = [r["evals"].get(tag) for r in rows]
-    if not evs or any(e is None for e in evs):
-        return "—"
-    got, of = sum(e["delivered"] for e in evs), sum(e["courses"] for e in evs)  # type: ignore[index]
-    return f"{got}/{of} ({100 * got / of:.1f}%)"
+    return _pooled_evals([r["evals"].get(tag) for r in rows])
 
 
 def _last_after(row: dict[str, Any], d: str, upto: int = 9) -> dict[str, Any] | None:
@@ -205,24 +201,22 @@ def block(data: dict[str, Any] | None) -> list[str]:
     return lines
 
 
+#: Each lever of bench/teach_loop.sh after the demos' courses: its key, the values of the loop the
+#: ablation started from, and how a row names another value.
+LEVERS = (("DIFFICULTY", ("0.5",), "difficulty {}"), ("MISTAKES", ("0", "0.0"), "mistakes {}"),
+          ("CWP", ("0.5",), "class weight power {}"), ("CORRECT_COURSE", ("random",), "corrections on {} courses"),
+          ("CORRECT_DIFFICULTY", ("0.5",), "corrections at difficulty {}"),
+          ("EVAL_DIFFICULTY", ("0.5",), "scored at difficulty {}"), ("OBS_NOISE", ("0", "0.0"), "observation noise {}"),
+          ("RADIO", ("direct",), "everything over the {} link"))
+
+
 def _lever_name(levers: dict[str, str]) -> str:
-    parts = [{"teach": "teaching courses"}.get(levers.get("COURSE", "random"), f"{levers.get('COURSE', 'random')} courses")]
-    if levers.get("DIFFICULTY", "0.5") != "0.5":
-        parts.append(f"difficulty {levers['DIFFICULTY']}")
-    if levers.get("MISTAKES", "0") not in ("0", "0.0"):
-        parts.append(f"mistakes {levers['MISTAKES']}")
-    if levers.get("CWP", "0.5") != "0.5":
-        parts.append(f"class weight power {levers['CWP']}")
-    if levers.get("CORRECT_COURSE", "random") != "random":
-        parts.append(f"corrections on {levers['CORRECT_COURSE']} courses")
-    if levers.get("CORRECT_DIFFICULTY", "0.5") != "0.5":
-        parts.append(f"corrections at difficulty {levers['CORRECT_DIFFICULTY']}")
-    if levers.get("EVAL_DIFFICULTY", "0.5") != "0.5":
-        parts.append(f"scored at difficulty {levers['EVAL_DIFFICULTY']}")
-    if levers.get("OBS_NOISE", "0") not in ("0", "0.0"):
-        parts.append(f"observation noise {levers['OBS_NOISE']}")
-    if levers.get("RADIO", "direct") != "direct":
-        parts.append(f"everything over the {levers['RADIO'].upper()} link")
+    course = levers.get("COURSE", "random")
+    parts = ["teaching courses" if course == "teach" else f"{course} courses"]
+    for key, baseline, name in LEVERS:
+        value = levers.get(key, baseline[0])
+        if value not in baseline:
+            parts.append(name.format(value.upper() if key == "RADIO" else value))
     return ", ".join(parts)
 
 
