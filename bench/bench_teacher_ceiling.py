@@ -5,10 +5,10 @@ The demonstrator steers on what the robot senses: the IMU's yaw, drift included,
 start heading (trackd/sim/demonstrator.py). The scripted expert also reads the robot's true lateral
 position from the world, which no sensor of the paper's robot measures. So the expert's rate is
 not what a controller trained on the robot's observations can reach; the demonstrator's is its
-teacher's. Two what-if rows say where the demonstrator's corridor exits come from: the same runs
-with the simulated IMU's constant yaw drift removed, and with its random walk removed too (this
-bench patches the model for those rows; no config offers a drift-free IMU, as the paper's MPU-6050
-has none).
+teacher's. Two more rows say where the demonstrator's corridor exits come from: the same runs
+with the simulated MPU-6050's constant yaw drift removed (``[link.options.imu]
+yaw_drift_deg_per_s = 0``), and on a BNO055, whose heading neither drifts nor walks
+(``kind = "bno055"``); the shipped controllers are driven on both IMUs too.
 
     .venv/bin/python bench/bench_teacher_ceiling.py                      # 3 seed sets x 40, d 0.5 and 1.0
     .venv/bin/python bench/bench_teacher_ceiling.py --sets 707000 810000 913000 --courses 40 --difficulty 1.0
@@ -26,15 +26,21 @@ import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
-DEMONSTRATOR_ROWS = {
-    "demonstrator (the teacher: the robot's IMU)": (True, True),
-    "demonstrator, what-if: IMU without its constant drift": (False, True),
-    "demonstrator, what-if: IMU without drift or random walk": (False, False),
+#: Each row's IMU: the sim transport's [link.options.imu] table (docs/simulator.md).
+MPU6050: dict[str, object] = {}
+DEMONSTRATOR_ROWS: dict[str, dict[str, object]] = {
+    "demonstrator (the teacher: the robot's MPU-6050)": MPU6050,
+    "demonstrator, MPU-6050 without its constant drift": {"yaw_drift_deg_per_s": 0.0},
+    "demonstrator, BNO055 (no drift, no walk)": {"kind": "bno055"},
 }
-POLICY_ROWS = {"shipped controllers (etc/trackd-sim-learned.toml)": "learned",
-               "scripted expert (reads the true lateral position)": "expert"}
+POLICY_ROWS: dict[str, tuple[str, dict[str, object]]] = {
+    "shipped controllers (etc/trackd-sim-learned.toml)": ("learned", MPU6050),
+    "shipped controllers, BNO055": ("learned", {"kind": "bno055"}),
+    "scripted expert (reads the true lateral position)": ("expert", MPU6050),
+}
 
 
 def _side(reason: str) -> str:
@@ -46,32 +52,21 @@ def _failure(outcome: str, reason: str) -> str:
     return f"{outcome} ({side})" if side else outcome
 
 
-def demonstrator_job(drift: bool, walk: bool, seed0: int, n: int, difficulty: float) -> tuple[int, dict[str, int]]:
-    from trackd.sim import sensors
+def _with_imu(config: Any, imu: dict[str, object]) -> Any:
+    from dataclasses import replace
 
-    original = sensors.ImuModel.__post_init__
-
-    def patched(self: sensors.ImuModel) -> None:
-        original(self)
-        if not drift:
-            self.yaw_drift_deg_per_s = 0.0
-        if not walk:
-            self.yaw_walk_deg = 0.0
-
-    sensors.ImuModel.__post_init__ = patched  # type: ignore[method-assign]
-    try:
-        return _demonstrate(seed0, n, difficulty)
-    finally:
-        sensors.ImuModel.__post_init__ = original  # type: ignore[method-assign]
+    if not imu:
+        return config
+    return replace(config, link=replace(config.link, options={**config.link.options, "imu": dict(imu)}))
 
 
-def _demonstrate(seed0: int, n: int, difficulty: float) -> tuple[int, dict[str, int]]:
+def demonstrator_job(imu: dict[str, object], seed0: int, n: int, difficulty: float) -> tuple[int, dict[str, int]]:
     from trackd.config import load_config
     from trackd.sim.generator import random_course
     from trackd.sim.record import record_demo
     from trackd.sim.session import sim_config
 
-    config = sim_config(load_config(ROOT / "etc/trackd-sim.toml"), policy="idle")
+    config = _with_imu(sim_config(load_config(ROOT / "etc/trackd-sim.toml"), policy="idle"), imu)
     delivered, failures = 0, {}
     with tempfile.TemporaryDirectory() as folder:
         for seed in range(seed0, seed0 + n):
@@ -87,7 +82,7 @@ def _demonstrate(seed0: int, n: int, difficulty: float) -> tuple[int, dict[str, 
     return delivered, failures
 
 
-def policy_job(driver: str, seed0: int, n: int, difficulty: float) -> tuple[int, dict[str, int]]:
+def policy_job(driver: str, imu: dict[str, object], seed0: int, n: int, difficulty: float) -> tuple[int, dict[str, int]]:
     from trackd.config import load_config
     from trackd.plugins import get_host
     from trackd.sim.evaluate import evaluate
@@ -96,7 +91,7 @@ def policy_job(driver: str, seed0: int, n: int, difficulty: float) -> tuple[int,
     config = sim_config(load_config(ROOT / "etc/trackd-sim-learned.toml", get_host()), teleop="")
     if driver == "expert":
         config = sim_config(config, policy="expert")
-    report = evaluate(config, n, seed0, difficulty)
+    report = evaluate(_with_imu(config, imu), n, seed0, difficulty)
     failures: dict[str, int] = {}
     for r in report.runs:
         if not r.success:
@@ -114,16 +109,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     start = time.monotonic()
     jobs = {}
-    # A fresh process per job: a what-if row patches the IMU model in its process, and no other
-    # row may inherit that (the patch is also undone when its job ends).
-    with ProcessPoolExecutor(max_workers=args.workers, max_tasks_per_child=1) as pool:
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
         for d in args.difficulty:
-            for label, (drift, walk) in DEMONSTRATOR_ROWS.items():
+            for label, imu in DEMONSTRATOR_ROWS.items():
                 for s in args.sets:
-                    jobs[(d, label, s)] = pool.submit(demonstrator_job, drift, walk, s, args.courses, d)
-            for label, driver in POLICY_ROWS.items():
+                    jobs[(d, label, s)] = pool.submit(demonstrator_job, imu, s, args.courses, d)
+            for label, (driver, imu) in POLICY_ROWS.items():
                 for s in args.sets:
-                    jobs[(d, label, s)] = pool.submit(policy_job, driver, s, args.courses, d)
+                    jobs[(d, label, s)] = pool.submit(policy_job, driver, imu, s, args.courses, d)
         print(f"seed sets {', '.join(map(str, args.sets))} x {args.courses} courses (random:SEED...), "
               f"{len(jobs)} jobs on {args.workers} workers")
         print("| difficulty | driver | per seed set | delivered | failures |")

@@ -22,6 +22,8 @@
 #   OBS_NOISE=0|S           observation-noise augmentation of every training (learn train --obs-noise S)
 #   RADIO=direct|spp        the link between robot and host in every run of the loop (demos,
 #                           scoring, corrections, evaluations): a wire, or the Bluetooth SPP model
+#   IMU=mpu6050|bno055      the robot's IMU in every run of the loop: the paper's MPU-6050, whose
+#                           yaw drifts, or a BNO055, whose compass heading holds
 #   EXPERT=1|0              also evaluate the scripted expert on the same courses
 set -u
 if [ $# -ne 2 ]; then echo "usage: bash bench/teach_loop.sh SEED DIR" >&2; exit 2; fi
@@ -29,15 +31,15 @@ B=$1; DIR=$2; TRACKD=${TRACKD:-trackd}
 COURSE=${COURSE:-random}; DIFFICULTY=${DIFFICULTY:-0.3..1}; MISTAKES=${MISTAKES:-0}; ROUNDS=${ROUNDS:-1}
 CORRECT_COURSE=${CORRECT_COURSE:-random}; CWP=${CWP:-0.5}; EXPERT=${EXPERT:-1}
 EVAL_DIFFICULTY=${EVAL_DIFFICULTY:-0.5}; OBS_NOISE=${OBS_NOISE:-0}; CORRECT_DIFFICULTY=${CORRECT_DIFFICULTY:-0.5}
-RADIO=${RADIO:-direct}
+RADIO=${RADIO:-direct}; IMU=${IMU:-mpu6050}
 mkdir -p "$DIR" && cd "$DIR" || exit 2
 t0=$(date +%s)
-echo "COURSE=$COURSE DIFFICULTY=$DIFFICULTY MISTAKES=$MISTAKES ROUNDS=$ROUNDS CORRECT_COURSE=$CORRECT_COURSE CORRECT_DIFFICULTY=$CORRECT_DIFFICULTY CWP=$CWP RADIO=$RADIO EVAL_DIFFICULTY=$EVAL_DIFFICULTY OBS_NOISE=$OBS_NOISE" > levers.txt
-radio() {  # the link of every run: [link] and its radio
-  printf '[link]\ntransport = "sim"\n[link.options.radio]\nkind = "%s"\n' "$RADIO"
+echo "COURSE=$COURSE DIFFICULTY=$DIFFICULTY MISTAKES=$MISTAKES ROUNDS=$ROUNDS CORRECT_COURSE=$CORRECT_COURSE CORRECT_DIFFICULTY=$CORRECT_DIFFICULTY CWP=$CWP RADIO=$RADIO EVAL_DIFFICULTY=$EVAL_DIFFICULTY OBS_NOISE=$OBS_NOISE IMU=$IMU" > levers.txt
+radio() {  # the robot of every run: [link], its radio and its IMU
+  printf '[link]\ntransport = "sim"\n[link.options.radio]\nkind = "%s"\n[link.options.imu]\nkind = "%s"\n' "$RADIO" "$IMU"
 }
 DEMO_CONFIG=(); SCORING_CONFIG=()
-if [ "$RADIO" != direct ]; then  # the demos and the scoring courses over the radio too
+if [ "$RADIO" != direct ] || [ "$IMU" != mpu6050 ]; then  # the demos and the scoring courses on that robot too
   PY=$(dirname "$(command -v "$TRACKD")")/python; [ -x "$PY" ] || PY=python3
   SHIPPED=$("$PY" -c 'import pathlib, trackd; print(pathlib.Path(trackd.__file__).parent / "data/policies")')
   { radio; printf '[mission]\ncontroller = "delivery"\n[mission.options]\nwall_cm = 15.0\nhold_ticks = 3\nmanipulation_s = 10.5\n'; } > demo.toml
@@ -91,7 +93,7 @@ for k in $(seq 1 "$ROUNDS"); do
   fi
 done
 if [ "$EXPERT" = 1 ]; then
-  $TRACKD sim eval --policy expert -n 50 --seed $((B+600)) > eval-expert-05.txt 2>&1
-  $TRACKD sim eval --policy expert -n 40 --seed $((B+700)) --difficulty 1 > eval-expert-10.txt 2>&1
+  $TRACKD sim eval "${DEMO_CONFIG[@]}" --policy expert -n 50 --seed $((B+600)) > eval-expert-05.txt 2>&1
+  $TRACKD sim eval "${DEMO_CONFIG[@]}" --policy expert -n 40 --seed $((B+700)) --difficulty 1 > eval-expert-10.txt 2>&1
 fi
 echo "total $(( $(date +%s) - t0 )) s" > done.txt

@@ -27,6 +27,7 @@ from trackd.sim.mcu.faults import FaultSettings
 from trackd.sim.mcu.radio import RadioSettings
 from trackd.sim.mcu.sim import SimulatedMcu
 from trackd.sim.mcu.world import WorldPort, make_world
+from trackd.sim.sensors import ImuSettings
 from trackd_plugins.serial_link import SerialLink, SerialOptions
 
 if TYPE_CHECKING:
@@ -47,6 +48,8 @@ class SimLinkOptions:
     faults: FaultSettings = field(default_factory=FaultSettings)
     #: ``kind = "spp"``: a Bluetooth SPP link between host and MCU (latency, jitter, gaps).
     radio: RadioSettings = field(default_factory=RadioSettings)
+    #: The robot's IMU: ``kind = "mpu6050"`` (the paper's, yaw drifts) or ``"bno055"`` (a compass heading).
+    imu: ImuSettings = field(default_factory=ImuSettings)
 
 
 class SimLink(SerialLink):
@@ -104,7 +107,7 @@ class SimLink(SerialLink):
 
 def make_sim_link(options: SimLinkOptions | None, context: PluginContext) -> SimLink:
     options = options or SimLinkOptions()
-    world = make_world(options.course, options.seed, primitives=context.primitives)
+    world = make_world(options.course, options.seed, primitives=context.primitives, imu=options.imu)
     cleanup = None
     link_path = options.link_path
     if link_path and os.path.islink(link_path):

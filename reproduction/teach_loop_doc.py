@@ -207,7 +207,7 @@ LEVERS = (("DIFFICULTY", ("0.5",), "difficulty {}"), ("MISTAKES", ("0", "0.0"), 
           ("CWP", ("0.5",), "class weight power {}"), ("CORRECT_COURSE", ("random",), "corrections on {} courses"),
           ("CORRECT_DIFFICULTY", ("0.5",), "corrections at difficulty {}"),
           ("EVAL_DIFFICULTY", ("0.5",), "scored at difficulty {}"), ("OBS_NOISE", ("0", "0.0"), "observation noise {}"),
-          ("RADIO", ("direct",), "everything over the {} link"))
+          ("RADIO", ("direct",), "everything over the {} link"), ("IMU", ("mpu6050",), "a {} IMU"))
 
 
 def _lever_name(levers: dict[str, str]) -> str:
@@ -216,7 +216,7 @@ def _lever_name(levers: dict[str, str]) -> str:
     for key, baseline, name in LEVERS:
         value = levers.get(key, baseline[0])
         if value not in baseline:
-            parts.append(name.format(value.upper() if key == "RADIO" else value))
+            parts.append(name.format(value.upper() if key in ("RADIO", "IMU") else value))
     return ", ".join(parts)
 
 

@@ -61,11 +61,11 @@ def _logged_run(course: Course, seed: int, config: Config, path: Path, expert: d
     from trackd.log.writer import LogWriter
     from trackd.plugins import get_host
     from trackd.sim import build_world
-    from trackd.sim.session import assemble
+    from trackd.sim.session import assemble, world_imu
 
     host = host or get_host()
     config = replace(config, teleop=TeleopSection(""))
-    world = build_world(course, seed, primitives=host.primitives())
+    world = build_world(course, seed, primitives=host.primitives(), imu=world_imu(config))
     header = make_header(config, course=course.to_dict(), seed=seed, recorder=recorder, expert=expert)
     with LogWriter(path, header) as writer:
         run = assemble(world, config, emit=writer.write, host=host)
@@ -135,11 +135,11 @@ def run_policies(course: Course, seed: int, config: Config, policies: Mapping[st
     """
     from trackd.plugins import get_host
     from trackd.sim import build_world
-    from trackd.sim.session import assemble
+    from trackd.sim.session import assemble, world_imu
 
     host = host or get_host()
     config = replace(config, teleop=TeleopSection(""))
-    world = build_world(course, seed, primitives=host.primitives())
+    world = build_world(course, seed, primitives=host.primitives(), imu=world_imu(config))
     run = assemble(world, config, emit=emit, host=host)
     if policies is not None:
         run.controller.policies = dict(policies)
@@ -166,12 +166,12 @@ def record_by_hand(course: Course, seed: int, config: Config, path: str | Path, 
     from trackd.plugins import get_host
     from trackd.sim import build_world
     from trackd.sim.real_time import RealTimeLoop, drive_line, pace, show
-    from trackd.sim.session import assemble, sim_config
+    from trackd.sim.session import assemble, sim_config, world_imu
 
     host = host or get_host()
     say = say or (lambda line: None)
     config = sim_config(config, teleop=driver, teleop_options=dict(teleop_options or {}))
-    world = build_world(course, seed, primitives=host.primitives())
+    world = build_world(course, seed, primitives=host.primitives(), imu=world_imu(config))
     expert = {"seed": seed, "driver": driver, "person": True, "corrections": correct}
     recorder = f"trackd sim record --driver {driver}" + (" --correct" if correct else "")
     header = make_header(config, course=course.to_dict(), seed=seed, recorder=recorder, expert=expert)

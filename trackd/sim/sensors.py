@@ -10,6 +10,8 @@ import math
 import random
 from dataclasses import dataclass
 
+from trackd.config.settings import setting
+
 
 @dataclass
 class ImuModel:
@@ -39,6 +41,34 @@ class ImuModel:
         # The MPU6050's DMP reports yaw in (−180, 180].
         y = (y + 180.0) % 360.0 - 180.0
         return (y, pitch + rng.gauss(0.0, self.noise_deg), roll + rng.gauss(0.0, self.noise_deg))
+
+
+#: The IMUs a simulated robot can carry (``[link.options.imu] kind``).
+IMU_KINDS = ("mpu6050", "bno055")
+#: Each kind's yaw drift (°/s) and random walk (° per read): an MPU-6050's yaw is its gyro
+#: integrated, so it drifts; a BNO055 fuses its magnetometer in (NDOF), so its heading holds.
+IMU_YAW_ERRORS = {"mpu6050": (ImuModel.yaw_drift_deg_per_s, ImuModel.yaw_walk_deg), "bno055": (0.0, 0.0)}
+
+
+@dataclass
+class ImuSettings:
+    """The simulated robot's IMU: ``[link.options.imu]`` of the ``sim`` transport.
+
+    ``kind`` picks the part; ``yaw_drift_deg_per_s`` and ``yaw_walk_deg``, when set, replace its
+    yaw errors (to model a particular part)."""
+
+    #: "mpu6050" (the paper's: gyro-integrated yaw, drifting) or "bno055" (a compass heading).
+    kind: str = setting("mpu6050", choices=IMU_KINDS)
+    #: The yaw's constant drift; unset: the kind's (0.01 °/s for the MPU-6050, 0 for the BNO055).
+    yaw_drift_deg_per_s: float | None = setting(None, ge=-1.0, le=1.0)
+    #: The yaw's random walk per read; unset: the kind's (0.01° for the MPU-6050, 0 for the BNO055).
+    yaw_walk_deg: float | None = setting(None, ge=0.0, le=1.0)
+
+    def model(self, seed: int) -> ImuModel:
+        drift, walk = IMU_YAW_ERRORS[self.kind]
+        return ImuModel(seed=seed,
+                        yaw_drift_deg_per_s=drift if self.yaw_drift_deg_per_s is None else self.yaw_drift_deg_per_s,
+                        yaw_walk_deg=walk if self.yaw_walk_deg is None else self.yaw_walk_deg)
 
 
 @dataclass

@@ -26,6 +26,7 @@ from trackd.sim.course import Course
 from trackd.sim.lockstep import CourseResult, LockstepRunner, WorldLink
 from trackd.sim.mcu.radio import Radio, RadioSettings
 from trackd.sim.mcu.world import WorldPort
+from trackd.sim.sensors import ImuSettings
 from trackd.sim.virtual_time import NothingToWaitFor, VirtualTimeLoop
 from trackd.sim.world import SimWorld
 
@@ -45,6 +46,14 @@ def sim_config(config: Config | None = None, *, policy: str | None = None,
     if teleop is not None:
         config = replace(config, teleop=TeleopSection(teleop, dict(teleop_options or {})))
     return config
+
+
+def world_imu(config: Config) -> ImuSettings | None:
+    """The robot's IMU as ``config``'s ``sim`` transport gives it (``[link.options.imu]``); None:
+    the default (the paper's MPU-6050), or another transport."""
+    if config.link.transport != "sim" or "imu" not in config.link.options:
+        return None
+    return parse_options(ImuSettings, config.link.options["imu"], "link.options.imu", config.source or "<config>")
 
 
 def lockstep_radio(config: Config, seed: int) -> Radio | None:
@@ -136,7 +145,7 @@ def run_course(course: str | Course, seed: int, config: Config, *, emit: Callabl
     """One lockstep run of ``config`` on ``course`` with sensor noise from ``seed``."""
     host = host or get_host()
     if world is None:
-        world = build_world(course, seed, primitives=host.primitives())
+        world = build_world(course, seed, primitives=host.primitives(), imu=world_imu(config))
     run = assemble(world, config, emit=emit, host=host)
     try:
         return run.run(trace=trace)

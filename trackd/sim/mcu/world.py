@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 if TYPE_CHECKING:
     from trackd.model.actions import PrimitiveTable
+    from trackd.sim.sensors import ImuSettings
 
 
 @runtime_checkable
@@ -82,9 +83,11 @@ class StationaryWorld:
 STATIONARY = "stationary"
 
 
-def make_world(course: str = "paper-demo", seed: int = 0, primitives: PrimitiveTable | None = None) -> WorldPort:
-    """The simulator's world on ``course`` (``trackd.sim.build_world``); ``"stationary"`` — or a
-    tree without the simulator — gives a :class:`StationaryWorld`."""
+def make_world(course: str = "paper-demo", seed: int = 0, primitives: PrimitiveTable | None = None,
+               imu: ImuSettings | None = None) -> WorldPort:
+    """The simulator's world on ``course`` (``trackd.sim.build_world``, its IMU ``imu``, a
+    :class:`~trackd.sim.sensors.ImuSettings`); ``"stationary"`` — or a tree without the simulator —
+    gives a :class:`StationaryWorld`."""
     if course == STATIONARY:
         return StationaryWorld()
     try:
@@ -92,5 +95,5 @@ def make_world(course: str = "paper-demo", seed: int = 0, primitives: PrimitiveT
     except ImportError:
         return StationaryWorld()
     if primitives is not None:
-        return build_world(course, seed, primitives=primitives)
-    return build_world(course, seed)
+        return build_world(course, seed, primitives=primitives, imu=imu)
+    return build_world(course, seed, imu=imu)
