@@ -41,6 +41,7 @@ from trackd.sim.mcu.radio import RadioSettings  # noqa: E402
 from trackd.sim.mcu.rig_daemon import CourseRun, bench_config, drive_course, temp_dir  # noqa: E402
 from trackd.sim.mcu.rig_world import FirmwareRig  # noqa: E402
 from trackd.sim.mcu.world import StationaryWorld  # noqa: E402
+from trackd.sim.sensors import ImuSettings  # noqa: E402
 
 CONFIG = ROOT / "etc" / "trackd-firmware-learned.toml"
 ELF = {"bno055": ROOT / "firmware" / "build" / "bno055" / "trackd-fw.elf",
@@ -78,7 +79,7 @@ def main() -> int:
     parser.add_argument("--minutes", type=float, default=60.0, help="robot (emulated) minutes to drive (default 60)")
     parser.add_argument("--seed", type=int, default=FIRST_SEED, help=f"first course seed (default {FIRST_SEED})")
     parser.add_argument("--imu", choices=sorted(ELF), default="bno055",
-                        help="firmware build (default bno055, the IMU the shipped controllers were trained on)")
+                        help="firmware build (default bno055: the robot of etc/trackd-firmware-learned.toml)")
     parser.add_argument("--radio", choices=("spp", "direct"), default="spp", help="the link (default spp)")
     parser.add_argument("--stale-periods", type=float, default=None,
                         help="both staleness limits in IMU periods (default: the config's, 3)")
@@ -90,6 +91,9 @@ def main() -> int:
     parser.add_argument("--verbose", action="store_true", help="print each safe stop")
     args = parser.parse_args()
     elf = ELF[args.imu]
+    # The BNO055 build reads the world's IMU into its registers: a BNO055's compass heading. The
+    # MPU-6050 build integrates the rig's own gyro (trackd/sim/mcu/rig_mpu.py).
+    imu = ImuSettings(kind="bno055") if args.imu == "bno055" else None
     if not elf.exists():
         print(f"{elf}: missing; build it with: make -C firmware{' IMU=bno055' if args.imu == 'bno055' else ''}",
               file=sys.stderr)
@@ -115,7 +119,7 @@ def main() -> int:
             if profiler is not None:
                 profiler.enable()
             run = drive_course(config, str(elf), f"random:{seed}", seed, radio=radio, step_max_us=args.step_max_us,
-                               mpu_seed=seed)
+                               mpu_seed=seed, imu=imu)
             if profiler is not None:
                 profiler.disable()
                 pstats.Stats(profiler).sort_stats("tottime").print_stats(12)

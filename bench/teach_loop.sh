@@ -24,6 +24,7 @@
 #                           scoring, corrections, evaluations): a wire, or the Bluetooth SPP model
 #   IMU=mpu6050|bno055      the robot's IMU in every run of the loop: the paper's MPU-6050, whose
 #                           yaw drifts, or a BNO055, whose compass heading holds
+#   MIRROR=0|1              mirror augmentation of every training (learn train/correct --mirror)
 #   EXPERT=1|0              also evaluate the scripted expert on the same courses
 set -u
 if [ $# -ne 2 ]; then echo "usage: bash bench/teach_loop.sh SEED DIR" >&2; exit 2; fi
@@ -31,10 +32,11 @@ B=$1; DIR=$2; TRACKD=${TRACKD:-trackd}
 COURSE=${COURSE:-random}; DIFFICULTY=${DIFFICULTY:-0.3..1}; MISTAKES=${MISTAKES:-0}; ROUNDS=${ROUNDS:-1}
 CORRECT_COURSE=${CORRECT_COURSE:-random}; CWP=${CWP:-0.5}; EXPERT=${EXPERT:-1}
 EVAL_DIFFICULTY=${EVAL_DIFFICULTY:-0.5}; OBS_NOISE=${OBS_NOISE:-0}; CORRECT_DIFFICULTY=${CORRECT_DIFFICULTY:-0.5}
-RADIO=${RADIO:-direct}; IMU=${IMU:-mpu6050}
+RADIO=${RADIO:-direct}; IMU=${IMU:-mpu6050}; MIRROR=${MIRROR:-0}
+MIRRORING=(); [ "$MIRROR" = 1 ] && MIRRORING=(--mirror)
 mkdir -p "$DIR" && cd "$DIR" || exit 2
 t0=$(date +%s)
-echo "COURSE=$COURSE DIFFICULTY=$DIFFICULTY MISTAKES=$MISTAKES ROUNDS=$ROUNDS CORRECT_COURSE=$CORRECT_COURSE CORRECT_DIFFICULTY=$CORRECT_DIFFICULTY CWP=$CWP RADIO=$RADIO EVAL_DIFFICULTY=$EVAL_DIFFICULTY OBS_NOISE=$OBS_NOISE IMU=$IMU" > levers.txt
+echo "COURSE=$COURSE DIFFICULTY=$DIFFICULTY MISTAKES=$MISTAKES ROUNDS=$ROUNDS CORRECT_COURSE=$CORRECT_COURSE CORRECT_DIFFICULTY=$CORRECT_DIFFICULTY CWP=$CWP RADIO=$RADIO EVAL_DIFFICULTY=$EVAL_DIFFICULTY OBS_NOISE=$OBS_NOISE IMU=$IMU MIRROR=$MIRROR" > levers.txt
 radio() {  # the robot of every run: [link], its radio and its IMU
   printf '[link]\ntransport = "sim"\n[link.options.radio]\nkind = "%s"\n[link.options.imu]\nkind = "%s"\n' "$RADIO" "$IMU"
 }
@@ -50,7 +52,7 @@ fi
 $TRACKD sim record "${DEMO_CONFIG[@]}" --course "$COURSE" --difficulty "$DIFFICULTY" --mistakes "$MISTAKES" --seed $((B+1)) --runs 5 -o demos > record.log 2>&1
 mkdir -p trimmed policies
 for demo in demos/*.tdlog; do $TRACKD learn edit "$demo" --cut-marks oversteer:ok --snap -o "trimmed/$(basename "$demo")" >/dev/null 2>&1; done
-$TRACKD learn train trimmed/*.tdlog --mode mobility --class-weight-power "$CWP" --obs-noise "$OBS_NOISE" --eval-courses 20 --eval-seed $((B+800)) --eval-difficulty "$EVAL_DIFFICULTY" "${SCORING_CONFIG[@]}" --no-progress -o policies/mobility.npz > train.log 2>&1
+$TRACKD learn train trimmed/*.tdlog --mode mobility --class-weight-power "$CWP" --obs-noise "$OBS_NOISE" "${MIRRORING[@]}" --eval-courses 20 --eval-seed $((B+800)) --eval-difficulty "$EVAL_DIFFICULTY" "${SCORING_CONFIG[@]}" --no-progress -o policies/mobility.npz > train.log 2>&1
 $TRACKD learn train trimmed/*.tdlog --mode manipulation --hidden 32 --steps 300 --no-progress -o policies/manipulation.npz > train-man.log 2>&1
 config() {  # config FILE MOBILITY_POLICY
   cat > "$1" <<TOML
@@ -84,7 +86,7 @@ for k in $(seq 1 "$ROUNDS"); do
   config "round-$k.toml" "$current"
   $TRACKD sim record --correct --config "round-$k.toml" --course "$CORRECT_COURSE" --difficulty "$CORRECT_DIFFICULTY" --seed $((B+300+10*k+1)) --runs 5 -o "corrections-$k" > "correct-record-$k.log" 2>&1
   out=policies/mobility-corrected-$k.npz
-  $TRACKD learn correct corrections-*/*.tdlog trimmed/*.tdlog --init "$current" --class-weight-power "$CWP" --obs-noise "$OBS_NOISE" --eval-courses 20 --eval-seed $((B+800)) --eval-difficulty "$EVAL_DIFFICULTY" "${SCORING_CONFIG[@]}" --no-progress --out "$out" > "correct-$k.log" 2>&1
+  $TRACKD learn correct corrections-*/*.tdlog trimmed/*.tdlog --init "$current" --class-weight-power "$CWP" --obs-noise "$OBS_NOISE" "${MIRRORING[@]}" --eval-courses 20 --eval-seed $((B+800)) --eval-difficulty "$EVAL_DIFFICULTY" "${SCORING_CONFIG[@]}" --no-progress --out "$out" > "correct-$k.log" 2>&1
   echo "correct exit $?" >> "correct-$k.log"
   if [ -f "$out" ]; then
     current=$out

@@ -207,7 +207,8 @@ LEVERS = (("DIFFICULTY", ("0.5",), "difficulty {}"), ("MISTAKES", ("0", "0.0"), 
           ("CWP", ("0.5",), "class weight power {}"), ("CORRECT_COURSE", ("random",), "corrections on {} courses"),
           ("CORRECT_DIFFICULTY", ("0.5",), "corrections at difficulty {}"),
           ("EVAL_DIFFICULTY", ("0.5",), "scored at difficulty {}"), ("OBS_NOISE", ("0", "0.0"), "observation noise {}"),
-          ("RADIO", ("direct",), "everything over the {} link"), ("IMU", ("mpu6050",), "a {} IMU"))
+          ("RADIO", ("direct",), "everything over the {} link"), ("IMU", ("mpu6050",), "a {} IMU"),
+          ("MIRROR", ("0",), "mirrored windows"))
 
 
 def _lever_name(levers: dict[str, str]) -> str:

@@ -47,6 +47,10 @@ def add_train_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--obs-noise", type=float, default=d["obs_noise"], metavar="S",
                    help="observation-noise augmentation: add Gaussian noise of S standard deviations of each "
                         "feature (yaw, pitch, roll, distance) to every training window (default 0: none)")
+    p.add_argument("--mirror", action="store_true",
+                   help="mirror augmentation: also train on every window mirrored left for right (yaw and roll "
+                        "negated, steering reversed, recover-left and recover-right swapped), so that the policy "
+                        "prefers no side")
     p.add_argument("--threads", type=int, default=d["threads"],
                    help="torch threads (default 1: on a shared machine one thread is often several times faster; "
                         "0: torch's own, all cores)")
@@ -55,6 +59,7 @@ def add_train_options(p: argparse.ArgumentParser) -> None:
 
 def train_settings(args: argparse.Namespace, **extra: Any) -> Any:
     """TrainSettings from :func:`add_train_options`' options (``extra``: other fields)."""
+    from trackd.learn.dataset import mirror_arms
     from trackd.learn.model import DEFAULT_HIDDEN, PAPER_HIDDEN
     from trackd.learn.train import TrainSettings
 
@@ -63,7 +68,8 @@ def train_settings(args: argparse.Namespace, **extra: Any) -> Any:
                          val_every=args.val_every, patience=args.patience, threads=args.threads or None,
                          device=args.device, class_weighted=not args.no_class_weights,
                          class_weight_power=args.class_weight_power, schedule=args.schedule, bf16=args.bf16,
-                         clip_grad_norm=args.clip_grad_norm or None, obs_noise=args.obs_noise, **extra)
+                         clip_grad_norm=args.clip_grad_norm or None, obs_noise=args.obs_noise,
+                         mirror=mirror_arms(primitives().names) if args.mirror else (), **extra)
 
 
 def add_selection_options(p: argparse.ArgumentParser, *, eval_courses: int, val_fraction: float) -> None:

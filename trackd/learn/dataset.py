@@ -239,3 +239,42 @@ def normalisation(x: np.ndarray, fill: np.ndarray) -> tuple[np.ndarray, np.ndarr
     std = flat.std(axis=0)
     std[std < 1e-6] = 1.0
     return flat.mean(axis=0).astype(np.float32), std.astype(np.float32)
+
+
+#: How each feature of o_t changes when the world is mirrored left for right: yaw and roll change
+#: sign (a turn or a roll to the left becomes one to the right), pitch and distance do not.
+MIRROR_SIGNS = {"yaw_rel_deg": -1.0, "pitch_deg": 1.0, "roll_deg": -1.0, "distance_cm": 1.0}
+
+
+def mirror_arms(names: Sequence[str]) -> tuple[int, ...]:
+    """The arm primitive each one becomes in the mirror: ``X-left`` and ``X-right`` swap when both
+    are in the table (recover-left, recover-right); every other primitive is its own mirror."""
+    index = {name: i for i, name in enumerate(names)}
+    twins = []
+    for name in names:
+        twin = name[:-4] + "right" if name.endswith("left") else name[:-5] + "left" if name.endswith("right") else name
+        twins.append(index.get(twin, index[name]))
+    return tuple(twins)
+
+
+def mirrored(data: WindowSet, arms: Sequence[int]) -> WindowSet:
+    """``data`` with its mirror image added (left for right): each window's yaw and roll negated,
+    its label's steering reversed and its arm primitive swapped for its twin (:func:`mirror_arms`).
+    The mirror of a demonstration is a demonstration of the mirrored course; a policy trained on
+    both has no side it prefers."""
+    from trackd.model.actions import CLASSES_PER_PRIMITIVE
+
+    unknown = [f for f in data.features if f not in MIRROR_SIGNS]
+    if unknown:
+        raise InputError(f"mirroring: feature {unknown[0]!r} has no known mirror image (known: "
+                         f"{', '.join(MIRROR_SIGNS)}); train without --mirror")
+    if len(arms) * CLASSES_PER_PRIMITIVE != data.classes:
+        raise InputError(f"mirroring: {len(arms)} arm primitives give {len(arms) * CLASSES_PER_PRIMITIVE} actions, "
+                         f"the runs have {data.classes}; train with the action table they were recorded with")
+    signs = np.asarray([MIRROR_SIGNS[f] for f in data.features], dtype=data.x.dtype)
+    arm, rest = np.divmod(data.y, CLASSES_PER_PRIMITIVE)
+    steer, move = np.divmod(rest, 3)
+    y = np.asarray(arms, dtype=data.y.dtype)[arm] * CLASSES_PER_PRIMITIVE + (2 - steer) * 3 + move
+    return WindowSet(np.concatenate([data.x, data.x * signs]), np.concatenate([data.y, y.astype(data.y.dtype)]),
+                     np.concatenate([data.run, data.run]), data.runs, data.mode, data.window, data.classes,
+                     data.features, data.run_digests)

@@ -26,7 +26,7 @@ import torch
 from torch import nn
 
 from trackd.errors import InputError
-from trackd.learn.dataset import WindowSet, class_weights, normalisation
+from trackd.learn.dataset import WindowSet, class_weights, mirrored, normalisation
 from trackd.learn.model import DEFAULT_HIDDEN, DEFAULT_LAYERS, ModelSpec, PolicyNet, default_fill
 from trackd.learn.report import metrics
 
@@ -88,6 +88,10 @@ class TrainSettings:
     #: standard deviations, drawn afresh for every element of every batch from the batch
     #: generator (0: none, and the batch stream is the same as without the option).
     obs_noise: float = 0.0
+    #: Mirror augmentation: the arm primitive each becomes in the mirror
+    #: (:func:`trackd.learn.dataset.mirror_arms`); when given, every training window is also
+    #: trained on mirrored left for right (:func:`trackd.learn.dataset.mirrored`). Empty: none.
+    mirror: tuple[int, ...] = ()
 
 
 @dataclass
@@ -165,6 +169,8 @@ def train(train_set: WindowSet, val_set: WindowSet | None, settings: TrainSettin
         raise InputError(f"gradient clipping norm must be > 0, got {settings.clip_grad_norm:g} (0 on the command line: no clipping)")
     if not (math.isfinite(settings.obs_noise) and settings.obs_noise >= 0.0):
         raise InputError(f"observation noise must be >= 0 standard deviations, got {settings.obs_noise:g}")
+    if settings.mirror:
+        train_set = mirrored(train_set, settings.mirror)
     rank, world = _distributed()
     if settings.threads:
         torch.set_num_threads(settings.threads)

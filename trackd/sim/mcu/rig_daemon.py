@@ -27,6 +27,7 @@ from trackd.sim.mcu.radio import Radio, RadioSettings
 from trackd.sim.mcu.rig_clock import STEP_MAX_US, ChargedPolicyWorker, RadioBridge, RigClockLoop
 from trackd.sim.mcu.rig_world import FirmwareRig
 from trackd.sim.mcu.world import make_world
+from trackd.sim.sensors import ImuSettings
 
 #: After the course's time limit, how much longer the run may go before it is stopped.
 OVERTIME_S = 30.0
@@ -159,15 +160,17 @@ def bench_config(source: Path, directory: Path, *, sinks: str = "[]", stale_peri
 def drive_course(config: Path, elf: str, course: str, seed: int, *, radio: RadioSettings | None = None,
                  step_max_us: int = STEP_MAX_US, rig: str | None = None, mpu_seed: int = 0,
                  keep_ticks: bool = False, keep_attitude: bool = False, max_emulated_s: float | None = None,
-                 dead_link_at_s: float | None = None, boot_s: float = 0.05) -> CourseRun:
+                 dead_link_at_s: float | None = None, boot_s: float = 0.05, imu: ImuSettings | None = None) -> CourseRun:
     """Drive ``course`` once; ``config`` from :func:`bench_config`. ``max_emulated_s`` stops
     the run early (a test's short run); ``dead_link_at_s`` kills the radio then; ``boot_s``:
-    how long the firmware runs, the robot still, before the daemon starts."""
+    how long the firmware runs, the robot still, before the daemon starts. ``imu``: the world's
+    IMU (the simulator's default, the MPU-6050's drifting yaw, when None), which the BNO055
+    build's registers read; the MPU-6050 build reads the rig's own gyro and accelerometer."""
     from trackd.config import load_config
     from trackd.plugins import PluginHost
     from trackd.runtime.daemon import Daemon
 
-    world: Any = make_world(course, seed)
+    world: Any = make_world(course, seed, imu=imu)
     plugin = _BridgePlugin()
     host = PluginHost()
     host.register(plugin, "rig-bridge")
