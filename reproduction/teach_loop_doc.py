@@ -133,7 +133,7 @@ def block(data: dict[str, Any] | None) -> list[str]:
              + " of the same courses (0.5 and 1.0, per seed set).", "",
              "Each row names the levers it changes from the loop this ablation started from: demos all at "
              "difficulty 0.5 on random courses, no mistakes, scoring and corrections at 0.5, one round, class weight "
-             "power 0.5, no observation noise, over a wire (`levers.txt` in each folder). The guide now records its "
+             "power 0.5, no observation noise, no mirroring, over a wire, on the MPU-6050 (`levers.txt` in each folder). The guide now records its "
              "demos across difficulties 0.3 to 1 (the rows \"difficulty 0.3..1\").", ""]
     lines += ["| levers | seed set | demos only, 0.5 / 1.0 | rounds kept | after round 1 | after round 2 | after round 3 |",
               "| --- | --- | --- | --- | --- | --- | --- |"]
