@@ -86,11 +86,17 @@ def test_the_gate_scores_both_on_courses_of_the_asked_difficulty(runs, tmp_path,
     main(["learn", "correct", str(runs["corrected"]), str(runs["untouched"]), "--init", str(SHIPPED),
           "--out", str(tmp_path / "x.npz"), *GATE, "--eval-courses", "1", "--eval-difficulty", "1"])
     assert asked == [1.0, 1.0]
+    asked.clear()
+    main(["learn", "correct", str(runs["corrected"]), str(runs["untouched"]), "--init", str(SHIPPED),
+          "--out", str(tmp_path / "y.npz"), *GATE, "--eval-courses", "1", "--eval-difficulty", "0.5..1"])
+    assert asked == [(0.5, 1.0), (0.5, 1.0)]  # a range: the controller and its candidates on the same courses
 
 
 @pytest.mark.parametrize(("args", "message"), [
     (["--eval-courses", "-1"], "--eval-courses must be 0 or more, got -1"),
     (["--eval-difficulty", "2"], "--eval-difficulty must lie in 0..1, got 2"),
+    (["--eval-difficulty", "1..0.5"], "--eval-difficulty 1..0.5: difficulties lie in 0..1, LO no more than HI"),
+    (["--eval-difficulty", "hard"], "--eval-difficulty hard: expected a number in 0..1 or a range LO..HI, e.g. 0.5 or 0.3..1"),
     (["--val-fraction", "1.5"], "--val-fraction must be at least 0 and below 1, got 1.5"),
 ])
 def test_bad_selection_options_are_one_line(runs, tmp_path, capsys, args, message):  # noqa: F811

@@ -60,3 +60,21 @@ def test_in_a_pipe_a_plain_line_every_interval_and_no_carriage_return():
     lines = stream.getvalue().splitlines()
     assert "\r" not in stream.getvalue()
     assert [line.split(",")[0] for line in lines] == [f"sim eval: {n}/20 courses" for n in (5, 10, 15, 20)]
+
+
+def test_a_difficulty_range_is_spread_evenly_over_the_courses():
+    from trackd.sim.evaluate import eval_courses
+    from trackd.sim.generator import random_course
+
+    pairs = eval_courses(5, 3000, (0.5, 1.0))
+    assert [seed for _, seed in pairs] == [3000, 3001, 3002, 3003, 3004]
+    expected = [random_course(3000 + i, d) for i, d in enumerate((0.5, 0.625, 0.75, 0.875, 1.0))]
+    assert [c for c, _ in pairs] == expected  # LO first, HI last, each course its own seed
+    assert [c for c, _ in eval_courses(2, 3000, 0.7)] == [random_course(3000, 0.7), random_course(3001, 0.7)]
+
+
+def test_sim_eval_over_a_difficulty_range_says_so(capsys):
+    assert main(["sim", "eval", "--policy", "expert", "-n", "2", "--seed", "3100", "--difficulty", "0.5..1"]) == 0
+    out = capsys.readouterr().out
+    assert "on 2 courses (random courses, difficulty 0.5..1) from seed 3100" in out
+    assert "success rate" in out

@@ -86,9 +86,10 @@ def add_selection_options(p: argparse.ArgumentParser, *, eval_courses: int, val_
     p.add_argument("--eval-seed", type=int, default=DEFAULT_EVAL_SEED, metavar="SEED",
                    help=f"with --eval-courses: the courses are random:SEED … SEED+N-1 (default {DEFAULT_EVAL_SEED}); "
                         "refused if a training run drove one of them")
-    p.add_argument("--eval-difficulty", type=float, default=0.5, metavar="D",
-                   help="with --eval-courses: the scoring courses' difficulty 0..1 (default 0.5; harder ones tell "
-                        "apart controllers that deliver on every easy one)")
+    p.add_argument("--eval-difficulty", default="0.5", metavar="D|LO..HI",
+                   help="with --eval-courses: the scoring courses' difficulty 0..1, or a range spread evenly over "
+                        "them, e.g. 0.5..1 (default 0.5; harder ones tell apart controllers that deliver on every "
+                        "easy one)")
     p.add_argument("--eval-config", metavar="FILE",
                    help="with --eval-courses: the config whose mission and other mode's policy the checkpoints drive "
                         "under (default: the delivery state machine with the controllers shipped with trackd)")
@@ -101,8 +102,10 @@ def check_selection(args: argparse.Namespace) -> None:
         raise UsageError(f"--eval-courses must be 0 or more, got {args.eval_courses}")
     if not 0.0 <= args.val_fraction < 1.0:
         raise UsageError(f"--val-fraction must be at least 0 and below 1, got {args.val_fraction:g}")
-    if not 0.0 <= args.eval_difficulty <= 1.0:
-        raise UsageError(f"--eval-difficulty must lie in 0..1, got {args.eval_difficulty:g}")
+    from trackd.sim.generator import parse_difficulty
+
+    if isinstance(args.eval_difficulty, str):
+        args.eval_difficulty = parse_difficulty("--eval-difficulty", args.eval_difficulty)
     if args.eval_courses and args.device != "cpu":
         raise UsageError("--eval-courses drives on the CPU simulator; train with --device cpu, or evaluate the "
                          "exported policy afterwards with `trackd sim eval`")

@@ -59,7 +59,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                     help="an option of --policy, TOML value (repeatable), e.g. model=\"runs/mobility.tdpol\"")
     ev.add_argument("-n", "--courses", type=int, default=20, help="number of courses (default 20)")
     ev.add_argument("--seed", type=int, default=0, help="first course and noise seed (default 0)")
-    ev.add_argument("--difficulty", type=float, default=None, help="random courses' difficulty 0..1 (default 0.5)")
+    ev.add_argument("--difficulty", default=None, metavar="D|LO..HI",
+                    help="random courses' difficulty 0..1, or a range spread evenly over the courses, e.g. 0.5..1 "
+                         "(default 0.5)")
     ev.add_argument("--course", action="append", default=[], metavar="NAME",
                     help="evaluate on these courses (cycled) instead of random ones (repeatable)")
     ev.add_argument("--json", action="store_true", help="print the report as JSON, with every run")
@@ -148,23 +150,15 @@ def record_difficulties(text: str | None, course: str, runs: int) -> list[float 
     """Each run's difficulty from ``--difficulty D`` or ``LO..HI`` (spread evenly over the runs,
     LO first, HI last); None where it was not given (the generator's default)."""
     from trackd.errors import UsageError
+    from trackd.sim.generator import parse_difficulty, spread_difficulty
 
     if text is None:
         return [None] * runs
     if course not in PER_RUN:
         raise UsageError(f"--difficulty is for --course random or teach (one generated course per run); "
                          f"{course} has its own: drop --difficulty")
-    lo_text, sep, hi_text = text.partition("..")
-    try:
-        lo = float(lo_text)
-        hi = float(hi_text) if sep else lo
-    except ValueError:
-        raise UsageError(f"--difficulty {text}: expected a number in 0..1 or a range LO..HI, e.g. 0.5 or 0.3..1") from None
-    if not (0.0 <= lo <= 1.0 and 0.0 <= hi <= 1.0 and lo <= hi):
-        raise UsageError(f"--difficulty {text}: difficulties lie in 0..1, LO no more than HI")
-    if runs == 1:
-        return [lo]
-    return [round(lo + (hi - lo) * i / (runs - 1), 3) for i in range(runs)]
+    difficulty = parse_difficulty("--difficulty", text)
+    return [spread_difficulty(difficulty, i, runs) for i in range(runs)]
 
 
 def _record(args: argparse.Namespace) -> int:
@@ -304,16 +298,14 @@ def _is_terminal(stream: Any) -> bool:
 def _eval(args: argparse.Namespace) -> int:
     from trackd.errors import UsageError
     from trackd.sim.evaluate import EvalProgress, evaluate
-    from trackd.sim.generator import DEFAULT_DIFFICULTY
+    from trackd.sim.generator import DEFAULT_DIFFICULTY, parse_difficulty
     from trackd.sim.session import sim_config
 
     if args.courses < 1:
         raise UsageError("--courses must be at least 1")
     if args.workers < 1:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")
-    difficulty = DEFAULT_DIFFICULTY if args.difficulty is None else args.difficulty
-    if not 0.0 <= difficulty <= 1.0:
-        raise UsageError("--difficulty must lie in 0..1")
+    difficulty = DEFAULT_DIFFICULTY if args.difficulty is None else parse_difficulty("--difficulty", args.difficulty)
     config, host = _load(args)
     policy = args.policy or (None if args.config else "expert")
     if args.option and policy is None:
@@ -335,7 +327,8 @@ def _eval(args: argparse.Namespace) -> int:
         print(json.dumps(report.to_dict(), indent=2))
     else:
         what = policy or ", ".join(f"{m}={s.plugin}" for m, s in config.policies.items())
-        where = ", ".join(args.course) if args.course else f"random courses, difficulty {difficulty:g}"
+        spread = f"{difficulty[0]:g}..{difficulty[1]:g}" if isinstance(difficulty, tuple) else f"{difficulty:g}"
+        where = ", ".join(args.course) if args.course else f"random courses, difficulty {spread}"
         print(f"policy {what} on {args.courses} courses ({where}) from seed {args.seed}")
         print(report.render())
     return 0

@@ -14,7 +14,7 @@ from typing import Any
 from trackd.config import Config
 from trackd.sim.course import Course
 from trackd.sim.course_files import load_course
-from trackd.sim.generator import DEFAULT_DIFFICULTY, random_course
+from trackd.sim.generator import DEFAULT_DIFFICULTY, Difficulty, random_course, spread_difficulty
 from trackd.sim.lockstep import CourseResult
 from trackd.sim.session import run_course
 from trackd.sim.world import FAILURES
@@ -67,18 +67,18 @@ class EvalReport:
         return "\n".join(lines)
 
 
-def eval_courses(n: int, seed: int, difficulty: float = DEFAULT_DIFFICULTY,
+def eval_courses(n: int, seed: int, difficulty: Difficulty = DEFAULT_DIFFICULTY,
                  names: Sequence[str] = ()) -> list[tuple[Course, int]]:
     """The (course, sensor seed) pairs of an evaluation."""
     loaded = [load_course(name) for name in names]
     pairs = []
     for i in range(n):
-        course = loaded[i % len(loaded)] if loaded else random_course(seed + i, difficulty)
+        course = loaded[i % len(loaded)] if loaded else random_course(seed + i, spread_difficulty(difficulty, i, n))
         pairs.append((course, seed + i))
     return pairs
 
 
-def evaluate(config: Config, n: int, seed: int = 0, difficulty: float = DEFAULT_DIFFICULTY,
+def evaluate(config: Config, n: int, seed: int = 0, difficulty: Difficulty = DEFAULT_DIFFICULTY,
              names: Sequence[str] = (), *, host: Any = None,
              progress: Callable[[int, CourseResult], None] | None = None, workers: int = 1) -> EvalReport:
     """``config`` on the courses of :func:`eval_courses`; ``progress(i, result)`` as each run ends.

@@ -14,6 +14,36 @@ from trackd.errors import InputError
 from trackd.sim.course import Course, Feature, build_blocks, stair_end_m
 
 DEFAULT_DIFFICULTY = 0.5
+#: A difficulty, or a range (LO, HI) spread evenly over a set of courses, LO first and HI last.
+Difficulty = float | tuple[float, float]
+
+
+def parse_difficulty(option: str, text: str) -> Difficulty:
+    """``D`` or ``LO..HI`` (each in 0..1, LO no more than HI) of a command's ``option``; anything
+    else is one line naming the option."""
+    from trackd.errors import UsageError
+
+    lo_text, sep, hi_text = text.partition("..")
+    try:
+        lo = float(lo_text)
+        hi = float(hi_text) if sep else lo
+    except ValueError:
+        raise UsageError(f"{option} {text}: expected a number in 0..1 or a range LO..HI, e.g. 0.5 or 0.3..1") from None
+    if not sep:
+        if not 0.0 <= lo <= 1.0:
+            raise UsageError(f"{option} must lie in 0..1, got {lo:g}")
+        return lo
+    if not (0.0 <= lo <= 1.0 and 0.0 <= hi <= 1.0 and lo <= hi):
+        raise UsageError(f"{option} {text}: difficulties lie in 0..1, LO no more than HI")
+    return (lo, hi)
+
+
+def spread_difficulty(difficulty: Difficulty, i: int, n: int) -> float:
+    """The difficulty of course ``i`` of ``n``: ``difficulty`` itself, or its place in the range."""
+    if not isinstance(difficulty, tuple):
+        return difficulty
+    lo, hi = difficulty
+    return lo if n <= 1 else round(lo + (hi - lo) * i / (n - 1), 3)
 _KINDS = ("small", "large", "stair", "push", "topple", "slip")
 _WEIGHTS = (0.28, 0.16, 0.10, 0.18, 0.16, 0.12)
 #: What a teaching course holds whatever its draw: each skill a controller must learn once, a

@@ -26,7 +26,7 @@ from trackd.errors import UsageError
 from trackd.log.reader import read_log
 from trackd.plugins import get_host
 from trackd.sim.demonstrator import delivery_mission
-from trackd.sim.generator import DEFAULT_DIFFICULTY
+from trackd.sim.generator import DEFAULT_DIFFICULTY, Difficulty
 
 #: How many of the best checkpoints by validation accuracy ``--eval-courses`` drives.
 TOP_K = 3
@@ -82,7 +82,7 @@ def check_disjoint(used: set[int], first: int, n: int) -> None:
 
 
 def score_candidates(net: Any, candidates: Sequence[tuple[int, float, dict[str, Any]]], *, mode: str, table: Any,
-                     config: Config, courses: int, seed: int, difficulty: float, host: Any = None,
+                     config: Config, courses: int, seed: int, difficulty: Difficulty, host: Any = None,
                      say: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
     """Each candidate (step, val accuracy, state dict), loaded into ``net`` and exported, drives
     ``config`` (its ``mode`` policy replaced) on random:SEED … SEED+N−1; one dict per candidate, in
@@ -107,7 +107,7 @@ def score_candidates(net: Any, candidates: Sequence[tuple[int, float, dict[str, 
     return scores
 
 
-def score_policy_file(path: str, *, mode: str, config: Config, courses: int, seed: int, difficulty: float,
+def score_policy_file(path: str, *, mode: str, config: Config, courses: int, seed: int, difficulty: Difficulty,
                       host: Any = None) -> dict[str, Any]:
     """The policy file at ``path`` driving ``config``'s ``mode`` on random:SEED … SEED+N−1, scored as
     :func:`score_candidates` scores a checkpoint: the baseline a retrained policy must beat."""
@@ -134,7 +134,7 @@ def closed_loop_config(paths: Sequence[str], names: Sequence[str], first: int, n
 
 
 def select_by_delivery(result: Any, *, mode: str, table: Any, config: Config, courses: int, seed: int,
-                       difficulty: float | None = None, host: Any = None,
+                       difficulty: Difficulty | None = None, host: Any = None,
                        say: Callable[[str], None] = print, chosen_as: str = "exported") -> dict[str, Any]:
     """Score ``result``'s candidates (a TrainResult) on ``courses`` courses from ``seed``; load the
     best by delivery into ``result.net`` and record the scores in ``result.report["closed_loop"]``."""
