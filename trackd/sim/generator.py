@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import random
 
-from trackd.errors import InputError
+from trackd.errors import InputError, UsageError
 from trackd.sim.course import Course, Feature, build_blocks, stair_end_m
 
 DEFAULT_DIFFICULTY = 0.5
@@ -21,8 +21,6 @@ Difficulty = float | tuple[float, float]
 def parse_difficulty(option: str, text: str) -> Difficulty:
     """``D`` or ``LO..HI`` (each in 0..1, LO no more than HI) of a command's ``option``; anything
     else is one line naming the option."""
-    from trackd.errors import UsageError
-
     lo_text, sep, hi_text = text.partition("..")
     try:
         lo = float(lo_text)
@@ -44,6 +42,8 @@ def spread_difficulty(difficulty: Difficulty, i: int, n: int) -> float:
         return difficulty
     lo, hi = difficulty
     return lo if n <= 1 else round(lo + (hi - lo) * i / (n - 1), 3)
+
+
 _KINDS = ("small", "large", "stair", "push", "topple", "slip")
 _WEIGHTS = (0.28, 0.16, 0.10, 0.18, 0.16, 0.12)
 #: What a teaching course holds whatever its draw: each skill a controller must learn once, a

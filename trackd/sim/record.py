@@ -60,12 +60,11 @@ def _logged_run(course: Course, seed: int, config: Config, path: Path, expert: d
     from trackd.log.header import make_header
     from trackd.log.writer import LogWriter
     from trackd.plugins import get_host
-    from trackd.sim import build_world
-    from trackd.sim.session import assemble, world_imu
+    from trackd.sim.session import assemble, world_for
 
     host = host or get_host()
     config = replace(config, teleop=TeleopSection(""))
-    world = build_world(course, seed, primitives=host.primitives(), imu=world_imu(config))
+    world = world_for(course, seed, config, host)
     header = make_header(config, course=course.to_dict(), seed=seed, recorder=recorder, expert=expert)
     with LogWriter(path, header) as writer:
         run = assemble(world, config, emit=writer.write, host=host)
@@ -134,12 +133,11 @@ def run_policies(course: Course, seed: int, config: Config, policies: Mapping[st
     controller and arbiter as the plugins the config names.
     """
     from trackd.plugins import get_host
-    from trackd.sim import build_world
-    from trackd.sim.session import assemble, world_imu
+    from trackd.sim.session import assemble, world_for
 
     host = host or get_host()
     config = replace(config, teleop=TeleopSection(""))
-    world = build_world(course, seed, primitives=host.primitives(), imu=world_imu(config))
+    world = world_for(course, seed, config, host)
     run = assemble(world, config, emit=emit, host=host)
     if policies is not None:
         run.controller.policies = dict(policies)
@@ -164,14 +162,13 @@ def record_by_hand(course: Course, seed: int, config: Config, path: str | Path, 
     from trackd.log.writer import LogWriter
     from trackd.model.records import SOURCE_POLICY, SOURCE_TELEOP, Tick
     from trackd.plugins import get_host
-    from trackd.sim import build_world
     from trackd.sim.real_time import RealTimeLoop, drive_line, pace, show
-    from trackd.sim.session import assemble, sim_config, world_imu
+    from trackd.sim.session import assemble, sim_config, world_for
 
     host = host or get_host()
     say = say or (lambda line: None)
     config = sim_config(config, teleop=driver, teleop_options=dict(teleop_options or {}))
-    world = build_world(course, seed, primitives=host.primitives(), imu=world_imu(config))
+    world = world_for(course, seed, config, host)
     expert = {"seed": seed, "driver": driver, "person": True, "corrections": correct}
     recorder = f"trackd sim record --driver {driver}" + (" --correct" if correct else "")
     header = make_header(config, course=course.to_dict(), seed=seed, recorder=recorder, expert=expert)

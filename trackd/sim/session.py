@@ -56,6 +56,12 @@ def world_imu(config: Config) -> ImuSettings | None:
     return parse_options(ImuSettings, config.link.options["imu"], "link.options.imu", config.source or "<config>")
 
 
+def world_for(course: str | Course, seed: int, config: Config, host: Any) -> SimWorld:
+    """A fresh world on ``course`` with sensor seed ``seed``, for a run of ``config``: the robot its
+    ``sim`` transport describes (the IMU), the action table of ``host``."""
+    return build_world(course, seed, primitives=host.primitives(), imu=world_imu(config))
+
+
 def lockstep_radio(config: Config, seed: int) -> Radio | None:
     """The radio of ``config``'s ``sim`` transport (``[link.options.radio]``) for a lockstep run
     with sensor seed ``seed``, its own seed mixed with the run's so that every course draws its
@@ -145,7 +151,7 @@ def run_course(course: str | Course, seed: int, config: Config, *, emit: Callabl
     """One lockstep run of ``config`` on ``course`` with sensor noise from ``seed``."""
     host = host or get_host()
     if world is None:
-        world = build_world(course, seed, primitives=host.primitives(), imu=world_imu(config))
+        world = world_for(course, seed, config, host)
     run = assemble(world, config, emit=emit, host=host)
     try:
         return run.run(trace=trace)
